@@ -1,0 +1,53 @@
+"""riskdr: risk-aware domain randomization for sampling-based predictive control.
+
+Public API::
+
+    import riskdr_core as rd
+    op = rd.load("risk", "cvar", alpha=0.2)   # op(costs (K, R)) -> (K,)
+    rd.available("risk")                      # names, distributions, versions
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from riskdr_core.errors import ConfigError, PluginLoadError, PluginNotFoundError, RiskdrError
+from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, plugin
+from riskdr_core.protocols import (
+    Backend,
+    DomainSampler,
+    RiskOperator,
+    SPCAlgorithm,
+    SPCInfo,
+    SPCState,
+    Task,
+    UpdateWeight,
+)
+from riskdr_core.registry import available, inspect_plugins, load, names
+
+try:
+    __version__ = version("riskdr")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0+unknown"
+
+__all__ = [
+    "Backend",
+    "ConfigError",
+    "DomainSampler",
+    "EmptyConfig",
+    "Plugin",
+    "PluginConfig",
+    "PluginLoadError",
+    "PluginNotFoundError",
+    "RiskOperator",
+    "RiskdrError",
+    "SPCAlgorithm",
+    "SPCInfo",
+    "SPCState",
+    "Task",
+    "UpdateWeight",
+    "__version__",
+    "available",
+    "inspect_plugins",
+    "load",
+    "names",
+    "plugin",
+]

@@ -1,0 +1,73 @@
+"""Randomized domains: turning sampled parameters θ into batched models.
+
+A :class:`~riskdr_core.protocols.DomainSampler` returns ``theta``: a dict from model field
+names to arrays with a leading domain axis ``(R, *field.shape)``. Only those fields get a
+batch axis (brax / mujoco_playground style):
+
+>>> batched, in_axes = batch_model(model, theta)
+>>> jax.vmap(f, in_axes=(in_axes, ...))(batched, ...)
+
+The same ``theta`` can be applied to models of another timestep (the execution model) or to
+native ``mujoco.MjModel`` copies (:func:`apply_to_mjmodel`), so every backend sees the same
+domains.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Theta = Mapping[str, jax.Array]
+
+
+def nominal_theta(model: Any, fields: Any) -> dict[str, jax.Array]:
+    """The nominal values of ``fields`` as a one-domain ``theta``: shapes ``(1, *shape)``."""
+    return {f: jnp.asarray(getattr(model, f))[None] for f in fields}
+
+
+def num_domains(theta: Theta) -> int:
+    """The size of the leading domain axis of ``theta``."""
+    sizes = {int(v.shape[0]) for v in theta.values()}
+    if len(sizes) != 1:
+        raise ValueError(f"theta fields disagree on the number of domains: {sizes}")
+    return sizes.pop()
+
+
+def batch_model(model: Any, theta: Theta) -> tuple[Any, Any]:
+    """Replace the fields of an ``mjx.Model`` by batched ``theta``; returns ``(model, in_axes)``.
+
+    ``in_axes`` is a model-shaped pytree with ``0`` on the randomized fields and ``None``
+    elsewhere, for ``jax.vmap``.
+    """
+    for name, value in theta.items():
+        base = getattr(model, name, None)
+        if base is None:
+            raise KeyError(f"model has no field {name!r}")
+        if tuple(value.shape[1:]) != tuple(np.shape(base)):
+            raise ValueError(f"theta[{name!r}] has shape {value.shape}, expected "
+                             f"(R, {', '.join(map(str, np.shape(base)))})")
+    batched = model.replace(**{k: jnp.asarray(v) for k, v in theta.items()})
+    in_axes = jax.tree.map(lambda _: None, model)
+    in_axes = in_axes.replace(**{k: 0 for k in theta})
+    return batched, in_axes
+
+
+def select(theta: Theta, index: int | jax.Array) -> dict[str, jax.Array]:
+    """One domain of ``theta`` (no domain axis)."""
+    return {k: v[index] for k, v in theta.items()}
+
+
+def apply_theta(model: Any, theta_one: Theta) -> Any:
+    """Apply one domain's parameters (no domain axis) to an ``mjx.Model``."""
+    return model.replace(**{k: jnp.asarray(v) for k, v in theta_one.items()})
+
+
+def apply_to_mjmodel(mj_model: Any, theta_one: Mapping[str, Any]) -> Any:
+    """Set one domain's parameters on a native ``mujoco.MjModel`` in place; returns it."""
+    for k, v in theta_one.items():
+        getattr(mj_model, k)[...] = np.asarray(v, dtype=np.float64)
+    return mj_model

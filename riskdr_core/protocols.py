@@ -1,0 +1,198 @@
+"""The protocols of Algorithm 1, as small frozen records of pure functions.
+
+Shapes used throughout (see ``docs/concepts.md``):
+
+* ``K``: number of sampled control tapes per replan,
+* ``R``: number of randomized domains (``R = 0`` plans on the nominal model, which the
+  planner treats as one domain),
+* ``H``: planner steps per horizon, ``n``: spline knots, ``nu``: controls.
+
+Every protocol follows the optax / evosax pattern: *static* choices are closed over by the
+factory that builds the record, *float hyper-parameters* live in a ``params`` pytree that is
+passed explicitly to every function. Changing a param therefore never recompiles and params
+can be ``vmap``-ed over. None of these records is itself a pytree: they are hashable
+descriptions of a computation, never traced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+Params = Any  # a pytree of (mostly scalar float) arrays
+PRNGKey = jax.Array
+
+
+def _as_params(params: Params) -> Params:
+    """Turn Python floats of a params pytree into float32 arrays (so they trace, not bake)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(float)), params)
+
+
+# --------------------------------------------------------------------------- risk operators
+@dataclass(frozen=True, eq=False)
+class RiskOperator:
+    """Aggregates per-domain **total** costs of each tape into one score.
+
+    ``aggregate(costs, params)`` maps ``costs`` of shape ``(K, R)`` to ``(K,)``; it must be
+    pure, jittable and permutation invariant over the domain axis.
+
+    Calling the operator applies its default ``params``: ``op(costs)`` or
+    ``op(costs, params)``.
+    """
+
+    name: str
+    aggregate: Callable[[Array, Params], Array]
+    params: Params = field(default_factory=dict)
+    summary: str = ""
+
+    def __call__(self, costs: Array, params: Params | None = None) -> Array:
+        costs = jnp.asarray(costs)
+        if costs.ndim != 2:
+            raise ValueError(f"risk operator {self.name!r} expects costs of shape (K, R), "
+                             f"got shape {costs.shape}")
+        return self.aggregate(costs, self.params if params is None else params)
+
+
+# ---------------------------------------------------------------------- SPC update weights
+@dataclass(frozen=True, eq=False)
+class UpdateWeight:
+    """The weighting function g of Eq. (3).
+
+    ``weights(scores, params)`` maps aggregated costs of shape ``(K,)`` (lower is better,
+    non-finite entries possible) to non-negative, finite weights of shape ``(K,)`` that are
+    not all zero whenever at least one score is finite. They need not be normalized.
+    """
+
+    name: str
+    weights: Callable[[Array, Params], Array]
+    params: Params = field(default_factory=dict)
+    summary: str = ""
+
+    def __call__(self, scores: Array, params: Params | None = None) -> Array:
+        return self.weights(jnp.asarray(scores), self.params if params is None else params)
+
+
+# ------------------------------------------------------------------------ SPC algorithms
+class SPCState(NamedTuple):
+    """State of an SPC algorithm (a pytree).
+
+    Attributes:
+      mean: nominal knots, shape ``(n, nu)``.
+      std: per-knot sampling std, shape ``(n, nu)`` (constant for PS / MPPI, adapted by CEM).
+      opt_state: state of the optax transformation applied to the update direction.
+      extra: algorithm-specific state (any pytree, ``()`` if unused).
+    """
+
+    mean: Array
+    std: Array
+    opt_state: Any
+    extra: Any = ()
+
+
+class SPCInfo(NamedTuple):
+    """What ``tell`` reports: the normalized weights ``(K,)`` and the chosen index."""
+
+    weights: Array
+    best_index: Array
+
+
+@dataclass(frozen=True, eq=False)
+class SPCAlgorithm:
+    """A sampling-based predictive control update, as pure ``init / ask / tell``.
+
+    * ``init(mean (n, nu), params) -> SPCState``
+    * ``ask(key, state, params, num_samples) -> samples (K, n, nu)``; ``num_samples`` is a
+      static Python int. Sample 0 should be the current nominal, so it is always a candidate.
+    * ``tell(state, samples (K, n, nu), scores (K,), params) -> (SPCState, SPCInfo)``;
+      scores are the risk-aggregated costs (lower is better, non-finite = invalid).
+
+    ``params`` is the algorithm's pytree of float hyper-parameters (e.g. ``sigma``).
+    """
+
+    name: str
+    init: Callable[[Array, Params], SPCState]
+    ask: Callable[[PRNGKey, SPCState, Params, int], Array]
+    tell: Callable[[SPCState, Array, Array, Params], tuple[SPCState, SPCInfo]]
+    params: Params = field(default_factory=dict)
+    summary: str = ""
+
+
+# ------------------------------------------------------------------- domain randomization
+@dataclass(frozen=True, eq=False)
+class DomainSampler:
+    """Draws randomized model parameters θ ~ D.
+
+    ``sample(key, model, num) -> theta`` where ``model`` is the nominal ``mjx.Model`` and
+    ``theta`` maps model field names (e.g. ``"geom_friction"``) to arrays of shape
+    ``(num, *field.shape)``. Only randomized fields appear in ``theta``; see
+    :func:`riskdr_core.domains.batch_model` for turning it into a batched model with
+    ``in_axes``. The same ``theta`` applies to any timestep of the same model.
+    """
+
+    name: str
+    sample: Callable[[PRNGKey, Any, int], Mapping[str, Array]]
+    summary: str = ""
+    describe: Callable[[], str] | None = None
+
+
+# ------------------------------------------------------------------------------- tasks
+@dataclass(frozen=True, eq=False)
+class Task:
+    """A control task on a MuJoCo model.
+
+    * ``make_model(timestep) -> mujoco.MjModel`` (the nominal model at that step size),
+    * ``running_cost(qpos (nq,), qvel (nv,), ctrl (nu,), params) -> ()``,
+    * ``terminal_cost(qpos, qvel, params) -> ()``,
+    * ``initial_state(key) -> (qpos (nq,), qvel (nv,))``: jittable, collision-free,
+    * ``errors(qpos, qvel) -> dict[str, ()]``: task-space errors (e.g. ``position``,
+      ``orientation``), used for metrics and plots,
+    * ``goal_reached(errors: dict) -> bool ()``: the goal region (see the task's docs).
+
+    Costs read positions/velocities only, so every simulation backend can evaluate them.
+    """
+
+    name: str
+    make_model: Callable[[float], Any]
+    running_cost: Callable[[Array, Array, Array, Params], Array]
+    terminal_cost: Callable[[Array, Array, Params], Array]
+    initial_state: Callable[[PRNGKey], tuple[Array, Array]]
+    errors: Callable[[Array, Array], dict[str, Array]]
+    goal_reached: Callable[[dict[str, Array]], Array]
+    params: Params = field(default_factory=dict)
+    default_sampler: str = "uniform"
+    summary: str = ""
+    render_camera: str | None = None
+
+
+# ---------------------------------------------------------------------------- backends
+@dataclass(frozen=True, eq=False)
+class Backend:
+    """A rollout engine. See :mod:`riskdr_core.rollout` for the semantics both share.
+
+    ``make_rollout(task, mj_model, theta, num_domains)`` returns a function
+    ``rollout(qpos (nq,), qvel (nv,), controls (K, H, nu), task_params) ->
+    (running (K, R, H), terminal (K, R))`` of per-step running costs and terminal costs,
+    where step ``t`` has cost ``running_cost(x_t, u_t)`` and ``terminal`` is evaluated on
+    ``x_H``. ``jittable`` says whether ``rollout`` can be traced by JAX (MJX) or runs on the
+    host (native MuJoCo).
+    """
+
+    name: str
+    make_rollout: Callable[..., Callable[..., tuple[Array, Array]]]
+    jittable: bool = True
+    summary: str = ""
+
+
+PROTOCOLS: dict[str, type] = {
+    "risk": RiskOperator,
+    "weights": UpdateWeight,
+    "spc": SPCAlgorithm,
+    "samplers": DomainSampler,
+    "tasks": Task,
+    "backends": Backend,
+}

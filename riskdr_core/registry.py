@@ -1,0 +1,192 @@
+"""Plugin discovery through ``importlib.metadata`` entry points.
+
+One entry-point group per protocol (``riskdr.risk``, ``riskdr.weights``, ``riskdr.spc``,
+``riskdr.samplers``, ``riskdr.tasks``, ``riskdr.backends``). The built-ins register through
+exactly these groups. :func:`available` reads metadata only (nothing is imported);
+:func:`load` imports only the named plugin, checks it against its protocol and validates its
+pydantic config; :func:`inspect_plugins` imports every plugin to report broken ones.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.metadata as md
+from dataclasses import dataclass
+from typing import Any
+
+from pydantic import ValidationError
+
+from riskdr_core.errors import ConfigError, PluginLoadError, PluginNotFoundError
+from riskdr_core.plugin import Plugin
+from riskdr_core.protocols import PROTOCOLS
+
+PREFIX = "riskdr."
+GROUPS: tuple[str, ...] = tuple(PROTOCOLS)
+
+
+@dataclass(frozen=True)
+class PluginInfo:
+    """Metadata of one registered plugin (read without importing it)."""
+
+    group: str
+    name: str
+    value: str
+    distribution: str
+    version: str
+    status: str = "unchecked"  # "ok", "broken" or "unchecked"
+    summary: str = ""
+    error: str = ""
+
+    def as_dict(self) -> dict[str, str]:
+        return dict(group=self.group, name=self.name, value=self.value,
+                    distribution=self.distribution, version=self.version,
+                    status=self.status, summary=self.summary, error=self.error)
+
+
+def _group(group: str) -> str:
+    short = group.removeprefix(PREFIX)
+    if short not in PROTOCOLS:
+        raise PluginNotFoundError(
+            f"unknown plugin group {group!r}; groups are: {', '.join(GROUPS)}"
+            + _suggest(short, GROUPS))
+    return short
+
+
+def _suggest(name: str, names: Any) -> str:
+    close = difflib.get_close_matches(name, list(names), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _entry_points(group: str) -> list[tuple[md.EntryPoint, str, str]]:
+    out = []
+    seen: set[tuple[str, str, str]] = set()
+    for ep in md.entry_points(group=PREFIX + group):
+        dist = ep.dist.metadata["Name"] if ep.dist is not None else "?"
+        version = ep.dist.version if ep.dist is not None else "?"
+        key = (ep.name, ep.value, dist)
+        if key in seen:  # the same distribution seen twice on sys.path
+            continue
+        seen.add(key)
+        out.append((ep, dist, version))
+    return out
+
+
+def available(group: str | None = None) -> list[PluginInfo]:
+    """Registered plugins (of one group, or all), from metadata only: imports nothing.
+
+    Returns:
+      ``PluginInfo`` records with ``group``, ``name``, ``distribution`` and ``version``,
+      sorted by group then name.
+    """
+    groups = [_group(group)] if group else list(GROUPS)
+    infos = [PluginInfo(g, ep.name, ep.value, dist, ver)
+             for g in groups for ep, dist, ver in _entry_points(g)]
+    return sorted(infos, key=lambda i: (GROUPS.index(i.group), i.name, i.distribution))
+
+
+def names(group: str) -> list[str]:
+    """Sorted unique plugin names of a group."""
+    return sorted({i.name for i in available(group)})
+
+
+def _find(group: str, name: str) -> tuple[md.EntryPoint, str, str]:
+    matches = [(ep, d, v) for ep, d, v in _entry_points(group) if ep.name == name]
+    if not matches:
+        known = names(group)
+        raise PluginNotFoundError(
+            f"no {group} plugin named {name!r}; available: {', '.join(known) or 'none'}"
+            + _suggest(name, known))
+    if len({(ep.value, d) for ep, d, _ in matches}) > 1:
+        who = "; ".join(f"{d} {v} ({ep.value})" for ep, d, v in matches)
+        raise PluginLoadError(
+            f"{group} plugin {name!r} is registered by more than one distribution: {who}; "
+            "uninstall one of them (riskdr picks none silently)")
+    return matches[0]
+
+
+def load_plugin(group: str, name: str) -> Plugin:
+    """Import the named plugin's :class:`Plugin` declaration (no config applied)."""
+    group = _group(group)
+    ep, dist, _ = _find(group, name)
+    try:
+        obj = ep.load()
+    except Exception as exc:  # a plugin that fails to import must not crash riskdr
+        raise PluginLoadError(
+            f"{group} plugin {name!r} from {dist} failed to import ({ep.value}): "
+            f"{type(exc).__name__}: {exc}") from exc
+    if not isinstance(obj, Plugin):
+        raise PluginLoadError(
+            f"{group} plugin {name!r} from {dist}: {ep.value} is a {type(obj).__name__}, "
+            "not a riskdr_core.Plugin (decorate its build function with @riskdr_core.plugin)")
+    return obj
+
+
+def format_validation_error(where: str, exc: ValidationError) -> str:
+    """One line per problem: field, value given and what is allowed."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(config)"
+        if err["type"] == "extra_forbidden":
+            parts.append(f"{loc}: unknown key")
+        else:
+            parts.append(f"{loc}={err.get('input')!r}: {err['msg']}")
+    return f"invalid config for {where}: " + "; ".join(parts)
+
+
+def load(group: str, name: str, **config: Any) -> Any:
+    """Load a plugin by group and name and build it with its validated config.
+
+    Example: ``op = riskdr_core.load("risk", "cvar", alpha=0.2)``; then ``op(costs)`` maps
+    costs of shape ``(K, R)`` to ``(K,)``.
+
+    Raises:
+      PluginNotFoundError: no such plugin (the message lists available names).
+      PluginLoadError: the plugin fails to import, breaks its protocol or is duplicated.
+      ConfigError: the config does not validate (names field, value and what is allowed).
+    """
+    group = _group(group)
+    spec = load_plugin(group, name)
+    config_model = spec.config
+    try:
+        cfg = config_model(**config)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(f"{group} plugin {name!r}", exc)) from None
+    obj = spec.build(cfg)
+    protocol = PROTOCOLS[group]
+    if not isinstance(obj, protocol):
+        raise PluginLoadError(
+            f"{group} plugin {name!r} built a {type(obj).__name__}, expected a "
+            f"riskdr_core.{protocol.__name__}")
+    return obj
+
+
+def config_model(group: str, name: str) -> type:
+    """The pydantic config model of a plugin (imports it)."""
+    return load_plugin(group, name).config
+
+
+def inspect_plugins(group: str | None = None) -> list[PluginInfo]:
+    """Like :func:`available`, but imports each plugin and reports broken ones.
+
+    A plugin whose import fails, whose object is not a ``Plugin``, whose default config does
+    not build a protocol object, or whose name is registered twice is returned with
+    ``status="broken"`` and the reason in ``error``; nothing raises.
+    """
+    out = []
+    infos = available(group)
+    counts: dict[tuple[str, str], int] = {}
+    for info in infos:
+        counts[(info.group, info.name)] = counts.get((info.group, info.name), 0) + 1
+    for info in infos:
+        status, summary, error = "ok", "", ""
+        try:
+            if counts[(info.group, info.name)] > 1:
+                _find(info.group, info.name)  # raises with both distributions named
+            spec = load_plugin(info.group, info.name)
+            summary = spec.summary
+            load(info.group, info.name)
+        except Exception as exc:  # report, never crash the listing
+            status, error = "broken", str(exc)
+        out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
+                              info.version, status, summary, error))
+    return out
