@@ -174,12 +174,12 @@ class Task:
 class Backend:
     """A rollout engine. See :mod:`riskdr_core.rollout` for the semantics both share.
 
-    ``make_rollout(task, mj_model, theta, num_domains)`` returns a function
-    ``rollout(qpos (nq,), qvel (nv,), controls (K, H, nu), task_params) ->
-    (running (K, R, H), terminal (K, R))`` of per-step running costs and terminal costs,
-    where step ``t`` has cost ``running_cost(x_t, u_t)`` and ``terminal`` is evaluated on
-    ``x_H``. ``jittable`` says whether ``rollout`` can be traced by JAX (MJX) or runs on the
-    host (native MuJoCo).
+    ``make_rollout(task, mj_model, fields) -> riskdr_core.rollout.Rollout`` for the planner's
+    model ``mj_model`` whose domains randomize the model fields ``fields``. The rollout's
+    ``run(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params)`` returns
+    ``(running (K, R, H), terminal (K, R))``: step ``t`` costs ``running_cost(x_t, u_t)``
+    and ``terminal`` is evaluated on ``x_H``. ``jittable`` says whether ``run`` can be traced
+    by JAX (MJX) or runs on the host (native MuJoCo).
     """
 
     name: str

@@ -1,0 +1,70 @@
+"""The ``riskdr`` command: a thin typer shell over library functions.
+
+Each command group lives in its own module and is registered here. User errors
+(:class:`riskdr_core.RiskdrError`) print one line and exit with status 2, no traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import typer
+
+from riskdr_core.errors import RiskdrError
+
+app = typer.Typer(
+    name="riskdr",
+    help="Risk-aware domain randomization for sampling-based predictive control.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from riskdr_core import __version__
+
+        typer.echo(f"riskdr {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Risk-aware domain randomization for sampling-based predictive control."""
+
+
+def _register() -> None:
+    from riskdr_core.cli import plugins, run
+
+    plugins.register(app)
+    run.register(app)
+
+
+_register()
+
+
+def fail(message: str) -> None:
+    """Print a one-line error and exit with status 2."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except RiskdrError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""``riskdr list-plugins``."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+
+
+def list_plugins(
+    group: Annotated[str | None, typer.Option(help="Only this group (e.g. risk, spc).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    no_import: Annotated[bool, typer.Option(
+        "--no-import", help="Read entry-point metadata only (no plugin is imported, so "
+                            "summaries and broken plugins are not shown).")] = False,
+) -> None:
+    """List registered plugins: group, name, distribution, version, status, summary."""
+    from riskdr_core import registry
+
+    infos = registry.available(group) if no_import else registry.inspect_plugins(group)
+    if as_json:
+        typer.echo(json.dumps([i.as_dict() for i in infos], indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="riskdr plugins")
+    for col in ("group", "name", "distribution", "version", "status", "summary"):
+        table.add_column(col, overflow="fold")
+    for i in infos:
+        status = i.status if i.status != "broken" else "[red]broken[/red]"
+        summary = i.summary if i.status != "broken" else i.error
+        table.add_row(i.group, i.name, i.distribution, i.version, status, summary)
+    Console(width=160).print(table)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("list-plugins")(list_plugins)

@@ -1,0 +1,61 @@
+"""``riskdr run``: one closed-loop episode into a run directory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+Set = Annotated[list[str] | None, typer.Option(
+    "--set", help="Override any config field: --set risk.config.alpha=0.1 (repeatable).")]
+
+
+def run(
+    config: Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")] = None,
+    out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
+    task: Annotated[str | None, typer.Option(help="Task plugin (riskdr.tasks).")] = None,
+    sampler: Annotated[str | None, typer.Option(help="Domain sampler (riskdr.samplers).")] = None,
+    risk: Annotated[str | None, typer.Option(help="Risk operator (riskdr.risk).")] = None,
+    alpha: Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")] = None,
+    tail: Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")] = None,
+    algorithm: Annotated[str | None, typer.Option(help="SPC algorithm (riskdr.spc).")] = None,
+    sigma: Annotated[float | None, typer.Option(help="Sampling noise σ.")] = None,
+    backend: Annotated[str | None, typer.Option(help="Rollout backend (riskdr.backends).")] = None,
+    domains: Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")] = None,
+    samples: Annotated[int | None, typer.Option(help="K sampled tapes.")] = None,
+    seconds: Annotated[float | None, typer.Option(help="Simulated seconds.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Trial seed (>= 1).")] = None,
+    video: Annotated[bool, typer.Option(help="Render episode.mp4 headless.")] = True,
+    overrides: Set = None,
+) -> None:
+    """Run one episode from flags or a config file; writes config, trajectory, metrics,
+    an error plot and a video to OUT."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from riskdr_core.runner import load_config, run_episode
+
+    flags = {"task.name": task, "sampler.name": sampler, "risk.name": risk,
+             "risk.config.alpha": alpha, "risk.config.tail": tail,
+             "algorithm.name": algorithm, "algorithm.config.sigma": sigma,
+             "backend.name": backend, "episode.domains": domains,
+             "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
+    cfg = load_config(str(config) if config else None, overrides or [], flags)
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
+                  transient=False) as bar:
+        job = bar.add_task("compiling + planning", total=None)
+
+        def progress(i: int, n: int) -> None:
+            bar.update(job, completed=i, total=n, description="planning")
+
+        result = run_episode(cfg, out, video=video, progress=progress, log=bar.console.print)
+    m = result.metrics
+    typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
+               f"{m['final_position_error']:.3f} m | orientation {m['final_orientation_error']:.3f}"
+               f" rad | {m['planning_ms']:.1f} ms/replan | compile {m['compile_s']:.1f} s")
+    typer.echo(f"wrote {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("run")(run)

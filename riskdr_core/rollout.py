@@ -1,0 +1,38 @@
+"""The rollout engine's contract, shared by every backend (``riskdr.backends``).
+
+Semantics (identical across backends, tested in ``tests/test_backends.py``): from the state
+``x_0 = (qpos, qvel)`` with zero actuator activation, for each tape ``k`` and domain ``r``,
+step the domain's model ``H`` times with controls ``u_0 .. u_{H-1}``; the running cost of
+step ``t`` is ``task.running_cost(x_t, u_t)`` (state *before* the step) and the terminal cost
+is ``task.terminal_cost(x_H)``. The total cost of a tape in a domain is
+``J = Σ_t running_t + terminal``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+
+
+@dataclass(frozen=True, eq=False)
+class Rollout:
+    """A backend's rollout for one planner model and one set of randomized fields.
+
+    Attributes:
+      model: the backend's nominal model (an ``mjx.Model`` for MJX, an ``MjModel`` otherwise).
+      prepare: ``theta -> models``: the backend's batched representation of ``R`` domains.
+      in_axes: for jittable backends, the ``vmap`` axes of ``models`` (0 on randomized
+        fields); ``None`` otherwise.
+      run: ``(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params) ->
+        (running (K, R, H), terminal (K, R))``.
+      jittable: whether ``run`` can be traced by JAX.
+    """
+
+    model: Any
+    prepare: Callable[[dict[str, jax.Array]], Any]
+    in_axes: Any
+    run: Callable[..., tuple[jax.Array, jax.Array]]
+    jittable: bool = True

@@ -1,0 +1,156 @@
+"""``riskdr run``: one closed-loop episode, replan by replan, into a run directory.
+
+The run directory holds::
+
+    config.json        resolved config (every default filled in) + plugin versions
+    trajectory.npz     per replan: time, qpos, ctrl, cost, errors, planner diagnostics
+    metrics.json       trial metrics (riskdr_core.metrics) and planning time per replan
+    errors.png/.pdf    block position / orientation error over time
+    episode.mp4        headless rendering (skipped with a one-line note if no GL)
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from riskdr_core import build, metrics
+from riskdr_core.config import RunConfig
+from riskdr_core.episode import EpisodeResult, StepRecord
+from riskdr_core.errors import ConfigError
+from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
+
+
+@dataclass
+class EpisodeRun:
+    """What :func:`run_episode` returns."""
+
+    config: RunConfig
+    result: EpisodeResult
+    metrics: dict[str, Any]
+    planning_ms: np.ndarray  # (N,)
+    compile_s: float
+    out_dir: Path | None
+
+
+def _stack(records: list[StepRecord]) -> StepRecord:
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs])[None], *records)
+
+
+def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None
+             ) -> tuple[EpisodeResult, np.ndarray, float, Any]:
+    """Run one seed replan by replan; returns (result, planning ms per replan, compile s, task).
+
+    Jittable backends jit one replan period (planner step + execution) and loop in Python, so
+    each replan can be timed; this gives the same trajectory as the fully scanned episode.
+    """
+    comps = build.load_components(cfg)
+    if comps.backend.jittable:
+        episode = build.build_episode(cfg, comps=comps)
+    else:
+        from riskdr_core.host_episode import build_host_episode
+
+        episode = build_host_episode(cfg, comps=comps)
+    params = episode.planner.default_params()
+    key = jax.random.PRNGKey(cfg.seed)
+    setup = episode.setup(key)
+    carry = episode.init_carry(setup, params)
+    chunk = jax.jit(episode.chunk) if comps.backend.jittable else episode.chunk
+    n = episode.spec.num_replans
+    t0 = time.perf_counter()
+    carry, rec = chunk(carry, params, setup)
+    jax.block_until_ready(rec)
+    compile_s = time.perf_counter() - t0
+    records = [rec]
+    times = [np.nan]
+    if progress:
+        progress(1, n)
+    for i in range(1, n):
+        t = time.perf_counter()
+        carry, rec = chunk(carry, params, setup)
+        jax.block_until_ready(rec)
+        times.append((time.perf_counter() - t) * 1e3)
+        records.append(rec)
+        if progress:
+            progress(i + 1, n)
+    stacked = _stack(records)
+    final_qpos = np.asarray(episode.final_qpos(carry))[None]
+    err = episode.planner.task.errors(jnp.asarray(final_qpos[0]), jnp.zeros(1))
+    result = EpisodeResult(stacked, final_qpos, np.asarray(err["position"])[None],
+                           np.asarray(err["orientation"])[None])
+    return result, np.asarray(times), compile_s, comps.task
+
+
+def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: bool = True,
+                progress: Callable[[int, int], None] | None = None,
+                log: Callable[[str], None] = print) -> EpisodeRun:
+    """Run one episode and (if ``out_dir``) write the run directory."""
+    out = prepare_out_dir(out_dir) if out_dir is not None else None
+    result, planning_ms, compile_s, task = simulate(cfg, progress)
+    period = cfg.episode.replan_period
+    per_replan = float(np.nanmedian(planning_ms)) if len(planning_ms) > 1 else float("nan")
+    m = metrics.trial_metrics(result, task, period, per_replan)[0]
+    m["compile_s"] = compile_s
+    m["replans"] = int(len(planning_ms))
+    run = EpisodeRun(cfg, result, m, planning_ms, compile_s, out)
+    if out is not None:
+        write_run_dir(run, task, video=video, log=log)
+    return run
+
+
+def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
+                  log: Callable[[str], None] = print) -> None:
+    """Write config, trajectory, metrics, the error plot and (optionally) the video."""
+    from riskdr_core import plots
+
+    out = run.out_dir
+    assert out is not None
+    cfg = run.config
+    atomic_write_json(out / "config.json", {"config": cfg.model_dump(mode="json"),
+                                            "environment": environment()})
+    r = run.result.records
+    period = cfg.episode.replan_period
+    n = np.asarray(r.cost).shape[1]
+    traj = {"time": np.arange(n) * period, "qpos": np.asarray(r.qpos)[0],
+            "ctrl": np.asarray(r.ctrl)[0], "cost": np.asarray(r.cost)[0],
+            "position_error": np.asarray(r.position_error)[0],
+            "orientation_error": np.asarray(r.orientation_error)[0],
+            "best_score": np.asarray(r.best_score)[0],
+            "nonfinite": np.asarray(r.nonfinite)[0],
+            "all_nonfinite": np.asarray(r.all_nonfinite)[0],
+            "planning_ms": run.planning_ms, "final_qpos": np.asarray(run.result.final_qpos)[0]}
+    tmp = out / "trajectory.tmp.npz"
+    np.savez(tmp, **traj)
+    tmp.replace(out / "trajectory.npz")
+    atomic_write_json(out / "metrics.json", run.metrics)
+    plots.error_plot(traj["time"], traj["position_error"], traj["orientation_error"],
+                     out / "errors")
+    if video:
+        from riskdr_core import render
+
+        fps = round(1.0 / period)
+        msg = render.render_video(cfg.task.name, cfg.task.config, traj["qpos"],
+                                  out / "episode.mp4", fps=fps)
+        if msg:
+            log(msg)
+
+
+def load_config(path: str | None, overrides: list[str], flags: dict[str, Any]) -> RunConfig:
+    """A :class:`RunConfig` from an optional file, CLI flags (non-None) and ``--set`` items."""
+    from riskdr_core.config import apply_overrides, read_file, validate_run
+
+    data: dict[str, Any] = read_file(path) if path else {}
+    flag_items = [f"{k}={json.dumps(v) if not isinstance(v, str) else v}"
+                  for k, v in flags.items() if v is not None]
+    data = apply_overrides(data, flag_items + list(overrides))
+    if "risk" in data and isinstance(data["risk"], dict) and "name" not in data["risk"]:
+        raise ConfigError("risk: missing plugin name (e.g. --risk cvar)")
+    return validate_run(data)

@@ -1,0 +1,93 @@
+<!--
+  Push-T for riskdr: a spherical pusher pushes a T-shaped block on a floor.
+
+  Units SI. qpos = qvel layout (nq = nv = 6):
+    0 block_x    slide  x of the block origin (the T's area centroid)   [m]
+    1 block_y    slide  y of the block origin                           [m]
+    2 block_yaw  hinge  yaw about the vertical axis through the origin   [rad], 0 = goal
+    3 block_z    slide  vertical offset from resting on the floor        [m]
+    4 pusher_x   slide  pusher x                                         [m]
+    5 pusher_y   slide  pusher y                                         [m]
+  ctrl (nu = 2): commanded pusher velocity (vx, vy) [m/s], velocity servos
+  force = kv (u - v), |u| <= 1 m/s.
+
+  block_z exists because floor friction needs a normal force: with the block held at a fixed
+  height by its joints the floor contacts carry (almost) no normal force and so no friction
+  (see docs/pusht.md). With the z slide, gravity presses the block onto the floor.
+
+  Every geom has contype = conaffinity = 0: only the contacts declared in <contact> exist,
+  which keeps MJX's collision work small and lets pair_friction / pair_solref set the
+  effective parameters of each contact pair exactly.
+-->
+<mujoco model="pusht">
+  <compiler angle="radian" autolimits="true"/>
+
+  <!-- timestep is overwritten by riskdr_pusht.task.make_model(timestep).
+       implicitfast integrates the velocity servos' damping implicitly (stable at 10 ms);
+       Newton with few iterations is enough for 10 contacts and fast in MJX. -->
+  <option timestep="0.01" integrator="implicitfast" solver="Newton" cone="pyramidal"
+          iterations="4" ls_iterations="8" gravity="0 0 -9.81"/>
+
+  <visual>
+    <quality shadowsize="1024" offsamples="0"/>
+    <global offwidth="640" offheight="480"/>
+  </visual>
+
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" width="256" height="256"
+             rgb1="0.92 0.92 0.92" rgb2="0.85 0.85 0.85" mark="edge" markrgb="0.75 0.75 0.75"/>
+    <material name="grid" texture="grid" texrepeat="8 8"/>
+  </asset>
+
+  <worldbody>
+    <light name="sun" pos="0 0 1.5" dir="0 0 -1" directional="true"/>
+    <camera name="top" pos="0 0 0.9" xyaxes="1 0 0 0 1 0" fovy="45"/>
+
+    <geom name="floor" type="plane" size="0.6 0.6 0.05" material="grid"
+          contype="0" conaffinity="0"/>
+
+    <!-- goal pose (origin, yaw 0): visual only -->
+    <geom name="goal_bar" type="box" size="0.1 0.025 0.0005" pos="0 0.0428571 0.0005"
+          rgba="0.2 0.8 0.2 0.35" contype="0" conaffinity="0" group="2"/>
+    <geom name="goal_stem" type="box" size="0.025 0.075 0.0005" pos="0 -0.0571429 0.0005"
+          rgba="0.2 0.8 0.2 0.35" contype="0" conaffinity="0" group="2"/>
+
+    <!-- T block: bar 0.20 x 0.05, stem 0.05 x 0.15, 0.02 thick; origin at the area
+         centroid (bar centre y = +3/70, stem centre y = -4/70); density 500 kg/m^3. -->
+    <body name="block" pos="0 0 0.01">
+      <joint name="block_x" type="slide" axis="1 0 0"/>
+      <joint name="block_y" type="slide" axis="0 1 0"/>
+      <joint name="block_yaw" type="hinge" axis="0 0 1"/>
+      <joint name="block_z" type="slide" axis="0 0 1"/>
+      <geom name="bar" type="box" size="0.1 0.025 0.01" pos="0 0.0428571 0" density="500"
+            rgba="0.85 0.35 0.25 1" contype="0" conaffinity="0"/>
+      <geom name="stem" type="box" size="0.025 0.075 0.01" pos="0 -0.0571429 0" density="500"
+            rgba="0.85 0.35 0.25 1" contype="0" conaffinity="0"/>
+    </body>
+
+    <!-- pusher: sphere at the block's mid-height, planar slides only -->
+    <body name="pusher" pos="0 0 0.01">
+      <joint name="pusher_x" type="slide" axis="1 0 0"/>
+      <joint name="pusher_y" type="slide" axis="0 1 0"/>
+      <geom name="pusher" type="sphere" size="0.01" mass="0.1" rgba="0.2 0.3 0.9 1"
+            contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+
+  <!-- the only contacts that can occur; pair order is part of the interface (theta rows) -->
+  <contact>
+    <pair name="bar_floor" geom1="floor" geom2="bar" condim="3"
+          friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
+    <pair name="stem_floor" geom1="floor" geom2="stem" condim="3"
+          friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
+    <pair name="bar_pusher" geom1="pusher" geom2="bar" condim="3"
+          friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
+    <pair name="stem_pusher" geom1="pusher" geom2="stem" condim="3"
+          friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
+  </contact>
+
+  <actuator>
+    <velocity name="vx" joint="pusher_x" kv="10" ctrlrange="-1 1"/>
+    <velocity name="vy" joint="pusher_y" kv="10" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>

@@ -1,0 +1,511 @@
+"""Tests of the built-in update weights (riskdr.weights) and SPC algorithms (riskdr.spc).
+
+The conformance suites run over every *registered* plugin of both groups, so a new
+built-in (or an installed third-party plugin) is checked without touching this file.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+import riskdr_core as rd
+from riskdr_spc import (
+    make_best,
+    make_cem,
+    make_elite,
+    make_mppi,
+    make_predictive_sampling,
+    make_softmax,
+    make_weighted,
+)
+from riskdr_spc.weights import num_elites
+
+SPC_NAMES = sorted({info.name for info in rd.available("spc")})
+WEIGHT_NAMES = sorted({info.name for info in rd.available("weights")})
+N, NU, K = 3, 2, 16
+TARGET = jnp.array([[1.5, -1.0], [0.5, 1.2], [-1.3, 0.8]], jnp.float32)
+
+
+def quadratic(U):
+    """J(U) = ||U - U*||² over the last two axes: (..., n, nu) -> (...)."""
+    return jnp.sum(jnp.square(U - TARGET), axis=(-2, -1))
+
+
+def _scale_params(params, factor):
+    return jax.tree.map(lambda x: x * factor, params)
+
+
+def _batch_params(params, factors=(1.0, 0.5, 0.25)):
+    return jax.tree.map(lambda x: jnp.stack([x * f for f in factors]), params)
+
+
+@pytest.fixture(scope="module", params=SPC_NAMES)
+def algo(request):
+    return rd.load("spc", request.param)
+
+
+@pytest.fixture(scope="module", params=WEIGHT_NAMES)
+def weight(request):
+    return rd.load("weights", request.param)
+
+
+# ------------------------------------------------------------------ registry & configs
+def test_registered_builtins_are_healthy():
+    assert {"predictive_sampling", "mppi", "cem", "weighted"} <= set(SPC_NAMES)
+    assert {"best", "softmax", "elite"} <= set(WEIGHT_NAMES)
+    for info in rd.inspect_plugins("spc") + rd.inspect_plugins("weights"):
+        if info.distribution == "riskdr":
+            assert info.status == "ok", info.error
+            assert info.summary
+
+
+@pytest.mark.parametrize(("group", "name", "config", "field"), [
+    ("spc", "mppi", {"temperature": 0}, "temperature"),
+    ("spc", "mppi", {"sigma": -1}, "sigma"),
+    ("spc", "predictive_sampling", {"sigma": -1.0}, "sigma"),
+    ("spc", "cem", {"elite_fraction": 1.5}, "elite_fraction"),
+    ("spc", "cem", {"elite_fraction": 0.0}, "elite_fraction"),
+    ("spc", "cem", {"std_min": -0.1}, "std_min"),
+    ("spc", "cem", {"sigma": float("inf")}, "sigma"),
+    ("spc", "predictive_sampling", {"momentum": 1.0}, "momentum"),
+    ("spc", "predictive_sampling", {"learning_rate": 0.0}, "learning_rate"),
+    ("spc", "predictive_sampling", {"bogus": 1}, "bogus"),
+    ("spc", "weighted", {"weight": "softmax", "weight_config": {"temperature": 0}},
+     "temperature"),
+    ("spc", "weighted", {"weight": "elite", "weight_config": {"nope": 1}}, "nope"),
+    ("weights", "softmax", {"temperature": 0.0}, "temperature"),
+    ("weights", "softmax", {"temperature": -2.0}, "temperature"),
+    ("weights", "elite", {"elite_fraction": 1.5}, "elite_fraction"),
+    ("weights", "best", {"temperature": 1.0}, "temperature"),
+])
+def test_bad_config_names_the_field(group, name, config, field):
+    with pytest.raises(rd.ConfigError, match=field):
+        rd.load(group, name, **config)
+
+
+def test_weighted_unknown_weight():
+    with pytest.raises(rd.PluginNotFoundError, match="nope"):
+        rd.load("spc", "weighted", weight="nope")
+
+
+# ------------------------------------------------------------- SPC conformance suite
+def test_spc_shapes_and_nominal_sample(algo):
+    mean = jnp.linspace(-1.0, 1.0, N * NU, dtype=jnp.float32).reshape(N, NU)
+    state = algo.init(mean, algo.params)
+    assert state.mean.shape == state.std.shape == (N, NU)
+    samples = algo.ask(jax.random.key(0), state, algo.params, K)
+    assert samples.shape == (K, N, NU) and samples.dtype == mean.dtype
+    np.testing.assert_array_equal(samples[0], mean)
+    assert not np.allclose(samples[1:], mean)
+    new, info = algo.tell(state, samples, quadratic(samples), algo.params)
+    assert jax.tree.structure(new) == jax.tree.structure(state)
+    for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state), strict=True):
+        assert a.shape == b.shape and a.dtype == b.dtype
+    assert info.weights.shape == (K,) and info.best_index.shape == ()
+    assert np.all(info.weights >= 0)
+    np.testing.assert_allclose(np.sum(info.weights), 1.0, rtol=1e-5)
+    assert int(info.best_index) == int(np.argmin(quadratic(samples)))
+    assert np.all(np.isfinite(new.mean)) and np.all(new.std >= 0)
+
+
+def test_spc_jit_does_not_retrace_on_param_change(algo):
+    traces = []
+
+    @jax.jit
+    def step(state, params, key):
+        traces.append(1)
+        samples = algo.ask(key, state, params, K)
+        return algo.tell(state, samples, quadratic(samples), params)
+
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    out1 = step(state, algo.params, jax.random.key(1))
+    changed = dict(_scale_params(algo.params, 0.9))
+    changed["sigma"] = algo.params["sigma"] * 2.0
+    state2 = algo.init(jnp.zeros((N, NU)), changed)
+    out2 = step(state2, changed, jax.random.key(1))
+    step(out2[0], algo.params, jax.random.key(2))
+    assert len(traces) == 1
+    assert not np.allclose(out1[0].mean, out2[0].mean)
+
+
+def test_spc_vmap_over_params(algo):
+    batch = _batch_params(algo.params)
+    mean = jnp.zeros((N, NU))
+    states = jax.vmap(algo.init, in_axes=(None, 0))(mean, batch)
+    assert states.mean.shape == (3, N, NU)
+    samples = jax.jit(jax.vmap(lambda s, p: algo.ask(jax.random.key(0), s, p, K)))(
+        states, batch)
+    assert samples.shape == (3, K, N, NU)
+    scores = jax.vmap(quadratic)(samples)
+    new, info = jax.jit(jax.vmap(algo.tell))(states, samples, scores, batch)
+    assert new.mean.shape == (3, N, NU) and info.weights.shape == (3, K)
+    # each member equals the unbatched computation
+    for i in range(3):
+        p_i = jax.tree.map(lambda x, i=i: x[i], batch)
+        s_i = algo.init(mean, p_i)
+        ref, _ = algo.tell(s_i, samples[i], scores[i], p_i)
+        np.testing.assert_allclose(new.mean[i], ref.mean, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(new.std[i], ref.std, rtol=1e-5, atol=1e-6)
+
+
+def test_spc_nonfinite_scores_never_chosen(algo):
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    samples = algo.ask(jax.random.key(3), state, algo.params, K)
+    scores = np.asarray(quadratic(samples)).copy()
+    order = np.argsort(scores)
+    bad = order[:5]  # the five best samples become invalid
+    scores[bad] = [np.nan, np.inf, -np.inf, np.nan, -np.inf]
+    samples = samples.at[bad[0]].set(jnp.nan)  # an invalid sample must not poison the mean
+    new, info = jax.jit(algo.tell)(state, samples, jnp.asarray(scores), algo.params)
+    assert np.isfinite(scores[int(info.best_index)])
+    assert int(info.best_index) == int(order[5])
+    np.testing.assert_array_equal(np.asarray(info.weights)[bad], 0.0)
+    np.testing.assert_allclose(np.sum(info.weights), 1.0, rtol=1e-5)
+    assert np.all(np.isfinite(new.mean)) and np.all(np.isfinite(new.std))
+
+
+@pytest.mark.parametrize("fill", [np.nan, np.inf, -np.inf, "mixed"])
+def test_spc_all_nonfinite_keeps_state(algo, fill):
+    mean = jnp.full((N, NU), 0.3)
+    state = algo.init(mean, algo.params)
+    samples = algo.ask(jax.random.key(4), state, algo.params, K)
+    if fill == "mixed":
+        scores = jnp.array([np.nan, np.inf, -np.inf, np.nan] * (K // 4))
+    else:
+        scores = jnp.full((K,), fill)
+    new, info = jax.jit(algo.tell)(state, samples, scores, algo.params)
+    for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(info.weights, 0.0)
+    assert 0 <= int(info.best_index) < K
+
+
+def _optimize(algo, params, iters=30, num_samples=64, seed=0):
+    @jax.jit
+    def run(params, key):
+        state = algo.init(jnp.zeros((N, NU)), params)
+
+        def body(state, k):
+            samples = algo.ask(k, state, params, num_samples)
+            state, _ = algo.tell(state, samples, quadratic(samples), params)
+            return state, (quadratic(state.mean), state.std)
+
+        return jax.lax.scan(body, state, jax.random.split(key, iters))
+
+    return run(params, jax.random.key(seed))
+
+
+def test_spc_optimizes_a_quadratic(algo):
+    state, (costs, _) = _optimize(algo, algo.params)
+    initial = float(quadratic(jnp.zeros((N, NU))))
+    assert np.all(np.isfinite(costs))
+    assert float(costs[-1]) < initial / 20, (initial, np.asarray(costs))
+
+
+# -------------------------------------------------------------- algorithm specifics
+def _one_step(algo, params=None, seed=5, mean=None):
+    params = algo.params if params is None else params
+    mean = jnp.zeros((N, NU)) if mean is None else mean
+    state = algo.init(mean, params)
+    samples = algo.ask(jax.random.key(seed), state, params, K)
+    scores = quadratic(samples)
+    new, info = algo.tell(state, samples, scores, params)
+    return state, samples, scores, new, info
+
+
+def test_predictive_sampling_moves_to_best_sample():
+    algo = rd.load("spc", "predictive_sampling")
+    state, samples, scores, new, info = _one_step(algo)
+    best = int(np.argmin(scores))
+    assert int(info.best_index) == best
+    np.testing.assert_allclose(new.mean, samples[best], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(info.weights, np.eye(K)[best])
+    # the nominal is always a candidate: the cost never increases
+    _, (costs, _) = _optimize(algo, algo.params, iters=15)
+    assert np.all(np.diff(np.asarray(costs)) <= 0)
+
+
+def _reference_direction(samples, scores, mean, g):
+    w = np.asarray(g(scores), np.float64)
+    return np.tensordot(w / w.sum(), np.asarray(samples, np.float64) - np.asarray(mean), 1)
+
+
+def test_default_tx_momentum_zero_is_the_plain_update():
+    g = make_softmax(0.5)
+    default = make_weighted(g, sigma=0.3)  # learning_rate=1, momentum=0 (injected sgd)
+    plain = make_weighted(g, sigma=0.3, tx=optax.scale(-1.0))  # U <- U + d, no state
+    mean = jnp.full((N, NU), 0.2)
+    s_def, s_pl = default.init(mean, default.params), plain.init(mean, plain.params)
+    for i in range(3):
+        samples = default.ask(jax.random.key(i), s_def, default.params, K)
+        scores = quadratic(samples)
+        expected = np.asarray(s_def.mean) + _reference_direction(samples, scores,
+                                                                 s_def.mean, g)
+        s_def, _ = jax.jit(default.tell)(s_def, samples, scores, default.params)
+        s_pl, _ = jax.jit(plain.tell)(s_pl, samples, scores, plain.params)
+        np.testing.assert_array_equal(s_def.mean, s_pl.mean)
+        np.testing.assert_allclose(s_def.mean, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_learning_rate_and_momentum_are_params():
+    g = make_softmax(0.5)
+    algo = make_weighted(g, sigma=0.3)
+    params = dict(algo.params, tx={"learning_rate": jnp.float32(0.5),
+                                   "momentum": jnp.float32(0.5)})
+    tell = jax.jit(algo.tell)
+    state = algo.init(jnp.zeros((N, NU)), params)
+    U, m = np.zeros((N, NU)), np.zeros((N, NU))
+    for i in range(3):
+        samples = algo.ask(jax.random.key(10 + i), state, params, K)
+        scores = quadratic(samples)
+        d = _reference_direction(samples, scores, state.mean, g)
+        m = d + 0.5 * m
+        U = U + 0.5 * m
+        state, _ = tell(state, samples, scores, params)
+        np.testing.assert_allclose(state.mean, U, rtol=1e-5, atol=1e-6)
+    assert tell._cache_size() == 1
+    # the same compiled function with the default params performs the plain step
+    state0 = algo.init(jnp.zeros((N, NU)), algo.params)
+    samples = algo.ask(jax.random.key(0), state0, algo.params, K)
+    new, _ = tell(state0, samples, quadratic(samples), algo.params)
+    np.testing.assert_allclose(new.mean, _reference_direction(samples, quadratic(samples),
+                                                              state0.mean, g),
+                               rtol=1e-5, atol=1e-6)
+    assert tell._cache_size() == 1
+
+
+def test_config_learning_rate_and_momentum_reach_the_update():
+    ps = rd.load("spc", "predictive_sampling", learning_rate=0.5, momentum=0.3)
+    assert float(ps.params["tx"]["learning_rate"]) == 0.5
+    np.testing.assert_allclose(float(ps.params["tx"]["momentum"]), 0.3)
+    state, samples, scores, new, _ = _one_step(ps)
+    np.testing.assert_allclose(new.mean, 0.5 * samples[int(np.argmin(scores))], rtol=1e-6)
+
+
+def test_user_tx_with_injected_hyperparams():
+    tx = optax.inject_hyperparams(optax.adam)(learning_rate=0.1)
+    algo = make_weighted(make_best(), sigma=0.3, tx=tx, tx_params={"learning_rate": 0.1})
+    assert set(algo.params["tx"]) == {"learning_rate"}
+    _, (costs, _) = _optimize(algo, algo.params, iters=30)
+    assert float(costs[-1]) < float(quadratic(jnp.zeros((N, NU)))) / 5
+    with pytest.raises(KeyError, match="nope"):
+        bad = make_weighted(make_best(), tx=tx, tx_params={"nope": 1.0})
+        bad.init(jnp.zeros((N, NU)), bad.params)
+    with pytest.raises(TypeError, match="inject_hyperparams"):
+        bad = make_weighted(make_best(), tx=optax.sgd(1.0), tx_params={"learning_rate": 1.0})
+        bad.init(jnp.zeros((N, NU)), bad.params)
+
+
+def test_mppi_temperature_limits():
+    algo = make_mppi(sigma=0.5)
+    tell = jax.jit(algo.tell)
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    samples = algo.ask(jax.random.key(7), state, algo.params, K)
+    scores = quadratic(samples)
+    hot = dict(algo.params, weight={"temperature": jnp.float32(1e6)})
+    cold = dict(algo.params, weight={"temperature": jnp.float32(1e-6)})
+    new_hot, info_hot = tell(state, samples, scores, hot)
+    new_cold, info_cold = tell(state, samples, scores, cold)
+    np.testing.assert_allclose(new_hot.mean, samples.mean(0), atol=1e-4)
+    np.testing.assert_allclose(info_hot.weights, 1.0 / K, rtol=1e-4)
+    np.testing.assert_allclose(new_cold.mean, samples[int(np.argmin(scores))], atol=1e-6)
+    assert tell._cache_size() == 1
+
+
+def test_cem_std_floor_and_shrinkage():
+    std_min = 0.1
+    algo = rd.load("spc", "cem", sigma=0.5, elite_fraction=0.2, std_min=std_min)
+    assert float(algo.params["std_min"]) == pytest.approx(std_min)
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    np.testing.assert_allclose(state.std, 0.5)
+    _, (costs, stds) = _optimize(algo, algo.params, iters=30)
+    stds = np.asarray(stds)
+    assert np.all(stds >= np.float32(std_min))
+    assert np.all(stds[-1] < 0.5)
+    np.testing.assert_allclose(stds[-1], std_min)  # collapsed to the floor at the optimum
+    # one step, against the formula: elite mean, elite std around the new mean, floored
+    _, samples, scores, new, info = _one_step(algo)
+    n_el = math.ceil(0.2 * K)
+    elite = np.asarray(samples)[np.argsort(np.asarray(scores))[:n_el]]
+    np.testing.assert_allclose(new.mean, elite.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(new.std, np.maximum(elite.std(0), std_min), rtol=1e-4)
+    assert int(np.sum(info.weights > 0)) == n_el
+
+
+def test_cem_asks_with_its_adapted_std():
+    algo = make_cem(sigma=1.0, std_min=0.0)
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    state = state._replace(std=jnp.zeros((N, NU)).at[0, 0].set(2.0))
+    samples = algo.ask(jax.random.key(0), state, algo.params, 256)
+    np.testing.assert_array_equal(samples[:, 1:, :], 0.0)
+    np.testing.assert_array_equal(samples[:, 0, 1], 0.0)
+    assert 1.5 < float(np.std(samples[1:, 0, 0])) < 2.5
+
+
+def test_non_adaptive_ask_uses_sigma_param():
+    algo = make_predictive_sampling(sigma=0.4)
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    zero = dict(algo.params, sigma=jnp.float32(0.0))
+    np.testing.assert_array_equal(algo.ask(jax.random.key(0), state, zero, 8), 0.0)
+    big = algo.ask(jax.random.key(0), state, dict(algo.params, sigma=jnp.float32(2.0)), 512)
+    assert 1.8 < float(np.std(big[1:])) < 2.2
+
+
+def test_weighted_pairs_any_weight():
+    ps = rd.load("spc", "predictive_sampling", sigma=0.3)
+    wb = rd.load("spc", "weighted", weight="best", sigma=0.3)
+    a = _one_step(ps)[3]
+    b = _one_step(wb)[3]
+    np.testing.assert_array_equal(a.mean, b.mean)
+    we = rd.load("spc", "weighted", weight="elite", weight_config={"elite_fraction": 0.25},
+                 sigma=0.3)
+    assert float(we.params["weight"]["elite_fraction"]) == 0.25
+    _, samples, scores, new, info = _one_step(we)
+    elite = np.asarray(samples)[np.argsort(np.asarray(scores))[:4]]
+    np.testing.assert_allclose(new.mean, elite.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(new.std, 0.3)  # not adaptive unless asked
+    wa = rd.load("spc", "weighted", weight="elite", adapt_std=True, std_min=0.01)
+    assert "std_min" in wa.params
+
+
+# -------------------------------------------------------------- weights conformance
+def _random_scores(seed, k=K):
+    return jax.random.normal(jax.random.key(seed), (k,)) * 3.0
+
+
+def test_weight_shapes_and_signs(weight):
+    s = _random_scores(0)
+    w = weight(s)
+    assert w.shape == (K,) and w.dtype == s.dtype
+    assert np.all(np.isfinite(w)) and np.all(w >= 0) and np.sum(w) > 0
+    assert float(w[int(np.argmin(s))]) == float(np.max(w)) > 0
+    np.testing.assert_array_equal(weight.weights(s, weight.params), w)
+
+
+def test_weight_jit_no_retrace_and_vmap(weight):
+    traces = []
+
+    @jax.jit
+    def f(s, p):
+        traces.append(1)
+        return weight.weights(s, p)
+
+    s = _random_scores(1)
+    f(s, weight.params)
+    f(s, _scale_params(weight.params, 0.5))
+    f(s * 2, _scale_params(weight.params, 0.25))
+    assert len(traces) == 1
+    batch_s = jnp.stack([s, -s, s + 1.0])
+    if jax.tree.leaves(weight.params):
+        out = jax.vmap(weight.weights)(batch_s, _batch_params(weight.params))
+        for i, fac in enumerate((1.0, 0.5, 0.25)):
+            np.testing.assert_allclose(
+                out[i], weight.weights(batch_s[i], _scale_params(weight.params, fac)),
+                rtol=1e-6)
+    else:
+        out = jax.vmap(weight.weights, in_axes=(0, None))(batch_s, weight.params)
+    assert out.shape == (3, K)
+
+
+def test_weight_nonfinite_scores(weight):
+    s = np.asarray(_random_scores(2)).copy()
+    bad = np.argsort(s)[:3]
+    s[bad] = [np.nan, -np.inf, np.inf]
+    w = np.asarray(jax.jit(weight.weights)(jnp.asarray(s), weight.params))
+    np.testing.assert_array_equal(w[bad], 0.0)
+    assert np.all(np.isfinite(w)) and np.sum(w) > 0
+    for fill in (np.nan, np.inf, -np.inf):
+        np.testing.assert_array_equal(weight(jnp.full((K,), fill)), 0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scores=hnp.arrays(np.float32, st.integers(1, 12),
+                         elements=st.floats(width=32, allow_nan=True, allow_infinity=True)),
+       name=st.sampled_from(WEIGHT_NAMES))
+def test_weight_laws_on_arbitrary_scores(scores, name):
+    weight = rd.load("weights", name)
+    w = np.asarray(weight(jnp.asarray(scores)))
+    finite = np.isfinite(scores)
+    assert w.shape == scores.shape
+    assert np.all(np.isfinite(w)) and np.all(w >= 0)
+    assert np.all(w[~finite] == 0)
+    if finite.any():
+        idx = int(np.argmin(np.where(finite, scores, np.inf)))
+        assert w[idx] > 0 and w[idx] == w.max()
+    else:
+        assert np.all(w == 0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scores=hnp.arrays(np.float32, st.integers(1, 12),
+                         elements=st.floats(width=32, allow_nan=True, allow_infinity=True)))
+def test_best_is_one_hot_at_first_argmin(scores):
+    w = np.asarray(make_best()(jnp.asarray(scores)))
+    finite = np.isfinite(scores)
+    expected = np.zeros_like(scores)
+    if finite.any():
+        expected[int(np.argmin(np.where(finite, scores, np.inf)))] = 1.0
+    np.testing.assert_array_equal(w, expected)
+
+
+@settings(max_examples=60, deadline=None)
+@given(scores=hnp.arrays(np.float32, st.integers(1, 12),
+                         elements=st.floats(-100, 100, width=32)),
+       shift=st.floats(-100, 100, width=32),
+       temperature=st.floats(0.5, 10.0))
+def test_softmax_shift_invariance(scores, shift, temperature):
+    g = make_softmax(temperature)
+    w = np.asarray(g(jnp.asarray(scores)))
+    w_shift = np.asarray(g(jnp.asarray(scores) + np.float32(shift)))
+    np.testing.assert_allclose(w, w_shift, rtol=2e-3, atol=1e-6)
+    assert np.max(w) == 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(k=st.integers(1, 64), permille=st.integers(1, 1000), n_bad=st.integers(0, 3),
+       seed=st.integers(0, 2**16))
+def test_elite_count(k, permille, n_bad, seed):
+    rho = permille / 1000
+    expected = max(1, math.ceil(Fraction(permille, 1000) * k))
+    rng = np.random.default_rng(seed)
+    scores = rng.normal(size=k).astype(np.float32)
+    n_bad = min(n_bad, k)
+    scores[:n_bad] = np.nan
+    w = np.asarray(make_elite(rho)(jnp.asarray(scores)))
+    assert set(np.unique(w)) <= {0.0, 1.0}
+    assert int(w.sum()) == min(expected, k - n_bad)
+    if k > n_bad:  # the elites are the lowest finite scores
+        order = np.argsort(np.where(np.isfinite(scores), scores, np.inf), kind="stable")
+        assert np.all(w[order[:int(w.sum())]] == 1.0)
+
+
+@pytest.mark.parametrize(("rho", "k", "n"), [
+    (0.1, 70, 7), (0.1, 10, 1), (0.25, 64, 16), (1.0, 5, 5), (0.01, 5, 1), (0.3, 10, 3),
+    (0.101, 70, 8), (0.5, 3, 2),
+])
+def test_num_elites_is_ceil_rho_k(rho, k, n):
+    assert int(num_elites(k, jnp.float32(rho))) == n
+    assert int(make_elite(rho)(jnp.arange(k, dtype=jnp.float32)).sum()) == n
+
+
+def test_elite_fraction_is_traced():
+    traces = []
+
+    @jax.jit
+    def f(s, p):
+        traces.append(1)
+        return make_elite().weights(s, p)
+
+    s = jnp.arange(20.0)
+    counts = [int(f(s, {"elite_fraction": jnp.float32(r)}).sum()) for r in (0.05, 0.5, 1.0)]
+    assert counts == [1, 10, 20] and len(traces) == 1
