@@ -137,7 +137,8 @@ def static_key(cfg: RunConfig) -> str:
     """Configs with equal keys can share one compiled episode (risk via the risk bank).
 
     Float options of the algorithm and task plugins are traced params by the plugin
-    convention (write ``sigma = 1.0``, not ``1``, to share a compile); the risk operator is excluded (it is switched by index), and so is the seed.
+    convention (write ``sigma = 1.0``, not ``1``, to share a compile); the risk operator is
+    excluded (it is switched by index), and so is the seed.
     """
     d = cfg.model_dump()
     d.pop("seed")

@@ -9,7 +9,10 @@ An entry point in one of riskdr's groups points at a :class:`Plugin`::
     def my_risk(config: MyConfig) -> RiskOperator:
         ...
 
-and ``pyproject.toml`` registers it: ``[project.entry-points."riskdr.risk"] my = "pkg.mod:my_risk"``.
+and ``pyproject.toml`` registers it::
+
+    [project.entry-points."riskdr.risk"]
+    my = "pkg.mod:my_risk"
 """
 
 from __future__ import annotations

@@ -45,14 +45,24 @@ def _stack(records: list[StepRecord]) -> StepRecord:
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs])[None], *records)
 
 
-def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None
+def check_config(cfg: RunConfig) -> build.Components:
+    """Load every plugin a config names (validating their configs) before any work starts."""
+    build.load_risk(cfg.risk)
+    comps = build.load_components(cfg)
+    build.planner_spec(cfg)
+    build.episode_spec(cfg)
+    return comps
+
+
+def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
+             comps: build.Components | None = None
              ) -> tuple[EpisodeResult, np.ndarray, float, Any]:
     """Run one seed replan by replan; returns (result, planning ms per replan, compile s, task).
 
     Jittable backends jit one replan period (planner step + execution) and loop in Python, so
     each replan can be timed; this gives the same trajectory as the fully scanned episode.
     """
-    comps = build.load_components(cfg)
+    comps = comps or check_config(cfg)
     if comps.backend.jittable:
         episode = build.build_episode(cfg, comps=comps)
     else:
@@ -93,13 +103,14 @@ def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: boo
                 progress: Callable[[int, int], None] | None = None,
                 log: Callable[[str], None] = print) -> EpisodeRun:
     """Run one episode and (if ``out_dir``) write the run directory."""
+    comps = check_config(cfg)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
-    result, planning_ms, compile_s, task = simulate(cfg, progress)
+    result, planning_ms, compile_s, task = simulate(cfg, progress, comps)
     period = cfg.episode.replan_period
     per_replan = float(np.nanmedian(planning_ms)) if len(planning_ms) > 1 else float("nan")
     m = metrics.trial_metrics(result, task, period, per_replan)[0]
     m["compile_s"] = compile_s
-    m["replans"] = int(len(planning_ms))
+    m["replans"] = len(planning_ms)
     run = EpisodeRun(cfg, result, m, planning_ms, compile_s, out)
     if out is not None:
         write_run_dir(run, task, video=video, log=log)

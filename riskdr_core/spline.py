@@ -69,9 +69,8 @@ def _natural_cubic_basis(x: np.ndarray, t: np.ndarray) -> np.ndarray:
     a = (x1 - tc) / hh
     b = (tc - x0) / hh
     eye = np.eye(n)
-    out = (a[:, None] * eye[seg] + b[:, None] * eye[seg + 1]
-           + ((a**3 - a)[:, None] * Mm[seg] + (b**3 - b)[:, None] * Mm[seg + 1]) * (hh**2 / 6)[:, None])
-    return out
+    curvature = (a**3 - a)[:, None] * Mm[seg] + (b**3 - b)[:, None] * Mm[seg + 1]
+    return a[:, None] * eye[seg] + b[:, None] * eye[seg + 1] + curvature * (hh**2 / 6)[:, None]
 
 
 def _linear_basis(x: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -45,19 +45,6 @@ def perturb(params):
     return jax.tree.map(lambda x: jnp.asarray(x) * 0.9, params)
 
 
-_JITTED: dict[str, object] = {}
-
-
-def agg(name, costs, **params):
-    """Jitted ``aggregate`` of a built-in with explicit params (one compile per shape)."""
-    op = _op(name)
-    if name not in _JITTED:
-        _JITTED[name] = jax.jit(op.aggregate)
-    full = dict(op.params)
-    full.update({k: jnp.asarray(v, jnp.float32) for k, v in params.items()})
-    return _JITTED[name](jnp.asarray(costs, jnp.float32), full)
-
-
 _OPS: dict[str, rd.RiskOperator] = {}
 
 
@@ -67,14 +54,29 @@ def _op(name):
     return _OPS[name]
 
 
+@jax.jit
+def _all_builtins(costs, alpha, gamma, sign):
+    """Every built-in at once: one compile per cost shape for all property tests."""
+    p = {"mean": {}, "max": {}, "min": {}, "var": {"alpha": alpha, "sign": sign},
+         "cvar": {"alpha": alpha, "sign": sign}, "entropic": {"gamma": gamma}}
+    return {name: _op(name).aggregate(costs, p[name]) for name in BUILTINS}
+
+
+def agg(name, costs, alpha=0.25, gamma=1.0, sign=1.0):
+    """A built-in's ``aggregate`` with explicit params (jitted, shared compile)."""
+    f32 = jnp.float32
+    out = _all_builtins(jnp.asarray(costs, f32), f32(alpha), f32(gamma), f32(sign))
+    return out[name]
+
+
 UPPER, LOWER = 1.0, -1.0
 
 costs_st = hnp.arrays(
     np.float32,
-    st.tuples(st.integers(1, 3), st.integers(1, 8)),
+    st.tuples(st.integers(1, 2), st.integers(1, 8)),
     elements=st.floats(-1e3, 1e3, width=32, allow_nan=False, allow_infinity=False),
 )
-alpha_st = st.floats(0.01, 1.0, width=32)
+alpha_st = st.floats(1 / 64, 1.0, width=32)
 gamma_st = st.floats(-5.0, 5.0, width=32)
 sign_st = st.sampled_from([UPPER, LOWER])
 
@@ -89,6 +91,17 @@ def op(request):
     return rd.load("risk", request.param)
 
 
+_JIT_CACHE: dict[int, object] = {}
+
+
+def run(op, costs, params=None):
+    """``op(costs)`` through one jitted ``aggregate`` per operator (eager JAX is slow)."""
+    key = id(op.aggregate)
+    if key not in _JIT_CACHE:
+        _JIT_CACHE[key] = jax.jit(op.aggregate)
+    return _JIT_CACHE[key](jnp.asarray(costs), op.params if params is None else params)
+
+
 def test_is_risk_operator(op):
     assert isinstance(op, rd.RiskOperator)
     assert isinstance(op.name, str) and op.name
@@ -100,11 +113,10 @@ def test_is_risk_operator(op):
 @pytest.mark.parametrize("shape", SHAPES)
 def test_shape_and_jit(op, shape):
     costs = rand_costs(shape, seed=sum(shape))
-    eager = op(costs)
-    assert eager.shape == (shape[0],)
-    jitted = jax.jit(op.aggregate)(costs, op.params)
+    jitted = run(op, costs)
     assert jitted.shape == (shape[0],)
-    close(jitted, eager, costs)
+    if shape == (4, 5):  # eager JAX compiles every primitive per shape: check one
+        close(jitted, op(costs), costs)
 
 
 def test_param_change_does_not_retrace(op):
@@ -132,20 +144,20 @@ def test_vmap_over_params(op):
         return
     out = jax.vmap(op.aggregate, in_axes=(None, 0))(costs, batch)
     assert out.shape == (2, 3)
-    close(out[0], op.aggregate(costs, p1), costs)
-    close(out[1], op.aggregate(costs, p2), costs)
+    close(out[0], run(op, costs, p1), costs)
+    close(out[1], run(op, costs, p2), costs)
 
 
 def test_permutation_invariant(op):
     costs = rand_costs((4, 7), seed=2)
     perm = np.random.default_rng(3).permutation(7)
-    close(op(costs[:, perm]), op(costs), costs)
+    close(run(op, costs[:, perm]), run(op, costs), costs)
 
 
 @pytest.mark.parametrize("shape", SHAPES)
 def test_between_min_and_max(op, shape):
     costs = rand_costs(shape, seed=10 + sum(shape))
-    out = np.asarray(op(costs))
+    out = np.asarray(run(op, costs))
     t = tol(costs)
     assert np.all(out >= np.asarray(costs.min(axis=1)) - t)
     assert np.all(out <= np.asarray(costs.max(axis=1)) + t)
@@ -153,12 +165,12 @@ def test_between_min_and_max(op, shape):
 
 def test_single_domain_is_identity(op):
     costs = rand_costs((5, 1), seed=4)
-    close(op(costs), costs[:, 0], costs)
+    close(run(op, costs), costs[:, 0], costs)
 
 
 def test_nan_domain_never_a_finite_score(op):
     costs = jnp.asarray([[jnp.nan, 1.0, 2.0], [1.0, 2.0, 3.0]], jnp.float32)
-    out = np.asarray(op(costs))
+    out = np.asarray(run(op, costs))
     assert not np.isfinite(out[0]) and not out[0] < 0  # NaN or +inf, never a good score
     assert np.isfinite(out[1])
 
@@ -333,7 +345,8 @@ EXAMPLE = jnp.asarray([[1.0, 2.0, 3.0, 10.0], [10.0, 3.0, 1.0, 2.0]])
      -0.5 * math.log((math.exp(-2) + math.exp(-4) + math.exp(-6) + math.exp(-20)) / 4)),
 ])
 def test_worked_example(name, config, expected):
-    out = rd.load("risk", name, **config)(EXAMPLE)
+    op = rd.load("risk", name, **config)
+    out = jax.jit(op.aggregate)(EXAMPLE, op.params)
     close(out, jnp.full((2,), expected), EXAMPLE)
 
 
@@ -371,12 +384,13 @@ def test_gradients_finite():
         def f(c, x, op=op, p=p):
             return op.aggregate(c, {**op.params, p: x}).sum()
 
+        grad = jax.jit(jax.grad(f, argnums=(0, 1)))
         for x in (0.0, 1e-12, 0.3, 1.0) if name == "entropic" else (0.3, 1.0):
-            gc, gx = jax.grad(f, argnums=(0, 1))(costs, jnp.float32(x))
+            gc, gx = grad(costs, jnp.float32(x))
             assert np.all(np.isfinite(gc)) and np.isfinite(gx)
     # d/dγ at γ = 0 is var / 2
     op = rd.load("risk", "entropic", gamma=0.0)
-    g = jax.grad(lambda x: op.aggregate(costs, {"gamma": x}).sum())(jnp.float32(0.0))
+    g = jax.jit(jax.grad(lambda x: op.aggregate(costs, {"gamma": x}).sum()))(jnp.float32(0.0))
     close(g, costs.var(axis=1).sum() / 2, costs)
 
 

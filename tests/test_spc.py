@@ -17,8 +17,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-
-import riskdr_core as rd
 from riskdr_spc import (
     make_best,
     make_cem,
@@ -29,6 +27,8 @@ from riskdr_spc import (
     make_weighted,
 )
 from riskdr_spc.weights import num_elites
+
+import riskdr_core as rd
 
 SPC_NAMES = sorted({info.name for info in rd.available("spc")})
 WEIGHT_NAMES = sorted({info.name for info in rd.available("weights")})
@@ -206,7 +206,7 @@ def _optimize(algo, params, iters=30, num_samples=64, seed=0):
 
 
 def test_spc_optimizes_a_quadratic(algo):
-    state, (costs, _) = _optimize(algo, algo.params)
+    _state, (costs, _) = _optimize(algo, algo.params)
     initial = float(quadratic(jnp.zeros((N, NU))))
     assert np.all(np.isfinite(costs))
     assert float(costs[-1]) < initial / 20, (initial, np.asarray(costs))
@@ -225,7 +225,7 @@ def _one_step(algo, params=None, seed=5, mean=None):
 
 def test_predictive_sampling_moves_to_best_sample():
     algo = rd.load("spc", "predictive_sampling")
-    state, samples, scores, new, info = _one_step(algo)
+    _state, samples, scores, new, info = _one_step(algo)
     best = int(np.argmin(scores))
     assert int(info.best_index) == best
     np.testing.assert_allclose(new.mean, samples[best], rtol=1e-6, atol=1e-6)
@@ -288,7 +288,7 @@ def test_config_learning_rate_and_momentum_reach_the_update():
     ps = rd.load("spc", "predictive_sampling", learning_rate=0.5, momentum=0.3)
     assert float(ps.params["tx"]["learning_rate"]) == 0.5
     np.testing.assert_allclose(float(ps.params["tx"]["momentum"]), 0.3)
-    state, samples, scores, new, _ = _one_step(ps)
+    _state, samples, scores, new, _ = _one_step(ps)
     np.testing.assert_allclose(new.mean, 0.5 * samples[int(np.argmin(scores))], rtol=1e-6)
 
 
@@ -315,7 +315,7 @@ def test_mppi_temperature_limits():
     hot = dict(algo.params, weight={"temperature": jnp.float32(1e6)})
     cold = dict(algo.params, weight={"temperature": jnp.float32(1e-6)})
     new_hot, info_hot = tell(state, samples, scores, hot)
-    new_cold, info_cold = tell(state, samples, scores, cold)
+    new_cold, _info_cold = tell(state, samples, scores, cold)
     np.testing.assert_allclose(new_hot.mean, samples.mean(0), atol=1e-4)
     np.testing.assert_allclose(info_hot.weights, 1.0 / K, rtol=1e-4)
     np.testing.assert_allclose(new_cold.mean, samples[int(np.argmin(scores))], atol=1e-6)
@@ -328,7 +328,7 @@ def test_cem_std_floor_and_shrinkage():
     assert float(algo.params["std_min"]) == pytest.approx(std_min)
     state = algo.init(jnp.zeros((N, NU)), algo.params)
     np.testing.assert_allclose(state.std, 0.5)
-    _, (costs, stds) = _optimize(algo, algo.params, iters=30)
+    _, (_costs, stds) = _optimize(algo, algo.params, iters=30)
     stds = np.asarray(stds)
     assert np.all(stds >= np.float32(std_min))
     assert np.all(stds[-1] < 0.5)
@@ -370,7 +370,7 @@ def test_weighted_pairs_any_weight():
     we = rd.load("spc", "weighted", weight="elite", weight_config={"elite_fraction": 0.25},
                  sigma=0.3)
     assert float(we.params["weight"]["elite_fraction"]) == 0.25
-    _, samples, scores, new, info = _one_step(we)
+    _, samples, scores, new, _info = _one_step(we)
     elite = np.asarray(samples)[np.argsort(np.asarray(scores))[:4]]
     np.testing.assert_allclose(new.mean, elite.mean(0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(new.std, 0.3)  # not adaptive unless asked

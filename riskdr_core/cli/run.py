@@ -33,7 +33,8 @@ def run(
     an error plot and a video to OUT."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from riskdr_core.runner import load_config, run_episode
+    from riskdr_core.results import prepare_out_dir
+    from riskdr_core.runner import check_config, load_config, run_episode
 
     flags = {"task.name": task, "sampler.name": sampler, "risk.name": risk,
              "risk.config.alpha": alpha, "risk.config.tail": tail,
@@ -41,6 +42,8 @@ def run(
              "backend.name": backend, "episode.domains": domains,
              "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
     cfg = load_config(str(config) if config else None, overrides or [], flags)
+    check_config(cfg)  # bad names / configs fail here, before any output is written
+    prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
                   transient=False) as bar:

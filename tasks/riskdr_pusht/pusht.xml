@@ -80,9 +80,9 @@
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
     <pair name="stem_floor" geom1="floor" geom2="stem" condim="3"
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
-    <pair name="bar_pusher" geom1="pusher" geom2="bar" condim="3"
+    <pair name="bar_pusher" geom1="pusher" geom2="bar" condim="1"
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
-    <pair name="stem_pusher" geom1="pusher" geom2="stem" condim="3"
+    <pair name="stem_pusher" geom1="pusher" geom2="stem" condim="1"
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
   </contact>
 

@@ -1,0 +1,197 @@
+"""Entry-point registry: listing, loading, broken / duplicated plugins, third-party install."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax.numpy as jnp
+import pytest
+from typer.testing import CliRunner
+
+import riskdr_core
+from riskdr_core.cli.main import app
+
+ROOT = Path(__file__).resolve().parents[1]
+BUILTIN = {
+    "risk": {"mean", "max", "min", "var", "cvar", "entropic"},
+    "weights": {"best", "softmax", "elite"},
+    "spc": {"predictive_sampling", "mppi", "cem", "weighted"},
+    "tasks": {"pusht"},
+    "samplers": {"pusht", "uniform"},
+    "backends": {"mjx", "mujoco"},
+}
+
+
+def test_builtins_are_registered_through_public_groups():
+    for group, expected in BUILTIN.items():
+        infos = riskdr_core.available(group)
+        assert expected <= {i.name for i in infos}
+        for i in infos:
+            if i.name in expected:
+                assert i.distribution == "riskdr" and i.version == riskdr_core.__version__
+
+
+def test_available_does_not_import_plugins():
+    code = ("import sys, riskdr_core; riskdr_core.available(); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('riskdr_risk','riskdr_spc','riskdr_pusht','riskdr_backends')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_all_builtins_load_and_pass_their_protocol():
+    infos = riskdr_core.inspect_plugins()
+    broken = [(i.group, i.name, i.error) for i in infos if i.status != "ok"]
+    assert not broken
+
+
+def test_load_risk_returns_callable_operator():
+    op = riskdr_core.load("risk", "mean")
+    assert op(jnp.ones((5, 3))).shape == (5,)
+    assert riskdr_core.load("riskdr.risk", "max")(jnp.arange(6.0).reshape(2, 3)).tolist() == [
+        2.0, 5.0]
+
+
+def test_unknown_name_suggests_closest():
+    with pytest.raises(riskdr_core.PluginNotFoundError) as e:
+        riskdr_core.load("risk", "cvra")
+    msg = str(e.value)
+    assert "risk" in msg and "cvar" in msg and "did you mean 'cvar'" in msg
+    assert "mean" in msg  # lists the available names
+
+
+def test_unknown_group():
+    with pytest.raises(riskdr_core.PluginNotFoundError, match="groups are"):
+        riskdr_core.load("risks", "mean")
+
+
+def test_invalid_config_names_field_value_and_rule():
+    with pytest.raises(riskdr_core.ConfigError) as e:
+        riskdr_core.load("risk", "cvar", alpha=1.5)
+    msg = str(e.value)
+    assert "alpha=1.5" in msg and "less than or equal to 1" in msg
+    with pytest.raises(riskdr_core.ConfigError, match="alhpa: unknown key"):
+        riskdr_core.load("risk", "cvar", alhpa=0.1)
+
+
+# ----------------------------------------------------------------- fake distributions
+def _fake_dist(root: Path, dist: str, entry_points: str, modules: dict[str, str]) -> None:
+    info = root / f"{dist.replace('-', '_')}-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
+    for name, src in modules.items():
+        (root / f"{name}.py").write_text(textwrap.dedent(src))
+
+
+@pytest.fixture
+def fake_plugins(tmp_path, monkeypatch):
+    _fake_dist(tmp_path, "bad-plugins", """
+        [riskdr.risk]
+        explodes = bad_import:plugin
+        notaplugin = bad_object:thing
+        wrongtype = bad_object:builds_wrong
+        mean = bad_object:dup_mean
+        """, {
+        "bad_import": "raise RuntimeError('boom at import')\n",
+        "bad_object": """
+            from riskdr_core import plugin
+            thing = 42
+            @plugin(summary="builds the wrong type")
+            def builds_wrong(config):
+                return "not an operator"
+            from riskdr_risk.basic import mean as dup_mean
+            """,
+    })
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.invalidate_caches()
+    yield
+    for mod in ("bad_import", "bad_object"):
+        sys.modules.pop(mod, None)
+
+
+def test_broken_plugins_are_reported_not_raised(fake_plugins):
+    infos = {(i.name, i.distribution): i for i in riskdr_core.inspect_plugins("risk")}
+    assert infos[("explodes", "bad-plugins")].status == "broken"
+    assert "boom at import" in infos[("explodes", "bad-plugins")].error
+    assert "not a riskdr_core.Plugin" in infos[("notaplugin", "bad-plugins")].error
+    assert "expected a riskdr_core.RiskOperator" in infos[("wrongtype", "bad-plugins")].error
+    # the duplicated name is broken for both distributions, naming both
+    for dist in ("riskdr", "bad-plugins"):
+        err = infos[("mean", dist)].error
+        assert "more than one distribution" in err and "riskdr" in err and "bad-plugins" in err
+    # the rest still load
+    assert infos[("cvar", "riskdr")].status == "ok"
+
+
+def test_duplicate_name_refuses_to_pick(fake_plugins):
+    with pytest.raises(riskdr_core.PluginLoadError, match="more than one distribution"):
+        riskdr_core.load("risk", "mean")
+
+
+def test_import_failure_is_a_plugin_load_error(fake_plugins):
+    with pytest.raises(riskdr_core.PluginLoadError, match="failed to import"):
+        riskdr_core.load("risk", "explodes")
+
+
+def test_cli_lists_broken_and_exits_zero(fake_plugins):
+    res = CliRunner().invoke(app, ["list-plugins", "--json", "--group", "risk"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.output)
+    assert {"group", "name", "distribution", "version", "status", "summary"} <= set(rows[0])
+    assert any(r["name"] == "explodes" and r["status"] == "broken" for r in rows)
+
+
+# ----------------------------------------------------------------------- CLI basics
+def test_cli_version_and_help():
+    runner = CliRunner()
+    res = runner.invoke(app, ["--version"])
+    assert res.exit_code == 0 and riskdr_core.__version__ in res.output
+    for cmd in ([], ["list-plugins"], ["run"]):
+        res = runner.invoke(app, [*cmd, "--help"])
+        assert res.exit_code == 0, res.output
+
+
+def test_cli_table_lists_every_group():
+    res = CliRunner().invoke(app, ["list-plugins"])
+    assert res.exit_code == 0
+    for group in BUILTIN:
+        assert group in res.output
+
+
+def test_cli_unknown_plugin_exit_2_no_traceback():
+    proc = subprocess.run([sys.executable, "-m", "riskdr_core.cli.main", "run", "--risk",
+                           "maxx", "--seconds", "0.1", "--out", "/tmp/riskdr-never"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert "did you mean 'max'" in proc.stderr
+
+
+# --------------------------------------------------------------- third-party package
+def test_third_party_example_installs_and_loads(tmp_path):
+    example = ROOT / "examples" / "riskdr-mean-cvar"
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                    "--no-build-isolation", "--target", str(target), str(example)],
+                   check=True, capture_output=True)
+    code = textwrap.dedent("""
+        import json, jax.numpy as jnp, riskdr_core
+        infos = [i.as_dict() for i in riskdr_core.available("risk") if i.name == "mean_cvar"]
+        op = riskdr_core.load("risk", "mean_cvar", alpha=0.5, beta=1.0)
+        print(json.dumps({"infos": infos,
+                          "value": op(jnp.array([[1.0, 2.0, 3.0, 10.0]])).tolist()}))
+        """)
+    env = {**__import__("os").environ, "PYTHONPATH": str(target)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True)
+    data = json.loads(out.stdout.strip().splitlines()[-1])
+    assert data["infos"][0]["distribution"] == "riskdr-mean-cvar"
+    assert data["infos"][0]["version"] == "0.1.0"
+    assert data["value"] == pytest.approx([6.5])  # CVaR_0.5 of [1, 2, 3, 10]
