@@ -42,3 +42,123 @@ def error_plot(time: np.ndarray, position: np.ndarray, orientation: np.ndarray,
         ax.grid(alpha=0.3)
     fig.tight_layout()
     return save(fig, stem)
+
+
+# ------------------------------------------------------------------- study figures
+def grouped_bar_plot(groups: list[str], series: list[str], mean: np.ndarray, se: np.ndarray,
+                     stem: Path, *, xlabel: str = "", ylabel: str = "",
+                     title: str | None = None, legend_title: str | None = None) -> list[Path]:
+    """Bars of ``mean[g, s]`` ± ``se[g, s]``: one cluster per group, one bar per series.
+
+    NaN entries (cells not finished) leave a gap.
+    """
+    plt = _plt()
+    mean, se = np.asarray(mean, float), np.asarray(se, float)
+    G, L = len(groups), len(series)
+    width = 0.8 / max(L, 1)
+    fig, ax = plt.subplots(figsize=(max(4.5, 0.45 * G * max(L, 1) + 2.0), 3.6))
+    x = np.arange(G)
+    for s in range(L):
+        pos = x - 0.4 + width * (s + 0.5)
+        ok = np.isfinite(mean[:, s])
+        ax.bar(pos[ok], mean[ok, s], width * 0.92, yerr=np.nan_to_num(se[ok, s]), capsize=3,
+               label=series[s], color=f"C{s % 10}")
+    ax.set_xticks(x, groups)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    if L > 1 or series[0] != "all":
+        ax.legend(fontsize=8, frameon=False, title=legend_title, title_fontsize=8)
+    fig.tight_layout()
+    return save(fig, stem)
+
+
+def band_plot(panels: list[tuple[str, list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]]],
+              stem: Path, *, xlabel: str = "", ylabel: str = "") -> list[Path]:
+    """One panel per ``(title, lines)``; each line ``(label, x, mean, se)`` with a ± SE band.
+
+    Lines with the same label share a colour across panels; the y axis is shared.
+    """
+    plt = _plt()
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n + 0.6, 3.4), sharey=True, squeeze=False)
+    labels: list[str] = []
+    for ax, (title, lines) in zip(axes[0], panels, strict=False):
+        for label, x, m, s in lines:
+            if label not in labels:
+                labels.append(label)
+            color = f"C{labels.index(label) % 10}"
+            x, m, s = np.asarray(x, float), np.asarray(m, float), np.asarray(s, float)
+            ax.plot(x, m, color=color, label=label, lw=1.4)
+            ax.fill_between(x, m - s, m + s, color=color, alpha=0.2, lw=0)
+        ax.set_title(title)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(ylabel)
+    handles, names = [], []
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in names:
+                handles.append(h)
+                names.append(lab)
+    if names:
+        axes[0][-1].legend(handles, names, fontsize=8, frameon=False)
+    fig.tight_layout()
+    return save(fig, stem)
+
+
+def sweep_plot(lines: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], stem: Path, *,
+               xlabel: str = "", ylabel: str = "", title: str | None = None) -> list[Path]:
+    """``mean ± se`` against a swept parameter; one line ``(label, x, mean, se)`` each."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for i, (label, x, m, s) in enumerate(lines):
+        x, m, s = np.asarray(x, float), np.asarray(m, float), np.asarray(s, float)
+        order = np.argsort(x)
+        ax.errorbar(x[order], m[order], yerr=np.nan_to_num(s[order]), marker="o", ms=4,
+                    capsize=3, color=f"C{i % 10}", label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if len(lines) > 1 or (lines and lines[0][0] != "all"):
+        ax.legend(fontsize=8, frameon=False)
+    fig.tight_layout()
+    return save(fig, stem)
+
+
+def landscape_plot(u: np.ndarray, base: np.ndarray, deltas: list[float],
+                   shifted: np.ndarray, aggregates: dict[str, np.ndarray], stem: Path, *,
+                   minima: dict[str, np.ndarray] | None = None) -> list[Path]:
+    """Fig. 3: one row per δ; the nominal J(u) (dashed), the R shifted domain costs (thin
+    grey) and each risk aggregate (coloured), with each aggregate's minimizer marked.
+
+    Shapes: ``u, base (num_u,)``, ``shifted (D, num_u, R)``, ``aggregates[name] (D, num_u)``,
+    ``minima[name] (D,)`` minimizers.
+    """
+    plt = _plt()
+    D = len(deltas)
+    fig, axes = plt.subplots(D, 1, figsize=(6.2, 2.1 * D + 0.5), sharex=True, squeeze=False)
+    for d, ax in enumerate(axes[:, 0]):
+        ax.plot(u, shifted[d], color="0.6", lw=0.5, alpha=0.5)
+        ax.plot(u, base, "k--", lw=1.2, label="J(u)")
+        for i, (name, agg) in enumerate(aggregates.items()):
+            ax.plot(u, agg[d], color=f"C{i % 10}", lw=1.6, label=name)
+            if minima is not None:
+                k = int(np.argmin(np.abs(u - minima[name][d])))
+                ax.plot(u[k], agg[d][k], "o", color=f"C{i % 10}", ms=4)
+        ax.set_ylabel("cost")
+        ax.set_title(f"δ = {deltas[d]:g}", fontsize=9, loc="left")
+        top = float(np.nanmax(base)) if np.isfinite(base).any() else 1.0
+        low = min(float(np.nanmin(base)), *(float(np.nanmin(a[d])) for a in aggregates.values()))
+        ax.set_ylim(low - 0.1 * abs(top - low), top + 0.35 * abs(top - low))
+        ax.grid(alpha=0.3)
+    handles, names = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=8, frameon=False, ncol=len(names),
+               loc="upper center", bbox_to_anchor=(0.5, 1.0))
+    axes[-1, 0].set_xlabel("u")
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / (2.1 * D + 0.5)))
+    return save(fig, stem)

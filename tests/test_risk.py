@@ -369,8 +369,8 @@ def test_cvar_weights():
 
 def test_entropic_extreme_gamma_is_stable():
     costs = jnp.asarray([[0.0, 1.0, 1e3], [-1e3, 5.0, 7.0]])
-    hi = rd.load("risk", "entropic", gamma=1e3)(costs)
-    lo = rd.load("risk", "entropic", gamma=-1e3)(costs)
+    hi = run(rd.load("risk", "entropic", gamma=1e3), costs)
+    lo = run(rd.load("risk", "entropic", gamma=-1e3), costs)
     assert np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))
     close(hi, costs.max(axis=1) - math.log(3) / 1e3, costs)
     close(lo, costs.min(axis=1) + math.log(3) / 1e3, costs)
@@ -402,7 +402,7 @@ def test_non_finite_costs():
                          ("cvar", dict(tail="lower")), ("var", dict(tail="lower")),
                          ("entropic", {}), ("entropic", dict(gamma=-1.0)),
                          ("entropic", dict(gamma=0.0))]:
-        out = np.asarray(rd.load("risk", name, **config)(costs))
+        out = np.asarray(run(rd.load("risk", name, **config), costs))
         assert out[0] == math.inf, (name, config)
         assert not np.isnan(out[1]), (name, config)  # +inf is an ordinary worst cost
     # ... so risk-seeking operators may ignore an exploded domain, risk-averse ones may not

@@ -6,6 +6,8 @@ built-in (or an installed third-party plugin) is checked without touching this f
 
 from __future__ import annotations
 
+import collections
+import functools
 import math
 from fractions import Fraction
 
@@ -19,10 +21,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from riskdr_spc import (
     make_best,
-    make_cem,
     make_elite,
-    make_mppi,
-    make_predictive_sampling,
     make_softmax,
     make_weighted,
 )
@@ -49,9 +48,57 @@ def _batch_params(params, factors=(1.0, 0.5, 0.25)):
     return jax.tree.map(lambda x: jnp.stack([x * f for f in factors]), params)
 
 
+class Jitted:
+    """An algorithm with jitted ``init / ask / tell`` and a jitted 30-step optimization.
+
+    ``traces[name]`` counts how often each jitted function was traced (a Python side
+    effect that only runs while tracing), so tests can assert that nothing retraces.
+    """
+
+    def __init__(self, algo):
+        self.algo, self.name, self.params = algo, algo.name, algo.params
+        self.traces = collections.Counter()
+
+        def counted(name, fn):
+            def traced(*args):
+                self.traces[name] += 1
+                return fn(*args)
+            return traced
+
+        def run(params, key, iters=30, num_samples=64):
+            state = algo.init(jnp.zeros((N, NU)), params)
+
+            def body(state, k):
+                samples = algo.ask(k, state, params, num_samples)
+                state, _ = algo.tell(state, samples, quadratic(samples), params)
+                return state, (quadratic(state.mean), state.std)
+
+            return jax.lax.scan(body, state, jax.random.split(key, iters))
+
+        self.init = jax.jit(counted("init", algo.init))
+        self.ask = jax.jit(counted("ask", algo.ask), static_argnums=3)
+        self.tell = jax.jit(counted("tell", algo.tell))
+        self.run = jax.jit(counted("run", run), static_argnums=(2, 3))
+
+    def optimize(self, params=None, seed=0):
+        return self.run(self.params if params is None else params, jax.random.key(seed))
+
+
+@functools.cache
+def compiled(name):
+    """The default-config plugin ``name`` of group spc, jitted once for the whole module."""
+    return Jitted(rd.load("spc", name))
+
+
+@functools.cache
+def weight_fn(name):
+    """``jax.jit`` of the weights function of plugin ``name`` (params traced)."""
+    return jax.jit(rd.load("weights", name).weights)
+
+
 @pytest.fixture(scope="module", params=SPC_NAMES)
 def algo(request):
-    return rd.load("spc", request.param)
+    return compiled(request.param)
 
 
 @pytest.fixture(scope="module", params=WEIGHT_NAMES)
@@ -116,44 +163,50 @@ def test_spc_shapes_and_nominal_sample(algo):
     np.testing.assert_allclose(np.sum(info.weights), 1.0, rtol=1e-5)
     assert int(info.best_index) == int(np.argmin(quadratic(samples)))
     assert np.all(np.isfinite(new.mean)) and np.all(new.std >= 0)
+    # the raw (un-jitted) functions agree with the jitted ones
+    raw_samples = algo.algo.ask(jax.random.key(0), state, algo.params, K)
+    np.testing.assert_allclose(raw_samples, samples, rtol=1e-6, atol=1e-6)
 
 
 def test_spc_jit_does_not_retrace_on_param_change(algo):
-    traces = []
-
-    @jax.jit
-    def step(state, params, key):
-        traces.append(1)
+    def step(params, key):
+        state = algo.init(jnp.zeros((N, NU), jnp.float32), params)
         samples = algo.ask(key, state, params, K)
-        return algo.tell(state, samples, quadratic(samples), params)
+        new, _ = algo.tell(state, samples, quadratic(samples), params)
+        _, (costs, _) = algo.optimize(params)
+        return new, costs
 
-    state = algo.init(jnp.zeros((N, NU)), algo.params)
-    out1 = step(state, algo.params, jax.random.key(1))
+    out1 = step(algo.params, jax.random.key(1))  # warm-up: each function traced (once)
+    before = dict(algo.traces)
+    assert set(before) >= {"init", "ask", "tell", "run"}
     changed = dict(_scale_params(algo.params, 0.9))
     changed["sigma"] = algo.params["sigma"] * 2.0
-    state2 = algo.init(jnp.zeros((N, NU)), changed)
-    out2 = step(state2, changed, jax.random.key(1))
-    step(out2[0], algo.params, jax.random.key(2))
-    assert len(traces) == 1
+    out2 = step(changed, jax.random.key(1))
+    step(_scale_params(algo.params, 0.5), jax.random.key(2))
+    assert dict(algo.traces) == before
     assert not np.allclose(out1[0].mean, out2[0].mean)
+    assert not np.allclose(out1[1], out2[1])
 
 
 def test_spc_vmap_over_params(algo):
+    raw = algo.algo
     batch = _batch_params(algo.params)
     mean = jnp.zeros((N, NU))
-    states = jax.vmap(algo.init, in_axes=(None, 0))(mean, batch)
-    assert states.mean.shape == (3, N, NU)
-    samples = jax.jit(jax.vmap(lambda s, p: algo.ask(jax.random.key(0), s, p, K)))(
-        states, batch)
-    assert samples.shape == (3, K, N, NU)
-    scores = jax.vmap(quadratic)(samples)
-    new, info = jax.jit(jax.vmap(algo.tell))(states, samples, scores, batch)
+
+    @jax.jit
+    def batched(batch):
+        states = jax.vmap(raw.init, in_axes=(None, 0))(mean, batch)
+        samples = jax.vmap(lambda s, p: raw.ask(jax.random.key(0), s, p, K))(states, batch)
+        scores = jax.vmap(quadratic)(samples)
+        new, info = jax.vmap(raw.tell)(states, samples, scores, batch)
+        return states, samples, new, info
+
+    states, samples, new, info = batched(batch)
+    assert states.mean.shape == (3, N, NU) and samples.shape == (3, K, N, NU)
     assert new.mean.shape == (3, N, NU) and info.weights.shape == (3, K)
-    # each member equals the unbatched computation
-    for i in range(3):
+    for i in range(3):  # each member equals the unbatched computation
         p_i = jax.tree.map(lambda x, i=i: x[i], batch)
-        s_i = algo.init(mean, p_i)
-        ref, _ = algo.tell(s_i, samples[i], scores[i], p_i)
+        ref, _ = algo.tell(algo.init(mean, p_i), samples[i], quadratic(samples[i]), p_i)
         np.testing.assert_allclose(new.mean[i], ref.mean, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(new.std[i], ref.std, rtol=1e-5, atol=1e-6)
 
@@ -166,7 +219,7 @@ def test_spc_nonfinite_scores_never_chosen(algo):
     bad = order[:5]  # the five best samples become invalid
     scores[bad] = [np.nan, np.inf, -np.inf, np.nan, -np.inf]
     samples = samples.at[bad[0]].set(jnp.nan)  # an invalid sample must not poison the mean
-    new, info = jax.jit(algo.tell)(state, samples, jnp.asarray(scores), algo.params)
+    new, info = algo.tell(state, samples, jnp.asarray(scores), algo.params)
     assert np.isfinite(scores[int(info.best_index)])
     assert int(info.best_index) == int(order[5])
     np.testing.assert_array_equal(np.asarray(info.weights)[bad], 0.0)
@@ -176,47 +229,30 @@ def test_spc_nonfinite_scores_never_chosen(algo):
 
 @pytest.mark.parametrize("fill", [np.nan, np.inf, -np.inf, "mixed"])
 def test_spc_all_nonfinite_keeps_state(algo, fill):
-    mean = jnp.full((N, NU), 0.3)
-    state = algo.init(mean, algo.params)
+    state = algo.init(jnp.full((N, NU), 0.3), algo.params)
     samples = algo.ask(jax.random.key(4), state, algo.params, K)
     if fill == "mixed":
-        scores = jnp.array([np.nan, np.inf, -np.inf, np.nan] * (K // 4))
+        scores = jnp.array([np.nan, np.inf, -np.inf, np.nan] * (K // 4), jnp.float32)
     else:
-        scores = jnp.full((K,), fill)
-    new, info = jax.jit(algo.tell)(state, samples, scores, algo.params)
+        scores = jnp.full((K,), fill, jnp.float32)
+    new, info = algo.tell(state, samples, scores, algo.params)
     for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(state), strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(info.weights, 0.0)
     assert 0 <= int(info.best_index) < K
 
 
-def _optimize(algo, params, iters=30, num_samples=64, seed=0):
-    @jax.jit
-    def run(params, key):
-        state = algo.init(jnp.zeros((N, NU)), params)
-
-        def body(state, k):
-            samples = algo.ask(k, state, params, num_samples)
-            state, _ = algo.tell(state, samples, quadratic(samples), params)
-            return state, (quadratic(state.mean), state.std)
-
-        return jax.lax.scan(body, state, jax.random.split(key, iters))
-
-    return run(params, jax.random.key(seed))
-
-
 def test_spc_optimizes_a_quadratic(algo):
-    _state, (costs, _) = _optimize(algo, algo.params)
+    _, (costs, _) = algo.optimize()
     initial = float(quadratic(jnp.zeros((N, NU))))
     assert np.all(np.isfinite(costs))
     assert float(costs[-1]) < initial / 20, (initial, np.asarray(costs))
 
 
 # -------------------------------------------------------------- algorithm specifics
-def _one_step(algo, params=None, seed=5, mean=None):
+def _one_step(algo, params=None, seed=5):
     params = algo.params if params is None else params
-    mean = jnp.zeros((N, NU)) if mean is None else mean
-    state = algo.init(mean, params)
+    state = algo.init(jnp.zeros((N, NU)), params)
     samples = algo.ask(jax.random.key(seed), state, params, K)
     scores = quadratic(samples)
     new, info = algo.tell(state, samples, scores, params)
@@ -224,79 +260,81 @@ def _one_step(algo, params=None, seed=5, mean=None):
 
 
 def test_predictive_sampling_moves_to_best_sample():
-    algo = rd.load("spc", "predictive_sampling")
-    _state, samples, scores, new, info = _one_step(algo)
+    ps = compiled("predictive_sampling")
+    _, samples, scores, new, info = _one_step(ps)
     best = int(np.argmin(scores))
     assert int(info.best_index) == best
     np.testing.assert_allclose(new.mean, samples[best], rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(info.weights, np.eye(K)[best])
     # the nominal is always a candidate: the cost never increases
-    _, (costs, _) = _optimize(algo, algo.params, iters=15)
+    _, (costs, _) = ps.optimize()
     assert np.all(np.diff(np.asarray(costs)) <= 0)
 
 
-def _reference_direction(samples, scores, mean, g):
-    w = np.asarray(g(scores), np.float64)
+def _reference_direction(samples, scores, mean, temperature):
+    w = np.asarray(weight_fn("softmax")(scores, {"temperature": temperature}), np.float64)
     return np.tensordot(w / w.sum(), np.asarray(samples, np.float64) - np.asarray(mean), 1)
 
 
 def test_default_tx_momentum_zero_is_the_plain_update():
-    g = make_softmax(0.5)
-    default = make_weighted(g, sigma=0.3)  # learning_rate=1, momentum=0 (injected sgd)
-    plain = make_weighted(g, sigma=0.3, tx=optax.scale(-1.0))  # U <- U + d, no state
+    default = compiled("weighted")  # softmax, learning_rate=1, momentum=0 (injected sgd)
+    lam = float(default.params["weight"]["temperature"])
+    plain = make_weighted(make_softmax(lam), tx=optax.scale(-1.0))  # U <- U + d, no state
+    plain_tell = jax.jit(plain.tell)
     mean = jnp.full((N, NU), 0.2)
     s_def, s_pl = default.init(mean, default.params), plain.init(mean, plain.params)
     for i in range(3):
         samples = default.ask(jax.random.key(i), s_def, default.params, K)
         scores = quadratic(samples)
         expected = np.asarray(s_def.mean) + _reference_direction(samples, scores,
-                                                                 s_def.mean, g)
-        s_def, _ = jax.jit(default.tell)(s_def, samples, scores, default.params)
-        s_pl, _ = jax.jit(plain.tell)(s_pl, samples, scores, plain.params)
+                                                                 s_def.mean, lam)
+        s_def, _ = default.tell(s_def, samples, scores, default.params)
+        s_pl, _ = plain_tell(s_pl, samples, scores, plain.params)
         np.testing.assert_array_equal(s_def.mean, s_pl.mean)
         np.testing.assert_allclose(s_def.mean, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_learning_rate_and_momentum_are_params():
-    g = make_softmax(0.5)
-    algo = make_weighted(g, sigma=0.3)
+    algo = compiled("weighted")
+    lam = float(algo.params["weight"]["temperature"])
     params = dict(algo.params, tx={"learning_rate": jnp.float32(0.5),
                                    "momentum": jnp.float32(0.5)})
-    tell = jax.jit(algo.tell)
     state = algo.init(jnp.zeros((N, NU)), params)
     U, m = np.zeros((N, NU)), np.zeros((N, NU))
     for i in range(3):
         samples = algo.ask(jax.random.key(10 + i), state, params, K)
         scores = quadratic(samples)
-        d = _reference_direction(samples, scores, state.mean, g)
+        d = _reference_direction(samples, scores, state.mean, lam)
         m = d + 0.5 * m
         U = U + 0.5 * m
-        state, _ = tell(state, samples, scores, params)
+        state, _ = algo.tell(state, samples, scores, params)
+        if i == 0:
+            cache = algo.tell._cache_size()
         np.testing.assert_allclose(state.mean, U, rtol=1e-5, atol=1e-6)
-    assert tell._cache_size() == 1
     # the same compiled function with the default params performs the plain step
     state0 = algo.init(jnp.zeros((N, NU)), algo.params)
     samples = algo.ask(jax.random.key(0), state0, algo.params, K)
-    new, _ = tell(state0, samples, quadratic(samples), algo.params)
-    np.testing.assert_allclose(new.mean, _reference_direction(samples, quadratic(samples),
-                                                              state0.mean, g),
-                               rtol=1e-5, atol=1e-6)
-    assert tell._cache_size() == 1
+    new, _ = algo.tell(state0, samples, quadratic(samples), algo.params)
+    np.testing.assert_allclose(
+        new.mean, _reference_direction(samples, quadratic(samples), state0.mean, lam),
+        rtol=1e-5, atol=1e-6)
+    assert algo.tell._cache_size() == cache
 
 
 def test_config_learning_rate_and_momentum_reach_the_update():
-    ps = rd.load("spc", "predictive_sampling", learning_rate=0.5, momentum=0.3)
-    assert float(ps.params["tx"]["learning_rate"]) == 0.5
-    np.testing.assert_allclose(float(ps.params["tx"]["momentum"]), 0.3)
-    _state, samples, scores, new, _ = _one_step(ps)
+    params = rd.load("spc", "predictive_sampling", learning_rate=0.5, momentum=0.3).params
+    assert float(params["tx"]["learning_rate"]) == 0.5
+    np.testing.assert_allclose(float(params["tx"]["momentum"]), 0.3)
+    _, samples, scores, new, _ = _one_step(compiled("predictive_sampling"), params)
     np.testing.assert_allclose(new.mean, 0.5 * samples[int(np.argmin(scores))], rtol=1e-6)
 
 
 def test_user_tx_with_injected_hyperparams():
     tx = optax.inject_hyperparams(optax.adam)(learning_rate=0.1)
-    algo = make_weighted(make_best(), sigma=0.3, tx=tx, tx_params={"learning_rate": 0.1})
+    algo = Jitted(make_weighted(make_best(), sigma=0.3, tx=tx,
+                                tx_params={"learning_rate": 0.1}))
     assert set(algo.params["tx"]) == {"learning_rate"}
-    _, (costs, _) = _optimize(algo, algo.params, iters=30)
+    _, (costs, _) = algo.optimize()
     assert float(costs[-1]) < float(quadratic(jnp.zeros((N, NU)))) / 5
     with pytest.raises(KeyError, match="nope"):
         bad = make_weighted(make_best(), tx=tx, tx_params={"nope": 1.0})
@@ -307,35 +345,33 @@ def test_user_tx_with_injected_hyperparams():
 
 
 def test_mppi_temperature_limits():
-    algo = make_mppi(sigma=0.5)
-    tell = jax.jit(algo.tell)
+    algo = compiled("mppi")
     state = algo.init(jnp.zeros((N, NU)), algo.params)
     samples = algo.ask(jax.random.key(7), state, algo.params, K)
     scores = quadratic(samples)
     hot = dict(algo.params, weight={"temperature": jnp.float32(1e6)})
     cold = dict(algo.params, weight={"temperature": jnp.float32(1e-6)})
-    new_hot, info_hot = tell(state, samples, scores, hot)
-    new_cold, _info_cold = tell(state, samples, scores, cold)
+    new_hot, info_hot = algo.tell(state, samples, scores, hot)
+    new_cold, _ = algo.tell(state, samples, scores, cold)
     np.testing.assert_allclose(new_hot.mean, samples.mean(0), atol=1e-4)
     np.testing.assert_allclose(info_hot.weights, 1.0 / K, rtol=1e-4)
     np.testing.assert_allclose(new_cold.mean, samples[int(np.argmin(scores))], atol=1e-6)
-    assert tell._cache_size() == 1
 
 
 def test_cem_std_floor_and_shrinkage():
-    std_min = 0.1
-    algo = rd.load("spc", "cem", sigma=0.5, elite_fraction=0.2, std_min=std_min)
-    assert float(algo.params["std_min"]) == pytest.approx(std_min)
-    state = algo.init(jnp.zeros((N, NU)), algo.params)
-    np.testing.assert_allclose(state.std, 0.5)
-    _, (_costs, stds) = _optimize(algo, algo.params, iters=30)
+    std_min, rho = 0.1, 0.2
+    params = rd.load("spc", "cem", sigma=0.5, elite_fraction=rho, std_min=std_min).params
+    assert float(params["std_min"]) == pytest.approx(std_min)
+    algo = compiled("cem")  # same structure, other values: no recompilation
+    np.testing.assert_allclose(algo.init(jnp.zeros((N, NU)), params).std, 0.5)
+    _, (_, stds) = algo.optimize(params)
     stds = np.asarray(stds)
     assert np.all(stds >= np.float32(std_min))
     assert np.all(stds[-1] < 0.5)
     np.testing.assert_allclose(stds[-1], std_min)  # collapsed to the floor at the optimum
     # one step, against the formula: elite mean, elite std around the new mean, floored
-    _, samples, scores, new, info = _one_step(algo)
-    n_el = math.ceil(0.2 * K)
+    _, samples, scores, new, info = _one_step(algo, params)
+    n_el = math.ceil(rho * K)
     elite = np.asarray(samples)[np.argsort(np.asarray(scores))[:n_el]]
     np.testing.assert_allclose(new.mean, elite.mean(0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(new.std, np.maximum(elite.std(0), std_min), rtol=1e-4)
@@ -343,39 +379,40 @@ def test_cem_std_floor_and_shrinkage():
 
 
 def test_cem_asks_with_its_adapted_std():
-    algo = make_cem(sigma=1.0, std_min=0.0)
+    algo = compiled("cem")
     state = algo.init(jnp.zeros((N, NU)), algo.params)
     state = state._replace(std=jnp.zeros((N, NU)).at[0, 0].set(2.0))
-    samples = algo.ask(jax.random.key(0), state, algo.params, 256)
+    samples = np.asarray(algo.ask(jax.random.key(0), state, algo.params, K))
     np.testing.assert_array_equal(samples[:, 1:, :], 0.0)
     np.testing.assert_array_equal(samples[:, 0, 1], 0.0)
-    assert 1.5 < float(np.std(samples[1:, 0, 0])) < 2.5
+    assert np.all(samples[1:, 0, 0] != 0) and 1.0 < float(np.std(samples[1:, 0, 0])) < 3.0
 
 
 def test_non_adaptive_ask_uses_sigma_param():
-    algo = make_predictive_sampling(sigma=0.4)
+    algo = compiled("predictive_sampling")
     state = algo.init(jnp.zeros((N, NU)), algo.params)
     zero = dict(algo.params, sigma=jnp.float32(0.0))
-    np.testing.assert_array_equal(algo.ask(jax.random.key(0), state, zero, 8), 0.0)
-    big = algo.ask(jax.random.key(0), state, dict(algo.params, sigma=jnp.float32(2.0)), 512)
-    assert 1.8 < float(np.std(big[1:])) < 2.2
+    np.testing.assert_array_equal(algo.ask(jax.random.key(0), state, zero, K), 0.0)
+    big = algo.ask(jax.random.key(0), state, dict(algo.params, sigma=jnp.float32(2.0)), K)
+    assert 1.4 < float(np.std(big[1:])) < 2.6
 
 
 def test_weighted_pairs_any_weight():
-    ps = rd.load("spc", "predictive_sampling", sigma=0.3)
-    wb = rd.load("spc", "weighted", weight="best", sigma=0.3)
+    ps = compiled("predictive_sampling")
+    wb = rd.load("spc", "weighted", weight="best")
+    assert wb.name == "weighted[best]"
     a = _one_step(ps)[3]
-    b = _one_step(wb)[3]
+    b = _one_step(Jitted(wb))[3]
     np.testing.assert_array_equal(a.mean, b.mean)
     we = rd.load("spc", "weighted", weight="elite", weight_config={"elite_fraction": 0.25},
                  sigma=0.3)
     assert float(we.params["weight"]["elite_fraction"]) == 0.25
-    _, samples, scores, new, _info = _one_step(we)
+    _, samples, scores, new, _ = _one_step(we)
     elite = np.asarray(samples)[np.argsort(np.asarray(scores))[:4]]
     np.testing.assert_allclose(new.mean, elite.mean(0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(new.std, 0.3)  # not adaptive unless asked
     wa = rd.load("spc", "weighted", weight="elite", adapt_std=True, std_min=0.01)
-    assert "std_min" in wa.params
+    assert float(wa.params["std_min"]) == pytest.approx(0.01)
 
 
 # -------------------------------------------------------------- weights conformance
@@ -428,13 +465,17 @@ def test_weight_nonfinite_scores(weight):
         np.testing.assert_array_equal(weight(jnp.full((K,), fill)), 0.0)
 
 
+SIZES = st.sampled_from((1, 2, 5, 12))  # few shapes: each one compiles once
+# XLA on CPU flushes subnormals to zero (so -1e-42 ties with 0 there, not in numpy)
+ANY_FLOAT = st.floats(width=32, allow_nan=True, allow_infinity=True, allow_subnormal=False)
+
+
 @settings(max_examples=60, deadline=None)
-@given(scores=hnp.arrays(np.float32, st.integers(1, 12),
-                         elements=st.floats(width=32, allow_nan=True, allow_infinity=True)),
+@given(scores=hnp.arrays(np.float32, SIZES, elements=ANY_FLOAT),
        name=st.sampled_from(WEIGHT_NAMES))
 def test_weight_laws_on_arbitrary_scores(scores, name):
-    weight = rd.load("weights", name)
-    w = np.asarray(weight(jnp.asarray(scores)))
+    params = rd.load("weights", name).params
+    w = np.asarray(weight_fn(name)(jnp.asarray(scores), params))
     finite = np.isfinite(scores)
     assert w.shape == scores.shape
     assert np.all(np.isfinite(w)) and np.all(w >= 0)
@@ -447,10 +488,9 @@ def test_weight_laws_on_arbitrary_scores(scores, name):
 
 
 @settings(max_examples=60, deadline=None)
-@given(scores=hnp.arrays(np.float32, st.integers(1, 12),
-                         elements=st.floats(width=32, allow_nan=True, allow_infinity=True)))
+@given(scores=hnp.arrays(np.float32, SIZES, elements=ANY_FLOAT))
 def test_best_is_one_hot_at_first_argmin(scores):
-    w = np.asarray(make_best()(jnp.asarray(scores)))
+    w = np.asarray(weight_fn("best")(jnp.asarray(scores), {}))
     finite = np.isfinite(scores)
     expected = np.zeros_like(scores)
     if finite.any():
@@ -459,20 +499,20 @@ def test_best_is_one_hot_at_first_argmin(scores):
 
 
 @settings(max_examples=60, deadline=None)
-@given(scores=hnp.arrays(np.float32, st.integers(1, 12),
-                         elements=st.floats(-100, 100, width=32)),
+@given(scores=hnp.arrays(np.float32, SIZES, elements=st.floats(-100, 100, width=32)),
        shift=st.floats(-100, 100, width=32),
        temperature=st.floats(0.5, 10.0))
 def test_softmax_shift_invariance(scores, shift, temperature):
-    g = make_softmax(temperature)
-    w = np.asarray(g(jnp.asarray(scores)))
-    w_shift = np.asarray(g(jnp.asarray(scores) + np.float32(shift)))
+    g, p = weight_fn("softmax"), {"temperature": jnp.float32(temperature)}
+    w = np.asarray(g(jnp.asarray(scores), p))
+    w_shift = np.asarray(g(jnp.asarray(scores) + np.float32(shift), p))
     np.testing.assert_allclose(w, w_shift, rtol=2e-3, atol=1e-6)
     assert np.max(w) == 1.0
 
 
 @settings(max_examples=60, deadline=None)
-@given(k=st.integers(1, 64), permille=st.integers(1, 1000), n_bad=st.integers(0, 3),
+@given(k=st.sampled_from((1, 3, 7, 10, 33, 64)), permille=st.integers(1, 1000),
+       n_bad=st.integers(0, 3),
        seed=st.integers(0, 2**16))
 def test_elite_count(k, permille, n_bad, seed):
     rho = permille / 1000
@@ -481,7 +521,7 @@ def test_elite_count(k, permille, n_bad, seed):
     scores = rng.normal(size=k).astype(np.float32)
     n_bad = min(n_bad, k)
     scores[:n_bad] = np.nan
-    w = np.asarray(make_elite(rho)(jnp.asarray(scores)))
+    w = np.asarray(weight_fn("elite")(jnp.asarray(scores), {"elite_fraction": rho}))
     assert set(np.unique(w)) <= {0.0, 1.0}
     assert int(w.sum()) == min(expected, k - n_bad)
     if k > n_bad:  # the elites are the lowest finite scores
@@ -495,7 +535,8 @@ def test_elite_count(k, permille, n_bad, seed):
 ])
 def test_num_elites_is_ceil_rho_k(rho, k, n):
     assert int(num_elites(k, jnp.float32(rho))) == n
-    assert int(make_elite(rho)(jnp.arange(k, dtype=jnp.float32)).sum()) == n
+    assert int(make_elite(rho).weights(jnp.arange(k, dtype=jnp.float32)[::-1],
+                                       {"elite_fraction": rho}).sum()) == n
 
 
 def test_elite_fraction_is_traced():
@@ -509,3 +550,18 @@ def test_elite_fraction_is_traced():
     s = jnp.arange(20.0)
     counts = [int(f(s, {"elite_fraction": jnp.float32(r)}).sum()) for r in (0.05, 0.5, 1.0)]
     assert counts == [1, 10, 20] and len(traces) == 1
+
+
+def test_generic_update_sanitizes_a_third_party_weight():
+    def wild(scores, params):
+        del params  # NaN, negative and huge weights: only the huge ones count
+        return jnp.where(jnp.arange(scores.shape[0]) < 2, jnp.array([jnp.nan, -1.0])[
+            jnp.minimum(jnp.arange(scores.shape[0]), 1)], 3e38)
+
+    algo = make_weighted(rd.UpdateWeight("wild", wild), sigma=0.5)
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    samples = algo.ask(jax.random.key(0), state, algo.params, K)
+    new, info = algo.tell(state, samples, quadratic(samples), algo.params)
+    np.testing.assert_allclose(info.weights, np.r_[0.0, 0.0, np.full(K - 2, 1 / (K - 2))],
+                               rtol=1e-6)
+    np.testing.assert_allclose(new.mean, samples[2:].mean(0), rtol=1e-5, atol=1e-6)

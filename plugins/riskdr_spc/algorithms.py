@@ -94,6 +94,17 @@ def _sync_hyperparams(opt_state: Any, tx_params: Mapping[str, Any]) -> Any:
     return opt_state._replace(hyperparams=new)
 
 
+def _rescale(w: Array) -> Array:
+    """Scale non-negative weights by a power of two so that ``max(w)`` is in ``[0.5, 1)``.
+
+    Exact (powers of two only) and safe for huge finite weights: a plain ``w / max(w)``
+    can flush to 0 where XLA divides through a (subnormal) reciprocal.
+    """
+    _, e = jnp.frexp(jnp.max(w))
+    half = e // 2
+    return jnp.ldexp(jnp.ldexp(w, -half), half - e)
+
+
 def make_weighted(
     weight: UpdateWeight,
     *,
@@ -145,8 +156,8 @@ def make_weighted(
 
     def init(mean: Array, params: Params) -> SPCState:
         mean = jnp.asarray(mean)
-        if not jnp.issubdtype(mean.dtype, jnp.floating):
-            mean = mean.astype(jnp.result_type(float))
+        dtype = mean.dtype if jnp.issubdtype(mean.dtype, jnp.floating) else jnp.result_type(float)
+        mean = jnp.asarray(mean, dtype=dtype)  # an explicit dtype drops weak typing
         std = jnp.broadcast_to(jnp.asarray(params["sigma"], mean.dtype), mean.shape)
         opt_state = _sync_hyperparams(tx.init(mean), params["tx"])
         return SPCState(mean=mean, std=std, opt_state=opt_state, extra=())
@@ -167,12 +178,15 @@ def make_weighted(
         key, finite = masked_scores(scores)
         w = weight.weights(key, params["weight"])
         w = jnp.where(finite & jnp.isfinite(w), jnp.maximum(w, 0.0), 0.0).astype(mean.dtype)
+        w = _rescale(w)  # max(w) in [0.5, 1): the sum below cannot overflow
         total = jnp.sum(w)
         ok = total > 0
         w = jnp.where(ok, w / jnp.where(ok, total, 1.0), 0.0)
         used = (w > 0)[:, None, None]
         diff = jnp.where(used, samples - mean[None], 0.0)  # 0 · NaN would poison d
-        d = jnp.tensordot(w, diff, axes=1)
+        # an elementwise sum, not a matmul: exact for one-hot weights on any backend
+        # (no reduced-precision dot such as TF32)
+        d = jnp.sum(w[:, None, None] * diff, axis=0)
 
         opt_state = _sync_hyperparams(state.opt_state, params["tx"])
         updates, opt_state = tx.update(-d, opt_state, mean)
@@ -180,7 +194,7 @@ def make_weighted(
 
         if adapt_std:
             dev = jnp.where(used, samples - new_mean[None], 0.0)
-            var = jnp.tensordot(w, jnp.square(dev), axes=1)
+            var = jnp.sum(w[:, None, None] * jnp.square(dev), axis=0)
             std_min_ = jnp.asarray(params["std_min"], mean.dtype)
             new_std = jnp.maximum(jnp.sqrt(var), std_min_)
         else:

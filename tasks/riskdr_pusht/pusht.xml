@@ -23,34 +23,37 @@
   <compiler angle="radian" autolimits="true"/>
 
   <!-- timestep is overwritten by riskdr_pusht.task.make_model(timestep).
-       implicitfast integrates the velocity servos' damping implicitly (stable at 10 ms);
-       Newton with few iterations is enough for 10 contacts and fast in MJX. -->
+       implicitfast integrates the velocity servos' damping implicitly (stable at 10 ms).
+       Newton: 6 iterations with tolerance 1e-6 reproduce a 100-iteration solve to ~1e-5 m
+       at 1 ms and 10 ms (4 iterations drift by ~2 mm / 0.04 rad per second at 10 ms);
+       MJX's solver loop stops early once converged. -->
   <option timestep="0.01" integrator="implicitfast" solver="Newton" cone="pyramidal"
-          iterations="4" ls_iterations="8" gravity="0 0 -9.81"/>
+          iterations="6" ls_iterations="8" tolerance="1e-6" gravity="0 0 -9.81"/>
 
   <visual>
     <quality shadowsize="1024" offsamples="0"/>
     <global offwidth="640" offheight="480"/>
+    <headlight ambient="0.25 0.25 0.25" diffuse="0.35 0.35 0.35" specular="0 0 0"/>
   </visual>
 
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256"
-             rgb1="0.92 0.92 0.92" rgb2="0.85 0.85 0.85" mark="edge" markrgb="0.75 0.75 0.75"/>
+             rgb1="0.75 0.75 0.75" rgb2="0.65 0.65 0.65" mark="edge" markrgb="0.55 0.55 0.55"/>
     <material name="grid" texture="grid" texrepeat="8 8"/>
   </asset>
 
   <worldbody>
-    <light name="sun" pos="0 0 1.5" dir="0 0 -1" directional="true"/>
-    <camera name="top" pos="0 0 0.9" xyaxes="1 0 0 0 1 0" fovy="45"/>
+    <light name="sun" pos="0 0 1.5" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5"/>
+    <camera name="top" pos="0 0 0.75" xyaxes="1 0 0 0 1 0" fovy="45"/>
 
     <geom name="floor" type="plane" size="0.6 0.6 0.05" material="grid"
           contype="0" conaffinity="0"/>
 
     <!-- goal pose (origin, yaw 0): visual only -->
     <geom name="goal_bar" type="box" size="0.1 0.025 0.0005" pos="0 0.0428571 0.0005"
-          rgba="0.2 0.8 0.2 0.35" contype="0" conaffinity="0" group="2"/>
+          rgba="0.1 0.7 0.1 0.4" contype="0" conaffinity="0" group="2"/>
     <geom name="goal_stem" type="box" size="0.025 0.075 0.0005" pos="0 -0.0571429 0.0005"
-          rgba="0.2 0.8 0.2 0.35" contype="0" conaffinity="0" group="2"/>
+          rgba="0.1 0.7 0.1 0.4" contype="0" conaffinity="0" group="2"/>
 
     <!-- T block: bar 0.20 x 0.05, stem 0.05 x 0.15, 0.02 thick; origin at the area
          centroid (bar centre y = +3/70, stem centre y = -4/70); density 500 kg/m^3. -->

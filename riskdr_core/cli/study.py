@@ -1,0 +1,118 @@
+"""``riskdr study``, ``riskdr plot`` and ``riskdr landscape``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from riskdr_core.errors import ConfigError
+
+Set = Annotated[list[str] | None, typer.Option(
+    "--set", help="Override a field: --set risk.config.alpha=0.1 (base config), "
+                  "--set study.seeds=3, --set 'study.grid.risk.name=[mean,max]' (repeatable).")]
+
+
+def study(
+    config: Annotated[Path | None, typer.Argument(
+        help="Study file (TOML/YAML): a run config plus a [study] table.")] = None,
+    preset: Annotated[str | None, typer.Option(
+        help="Run a shipped preset instead of a file (see --list-presets).")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Results directory (default: results/<preset or file name>).")] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Recompute every cell, even finished ones.")] = False,
+    list_presets: Annotated[bool, typer.Option(
+        "--list-presets", help="List the shipped presets and exit.")] = False,
+    figures: Annotated[bool, typer.Option(help="Write figures at the end.")] = True,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar with ETA.")] = True,
+    overrides: Set = None,
+) -> None:
+    """Run a grid of configs x seeds (resumable: re-run the same command to continue).
+
+    Writes study.json, environment.json, cells/, trials.csv, curves.npz, summary.md and
+    figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
+    """
+    from riskdr_core import grid
+
+    if list_presets:
+        for name, desc in grid.list_presets():
+            typer.echo(f"{name:10s} {desc}")
+        return
+    if (config is None) == (preset is None):
+        raise ConfigError("give a study file or --preset NAME (not both); "
+                          "see riskdr study --list-presets")
+    if preset is not None:
+        cfg = grid.load_preset(preset, overrides or [])
+        name = preset
+    else:
+        assert config is not None
+        cfg = grid.load_study(config, overrides or [])
+        name = config.stem
+    out_dir = out or Path("results") / name
+
+    import time
+
+    from riskdr_core.study import run_study
+
+    t0 = time.perf_counter()
+    res = run_study(cfg, out_dir, force=force, progress=progress, log=typer.echo,
+                    figures=figures)
+    typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
+               f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
+    typer.echo(f"wrote {out_dir} (summary.md, trials.csv, figures)")
+
+
+def plot(
+    results: Annotated[Path, typer.Argument(help="A study results directory.")],
+) -> None:
+    """Regenerate a study's figures, summary.md, trials.csv and curves.npz from its cells."""
+    from riskdr_core.study import load_results, write_outputs
+
+    res = load_results(results)
+    if res.missing:
+        typer.echo(f"note: {len(res.missing)} of {len(res.cells)} cells are not finished; "
+                   "figures show the finished ones")
+    paths = write_outputs(res)
+    typer.echo(f"wrote {len(paths)} files to {results}")
+
+
+def landscape(
+    risk: Annotated[list[str] | None, typer.Option(
+        "--risk", help="Risk operator, repeatable; options as name:key=value,... "
+                       "(e.g. --risk cvar:alpha=0.2,tail=lower). Default: mean, max, min.")
+    ] = None,
+    deltas: Annotated[str, typer.Option(
+        help="Comma-separated perturbation magnitudes δ (one row each).")] = "0.1,0.3,0.5",
+    domains: Annotated[int, typer.Option(help="R shifted domains.")] = 16,
+    seed: Annotated[int, typer.Option(help="Seed of the shifts ε ~ U(-δ, δ).")] = 0,
+    num_u: Annotated[int, typer.Option(help="Grid points of u.")] = 801,
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("results/landscape"),
+) -> None:
+    """Fig. 3: a two-minimum cost J(u), R shifted domains and their risk aggregates.
+
+    Writes landscape.png/pdf, landscape.csv, landscape.npz and landscape.json to OUT.
+    """
+    from riskdr_core.landscape import landscape as make
+    from riskdr_core.landscape import write_landscape
+
+    try:
+        ds = [float(x) for x in deltas.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"--deltas {deltas!r}: give comma-separated numbers, e.g. "
+                          "0.1,0.3,0.5") from None
+    res = make(risks=risk or ["mean", "max", "min"], deltas=ds, domains=domains, seed=seed,
+               num_u=num_u)
+    write_landscape(res, out)
+    for name, w in res.basin_width.items():
+        typer.echo(f"{name:>16s}: narrow-well basin width "
+                   + ", ".join(f"δ={d:g}: {x:.3f}" for d, x in zip(res.deltas, w, strict=True))
+                   + f" (nominal {res.base_basin_width:.3f})")
+    typer.echo(f"wrote {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("study")(study)
+    app.command("plot")(plot)
+    app.command("landscape")(landscape)

@@ -1,0 +1,359 @@
+"""Closed-loop episodes for host backends (native MuJoCo on CPU threads).
+
+:class:`HostEpisode` has the interface of :class:`riskdr_core.episode.Episode`
+(``planner``, ``spec``, ``sampler``, ``setup``, ``init_carry``, ``chunk``, ``final_qpos``,
+``run``), so :func:`riskdr_core.runner.simulate` and the study use it unchanged. It follows
+the same seed tree (``Episode.setup`` itself: same initial states, true model and domains
+for a seed) and the same replan schedule, but runs the physics on the host:
+
+* each planner iteration is jitted ``planner.propose`` → one ``mujoco.rollout`` call for all
+  ``K × R`` rollouts → jitted ``planner.update`` (:func:`host_plan_step`, which mirrors
+  ``Planner.step``, keys included);
+* one replan period runs on the true model (the exec-timestep ``MjModel`` with θ* applied)
+  with ``mujoco.mj_step``, controls from the tape on the exec grid as in ``Episode.chunk``;
+* :meth:`HostEpisode.run` advances all seeds together and rolls out every seed's
+  ``K × R`` tapes in one ``mujoco.rollout`` call per replan.
+
+The carry's ``data`` is the true model's ``mjSTATE_INTEGRATION`` vector (time, qpos, qvel,
+act, warm start, ...), a NumPy array: carries are values, so ``chunk`` never mutates its input.
+Results are close to, not identical with, the MJX episode of the same seed (float64 C
+physics instead of float32 MJX).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from riskdr_core import spline
+from riskdr_core.episode import (
+    Carry,
+    Episode,
+    EpisodeResult,
+    EpisodeSpec,
+    SeedSetup,
+    StepRecord,
+    theta_fields,
+)
+from riskdr_core.planner import Planner, PlannerInfo, PlannerParams
+from riskdr_core.protocols import DomainSampler, RiskOperator, SPCState
+
+# ---------------------------------------------------------------------- jitted planner parts
+_PLANNER_FNS: dict[int, tuple[Planner, dict[str, Any]]] = {}
+
+
+def planner_fns(planner: Planner) -> dict[str, Any]:
+    """Jitted pieces of a planner, built once per planner object.
+
+    ``keys(key) -> (key, keys (iterations, 2))`` is ``Episode.chunk``'s split followed by
+    ``Planner.step``'s; ``propose`` and ``update`` are the planner's; ``*_s`` are the same
+    functions ``vmap``-ed over seeds (params shared).
+    """
+    hit = _PLANNER_FNS.get(id(planner))
+    if hit is not None and hit[0] is planner:
+        return hit[1]
+    iters = planner.spec.iterations
+
+    def keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        key, k_step = jax.random.split(key)
+        return key, jax.random.split(k_step, iters)
+
+    fns = {"keys": jax.jit(keys), "propose": jax.jit(planner.propose),
+           "update": jax.jit(planner.update),
+           "keys_s": jax.jit(jax.vmap(keys)),
+           "propose_s": jax.jit(jax.vmap(planner.propose, in_axes=(0, None, 0))),
+           "update_s": jax.jit(jax.vmap(planner.update, in_axes=(0, None, 0, 0, 0)))}
+    if len(_PLANNER_FNS) > 16:
+        _PLANNER_FNS.clear()
+    _PLANNER_FNS[id(planner)] = (planner, fns)  # keeps the planner alive: its id stays valid
+    return fns
+
+
+def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[str, Any]:
+    grid = jnp.asarray(exec_grid)
+
+    def post(state: SPCState, info: PlannerInfo, qpos: jax.Array, qvel: jax.Array
+             ) -> tuple[SPCState, jax.Array, dict[str, jax.Array], jax.Array]:
+        errors = planner.task.errors(qpos, qvel)
+        u = jnp.clip(grid @ state.mean, planner.ctrl_low, planner.ctrl_high)  # (E, nu)
+        return planner.shift(state, period), u, errors, info.scores[info.best_index]
+
+    def exec_cost(qpos: jax.Array, qvel: jax.Array, u: jax.Array, task_params: Any
+                  ) -> jax.Array:
+        c = jax.vmap(planner.task.running_cost, in_axes=(0, 0, 0, None))(qpos, qvel, u,
+                                                                         task_params)
+        return c.mean()
+
+    return {"post": jax.jit(post), "exec_cost": jax.jit(exec_cost),
+            "post_s": jax.jit(jax.vmap(post)),
+            "exec_cost_s": jax.jit(jax.vmap(exec_cost, in_axes=(0, 0, 0, None)))}
+
+
+def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, models: Any,
+                   qpos: Any, qvel: Any, key: jax.Array) -> tuple[SPCState, PlannerInfo]:
+    """``Planner.step`` for a host rollout: jitted propose → host rollout → jitted update.
+
+    Same keys as ``Planner.step`` (``split(key, iterations)``), so a jittable and a host
+    backend see the same samples.
+    """
+    fns = planner_fns(planner)
+    run = planner.rollout.run
+    nonfinite = jnp.zeros((), jnp.int32)
+    all_bad = jnp.zeros((), bool)
+    info = None
+    for key_i in jax.random.split(key, planner.spec.iterations):
+        samples, controls = fns["propose"](state, params, key_i)
+        running, terminal = run(models, qpos, qvel, controls, params.task)
+        state, info = fns["update"](state, params, samples, running, terminal)
+        nonfinite = nonfinite + info.nonfinite
+        all_bad = all_bad | info.all_nonfinite
+    return state, info._replace(nonfinite=nonfinite, all_nonfinite=all_bad)
+
+
+# ----------------------------------------------------------------------------- the episode
+@dataclass(frozen=True, eq=False)
+class HostEpisode:
+    """A closed-loop episode on a host backend. Build with :func:`make_host_episode`."""
+
+    planner: Planner
+    sampler: DomainSampler
+    spec: EpisodeSpec
+    planner_model: Any  # native MjModel (planner dt)
+    exec_model: Any  # native MjModel (exec dt), nominal
+    fields: tuple[str, ...]
+    exec_grid: np.ndarray  # (E, n)
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _fns(self) -> dict[str, Any]:
+        fns = self._cache.get("fns")
+        if fns is None:
+            fns = {**planner_fns(self.planner),
+                   **_episode_fns(self.planner, self.exec_grid, self.spec.replan_period)}
+            self._cache["fns"] = fns
+        return fns
+
+    def _seed_tree(self) -> Episode:
+        ep = self._cache.get("seed_tree")
+        if ep is None:
+            ep = Episode(planner=self.planner, sampler=self.sampler, spec=self.spec,
+                         planner_model=self.planner_model, exec_model=None,
+                         fields=self.fields, exec_grid=self.exec_grid)
+            self._cache["seed_tree"] = ep
+        return ep
+
+    def _memo(self, kind: str, theta: dict[str, Any], build: Any) -> Any:
+        """Models built from ``theta``, memoized on the identity of its arrays."""
+        memo = self._cache.setdefault(kind, {})
+        key = tuple((k, id(v)) for k, v in sorted(theta.items()))
+        hit = memo.get(key)
+        if hit is None or any(hit[1][k] is not v for k, v in theta.items()):
+            if len(memo) > 64:
+                memo.clear()
+            hit = (build(theta), dict(theta))  # keeps theta alive: the ids stay valid
+            memo[key] = hit
+        return hit[0]
+
+    def domain_models(self, setup: SeedSetup) -> Any:
+        """The planner's ``R`` domain models of a seed (built once, then reused)."""
+        return self._memo("domains", setup.theta_domains, self.planner.rollout.prepare)
+
+    def true_model(self, setup: SeedSetup) -> Any:
+        """The exec-timestep ``MjModel`` with θ* applied (built once, then reused)."""
+        from riskdr_backends.mujoco_backend import apply_theta
+
+        def build(theta: dict[str, Any]) -> Any:
+            return apply_theta(copy.copy(self.exec_model),
+                               {k: np.asarray(v) for k, v in theta.items()})
+
+        return self._memo("true", setup.theta_true, build)
+
+    def _spec_integration(self) -> int:
+        import mujoco
+
+        return mujoco.mjtState.mjSTATE_INTEGRATION.value
+
+    def _qpos_qvel(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nq, nv = self.exec_model.nq, self.exec_model.nv
+        return data[1:1 + nq], data[1 + nq:1 + nq + nv]
+
+    def _execute(self, setup: SeedSetup, data: np.ndarray, u: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Step the true model from ``data`` with controls ``u (E, nu)``; returns the new
+        state vector and the states *before* each step ``(E, nq)``, ``(E, nv)``."""
+        import mujoco
+
+        m = self.true_model(setup)
+        d = self._cache.get("mjdata")
+        if d is None:
+            d = self._cache["mjdata"] = mujoco.MjData(self.exec_model)
+        spec = self._spec_integration()
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setState(m, d, data, spec)
+        E = u.shape[0]
+        qs = np.empty((E, m.nq))
+        vs = np.empty((E, m.nv))
+        for t in range(E):
+            qs[t] = d.qpos
+            vs[t] = d.qvel
+            d.ctrl[:] = u[t]
+            mujoco.mj_step(m, d)
+        out = np.empty_like(data)
+        mujoco.mj_getState(m, d, out, spec)
+        return out, qs, vs
+
+    # ------------------------------------------------------------------ seed tree
+    def setup(self, key: jax.Array) -> SeedSetup:
+        """Exactly :meth:`Episode.setup` (same seed tree, same draws)."""
+        return self._seed_tree().setup(key)
+
+    # ------------------------------------------------------------------ one period
+    def init_carry(self, setup: SeedSetup, params: PlannerParams) -> Carry:
+        import mujoco
+
+        m = self.exec_model
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(setup.qpos0, np.float64)
+        d.qvel[:] = np.asarray(setup.qvel0, np.float64)
+        spec = self._spec_integration()
+        data = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, data, spec)
+        return Carry(data=data, state=self.planner.init(params), key=setup.plan_key)
+
+    def chunk(self, carry: Carry, params: PlannerParams, setup: SeedSetup
+              ) -> tuple[Carry, StepRecord]:
+        """Replan from the executed state, then execute one replan period on the true model."""
+        fns = self._fns
+        key, keys = fns["keys"](carry.key)
+        qpos64, qvel64 = self._qpos_qvel(carry.data)
+        qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
+        models = self.domain_models(setup)
+        run = self.planner.rollout.run
+        state = carry.state
+        nonfinite = jnp.zeros((), jnp.int32)
+        all_bad = jnp.zeros((), bool)
+        info = None
+        for i in range(self.planner.spec.iterations):
+            samples, controls = fns["propose"](state, params, keys[i])
+            running, terminal = run(models, qpos64, qvel64, controls, params.task)
+            state, info = fns["update"](state, params, samples, running, terminal)
+            nonfinite = nonfinite + info.nonfinite
+            all_bad = all_bad | info.all_nonfinite
+        new_state, u, errors, best = fns["post"](state, info, qpos, qvel)
+        u64 = np.asarray(u, np.float64)
+        data, qs, vs = self._execute(setup, carry.data, u64)
+        cost = fns["exec_cost"](jnp.asarray(qs, jnp.float32), jnp.asarray(vs, jnp.float32),
+                                u, params.task)
+        record = StepRecord(cost=cost, position_error=errors["position"],
+                            orientation_error=errors["orientation"], qpos=qpos, ctrl=u[0],
+                            best_score=best, nonfinite=nonfinite, all_nonfinite=all_bad)
+        return Carry(data, new_state, key), record
+
+    def final_qpos(self, carry: Carry) -> jax.Array:
+        """The executed state's positions at the end of a carry ``(nq,)`` (float32)."""
+        return jnp.asarray(self._qpos_qvel(carry.data)[0], jnp.float32)
+
+    # ------------------------------------------------------------------ whole episode
+    def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
+        """All seeds (``keys (S, 2)``): every replan rolls out all seeds in one call."""
+        keys = jnp.asarray(keys)
+        setup_s = self._cache.get("setup_s")
+        if setup_s is None:  # as in Episode.run: the seed tree vmapped over seeds, jitted
+            setup_s = self._cache["setup_s"] = jax.jit(jax.vmap(self.setup))
+        batched = setup_s(keys)
+        S = int(keys.shape[0])
+        setups = [jax.tree.map(lambda x, s=s: x[s], batched) for s in range(S)]
+        carries = [self.init_carry(s, params) for s in setups]
+        stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+        state = stack([c.state for c in carries])
+        key = jnp.stack([c.key for c in carries])
+        data = [c.data for c in carries]
+        groups = [self.domain_models(s) for s in setups]
+        run = self.planner.rollout.run
+        run_many = getattr(run, "run_many", None)
+        fns = self._fns
+        records = []
+        for _ in range(self.spec.num_replans):
+            key, ks = fns["keys_s"](key)  # ks (S, iterations, 2)
+            qv = [self._qpos_qvel(d) for d in data]
+            qpos64 = np.stack([q for q, _ in qv])
+            qvel64 = np.stack([v for _, v in qv])
+            qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
+            nonfinite = jnp.zeros((S,), jnp.int32)
+            all_bad = jnp.zeros((S,), bool)
+            info = None
+            for i in range(self.planner.spec.iterations):
+                samples, controls = fns["propose_s"](state, params, ks[:, i])
+                if run_many is not None:
+                    running, terminal = run_many(groups, qpos64, qvel64, controls, params.task)
+                else:
+                    outs = [run(groups[s], qpos64[s], qvel64[s], controls[s], params.task)
+                            for s in range(S)]
+                    running = jnp.stack([o[0] for o in outs])
+                    terminal = jnp.stack([o[1] for o in outs])
+                state, info = fns["update_s"](state, params, samples, running, terminal)
+                nonfinite = nonfinite + info.nonfinite
+                all_bad = all_bad | info.all_nonfinite
+            state, u, errors, best = fns["post_s"](state, info, qpos, qvel)
+            u64 = np.asarray(u, np.float64)
+            ex = [self._execute(setups[s], data[s], u64[s]) for s in range(S)]
+            data = [e[0] for e in ex]
+            qs = jnp.asarray(np.stack([e[1] for e in ex]), jnp.float32)
+            vs = jnp.asarray(np.stack([e[2] for e in ex]), jnp.float32)
+            cost = fns["exec_cost_s"](qs, vs, u, params.task)
+            records.append(StepRecord(cost=cost, position_error=errors["position"],
+                                      orientation_error=errors["orientation"], qpos=qpos,
+                                      ctrl=u[:, 0], best_score=best, nonfinite=nonfinite,
+                                      all_nonfinite=all_bad))
+        recs = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)  # (S, N, ...)
+        final_qpos = jnp.stack([jnp.asarray(self._qpos_qvel(d)[0], jnp.float32)
+                                for d in data])
+        nv = self.exec_model.nv
+        err = jax.vmap(lambda q: self.planner.task.errors(q, jnp.zeros(nv)))(final_qpos)
+        return EpisodeResult(recs, final_qpos, err["position"], err["orientation"])
+
+    def compiled_run(self) -> Any:
+        """``self.run`` (host episodes are not jitted as a whole; the parts are)."""
+        return self.run
+
+
+def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
+                      planner_model: Any, exec_model: Any) -> HostEpisode:
+    """Build a :class:`HostEpisode`; ``*_model`` are native ``MjModel``s at the two steps."""
+    spec.validate()
+    if planner.rollout.jittable:
+        raise ValueError("make_host_episode needs a host backend; use "
+                         "riskdr_core.episode.make_episode for jittable ones")
+    fields = theta_fields(sampler, planner_model)
+    p = planner.spec
+    times = np.arange(spec.exec_steps) * spec.exec_dt
+    grid = spline.basis(p.num_knots, p.horizon, p.interpolation, times).astype(np.float32)
+    return HostEpisode(planner=planner, sampler=sampler, spec=spec,
+                       planner_model=planner_model, exec_model=exec_model, fields=fields,
+                       exec_grid=grid)
+
+
+def build_host_episode(cfg: Any, risks: Sequence[RiskOperator] | None = None,
+                       comps: Any = None) -> HostEpisode:
+    """A :class:`HostEpisode` for a :class:`~riskdr_core.config.RunConfig` whose backend is
+    a host backend (e.g. ``mujoco``); same arguments as :func:`riskdr_core.build.build_episode`.
+    """
+    from riskdr_core import build
+
+    comps = comps or build.load_components(cfg)
+    risks = tuple(risks) if risks else (build.load_risk(cfg.risk),)
+    planner, mj_model = build.build_planner(cfg, risks, comps)
+    espec = build.episode_spec(cfg)
+    exec_model = build._model(comps.task, espec.exec_dt)
+    return make_host_episode(planner, comps.sampler, espec, mj_model, exec_model)
+
+
+__all__ = ["HostEpisode", "build_host_episode", "host_plan_step", "make_host_episode",
+           "planner_fns"]

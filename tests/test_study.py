@@ -1,0 +1,490 @@
+"""Studies: grid expansion, grouping, statistics, cell files, resume, kill-resume, figures,
+and the ``riskdr study`` / ``riskdr plot`` CLI.
+
+Physics compiles are slow on CPU (~30-90 s each), so the end-to-end tests share one tiny
+study (K=4, horizon 0.1 s, R in {0, 2}, mean/max, 2 seeds, 1 s episodes: two compiled
+episodes) and the kill-resume test reuses its R=2 compiled episode in-process.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from riskdr_core import ConfigError
+from riskdr_core import grid as G  # noqa: N812
+from riskdr_core import study as S  # noqa: N812
+from riskdr_core.cli.main import app, main
+
+
+# ------------------------------------------------------------------------------ helpers
+def study_dict(grid=None, seeds=2, **base):
+    d = {"planner": {"samples": 4, "horizon": 0.1}, "episode": {"seconds": 1.0}}
+    for k, v in base.items():
+        d[k] = v
+    d["study"] = {"seeds": seeds, "grid": grid if grid is not None else {}}
+    return d
+
+
+def cells_of(grid, **kw):
+    return G.expand(G.load_study(study_dict(grid, **kw)))
+
+
+def run_main(argv, capsys):
+    """Call the console-script entry point; returns (exit code, stdout, stderr)."""
+    old = sys.argv
+    sys.argv = ["riskdr", *argv]
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    finally:
+        sys.argv = old
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+# ------------------------------------------------------------------------------ grid
+def test_cartesian_product_in_axis_order():
+    cells = cells_of({"episode.domains": [0, 4, 16], "risk.name": ["mean", "max"]})
+    assert len(cells) == 6
+    got = [(c.config.episode.domains, c.config.risk.name) for c in cells]
+    assert got == [(0, "mean"), (0, "max"), (4, "mean"), (4, "max"), (16, "mean"),
+                   (16, "max")]
+    assert cells[3].values == {"episode.domains": 4, "risk.name": "max"}
+    assert cells[3].name == "R4-max"
+    assert all(c.config.planner.samples == 4 for c in cells)
+
+
+def test_ids_unique_and_stable():
+    grid = {"episode.domains": [0, 4], "risk.name": ["mean", "max", "min"]}
+    a, b = cells_of(grid), cells_of(grid)
+    assert [c.id for c in a] == [c.id for c in b]
+    assert len({c.id for c in a}) == len(a)
+    # adding a value to an axis keeps the other cells' ids (no index in the id)
+    more = cells_of({"episode.domains": [0, 4, 16], "risk.name": ["mean", "max", "min"]})
+    assert {c.id for c in a} <= {c.id for c in more}
+    # the seeds are not part of the id, any other base field is
+    assert [c.id for c in cells_of(grid, seeds=5)] == [c.id for c in a]
+    changed = cells_of(grid, planner={"samples": 8, "horizon": 0.1})
+    assert not {c.id for c in changed} & {c.id for c in a}
+    assert G.config_hash(a[0].config) == a[0].hash
+
+
+def test_no_grid_is_one_cell():
+    (cell,) = cells_of({})
+    assert cell.name == "base" and cell.values == {}
+
+
+@pytest.mark.parametrize(("grid", "base", "needles"), [
+    ({"planner.samples": [4, 0]}, {}, ["grid cell #2", "planner.samples=0"]),
+    ({"risk": ["mean", "cvar:alpha=2.0"]}, {}, ["grid cell #2", "risk=cvar:alpha=2.0",
+                                                 "alpha"]),
+    ({"risk.name": ["mean", "nosuchrisk"]}, {}, ["grid cell #2", "nosuchrisk"]),
+    ({"risk.config.alpha": [0.1]}, {}, ["grid cell #1", "alpha", "unknown key"]),
+    ({"episode.domain": [1]}, {}, ["unknown grid field", "episode.domains"]),
+    ({"planner.samples.x": [1]}, {}, ["not a table"]),
+    ({"seed": [1, 2]}, {}, ["study.seeds"]),
+    ({"risk.name": []}, {}, ["empty list"]),
+    ({"risk.name": ["max", "max"]}, {}, ["duplicate"]),
+    ({"episode.replan_period": [0.02, 0.0125]}, {}, ["grid cell #2", "multiple of exec_dt"]),
+])
+def test_validation_errors_name_cell_and_field(grid, base, needles):
+    with pytest.raises(ConfigError) as err:
+        cells_of(grid, **base)
+    for n in needles:
+        assert n in str(err.value), str(err.value)
+
+
+@pytest.mark.parametrize(("study", "needle"), [
+    ({"seeds": 0}, "study.seeds=0"),
+    ({"seeds": -3}, "study.seeds=-3"),
+    ({"seeds": []}, "at least one seed"),
+    ({"seeds": [1, 0]}, ">= 1"),
+    ({"seeds": [2, 2]}, "duplicate"),
+    ({"bogus": 1}, "study.bogus: unknown key"),
+    ({"grid": {"risk.name": "max"}}, "study.grid.risk.name"),
+    ({"seed_batch": 0}, "study.seed_batch"),
+])
+def test_study_table_errors(study, needle):
+    with pytest.raises(ConfigError) as err:
+        G.load_study({"study": study})
+    assert needle in str(err.value), str(err.value)
+
+
+def test_unknown_top_level_key_and_figure_domains():
+    with pytest.raises(ConfigError, match="planer: unknown key"):
+        G.load_study({"planer": {}, "study": {}})
+    with pytest.raises(ConfigError, match=r"figure_domains: \[8\]"):
+        G.expand(G.load_study({"study": {"grid": {"episode.domains": [0, 4]},
+                                         "figure_domains": [8]}}))
+
+
+def test_plugin_name_axis_drops_other_plugins_options():
+    cells = cells_of({"risk.name": ["cvar", "mean"]},
+                     risk={"name": "cvar", "config": {"alpha": 0.2}})
+    assert cells[0].config.risk.config == {"alpha": 0.2}
+    assert cells[1].config.risk.config == {}
+    # plugin specs as whole values: names, shorthand and tables
+    cells = cells_of({"risk": ["mean", "cvar:alpha=0.2,tail=lower",
+                               {"name": "var", "config": {"alpha": 0.5}}]})
+    assert [c.config.risk.model_dump() for c in cells] == [
+        {"name": "mean", "config": {}},
+        {"name": "cvar", "config": {"alpha": 0.2, "tail": "lower"}},
+        {"name": "var", "config": {"alpha": 0.5}}]
+    assert cells[1].labels["risk"] == "cvar:alpha=0.2,tail=lower"
+
+
+def test_ints_become_floats_next_to_floats():
+    cells = cells_of({"algorithm.config.sigma": [0.2, 1]})
+    assert [c.config.algorithm.config["sigma"] for c in cells] == [0.2, 1.0]
+    assert isinstance(cells[1].config.algorithm.config["sigma"], float)
+    assert len(S.group_cells(cells)) == 1
+
+
+def test_overrides(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('[planner]\nsamples = 4\n[study]\nseeds = 2\n[study.grid]\n'
+                    '"risk.name" = ["mean", "max"]\n')
+    st = G.load_study(path, ["study.seeds=3", "planner.horizon=0.2",
+                             "study.grid.episode.domains=[0, 2]"])
+    assert st.seed_list() == [1, 2, 3]
+    assert st.planner.horizon == 0.2
+    assert [p for p, _ in st.axes()] == ["risk.name", "episode.domains"]
+    assert len(G.expand(st)) == 4
+    assert G.load_study(path, ["study.seeds=[5, 9]"]).seed_list() == [5, 9]
+    # no seeds given: the base seed
+    assert G.load_study({"seed": 7}).seed_list() == [7]
+
+
+def test_malformed_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[study\nseeds = 2\n")
+    with pytest.raises(ConfigError, match="malformed"):
+        G.load_study(bad)
+    y = tmp_path / "s.yaml"
+    y.write_text("study:\n  seeds: 2\n  grid:\n    risk.name: [mean, min]\n")
+    assert len(G.expand(G.load_study(y))) == 2
+
+
+# ------------------------------------------------------------------------------ presets
+def test_presets():
+    names = dict(G.list_presets())
+    assert {"paper", "quick"} <= set(names)
+    assert all(names[n] for n in ("paper", "quick"))
+    paper = G.load_preset("paper")
+    cells = G.expand(paper)
+    assert len(cells) == 15 and paper.seed_list() == list(range(1, 21))
+    c = cells[0].config
+    assert (c.planner.samples, c.planner.horizon, c.planner.knots, c.planner.interpolation,
+            c.algorithm.name, c.algorithm.config["sigma"], c.episode.seconds) == (
+        128, 0.5, 6, "zero", "predictive_sampling", 0.4, 7.0)
+    assert sorted({c.config.episode.domains for c in cells}) == [0, 4, 16, 32, 64]
+    assert len(S.group_cells(cells)) == 5
+    quick = G.expand(G.load_preset("quick"))
+    assert len(S.group_cells(quick)) == 2
+    with pytest.raises(ConfigError, match="did you mean 'quick'") as err:
+        G.load_preset("quik")
+    assert "paper" in str(err.value)
+
+
+# ------------------------------------------------------------------------------ grouping
+def test_static_grouping():
+    cells = cells_of({"episode.domains": [0, 4], "risk.name": ["mean", "max", "min"]})
+    groups = S.group_cells(cells)
+    assert len(groups) == 2
+    for g in groups:
+        assert len({c.config.episode.domains for c in g.cells}) == 1
+        assert [r.name for r in g.bank] == ["mean", "max", "min"]
+        assert [g.risk_index[c.id] for c in g.cells] == [0, 1, 2]
+    # a sigma sweep and a cvar alpha sweep share one compile and one bank entry
+    cells = cells_of({"algorithm.config.sigma": [0.2, 0.4, 0.8],
+                      "risk.config.alpha": [0.1, 0.5]}, risk={"name": "cvar"})
+    (g,) = S.group_cells(cells)
+    assert len(g.bank) == 1 and set(g.risk_index.values()) == {0}
+    # the tail is a static option of cvar: two bank entries, still one group
+    cells = cells_of({"risk.config.tail": ["upper", "lower"]}, risk={"name": "cvar"})
+    (g,) = S.group_cells(cells)
+    assert len(g.bank) == 2
+    # static sizes split groups
+    assert len(S.group_cells(cells_of({"planner.samples": [4, 8]}))) == 2
+
+
+# ------------------------------------------------------------------------------ synthetic
+def synthetic(tmp_path, grid, base=None, seeds=3, n=5):
+    """A results dir with fake cells: cost = cell index + seed / 10."""
+    st = G.load_study(study_dict(grid, seeds=seeds, **(base or {})))
+    cells = G.expand(st)
+    out = tmp_path / "res"
+    out.mkdir()
+    (out / "cells").mkdir()
+    seeds_l = st.seed_list()
+    json_path = out / "study.json"
+    from riskdr_core.results import atomic_write_json
+
+    atomic_write_json(json_path, S.study_record(st, cells, S.group_cells(cells)))
+    for i, c in enumerate(cells):
+        trials = [{"seed": s, "time_avg_cost": i + s / 10, "final_position_error": 0.01 * s,
+                   "final_orientation_error": 0.1, "time_to_goal": 1.0 if s == 1 else math.nan,
+                   "success": s == 1, "nonfinite_rollouts": 0, "planning_ms": 5.0,
+                   "planning_ms_per_seed": 5.0 / seeds} for s in seeds_l]
+        t = np.arange(n) * 0.02
+        curves = {"time": t, "cost": np.ones((seeds, n)),
+                  "position_error": np.stack([0.1 - t * s for s in seeds_l]),
+                  "orientation_error": np.zeros((seeds, n))}
+        S.write_cell(out, c, seeds_l, trials, curves, {"wall_s": 1.0, "compile_s": 0.0})
+    return out, st, cells
+
+
+def test_statistics_against_hand_values(tmp_path):
+    out, _, cells = synthetic(tmp_path, {"risk.name": ["mean", "max"]}, seeds=3)
+    res = S.load_results(out)
+    assert res.complete and len(res.trials) == 6
+    d = {x["cell"]: x for x in res.summary()}[cells[1].id]
+    m, se = d["time_avg_cost"]  # costs 1.1, 1.2, 1.3
+    assert m == pytest.approx(1.2) and se == pytest.approx(0.1 / math.sqrt(3))
+    assert d["success"] == (pytest.approx(1 / 3), pytest.approx(math.sqrt(1 / 3) / math.sqrt(3)))
+    assert d["time_to_goal"] == (1.0, 0.0)  # successful trials only
+    assert d["successes"] == 1 and d["n"] == 3
+    from riskdr_core.metrics import mean_se
+
+    assert mean_se([1.0, 2.0, 3.0, 4.0]) == (2.5, pytest.approx(math.sqrt(5 / 3) / 2))
+    m, se = S._curve_mean_se(np.array([[1.0, 2.0], [3.0, np.nan]]))
+    np.testing.assert_allclose(m, [2.0, 2.0])
+    np.testing.assert_allclose(se, [math.sqrt(2) / math.sqrt(2), 0.0])
+
+
+def test_outputs_and_figures_from_synthetic_results(tmp_path):
+    grid = {"episode.domains": [0, 4], "risk.config.alpha": [0.1, 0.5],
+            "risk.config.tail": ["upper", "lower"]}
+    out, _, cells = synthetic(tmp_path, grid, base={"risk": {"name": "cvar"}})
+    res = S.load_results(out)
+    paths = S.write_outputs(res)
+    names = {p.name for p in paths}
+    for stem in ("fig2a_cost", "fig2b_position_error", "cost_vs_alpha"):
+        assert {f"{stem}.png", f"{stem}.pdf"} <= names
+        assert (out / f"{stem}.png").stat().st_size > 1000
+    lines = (out / "trials.csv").read_text().splitlines()
+    assert lines[0].split(",") == ["cell", "episode.domains", "risk.config.alpha",
+                                   "risk.config.tail", "seed", *S.METRICS]
+    assert len(lines) == 1 + 8 * 3
+    summary = (out / "summary.md").read_text()
+    assert all(f"`{c.id}`" in summary for c in cells) and "±" in summary
+    with np.load(out / "curves.npz") as z:
+        assert list(z["cell_ids"]) == [c.id for c in cells]
+        assert z[f"{cells[0].id}/position_error"].shape == (3, 5)
+    # riskdr plot regenerates figures and the summary
+    for p in out.glob("fig2*"):
+        p.unlink()
+    (out / "summary.md").unlink()
+    r = CliRunner().invoke(app, ["plot", str(out)])
+    assert r.exit_code == 0, r.output
+    assert (out / "fig2a_cost.pdf").exists() and (out / "summary.md").exists()
+
+
+def test_figures_without_domain_axis(tmp_path):
+    out, _, _ = synthetic(tmp_path, {"algorithm.config.sigma": [0.2, 0.4, 0.8]})
+    S.write_outputs(S.load_results(out))
+    assert (out / "fig2a_cost.png").exists() and (out / "cost_vs_sigma.png").exists()
+    assert (out / "fig2b_position_error.png").exists()
+
+
+def test_cell_files_are_checked(tmp_path):
+    out, st, cells = synthetic(tmp_path, {"risk.name": ["mean", "max"]})
+    seeds = st.seed_list()
+    rec, why = S.read_cell(out, cells[0], seeds)
+    assert rec is not None and why is None
+    assert S.read_cell(out, cells[0], [1, 2]) == (None, "it was made with seeds [1, 2, 3] "
+                                                   "(now [1, 2])")
+    # a tampered .npz, an unparsable .json, a hash mismatch, a missing json (not committed)
+    npz = out / "cells" / f"{cells[0].id}.npz"
+    npz.write_bytes(npz.read_bytes()[:-10])
+    assert "does not match" in S.read_cell(out, cells[0], seeds)[1]
+    js = out / "cells" / f"{cells[1].id}.json"
+    rec = json.loads(js.read_text())
+    js.write_text(json.dumps(dict(rec, config_hash="0" * 10)))
+    assert "hash mismatch" in S.read_cell(out, cells[1], seeds)[1]
+    js.write_text(js.read_text()[:20])
+    assert "unreadable" in S.read_cell(out, cells[1], seeds)[1]
+    js.unlink()
+    assert S.read_cell(out, cells[1], seeds) == (None, None)
+    res = S.load_results(out)
+    assert res.missing == [c.id for c in cells] and not res.trials
+
+
+def test_load_results_errors(tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    with pytest.raises(ConfigError, match="is a file"):
+        S.load_results(f)
+    with pytest.raises(ConfigError, match="does not exist"):
+        S.load_results(tmp_path / "nope")
+    with pytest.raises(ConfigError, match=r"no study\.json"):
+        S.load_results(tmp_path)
+
+
+# ------------------------------------------------------------------------------ CLI
+def test_cli_list_presets():
+    r = CliRunner().invoke(app, ["study", "--list-presets"])
+    assert r.exit_code == 0
+    assert "paper" in r.output and "quick" in r.output and "Fig. 2" in r.output
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["study", "--preset", "quik"], "did you mean 'quick'"),
+    (["study"], "--preset"),
+    (["study", "--preset", "quick", "--set", "study.seeds=0"], "study.seeds=0"),
+    (["study", "--preset", "quick", "--set", "study.grid.episode.domain=[1]"],
+     "unknown grid field"),
+])
+def test_cli_errors_exit_2(argv, needle, capsys):
+    code, _, err = run_main(argv, capsys)
+    assert code == 2
+    assert err.startswith("error: ") and needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_errors_files(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("seeds = [")
+    code, _, err = run_main(["study", str(bad)], capsys)
+    assert code == 2 and "malformed" in err
+    f = tmp_path / "f.txt"
+    f.write_text("x")
+    code, _, err = run_main(["plot", str(f)], capsys)
+    assert code == 2 and "is a file" in err
+    good = tmp_path / "s.toml"
+    good.write_text("[study]\nseeds = 1\n")
+    code, _, err = run_main(["study", str(good), "--out", str(f)], capsys)
+    assert code == 2 and "is a file" in err
+
+
+# ------------------------------------------------------------------------------ end to end
+TINY_GRID = {"episode.domains": [0, 2], "risk.name": ["mean", "max"]}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny study, run once (two compiles)."""
+    out = tmp_path_factory.mktemp("tiny") / "res"
+    seen = []
+    res = S.run_study(study_dict(TINY_GRID), out, log=lambda m: None,
+                      on_cell=lambda c, t: seen.append(c.id))
+    return out, res, seen
+
+
+def test_tiny_study_outputs(tiny):
+    out, res, seen = tiny
+    assert res.complete and len(res.computed) == 4 and seen == res.computed
+    assert len(res.trials) == 8
+    for name in ("study.json", "environment.json", "trials.csv", "curves.npz", "summary.md",
+                 "fig2a_cost.png", "fig2a_cost.pdf", "fig2b_position_error.png",
+                 "fig2b_position_error.pdf"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "cells").glob("*.json"))) == 4
+    assert not list((out / "cells").glob(".*"))  # no temp files left
+    t = res.trials[0]
+    assert math.isfinite(t["time_avg_cost"]) and t["planning_ms"] > 0
+    assert t["planning_ms_per_seed"] == pytest.approx(t["planning_ms"] / 2)
+    assert res.curves[res.cells[0].id]["position_error"].shape == (2, 50)
+    # R = 0 plans on the nominal model: every risk operator gives the same trajectory
+    r0 = [c.id for c in res.cells if c.config.episode.domains == 0]
+    np.testing.assert_allclose(res.curves[r0[0]]["cost"], res.curves[r0[1]]["cost"])
+    loaded = S.load_results(out)
+    assert loaded.trials == res.trials
+
+
+def test_resume_skips_finished_cells(tiny, tmp_path):
+    src, res0, _ = tiny
+    out = tmp_path / "res"
+    shutil.copytree(src, out)
+    mtimes = {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()}
+    seen = []
+    res = S.run_study(study_dict(TINY_GRID), out, log=lambda m: None,
+                      on_cell=lambda c, t: seen.append(c.id))
+    assert res.computed == [] and seen == [] and len(res.skipped) == 4
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()} == mtimes
+    assert res.trials == res0.trials
+
+    # a cell file whose hash does not match is recomputed, with a note
+    victim = res0.cells[1].id
+    js = out / "cells" / f"{victim}.json"
+    js.write_text(json.dumps(dict(json.loads(js.read_text()), config_hash="bad")))
+    notes = []
+    res = S.run_study(study_dict(TINY_GRID), out, log=notes.append)
+    assert res.computed == [victim]
+    assert any(victim in n and "hash mismatch" in n for n in notes)
+
+    # a changed config gets new cells (the old files are ignored, never mixed in)
+    notes = []
+    changed = study_dict(TINY_GRID, algorithm={"name": "predictive_sampling",
+                                               "config": {"sigma": 0.3}})
+    res = S.run_study(changed, out, log=notes.append)
+    assert len(res.computed) == 4 and not set(res.computed) & {c.id for c in res0.cells}
+    assert any("ignoring 4 cell file(s)" in n for n in notes)
+    assert {t["cell"] for t in res.trials} == set(res.computed)
+
+    # --force recomputes everything
+    res = S.run_study(changed, out, log=lambda m: None, force=True)
+    assert len(res.computed) == 4 and res.skipped == []
+
+
+def test_plot_cli_regenerates(tiny, tmp_path):
+    out = tmp_path / "res"
+    shutil.copytree(tiny[0], out)
+    for p in [*out.glob("fig*"), out / "summary.md", out / "trials.csv"]:
+        p.unlink()
+    r = CliRunner().invoke(app, ["plot", str(out)])
+    assert r.exit_code == 0, r.output
+    for name in ("fig2a_cost.png", "fig2b_position_error.pdf", "summary.md", "trials.csv"):
+        assert (out / name).is_file()
+    assert (out / "trials.csv").read_text() == (tiny[0] / "trials.csv").read_text()
+
+
+def test_kill_resume_subprocess(tiny, tmp_path):
+    """SIGKILL a real `riskdr study` after its first cell, then resume and finish."""
+    # same static config as the tiny study's R = 2 group, so the in-process resume below
+    # reuses its compiled episode; four cells of about a second each
+    spec = tmp_path / "kill.toml"
+    spec.write_text(
+        "[planner]\nsamples = 4\nhorizon = 0.1\n[episode]\nseconds = 1.0\ndomains = 2\n"
+        "[study]\nseeds = 2\n[study.grid]\n\"algorithm.config.sigma\" = [0.2, 0.3, 0.5, 0.6]\n"
+        "\"risk.name\" = [\"mean\", \"max\"]\n")
+    out = tmp_path / "res"
+    cells_dir = out / "cells"
+    proc = subprocess.Popen([sys.executable, "-m", "riskdr_core.cli.main", "study", str(spec),
+                             "--out", str(out), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if cells_dir.is_dir() and list(cells_dir.glob("*.json")):
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.stdout.read().decode()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
+    kept = {p.name: p.stat().st_mtime_ns for p in cells_dir.glob("*.json")}
+    assert 1 <= len(kept) < 8
+    res = S.run_study(G.load_study(spec), out, log=lambda m: None)
+    assert res.complete and len(res.cells) == 8 and len(res.trials) == 16
+    assert len(res.skipped) == len(kept) and len(res.computed) == 8 - len(kept)
+    assert all(p.stat().st_mtime_ns == kept[p.name] for p in cells_dir.glob("*.json")
+               if p.name in kept)
+    assert not list(cells_dir.glob(".*"))  # temp files of the killed run were cleaned
+    assert (out / "fig2a_cost.png").is_file() and (out / "cost_vs_sigma.png").is_file()
