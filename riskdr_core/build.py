@@ -20,7 +20,13 @@ from riskdr_core import registry
 from riskdr_core.config import PluginRef, RunConfig
 from riskdr_core.episode import Episode, EpisodeSpec, make_episode, theta_fields
 from riskdr_core.errors import ConfigError
-from riskdr_core.planner import Planner, PlannerParams, PlannerSpec, make_planner
+from riskdr_core.planner import (
+    Planner,
+    PlannerParams,
+    PlannerSpec,
+    control_limits,
+    make_planner,
+)
 from riskdr_core.protocols import Backend, DomainSampler, RiskOperator, SPCAlgorithm, Task
 
 
@@ -84,6 +90,16 @@ def _model(task: Task, timestep: float) -> Any:
     except Exception as exc:  # a task whose XML fails to load
         raise ConfigError(f"task {task.name!r} failed to build its MuJoCo model: "
                           f"{type(exc).__name__}: {exc}") from None
+
+
+def check_task_model(task: Task, timestep: float) -> Any:
+    """Build the task's model and check its control limits (raises :class:`ConfigError`)."""
+    model = _model(task, timestep)
+    try:
+        control_limits(model)
+    except ValueError as exc:
+        raise ConfigError(f"task {task.name!r}: {exc}") from None
+    return model
 
 
 def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Components

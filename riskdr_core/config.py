@@ -37,7 +37,7 @@ from riskdr_core.errors import ConfigError
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
     @field_validator("*", mode="after")
     @classmethod
@@ -89,9 +89,8 @@ class RunConfig(_Model):
     risk: PluginRef = Field(default_factory=lambda: PluginRef(name="mean"),
                             description="riskdr.risk plugin")
     algorithm: PluginRef = Field(
-        default_factory=lambda: PluginRef(name="predictive_sampling",
-                                          config={"sigma": 0.4}),
-        description="riskdr.spc plugin")
+        default_factory=lambda: PluginRef(name="predictive_sampling"),
+        description="riskdr.spc plugin (predictive sampling's default σ is 0.4, Table I)")
     backend: PluginRef = Field(default_factory=lambda: PluginRef(name="mjx"),
                                description="riskdr.backends plugin")
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
@@ -165,8 +164,22 @@ def format_errors(exc: ValidationError, where: str = "config") -> str:
     return f"invalid {where}: " + "; ".join(parts)
 
 
+DEFAULT_PLUGINS = {"task": "pusht", "risk": "mean", "algorithm": "predictive_sampling",
+                   "backend": "mjx"}
+
+
+def fill_plugin_names(data: dict[str, Any]) -> dict[str, Any]:
+    """Give plugin tables that set only ``config`` their default plugin name (copies)."""
+    out = dict(data)
+    for key, name in DEFAULT_PLUGINS.items():
+        if isinstance(out.get(key), dict) and "name" not in out[key]:
+            out[key] = {"name": name, **out[key]}
+    return out
+
+
 def validate_run(data: dict[str, Any]) -> RunConfig:
     """Validate a dict into a :class:`RunConfig` (raises :class:`ConfigError`)."""
+    data = fill_plugin_names(data)
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:

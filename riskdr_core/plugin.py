@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, field_validator
 class PluginConfig(BaseModel):
     """Base class of plugin configs: unknown keys are errors and floats must be finite."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     @field_validator("*", mode="after")
     @classmethod

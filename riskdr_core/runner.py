@@ -51,6 +51,7 @@ def check_config(cfg: RunConfig) -> build.Components:
     comps = build.load_components(cfg)
     build.planner_spec(cfg)
     build.episode_spec(cfg)
+    build.check_task_model(comps.task, cfg.planner.dt)
     return comps
 
 
@@ -162,6 +163,4 @@ def load_config(path: str | None, overrides: list[str], flags: dict[str, Any]) -
     flag_items = [f"{k}={json.dumps(v) if not isinstance(v, str) else v}"
                   for k, v in flags.items() if v is not None]
     data = apply_overrides(data, flag_items + list(overrides))
-    if "risk" in data and isinstance(data["risk"], dict) and "name" not in data["risk"]:
-        raise ConfigError("risk: missing plugin name (e.g. --risk cvar)")
     return validate_run(data)

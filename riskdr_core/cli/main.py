@@ -43,6 +43,7 @@ def _register() -> None:
 
     plugins.register(app)
     run.register(app)
+    from riskdr_core.cli import bench; bench.register(app)  # noqa: E702, I001
     from riskdr_core.cli import study; study.register(app)  # noqa: E702, I001
 
 

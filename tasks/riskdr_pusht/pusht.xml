@@ -12,8 +12,12 @@
   force = kv (u - v), |u| <= 1 m/s.
 
   block_z exists because floor friction needs a normal force: with the block held at a fixed
-  height by its joints the floor contacts carry (almost) no normal force and so no friction
+  height by its joints the floor contacts carry no normal force and so no friction
   (see docs/pusht.md). With the z slide, gravity presses the block onto the floor.
+
+  The pusher-block pairs are frictionless (condim 1): with friction there, the pusher's
+  friction also acts vertically on the (slightly hopping) block, a spurious load of up to
+  ~20 % of its weight that changes the floor normal force and so the floor friction.
 
   Every geom has contype = conaffinity = 0: only the contacts declared in <contact> exist,
   which keeps MJX's collision work small and lets pair_friction / pair_solref set the

@@ -55,7 +55,6 @@ Array = jax.Array
 _NAME_TABLES: dict[str, tuple[str, str]] = {
     "body_": ("name_bodyadr", "nbody"),
     "jnt_": ("name_jntadr", "njnt"),
-    "dof_": ("name_jntadr", "njnt"),  # not name-addressable (dofs have no names)
     "geom_": ("name_geomadr", "ngeom"),
     "site_": ("name_siteadr", "nsite"),
     "cam_": ("name_camadr", "ncam"),
@@ -150,7 +149,7 @@ def _names(model: Any, field: str) -> dict[str, int] | None:
         if field.startswith(prefix):
             names = getattr(model, "names", None)
             adr = getattr(model, adr_attr, None)
-            if names is None or adr is None or prefix == "dof_":
+            if names is None or adr is None:
                 return None
             raw = bytes(names)
             out = {}
@@ -276,8 +275,9 @@ def sample_rules(rules: Sequence[Rule], key: Array, model: Any, num: int) -> dic
     return theta
 
 
-def make_sampler(name: str, config: UniformConfig, summary: str) -> DomainSampler:
-    """A :class:`DomainSampler` applying ``config.rules``."""
+def make_sampler(name: str, config: UniformConfig, summary: str,
+                 note: str = "") -> DomainSampler:
+    """A :class:`DomainSampler` applying ``config.rules`` (``note`` ends ``describe()``)."""
     rules = tuple(config.rules)
 
     def sample(key: Array, model: Any, num: int) -> Mapping[str, Array]:
@@ -288,6 +288,8 @@ def make_sampler(name: str, config: UniformConfig, summary: str) -> DomainSample
             return f"{name}: no randomization (nominal model)"
         lines = [f"{name}: per domain, independently:"]
         lines += [f"  {j + 1}. {r.describe()}" for j, r in enumerate(rules)]
+        if note:
+            lines.append(note)
         return "\n".join(lines)
 
     return DomainSampler(name=name, sample=sample, summary=summary, describe=describe)
@@ -316,6 +318,16 @@ PUSHT_RULES: tuple[Rule, ...] = (
 )
 
 
+PUSHT_NOTE = (
+    "Effective contact parameters: with explicit <pair>s MuJoCo/MJX use pair_friction and "
+    "pair_solref as they are (no max/mix over geoms), so each floor pair's sliding friction "
+    "is exactly U(0.5, 1.5), i.i.d. over the two pairs (bar, stem) and equal in both "
+    "tangential directions; pusher-block pairs are frictionless (condim 1). Each pair's "
+    "time constant is U(0.01, 0.03) i.i.d.; at timestep h MuJoCo uses max(tau, 2h). Each "
+    "body (block, pusher) has its own mass factor, shared by its inertia; each servo its own "
+    "kv factor, shared by biasprm[2] = -kv.")
+
+
 class PushTSamplerConfig(UniformConfig):
     """The uniform sampler's schema with the paper's Table III rules as defaults."""
 
@@ -325,4 +337,5 @@ class PushTSamplerConfig(UniformConfig):
 @plugin(PushTSamplerConfig, summary="Push-T domain randomization of Table III")
 def pusht(config: PushTSamplerConfig) -> DomainSampler:
     """Push-T domain randomization of Table III (friction, time constant, mass, kv)."""
-    return make_sampler("pusht", config, "Push-T Table III: friction, solref, mass, kv")
+    note = PUSHT_NOTE if config.rules == PUSHT_RULES else ""
+    return make_sampler("pusht", config, "Push-T Table III: friction, solref, mass, kv", note)

@@ -1,0 +1,215 @@
+"""Planner-step benchmark: one replan against the raw physics of the same size.
+
+Workload (defaults = the paper's Push-T setup): predictive sampling, ``K = 128`` tapes,
+0.5 s horizon (``H = 50`` planner steps of 10 ms), 6 zero-order knots, ``R`` domains drawn
+by the task's sampler, from a fixed state (seed 1's initial state and domains).
+
+Per measurement (one backend, ``K``, ``R``):
+
+* ``compile_s``: the first replan call (tracing + compilation + one run);
+* ``replan_ms_*``: median / p10 / p90 wall time of one planner step (jitted
+  ``planner.step`` for jittable backends; jitted propose → host rollout → jitted update for
+  host backends), fresh sampling key each call;
+* ``floor_ms_median``: the **physics floor**: the same ``K·R`` rollouts of ``H`` steps with
+  no sampling and no costs (MJX: a jitted ``vmap`` over domains × tapes of a ``lax.scan`` of
+  ``mjx.step``; MuJoCo: one ``mujoco.rollout`` call);
+* ``floor_ratio = replan / floor`` (1 = no planning overhead);
+* ``steps_per_s = K·R·H / replan``.
+
+Replan and floor calls alternate, so both see the same machine load.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
+DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
+
+
+def cpu_name() -> str:
+    """The CPU's model name and core count, e.g. ``"AMD EPYC 9B14 (2 cores)"``."""
+    name = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    name = name or platform.processor() or platform.machine()
+    return f"{name} ({os.cpu_count()} cores)"
+
+
+def _percentiles(times_s: Sequence[float]) -> tuple[float, float, float]:
+    t = np.asarray(times_s, float) * 1e3
+    return float(np.median(t)), float(np.percentile(t, 10)), float(np.percentile(t, 90))
+
+
+def _workload(backend: str, samples: int, domains: int, horizon: float, knots: int,
+              backend_config: dict[str, Any] | None, iterations: int) -> dict[str, Any]:
+    from riskdr_core import build
+    from riskdr_core import domains as dom
+    from riskdr_core.config import validate_run
+
+    cfg = validate_run({
+        "backend": {"name": backend, "config": dict(backend_config or {})},
+        "algorithm": {"name": "predictive_sampling", "config": {"sigma": 0.4}},
+        "planner": {"samples": samples, "horizon": horizon, "knots": knots,
+                    "interpolation": "zero", "iterations": iterations},
+        "episode": {"domains": domains}, "seed": 1})
+    comps = build.load_components(cfg)
+    planner, mj_model = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps)
+    # seed 1's initial state and domains (the seed tree of riskdr_core.episode)
+    k_init, _, k_dom, k_plan = jax.random.split(jax.random.PRNGKey(1), 4)
+    qpos, qvel = comps.task.initial_state(k_init)
+    fields = tuple(sorted(jax.eval_shape(lambda k: comps.sampler.sample(k, mj_model, 1),
+                                         k_init)))
+    if domains == 0:
+        theta = dom.nominal_theta(mj_model, fields)
+    else:
+        theta = dict(comps.sampler.sample(k_dom, mj_model, domains))
+    params = planner.default_params()
+    return {"cfg": cfg, "planner": planner, "mj_model": mj_model, "qpos": qpos,
+            "qvel": qvel, "theta": theta, "params": params, "key": k_plan}
+
+
+def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], Any], str]:
+    from mujoco import mjx
+
+    planner = w["planner"]
+    rollout = planner.rollout
+    models = rollout.prepare(w["theta"])
+    params = w["params"]
+    state = planner.init(params)
+    step = jax.jit(planner.step)
+    qpos, qvel = jnp.asarray(w["qpos"]), jnp.asarray(w["qvel"])
+
+    def replan(i: int) -> Any:
+        return jax.block_until_ready(step(state, params, models, qpos, qvel,
+                                          jax.random.fold_in(w["key"], i)))
+
+    _, controls = jax.jit(planner.propose)(state, params, w["key"])
+    model = rollout.model
+    data0 = mjx.make_data(model)
+    axes = rollout.in_axes
+
+    def one(m: Any, u: jax.Array) -> jax.Array:
+        def body(d: Any, u_t: jax.Array) -> tuple[Any, None]:
+            return mjx.step(m, d.replace(ctrl=u_t)), None
+
+        d, _ = jax.lax.scan(body, data0.replace(qpos=qpos, qvel=qvel), u)
+        return d.qpos
+
+    physics = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(axes, None)))
+
+    def floor() -> Any:
+        return jax.block_until_ready(physics(models, controls))
+
+    dev = jax.devices()[0]
+    device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
+        f"{dev.platform}: {dev.device_kind}"
+    return replan, floor, device
+
+
+def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], Any], str]:
+    from riskdr_core.host_episode import host_plan_step, planner_fns
+
+    planner = w["planner"]
+    rollout = planner.rollout
+    models = rollout.prepare(w["theta"])
+    params = w["params"]
+    state = planner.init(params)
+    qpos = np.asarray(w["qpos"], np.float64)
+    qvel = np.asarray(w["qvel"], np.float64)
+
+    def replan(i: int) -> Any:
+        return jax.block_until_ready(host_plan_step(planner, state, params, models, qpos,
+                                                    qvel, jax.random.fold_in(w["key"], i)))
+
+    _, controls = planner_fns(planner)["propose"](state, params, w["key"])
+    run = rollout.run
+    physics = getattr(run, "physics", None)
+    if physics is None:  # a third-party host backend: its run is the floor
+        def floor() -> Any:
+            return jax.block_until_ready(run(models, qpos, qvel, controls, params.task))
+    else:
+        from riskdr_backends.mujoco_backend import full_state
+
+        init = full_state(w["mj_model"], qpos, qvel)[None]
+        ctrl = np.asarray(controls, np.float64)[None]
+
+        def floor() -> Any:
+            return physics([models], init, ctrl)
+
+    threads = getattr(run, "nthread", None)
+    device = f"cpu: {cpu_name()}" + (f", {threads} threads" if threads is not None else "")
+    return replan, floor, device
+
+
+def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 10, *,
+            horizon: float = 0.5, knots: int = 6, iterations: int = 1,
+            backend_config: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One measurement (see the module docstring); returns a JSON-ready dict."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    w = _workload(backend, samples, domains, horizon, knots, backend_config, iterations)
+    planner = w["planner"]
+    jittable = planner.rollout.jittable
+    replan, floor, device = (_mjx_calls if jittable else _host_calls)(w)
+    t0 = time.perf_counter()
+    replan(0)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    floor()
+    floor_compile_s = time.perf_counter() - t0
+    replan(1)  # one warm call each before timing
+    floor()
+    rt, ft = [], []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        replan(2 + i)
+        rt.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        floor()
+        ft.append(time.perf_counter() - t0)
+    med, p10, p90 = _percentiles(rt)
+    fmed, fp10, fp90 = _percentiles(ft)
+    R = max(domains, 1)
+    H = planner.spec.num_steps
+    steps = samples * R * H * planner.spec.iterations
+    return {
+        "backend": backend, "samples": samples, "domains": domains, "horizon_steps": H,
+        "knots": knots, "iterations": planner.spec.iterations, "repeats": repeats,
+        "replan_ms_median": med, "replan_ms_p10": p10, "replan_ms_p90": p90,
+        "compile_s": compile_s, "steps_per_s": steps / (med * 1e-3),
+        "floor_ms_median": fmed, "floor_ms_p10": fp10, "floor_ms_p90": fp90,
+        "floor_compile_s": floor_compile_s,
+        "floor_ratio": med / (fmed * planner.spec.iterations), "device": device,
+        "jax": jax.__version__, "backend_config": dict(backend_config or {}),
+    }
+
+
+def run_bench(backends: Sequence[str] = DEFAULT_BACKENDS, samples: int = 128,
+              domains: Sequence[int] = DEFAULT_DOMAINS, repeats: int = 10, *,
+              horizon: float = 0.5, knots: int = 6, iterations: int = 1,
+              backend_configs: dict[str, dict[str, Any]] | None = None
+              ) -> Iterator[dict[str, Any]]:
+    """Measure every (backend, R) pair; yields one dict per measurement as it completes."""
+    for b in backends:
+        for r in domains:
+            yield measure(b, samples, r, repeats, horizon=horizon, knots=knots,
+                          iterations=iterations,
+                          backend_config=(backend_configs or {}).get(b))
+
+
+__all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "cpu_name", "measure", "run_bench"]

@@ -1,0 +1,82 @@
+"""``riskdr bench``: planner-step time against the physics floor, per backend and R."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def bench(
+    backend: Annotated[list[str] | None, typer.Option(
+        "--backend", help="Rollout backend (repeatable; default: mjx and mujoco).")] = None,
+    domains: Annotated[list[int] | None, typer.Option(
+        "--domains", "-R", help="R domains (repeatable; default: 1 4 16 32).")] = None,
+    samples: Annotated[int, typer.Option("--samples", "-K", min=1,
+                                         help="K sampled tapes.")] = 128,
+    repeats: Annotated[int, typer.Option(min=1, help="Timed replans per measurement.")] = 10,
+    nthread: Annotated[int | None, typer.Option(
+        min=0, help="Threads of the mujoco backend (default: all cores).")] = None,
+    as_json: Annotated[bool, typer.Option(
+        "--json", help="Print one JSON object per measurement per line.")] = False,
+    persistent_cache: Annotated[Path | None, typer.Option(
+        "--persistent-cache", help="Use a JAX persistent compilation cache in DIR.")] = None,
+    horizon: Annotated[float, typer.Option(hidden=True, min=0.0)] = 0.5,
+    knots: Annotated[int, typer.Option(hidden=True, min=1)] = 6,
+    iterations: Annotated[int, typer.Option(hidden=True, min=1)] = 1,
+) -> None:
+    """Time one planner step (Push-T, predictive sampling, 0.5 s horizon, 6 zero-order knots)
+    against the raw batched physics of the same size (the physics floor)."""
+    from riskdr_core import bench as lib
+
+    if persistent_cache is not None:
+        import jax
+
+        persistent_cache.mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(persistent_cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    backends = list(backend or lib.DEFAULT_BACKENDS)
+    rs = list(domains or lib.DEFAULT_DOMAINS)
+    if any(r < 0 for r in rs):
+        raise typer.BadParameter("--domains must be >= 0")
+    configs = {"mujoco": {"nthread": nthread}} if nthread is not None else None
+    rows = []
+    for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
+                           iterations=iterations, backend_configs=configs):
+        if as_json:
+            typer.echo(json.dumps(m))
+        else:
+            typer.echo(f"{m['backend']} K={m['samples']} R={m['domains']}: "
+                       f"{m['replan_ms_median']:.1f} ms/replan", err=True)
+        rows.append(m)
+    if not as_json:
+        _table(rows)
+
+
+def _table(rows: list[dict]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="riskdr bench: one replan vs the physics floor")
+    for col in ("backend", "K", "R", "replan ms (p10-p90)", "floor ms", "replan/floor",
+                "steps/s", "compile s"):
+        t.add_column(col, justify="left" if col == "backend" else "right")
+    for m in rows:
+        ratio = m["floor_ratio"]
+        style = "green" if ratio <= 1.10 else "yellow"
+        t.add_row(m["backend"], str(m["samples"]), str(m["domains"]),
+                  f"{m['replan_ms_median']:.1f} ({m['replan_ms_p10']:.1f}-"
+                  f"{m['replan_ms_p90']:.1f})",
+                  f"{m['floor_ms_median']:.1f}", f"[{style}]{ratio:.2f}[/{style}]",
+                  f"{m['steps_per_s'] / 1e3:.0f}k", f"{m['compile_s']:.1f}")
+    console = Console()
+    console.print(t)
+    if rows:
+        devices = sorted({m["device"] for m in rows})
+        console.print("device: " + "; ".join(devices) + f" | jax {rows[0]['jax']}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("bench")(bench)
