@@ -25,7 +25,6 @@ import numpy as np
 from riskdr_core import build, metrics
 from riskdr_core.config import RunConfig
 from riskdr_core.episode import EpisodeResult, StepRecord
-from riskdr_core.errors import ConfigError
 from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
 
 

@@ -135,7 +135,8 @@ def broken_tasks(tmp_path, monkeypatch):
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-tasks\nVersion: 1.0\n")
     (info / "entry_points.txt").write_text(
-        "[riskdr.tasks]\nbad_xml = broken_tasks_mod:bad_xml\nno_limits = broken_tasks_mod:no_limits\n")
+        "[riskdr.tasks]\nbad_xml = broken_tasks_mod:bad_xml\n"
+        "no_limits = broken_tasks_mod:no_limits\n")
     (tmp_path / "broken_tasks_mod.py").write_text(textwrap.dedent(BROKEN_TASKS))
     monkeypatch.syspath_prepend(str(tmp_path))
     importlib.invalidate_caches()

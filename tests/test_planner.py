@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import riskdr_core
-from riskdr_core import build, domains
+from riskdr_core import build
 from riskdr_core.config import validate_run
 from riskdr_core.episode import seed_keys
 from riskdr_core.planner import aggregate
@@ -84,14 +84,14 @@ def test_float_params_do_not_recompile(episode, jitted_step, setup):
     _step(episode, jitted_step, setup, params)
     before = len(jitted_step.traces)
     spc = dict(params.spc, sigma=jnp.asarray(0.05, jnp.float32))
-    s1, _ = _step(episode, jitted_step, setup, params._replace(spc=spc))
+    _step(episode, jitted_step, setup, params._replace(spc=spc))
     assert len(jitted_step.traces) == before
 
 
 def test_sigma_zero_keeps_nominal(episode, jitted_step, setup):
     params = episode.planner.default_params()
     spc = dict(params.spc, sigma=jnp.asarray(0.0, jnp.float32))
-    state, info = _step(episode, jitted_step, setup, params._replace(spc=spc))
+    state, _ = _step(episode, jitted_step, setup, params._replace(spc=spc))
     np.testing.assert_allclose(state.mean, 0.0, atol=1e-6)
 
 
@@ -115,7 +115,7 @@ def test_nonfinite_rollouts_rank_last_and_are_never_chosen(episode):
     running = jnp.ones((K, R, 2))
     running = running.at[3].set(jnp.nan).at[5, 1, 0].set(jnp.inf).at[6].set(-1.0)
     running = running.at[6, 0, 0].set(jnp.nan)  # lowest cost but one domain exploded
-    new_state, info = planner.update(state, params, samples, running, jnp.zeros((K, R)))
+    _, info = planner.update(state, params, samples, running, jnp.zeros((K, R)))
     assert int(info.nonfinite) == 3
     assert int(info.best_index) not in (3, 5, 6)
     assert not bool(info.all_nonfinite)
