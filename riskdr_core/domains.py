@@ -37,6 +37,21 @@ def num_domains(theta: Theta) -> int:
     return sizes.pop()
 
 
+def _placed(model: Any, value: Any) -> jax.Array:
+    """``value`` as an array placed like the model's arrays (a tracer is left alone).
+
+    Outside ``jit``, mixing committed model arrays with uncommitted replacements changes the
+    compilation cache key and recompiles a jitted consumer, so replacements are committed to
+    the model's device.
+    """
+    if isinstance(value, jax.core.Tracer):
+        return value
+    for leaf in jax.tree.leaves(model):
+        if isinstance(leaf, jax.Array) and not isinstance(leaf, jax.core.Tracer):
+            return jax.device_put(jnp.asarray(value), leaf.sharding)
+    return jnp.asarray(value)
+
+
 def batch_model(model: Any, theta: Theta) -> tuple[Any, Any]:
     """Replace the fields of an ``mjx.Model`` by batched ``theta``; returns ``(model, in_axes)``.
 
@@ -50,7 +65,7 @@ def batch_model(model: Any, theta: Theta) -> tuple[Any, Any]:
         if tuple(value.shape[1:]) != tuple(np.shape(base)):
             raise ValueError(f"theta[{name!r}] has shape {value.shape}, expected "
                              f"(R, {', '.join(map(str, np.shape(base)))})")
-    batched = model.replace(**{k: jnp.asarray(v) for k, v in theta.items()})
+    batched = model.replace(**{k: _placed(model, v) for k, v in theta.items()})
     in_axes = jax.tree.map(lambda _: None, model)
     in_axes = in_axes.replace(**{k: 0 for k in theta})
     return batched, in_axes
@@ -63,7 +78,7 @@ def select(theta: Theta, index: int | jax.Array) -> dict[str, jax.Array]:
 
 def apply_theta(model: Any, theta_one: Theta) -> Any:
     """Apply one domain's parameters (no domain axis) to an ``mjx.Model``."""
-    return model.replace(**{k: jnp.asarray(v) for k, v in theta_one.items()})
+    return model.replace(**{k: _placed(model, v) for k, v in theta_one.items()})
 
 
 def apply_to_mjmodel(mj_model: Any, theta_one: Mapping[str, Any]) -> Any:

@@ -121,7 +121,7 @@ def test_nonfinite_rollouts_rank_last_and_are_never_chosen(episode):
     assert not bool(info.all_nonfinite)
 
 
-def test_unstable_domains_keep_the_nominal(episode, setup):
+def test_unstable_domains_keep_the_nominal(episode, jitted_step, setup):
     """A deliberately unstable model (absurd gain, no damping): every rollout explodes."""
     planner = episode.planner
     theta = dict(setup.theta_domains)
@@ -130,8 +130,8 @@ def test_unstable_domains_keep_the_nominal(episode, setup):
     params = planner.default_params()
     state0 = planner.init(params)
     state0 = state0._replace(mean=jnp.full_like(state0.mean, 0.9))
-    state, info = jax.jit(planner.step)(state0, params, planner.rollout.prepare(theta),
-                                        setup.qpos0, setup.qvel0, jax.random.PRNGKey(0))
+    state, info = jitted_step(state0, params, planner.rollout.prepare(theta), setup.qpos0,
+                              setup.qvel0, jax.random.PRNGKey(0))
     assert bool(info.all_nonfinite) and int(info.nonfinite) == K
     np.testing.assert_allclose(state.mean, state0.mean)
 

@@ -29,8 +29,14 @@ def bench(
 ) -> None:
     """Time one planner step (Push-T, predictive sampling, 0.5 s horizon, 6 zero-order knots)
     against the raw batched physics of the same size (the physics floor)."""
+    import contextlib
+    import sys
+
     from riskdr_core import bench as lib
 
+    if as_json:  # keep stdout to JSON lines: MJX prints import notes (warp) on stdout
+        with contextlib.redirect_stdout(sys.stderr), contextlib.suppress(ImportError):
+            from mujoco import mjx  # noqa: F401
     if persistent_cache is not None:
         import jax
 

@@ -1,0 +1,252 @@
+"""Backends agree on the rollout contract (riskdr_core.rollout), and the host episode runs.
+
+The MJX backend (float32, JAX) and the native MuJoCo backend (float64, C) roll out the same
+tapes in the same domains; their costs agree to float32 / contact-solver tolerance.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from riskdr_core import registry
+from riskdr_core.episode import seed_keys, theta_fields
+
+K, H, R = 8, 20, 3
+
+
+@pytest.fixture(scope="module")
+def pusht():
+    task = registry.load("tasks", "pusht")
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    fields = theta_fields(sampler, model)
+    return task, sampler, model, fields
+
+
+@pytest.fixture(scope="module")
+def rollouts(pusht):
+    from riskdr_backends.mjx_backend import make_mjx_rollout
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    task, _, model, fields = pusht
+    return make_mjx_rollout(task, model, fields), make_mujoco_rollout(task, model, fields)
+
+
+def _inputs():
+    # pusher 4 mm below the T's stem (stem bottom at y = -0.132, radius 0.01), pushing +y
+    qpos = jnp.array([0.02, 0.01, 0.2, 0.0, 0.01, -0.15])
+    qvel = jnp.zeros(6)
+    u = jax.random.uniform(jax.random.PRNGKey(0), (K, H, 2), minval=-1.0, maxval=1.0)
+    u = u.at[:, :, 1].set(jnp.abs(u[:, :, 1]))
+    return qpos, qvel, u
+
+
+def _compare(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert a.shape == b.shape
+    assert np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+    scale = np.maximum(np.abs(a), 1e-3)
+    return float(np.max(np.abs(a - b) / scale))
+
+
+def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
+    task, sampler, model, _ = pusht
+    mjx_ro, mj_ro = rollouts
+    qpos, qvel, u = _inputs()
+    theta = sampler.sample(jax.random.PRNGKey(3), model, R)
+    ra, ta = jax.jit(mjx_ro.run)(mjx_ro.prepare(theta), qpos, qvel, u, task.params)
+    rb, tb = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
+    assert rb.shape == (K, R, H) and tb.shape == (K, R)
+    assert rb.dtype == jnp.float32 and tb.dtype == jnp.float32
+    # step 0 is the initial state itself: identical
+    np.testing.assert_allclose(np.asarray(ra)[:, :, 0], np.asarray(rb)[:, :, 0], rtol=1e-6)
+    # observed (Push-T, contacts): max relative diff ~1.2e-3 running, ~1e-3 terminal
+    assert _compare(ra, rb) < 5e-3
+    assert _compare(ta, tb) < 5e-3
+
+
+def test_mujoco_matches_mjx_nominal(pusht, rollouts):
+    from riskdr_core.domains import nominal_theta
+
+    task, _, model, fields = pusht
+    mjx_ro, mj_ro = rollouts
+    qpos, qvel, u = _inputs()
+    theta = nominal_theta(model, fields)  # R = 0: the nominal model as one domain
+    ra, ta = jax.jit(mjx_ro.run)(mjx_ro.prepare(theta), qpos, qvel, u, task.params)
+    rb, tb = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
+    assert rb.shape == (K, 1, H) and tb.shape == (K, 1)
+    assert _compare(ra, rb) < 5e-3
+    assert _compare(ta, tb) < 5e-3
+
+
+def test_mujoco_semantics_against_mj_step(pusht, rollouts):
+    """running[k, r, t] is the cost of the state *before* step t; terminal of x_H."""
+    task, sampler, model, _ = pusht
+    _, mj_ro = rollouts
+    qpos, qvel, u = _inputs()
+    theta = sampler.sample(jax.random.PRNGKey(4), model, 2)
+    running, terminal = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
+    from riskdr_backends.mujoco_backend import apply_theta
+
+    for r in range(2):
+        m = apply_theta(copy.copy(model), {k: np.asarray(v[r]) for k, v in theta.items()})
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(qpos)
+        k = 5
+        for t in range(H):
+            c = task.running_cost(jnp.asarray(d.qpos, jnp.float32),
+                                  jnp.asarray(d.qvel, jnp.float32), u[k, t], task.params)
+            np.testing.assert_allclose(running[k, r, t], c, rtol=1e-5, atol=1e-7)
+            d.ctrl[:] = np.asarray(u[k, t])
+            mujoco.mj_step(m, d)
+        c = task.terminal_cost(jnp.asarray(d.qpos, jnp.float32),
+                               jnp.asarray(d.qvel, jnp.float32), task.params)
+        np.testing.assert_allclose(terminal[k, r], c, rtol=1e-5, atol=1e-7)
+
+
+def test_mass_randomization_reaches_simple_bodies(pusht):
+    """MuJoCo C takes simple bodies' inertia from dof_M0: apply_theta refreshes it."""
+    from riskdr_backends.mujoco_backend import apply_theta
+
+    _, _, model, _ = pusht
+    mass = np.array(model.body_mass)
+    mass[2] *= 1.5  # the pusher (two slides: a "simple" body)
+    m = apply_theta(copy.copy(model), {"body_mass": mass})
+    d = mujoco.MjData(m)
+    d.ctrl[:] = [0.5, 0.0]
+    mujoco.mj_forward(m, d)
+    assert d.qacc[4] == pytest.approx(d.qfrc_actuator[4] / (0.1 * 1.5), rel=1e-9)
+    assert model.dof_M0[4] == pytest.approx(0.1)  # the original is untouched
+
+
+def test_mujoco_deterministic_over_threads(pusht):
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    task, sampler, model, fields = pusht
+    qpos, qvel, u = _inputs()
+    theta = sampler.sample(jax.random.PRNGKey(5), model, 2)
+    outs = []
+    for nthread in (0, 1, 3):
+        ro = make_mujoco_rollout(task, model, fields, nthread=nthread)
+        outs.append(np.asarray(ro.run(ro.prepare(theta), qpos, qvel, u, task.params)[0]))
+        ro.run.close()
+    for o in outs[1:]:
+        np.testing.assert_array_equal(outs[0], o)
+
+
+def test_mujoco_diverged_rollouts_are_nonfinite(pusht):
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    task, _, model, fields = pusht
+    ro = make_mujoco_rollout(task, model, fields, nthread=0)
+    qpos, qvel, u = _inputs()
+    theta = {"actuator_gainprm": np.broadcast_to(model.actuator_gainprm, (2, 2, 10)).copy(),
+             "actuator_biasprm": np.broadcast_to(model.actuator_biasprm, (2, 2, 10)).copy()}
+    theta["actuator_gainprm"][1, :, 0] = 1e30  # domain 1 explodes
+    theta["actuator_biasprm"][1, :, 2] = -1e30
+    running, terminal = ro.run(ro.prepare(theta), qpos, qvel, u, task.params)
+    assert np.all(np.isfinite(np.asarray(running[:, 0])))
+    assert not np.any(np.isfinite(np.asarray(terminal[:, 1])))
+
+
+def test_plugin_loads_and_config_is_checked():
+    from riskdr_core.errors import ConfigError
+
+    backend = registry.load("backends", "mujoco", nthread=1)
+    assert backend.name == "mujoco" and not backend.jittable
+    with pytest.raises(ConfigError):
+        registry.load("backends", "mujoco", nthread=-1)
+
+
+# ------------------------------------------------------------------------ host episode
+def _cfg(backend: str, seconds: float = 0.1, domains: int = 2):
+    from riskdr_core.config import validate_run
+
+    return validate_run({"backend": {"name": backend}, "planner": {"samples": 16},
+                         "episode": {"domains": domains, "seconds": seconds}, "seed": 1})
+
+
+@pytest.fixture(scope="module")
+def host_episode():
+    from riskdr_core.host_episode import build_host_episode
+
+    return build_host_episode(_cfg("mujoco"))
+
+
+def test_host_episode_runs_and_is_deterministic(host_episode):
+    from riskdr_core import metrics
+
+    ep = host_episode
+    params = ep.planner.default_params()
+    keys = seed_keys([1, 2])
+    a = ep.run(keys, params)
+    b = ep.run(keys, params)
+    N = ep.spec.num_replans
+    assert np.asarray(a.records.cost).shape == (2, N)
+    assert np.asarray(a.records.qpos).shape == (2, N, 6)
+    assert np.asarray(a.records.ctrl).shape == (2, N, 2)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    m = metrics.trial_metrics(a, ep.planner.task, ep.spec.replan_period)
+    assert len(m) == 2
+    for row in m:
+        assert np.isfinite(row["time_avg_cost"])
+        assert np.isfinite(row["final_position_error"])
+        assert np.isfinite(row["final_orientation_error"])
+
+
+def test_host_episode_seed_tree_and_chunk(host_episode):
+    """setup() is Episode.setup; chunk() by chunk gives run()'s records."""
+    from riskdr_core.episode import Episode
+
+    ep = host_episode
+    params = ep.planner.default_params()
+    key = seed_keys([3])[0]
+    ref = Episode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
+                  planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
+                  exec_grid=ep.exec_grid).setup(key)
+    setup = ep.setup(key)
+    for x, y in zip(jax.tree.leaves(setup), jax.tree.leaves(ref), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    carry = ep.init_carry(setup, params)
+    first = carry
+    costs = []
+    for _ in range(ep.spec.num_replans):
+        carry, rec = ep.chunk(carry, params, setup)
+        costs.append(float(rec.cost))
+    np.testing.assert_array_equal(first.data, ep.init_carry(setup, params).data)  # no mutation
+    batch = ep.run(key[None], params)
+    np.testing.assert_allclose(costs, np.asarray(batch.records.cost)[0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(ep.final_qpos(carry)),
+                               np.asarray(batch.final_qpos)[0], rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_host_episode_close_to_mjx_episode():
+    from riskdr_core import build
+    from riskdr_core.host_episode import build_host_episode
+
+    host = build_host_episode(_cfg("mujoco", seconds=0.2))
+    mjx_ep = build.build_episode(_cfg("mjx", seconds=0.2))
+    params = host.planner.default_params()
+    keys = seed_keys([1])
+    a = host.run(keys, params)
+    b = mjx_ep.compiled_run()(keys, params)
+    np.testing.assert_allclose(np.asarray(a.records.cost), np.asarray(b.records.cost),
+                               rtol=2e-2)
+    np.testing.assert_allclose(np.asarray(a.final_qpos), np.asarray(b.final_qpos), atol=5e-3)
+
+
+def test_runner_simulate_uses_host_episode():
+    from riskdr_core.runner import simulate
+
+    result, times, compile_s, _ = simulate(_cfg("mujoco", seconds=0.06, domains=0))
+    assert np.asarray(result.records.cost).shape == (1, 3)
+    assert np.all(np.isfinite(np.asarray(result.records.cost)))
+    assert compile_s > 0 and len(times) == 3
