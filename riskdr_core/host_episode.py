@@ -51,28 +51,111 @@ _PLANNER_FNS: dict[int, tuple[Planner, dict[str, Any]]] = {}
 def planner_fns(planner: Planner) -> dict[str, Any]:
     """Jitted pieces of a planner, built once per planner object.
 
-    ``keys(key) -> (key, keys (iterations, 2))`` is ``Episode.chunk``'s split followed by
-    ``Planner.step``'s; ``propose`` and ``update`` are the planner's; ``*_s`` are the same
-    functions ``vmap``-ed over seeds (params shared).
+    * ``keys(key) -> (key, keys (iterations, 2))``: ``Episode.chunk``'s split followed by
+      ``Planner.step``'s; ``split(key) -> (iterations, 2)``: ``Planner.step``'s alone;
+    * ``propose``: the planner's;
+    * ``update(state, params, samples, running, terminal, nonfinite, all_bad)``: the
+      planner's, with the diagnostics of earlier iterations accumulated as in
+      ``Planner.step``;
+    * ``finish(state, params, samples, controls, q0, v0, traj, ok, nonfinite, all_bad)``:
+      for rollouts that offer ``states`` / ``cost_fn`` (the ``mujoco`` backend), costs and
+      update fused in one call;
+    * ``*_s``: the same ``vmap``-ed over seeds (params shared; ``finish_s`` computes all
+      seeds' costs at once).
     """
     hit = _PLANNER_FNS.get(id(planner))
     if hit is not None and hit[0] is planner:
         return hit[1]
     iters = planner.spec.iterations
 
+    def split(key: jax.Array) -> jax.Array:
+        return jax.random.split(key, iters)
+
     def keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
         key, k_step = jax.random.split(key)
-        return key, jax.random.split(k_step, iters)
+        return key, split(k_step)
 
-    fns = {"keys": jax.jit(keys), "propose": jax.jit(planner.propose),
-           "update": jax.jit(planner.update),
-           "keys_s": jax.jit(jax.vmap(keys)),
+    def update(state: SPCState, params: PlannerParams, samples: jax.Array,
+               running: jax.Array, terminal: jax.Array, nonfinite: jax.Array,
+               all_bad: jax.Array) -> tuple[SPCState, PlannerInfo]:
+        state, info = planner.update(state, params, samples, running, terminal)
+        return state, info._replace(nonfinite=nonfinite + info.nonfinite,
+                                    all_nonfinite=all_bad | info.all_nonfinite)
+
+    update_s = jax.vmap(update, in_axes=(0, None, 0, 0, 0, 0, 0))
+    fns = {"split": jax.jit(split), "keys": jax.jit(keys), "propose": jax.jit(planner.propose),
+           "update": jax.jit(update), "keys_s": jax.jit(jax.vmap(keys)),
            "propose_s": jax.jit(jax.vmap(planner.propose, in_axes=(0, None, 0))),
-           "update_s": jax.jit(jax.vmap(planner.update, in_axes=(0, None, 0, 0, 0)))}
+           "update_s": jax.jit(update_s)}
+    run = planner.rollout.run
+    cost_fn = getattr(run, "cost_fn", None)
+    if cost_fn is not None and hasattr(run, "states"):
+        def finish_s(state: SPCState, params: PlannerParams, samples: jax.Array,
+                     controls: jax.Array, q0: jax.Array, v0: jax.Array, traj: jax.Array,
+                     ok: jax.Array, nonfinite: jax.Array, all_bad: jax.Array
+                     ) -> tuple[SPCState, PlannerInfo]:
+            running, terminal = cost_fn(q0, v0, traj, ok, controls, params.task)
+            return update_s(state, params, samples, running, terminal, nonfinite, all_bad)
+
+        def finish(state: SPCState, params: PlannerParams, samples: jax.Array,
+                   controls: jax.Array, q0: jax.Array, v0: jax.Array, traj: jax.Array,
+                   ok: jax.Array, nonfinite: jax.Array, all_bad: jax.Array
+                   ) -> tuple[SPCState, PlannerInfo]:
+            running, terminal = cost_fn(q0[None], v0[None], traj, ok, controls[None],
+                                        params.task)
+            return update(state, params, samples, running[0], terminal[0], nonfinite,
+                          all_bad)
+
+        fns["finish"] = jax.jit(finish)
+        fns["finish_s"] = jax.jit(finish_s)
     if len(_PLANNER_FNS) > 16:
         _PLANNER_FNS.clear()
     _PLANNER_FNS[id(planner)] = (planner, fns)  # keeps the planner alive: its id stays valid
     return fns
+
+
+def plan_iterations(planner: Planner, state: SPCState, params: PlannerParams,
+                    groups: Sequence[Any], qpos: np.ndarray, qvel: np.ndarray,
+                    keys: jax.Array, batched: bool) -> tuple[SPCState, PlannerInfo]:
+    """The iterations of one replan on a host rollout (``Planner.step``'s loop).
+
+    ``batched``: ``state`` and ``keys (S, iterations, 2)`` have a seed axis, ``groups`` holds
+    each seed's domain models and ``qpos (S, nq)`` / ``qvel (S, nv)`` (float64) the seeds'
+    states; all seeds' rollouts go into one call. Otherwise ``groups = [models]`` and
+    ``qpos (nq,)``, ``qvel (nv,)``, ``keys (iterations, 2)``.
+    """
+    fns = planner_fns(planner)
+    run = planner.rollout.run
+    sfx = "_s" if batched else ""
+    shape = (len(groups),) if batched else ()
+    nonfinite = np.zeros(shape, np.int32)
+    all_bad = np.zeros(shape, bool)
+    q32, v32 = np.asarray(qpos, np.float32), np.asarray(qvel, np.float32)
+    qs = np.asarray(qpos, np.float64).reshape(len(groups), -1)
+    vs = np.asarray(qvel, np.float64).reshape(len(groups), -1)
+    info = None
+    for i in range(planner.spec.iterations):
+        samples, controls = fns["propose" + sfx](state, params, keys[:, i] if batched
+                                                 else keys[i])
+        if "finish" in fns:
+            c = np.asarray(controls)
+            traj, ok = run.states(groups, qs, vs, c if batched else c[None])
+            state, info = fns["finish" + sfx](state, params, samples, controls, q32, v32,
+                                              traj, ok, nonfinite, all_bad)
+        else:
+            if not batched:
+                running, terminal = run(groups[0], qpos, qvel, controls, params.task)
+            elif hasattr(run, "run_many"):
+                running, terminal = run.run_many(groups, qs, vs, controls, params.task)
+            else:
+                outs = [run(groups[s], qs[s], vs[s], controls[s], params.task)
+                        for s in range(len(groups))]
+                running = jnp.stack([o[0] for o in outs])
+                terminal = jnp.stack([o[1] for o in outs])
+            state, info = fns["update" + sfx](state, params, samples, running, terminal,
+                                              nonfinite, all_bad)
+        nonfinite, all_bad = info.nonfinite, info.all_nonfinite
+    return state, info
 
 
 def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[str, Any]:
@@ -102,18 +185,9 @@ def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, mod
     Same keys as ``Planner.step`` (``split(key, iterations)``), so a jittable and a host
     backend see the same samples.
     """
-    fns = planner_fns(planner)
-    run = planner.rollout.run
-    nonfinite = jnp.zeros((), jnp.int32)
-    all_bad = jnp.zeros((), bool)
-    info = None
-    for key_i in jax.random.split(key, planner.spec.iterations):
-        samples, controls = fns["propose"](state, params, key_i)
-        running, terminal = run(models, qpos, qvel, controls, params.task)
-        state, info = fns["update"](state, params, samples, running, terminal)
-        nonfinite = nonfinite + info.nonfinite
-        all_bad = all_bad | info.all_nonfinite
-    return state, info._replace(nonfinite=nonfinite, all_nonfinite=all_bad)
+    keys = planner_fns(planner)["split"](key)
+    return plan_iterations(planner, state, params, [models], np.asarray(qpos, np.float64),
+                           np.asarray(qvel, np.float64), keys, batched=False)
 
 
 # ----------------------------------------------------------------------------- the episode
@@ -234,18 +308,9 @@ class HostEpisode:
         key, keys = fns["keys"](carry.key)
         qpos64, qvel64 = self._qpos_qvel(carry.data)
         qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
-        models = self.domain_models(setup)
-        run = self.planner.rollout.run
-        state = carry.state
-        nonfinite = jnp.zeros((), jnp.int32)
-        all_bad = jnp.zeros((), bool)
-        info = None
-        for i in range(self.planner.spec.iterations):
-            samples, controls = fns["propose"](state, params, keys[i])
-            running, terminal = run(models, qpos64, qvel64, controls, params.task)
-            state, info = fns["update"](state, params, samples, running, terminal)
-            nonfinite = nonfinite + info.nonfinite
-            all_bad = all_bad | info.all_nonfinite
+        state, info = plan_iterations(self.planner, carry.state, params,
+                                      [self.domain_models(setup)], qpos64, qvel64, keys,
+                                      batched=False)
         new_state, u, errors, best = fns["post"](state, info, qpos, qvel)
         u64 = np.asarray(u, np.float64)
         data, qs, vs = self._execute(setup, carry.data, u64)
@@ -253,7 +318,8 @@ class HostEpisode:
                                 u, params.task)
         record = StepRecord(cost=cost, position_error=errors["position"],
                             orientation_error=errors["orientation"], qpos=qpos, ctrl=u[0],
-                            best_score=best, nonfinite=nonfinite, all_nonfinite=all_bad)
+                            best_score=best, nonfinite=info.nonfinite,
+                            all_nonfinite=info.all_nonfinite)
         return Carry(data, new_state, key), record
 
     def final_qpos(self, carry: Carry) -> jax.Array:
@@ -276,8 +342,6 @@ class HostEpisode:
         key = jnp.stack([c.key for c in carries])
         data = [c.data for c in carries]
         groups = [self.domain_models(s) for s in setups]
-        run = self.planner.rollout.run
-        run_many = getattr(run, "run_many", None)
         fns = self._fns
         records = []
         for _ in range(self.spec.num_replans):
@@ -286,21 +350,8 @@ class HostEpisode:
             qpos64 = np.stack([q for q, _ in qv])
             qvel64 = np.stack([v for _, v in qv])
             qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
-            nonfinite = jnp.zeros((S,), jnp.int32)
-            all_bad = jnp.zeros((S,), bool)
-            info = None
-            for i in range(self.planner.spec.iterations):
-                samples, controls = fns["propose_s"](state, params, ks[:, i])
-                if run_many is not None:
-                    running, terminal = run_many(groups, qpos64, qvel64, controls, params.task)
-                else:
-                    outs = [run(groups[s], qpos64[s], qvel64[s], controls[s], params.task)
-                            for s in range(S)]
-                    running = jnp.stack([o[0] for o in outs])
-                    terminal = jnp.stack([o[1] for o in outs])
-                state, info = fns["update_s"](state, params, samples, running, terminal)
-                nonfinite = nonfinite + info.nonfinite
-                all_bad = all_bad | info.all_nonfinite
+            state, info = plan_iterations(self.planner, state, params, groups, qpos64,
+                                          qvel64, ks, batched=True)
             state, u, errors, best = fns["post_s"](state, info, qpos, qvel)
             u64 = np.asarray(u, np.float64)
             ex = [self._execute(setups[s], data[s], u64[s]) for s in range(S)]
@@ -308,10 +359,10 @@ class HostEpisode:
             qs = jnp.asarray(np.stack([e[1] for e in ex]), jnp.float32)
             vs = jnp.asarray(np.stack([e[2] for e in ex]), jnp.float32)
             cost = fns["exec_cost_s"](qs, vs, u, params.task)
-            records.append(StepRecord(cost=cost, position_error=errors["position"],
-                                      orientation_error=errors["orientation"], qpos=qpos,
-                                      ctrl=u[:, 0], best_score=best, nonfinite=nonfinite,
-                                      all_nonfinite=all_bad))
+            records.append(StepRecord(
+                cost=cost, position_error=errors["position"],
+                orientation_error=errors["orientation"], qpos=qpos, ctrl=u[:, 0],
+                best_score=best, nonfinite=info.nonfinite, all_nonfinite=info.all_nonfinite))
         recs = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)  # (S, N, ...)
         final_qpos = jnp.stack([jnp.asarray(self._qpos_qvel(d)[0], jnp.float32)
                                 for d in data])
@@ -356,4 +407,4 @@ def build_host_episode(cfg: Any, risks: Sequence[RiskOperator] | None = None,
 
 
 __all__ = ["HostEpisode", "build_host_episode", "host_plan_step", "make_host_episode",
-           "planner_fns"]
+           "plan_iterations", "planner_fns"]

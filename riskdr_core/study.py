@@ -26,6 +26,12 @@ SIGKILL) loses at most the cell in progress.
 Timing: ``planning_ms`` is the wall time of a cell's run divided by its number of replans,
 with the ``S`` seeds batched in one call (it includes the execution steps on the true model
 and excludes compilation); ``planning_ms_per_seed`` divides it by ``S`` further.
+
+Devices: with several local devices (GPUs, or CPU devices from
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``, about 2x faster on a 2-core CPU) the
+seeds of each call are split over them. Results then agree with a one-device run only to
+float round-off (XLA compiles the partitioned program differently), so each cell records
+its devices in ``timing``.
 """
 
 from __future__ import annotations

@@ -437,7 +437,7 @@ def test_mjx_matches_mujoco_scripted_push(dt, mjx_rollout):
     np.testing.assert_allclose(jq[-1, :2], cq[-1, :2], atol=2e-3)
     assert abs(jq[-1, 2] - cq[-1, 2]) < 2e-2
     assert np.abs(jq[:, :2] - cq[:, :2]).max() < 2e-3
-    # the block stays on the floor (box-plane contacts carry it)
+    # the block stays on the floor (the two foot-plane contacts carry it)
     assert np.abs(cq[:, pt.BLOCK_Z]).max() < 5e-3 and np.abs(jq[:, pt.BLOCK_Z]).max() < 5e-3
     # MJX's contact slots are exactly the declared pairs; pusher contact seen as in C
     pusher_touch = (jdist[:, :2] < 0).any(axis=1)
@@ -454,8 +454,9 @@ def test_mjx_contact_slots(mx1, mj1, mjx_rollout):
         key = tuple(sorted((int(g1), int(g2))))
         groups[key] = groups.get(key, 0) + 1
     f, b, s, p = (_gid(mj1, n) for n in (FLOOR, BAR, STEM, PUSHER))
-    # box-plane: 4 contacts per box; sphere-box: 1
-    assert groups == {tuple(sorted((f, b))): 4, tuple(sorted((f, s))): 4,
+    bf, sf = _gid(mj1, "bar_foot"), _gid(mj1, "stem_foot")
+    # one sphere-plane contact per floor foot; sphere-box: 1 per box
+    assert groups == {tuple(sorted((f, bf))): 1, tuple(sorted((f, sf))): 1,
                       tuple(sorted((p, b))): 1, tuple(sorted((p, s))): 1}
 
 
@@ -498,7 +499,7 @@ def test_planar_joints_alone_give_no_floor_friction():
     d.qvel[0] = 0.5
     for _ in range(100):
         mujoco.mj_step(m, d)
-    assert d.ncon == 8  # the floor contacts exist ...
+    assert d.ncon == 2  # the floor contacts exist (one per foot) ...
     assert d.qvel[0] == pytest.approx(0.5, abs=1e-6)  # ... but do not slow the block
 
 

@@ -323,6 +323,40 @@ def test_cell_files_are_checked(tmp_path):
     assert res.missing == [c.id for c in cells] and not res.trials
 
 
+def test_seed_batches_are_padded_and_reassembled(monkeypatch):
+    """seed_batch splits a cell's seeds into equal calls (the last one padded)."""
+    import jax.numpy as jnp
+
+    from riskdr_core.episode import EpisodeResult, StepRecord
+
+    (cell,) = cells_of({}, seeds=5)
+    (group,) = S.group_cells([cell])
+    runner = S._GroupRunner(group, [1, 2, 3, 4, 5], seed_batch=2)
+    runner.devices = runner.devices[:1]
+    calls = []
+
+    def fake_run(keys, params):
+        seeds = np.asarray(keys)[:, 1].astype(float)
+        calls.append(seeds.tolist())
+        z = jnp.zeros((len(seeds), 3))
+        cost = jnp.asarray(seeds)[:, None] * jnp.ones(3)
+        rec = StepRecord(cost=cost, position_error=z + 1.0, orientation_error=z, qpos=z,
+                         ctrl=z, best_score=z, nonfinite=z.astype(int), all_nonfinite=z > 0)
+        return EpisodeResult(rec, z, jnp.asarray(seeds), z[:, 0])
+
+    class Task:
+        goal_reached = staticmethod(lambda e: e["position"] < 0.5)
+
+    monkeypatch.setattr(S, "cell_planner_params", lambda *a: None)
+    runner.fn, runner.episode, runner.task = fake_run, type("E", (), {"planner": None}), Task
+    trials, curves, timing = runner.run(cell)
+    assert calls == [[1, 2], [3, 4], [5, 5]]
+    assert [t["seed"] for t in trials] == [1, 2, 3, 4, 5]
+    assert [t["time_avg_cost"] for t in trials] == [1.0, 2.0, 3.0, 4.0, 5.0]
+    assert [t["final_position_error"] for t in trials] == [1.0, 2.0, 3.0, 4.0, 5.0]
+    assert curves["cost"].shape == (5, 3) and timing["seeds_per_call"] == 2
+
+
 def test_load_results_errors(tmp_path):
     f = tmp_path / "file.txt"
     f.write_text("x")

@@ -136,7 +136,7 @@ class HostRun:
         self._lock = threading.Lock()  # one rollout call at a time per pool / MjData set
         self._buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._model_lists: dict[tuple[int, ...], tuple[list[Any], tuple[Any, ...]]] = {}
-        self._costs = jax.jit(self._cost_fn, static_argnums=(0,))
+        self._costs = jax.jit(self.cost_fn)
 
     # ------------------------------------------------------------------ models
     def prepare(self, theta: Mapping[str, Any]) -> HostModels:
@@ -195,33 +195,55 @@ class HostRun:
         return state
 
     # ------------------------------------------------------------------ costs
-    def _cost_fn(self, shape: tuple[int, int, int], q0: jax.Array, v0: jax.Array,
-                 traj: jax.Array, ok: jax.Array, controls: jax.Array, task_params: Any
-                 ) -> tuple[jax.Array, jax.Array]:
-        S, R, K = shape
+    def states(self, groups: Sequence[HostModels], qpos: Any, qvel: Any, controls: Any
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Roll out and return ``(traj, ok)`` for :meth:`cost_fn`.
+
+        ``traj (B, H, nq + nv)`` float32 holds the states ``x_1 .. x_H`` of each row
+        (rows ordered seed, domain, tape), ``ok (B, H)`` whether each state is valid
+        (``False`` from a divergence on: ``mujoco.rollout`` stops advancing time there).
+        """
+        qpos = np.asarray(qpos, np.float64).reshape(len(groups), self.nq)
+        qvel = np.asarray(qvel, np.float64).reshape(len(groups), self.nv)
+        ctrl = np.asarray(controls, np.float64)
+        H = ctrl.shape[2]
+        init = np.zeros((len(groups), self.nstate))
+        init[:, 1:1 + self.nq] = qpos
+        init[:, 1 + self.nq:1 + self.nq + self.nv] = qvel
+        state = self.physics(groups, init, ctrl)
+        ok = np.abs(state[..., 0] - self.dt * np.arange(1, H + 1)) <= 0.5 * self.dt
+        return state[..., 1:1 + self.nq + self.nv].astype(np.float32), ok
+
+    def cost_fn(self, q0: jax.Array, v0: jax.Array, traj: jax.Array, ok: jax.Array,
+                controls: jax.Array, task_params: Any) -> tuple[jax.Array, jax.Array]:
+        """Costs from :meth:`states` (pure ``jnp``, jittable; sizes from the shapes).
+
+        ``q0 (S, nq)``, ``v0 (S, nv)``: the initial states; ``controls (S, K, H, nu)``.
+        Returns ``running (S, K, R, H)`` and ``terminal (S, K, R)`` float32.
+        """
+        S, K, H, nu = controls.shape
+        R = traj.shape[0] // (S * K)
         nq, nv = self.nq, self.nv
-        H, nu = controls.shape[2], controls.shape[3]
         traj = traj.reshape(S, R, K, H, nq + nv)
         ok = ok.reshape(S, R, K, H)
-        qpos, qvel = traj[..., :nq], traj[..., nq:]
-        x0 = jnp.concatenate([q0, v0], axis=-1)  # (S, nq + nv)
+        x0 = jnp.concatenate([q0, v0], axis=-1).astype(traj.dtype)  # (S, nq + nv)
         x0 = jnp.broadcast_to(x0[:, None, None, None], (S, R, K, 1, nq + nv))
         x_run = jnp.concatenate([x0, traj[..., :-1, :]], axis=-2)  # x_0 .. x_{H-1}
-        u = jnp.broadcast_to(controls[:, None], (S, R, K, H, nu))
+        u = jnp.broadcast_to(controls[:, None], (S, R, K, H, nu)).astype(jnp.float32)
         N = S * R * K * H
         running = jax.vmap(self.task.running_cost, in_axes=(0, 0, 0, None))(
             x_run[..., :nq].reshape(N, nq), x_run[..., nq:].reshape(N, nv),
             u.reshape(N, nu), task_params).reshape(S, R, K, H)
+        x_H = traj[..., -1, :].reshape(S * R * K, nq + nv)
         terminal = jax.vmap(self.task.terminal_cost, in_axes=(0, 0, None))(
-            qpos[..., -1, :].reshape(S * R * K, nq), qvel[..., -1, :].reshape(S * R * K, nv),
-            task_params).reshape(S, R, K)
-        # a rollout that diverged is NaN from its first bad step on (state x_{t+1} bad ->
-        # running cost of steps > t and the terminal cost)
+            x_H[:, :nq], x_H[:, nq:], task_params).reshape(S, R, K)
+        # a rollout that diverged is NaN from its first bad step on: invalid x_{t+1} makes
+        # the running costs of steps > t and the terminal cost NaN
         good = jnp.cumprod(ok.astype(jnp.int32), axis=-1).astype(bool)  # x_{t+1} valid
         good_run = jnp.concatenate([jnp.ones_like(good[..., :1]), good[..., :-1]], axis=-1)
         running = jnp.where(good_run, running, jnp.nan).astype(jnp.float32)
         terminal = jnp.where(good[..., -1], terminal, jnp.nan).astype(jnp.float32)
-        return jnp.moveaxis(running, 2, 1), jnp.moveaxis(terminal, 2, 1)  # (S, K, R, ...)
+        return jnp.moveaxis(running, 2, 1), jnp.moveaxis(terminal, 2, 1)
 
     def run_many(self, groups: Sequence[HostModels], qpos: Any, qvel: Any, controls: Any,
                  task_params: Any) -> tuple[jax.Array, jax.Array]:
@@ -230,22 +252,11 @@ class HostRun:
         ``qpos (S, nq)``, ``qvel (S, nv)``, ``controls (S, K, H, nu)``; ``groups[s]`` are
         seed ``s``'s domains. Returns ``running (S, K, R, H)`` and ``terminal (S, K, R)``.
         """
-        qpos = np.asarray(qpos, np.float64).reshape(len(groups), self.nq)
-        qvel = np.asarray(qvel, np.float64).reshape(len(groups), self.nv)
-        ctrl = np.asarray(controls, np.float64)
-        S, K, H, _ = ctrl.shape
-        R = groups[0].num_domains
-        init = np.zeros((S, self.nstate))
-        init[:, 1:1 + self.nq] = qpos
-        init[:, 1 + self.nq:1 + self.nq + self.nv] = qvel
-        state = self.physics(groups, init, ctrl)
-        expected = self.dt * np.arange(1, H + 1)
-        ok = np.abs(state[..., 0] - expected) <= 0.5 * self.dt  # time stops on divergence
-        traj = state[..., 1:1 + self.nq + self.nv].astype(np.float32)
-        return self._costs((S, R, K), jnp.asarray(qpos, jnp.float32),
-                           jnp.asarray(qvel, jnp.float32), traj, ok,
-                           jnp.asarray(controls, jnp.float32),
-                           task_params)
+        traj, ok = self.states(groups, qpos, qvel, controls)
+        S = len(groups)
+        return self._costs(jnp.asarray(np.reshape(qpos, (S, self.nq)), jnp.float32),
+                           jnp.asarray(np.reshape(qvel, (S, self.nv)), jnp.float32),
+                           traj, ok, jnp.asarray(controls, jnp.float32), task_params)
 
     def __call__(self, models: HostModels, qpos: Any, qvel: Any, controls: Any,
                  task_params: Any) -> tuple[jax.Array, jax.Array]:

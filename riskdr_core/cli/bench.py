@@ -66,22 +66,23 @@ def _table(rows: list[dict]) -> None:
     from rich.table import Table
 
     t = Table(title="riskdr bench: one replan vs the physics floor")
-    for col in ("backend", "K", "R", "replan ms (p10-p90)", "floor ms", "replan/floor",
-                "steps/s", "compile s"):
+    for col in ("backend", "K", "R", "replan ms", "p10-p90", "floor ms", "ratio", "steps/s",
+                "compile s"):
         t.add_column(col, justify="left" if col == "backend" else "right")
     for m in rows:
         ratio = m["floor_ratio"]
         style = "green" if ratio <= 1.10 else "yellow"
         t.add_row(m["backend"], str(m["samples"]), str(m["domains"]),
-                  f"{m['replan_ms_median']:.1f} ({m['replan_ms_p10']:.1f}-"
-                  f"{m['replan_ms_p90']:.1f})",
+                  f"{m['replan_ms_median']:.1f}",
+                  f"{m['replan_ms_p10']:.1f}-{m['replan_ms_p90']:.1f}",
                   f"{m['floor_ms_median']:.1f}", f"[{style}]{ratio:.2f}[/{style}]",
                   f"{m['steps_per_s'] / 1e3:.0f}k", f"{m['compile_s']:.1f}")
     console = Console()
     console.print(t)
     if rows:
         devices = sorted({m["device"] for m in rows})
-        console.print("device: " + "; ".join(devices) + f" | jax {rows[0]['jax']}")
+        console.print("ratio = replan / physics floor (same K·R rollouts, no sampling or "
+                      "costs); device: " + "; ".join(devices) + f" | jax {rows[0]['jax']}")
 
 
 def register(app: typer.Typer) -> None:

@@ -45,6 +45,7 @@ def _register() -> None:
     run.register(app)
     from riskdr_core.cli import bench; bench.register(app)  # noqa: E702, I001
     from riskdr_core.cli import study; study.register(app)  # noqa: E702, I001
+    from riskdr_core.cli import scaffold; scaffold.register(app)  # noqa: E702, I001
 
 
 _register()

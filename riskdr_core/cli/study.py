@@ -11,12 +11,12 @@ from riskdr_core.errors import ConfigError
 
 Set = Annotated[list[str] | None, typer.Option(
     "--set", help="Override a field: --set risk.config.alpha=0.1 (base config), "
-                  "--set study.seeds=3, --set 'study.grid.risk.name=[mean,max]' (repeatable).")]
+                  r"--set study.seeds=3, --set 'study.grid.risk.name=\[mean,max]' (repeatable).")]
 
 
 def study(
     config: Annotated[Path | None, typer.Argument(
-        help="Study file (TOML/YAML): a run config plus a [study] table.")] = None,
+        help=r"Study file (TOML/YAML): a run config plus a \[study] table.")] = None,
     preset: Annotated[str | None, typer.Option(
         help="Run a shipped preset instead of a file (see --list-presets).")] = None,
     out: Annotated[Path | None, typer.Option(

@@ -68,6 +68,13 @@
       <joint name="block_z" type="slide" axis="0 0 1"/>
       <geom name="bar" type="box" size="0.1 0.025 0.01" pos="0 0.0428571 0" density="500"
             rgba="0.85 0.35 0.25 1" contype="0" conaffinity="0"/>
+      <!-- floor contact points: one small sphere under each box's centroid, so each floor pair
+           is one sphere-plane contact instead of four box-plane corners (half the MJX cost);
+           two separated points still give friction a yaw torque. Massless, not drawn. -->
+      <geom name="bar_foot" type="sphere" size="0.005" pos="0 0.0428571 -0.005" mass="0"
+            contype="0" conaffinity="0" group="3"/>
+      <geom name="stem_foot" type="sphere" size="0.005" pos="0 -0.0571429 -0.005" mass="0"
+            contype="0" conaffinity="0" group="3"/>
       <geom name="stem" type="box" size="0.025 0.075 0.01" pos="0 -0.0571429 0" density="500"
             rgba="0.85 0.35 0.25 1" contype="0" conaffinity="0"/>
     </body>
@@ -83,9 +90,9 @@
 
   <!-- the only contacts that can occur; pair order is part of the interface (theta rows) -->
   <contact>
-    <pair name="bar_floor" geom1="floor" geom2="bar" condim="3"
+    <pair name="bar_floor" geom1="floor" geom2="bar_foot" condim="3"
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
-    <pair name="stem_floor" geom1="floor" geom2="stem" condim="3"
+    <pair name="stem_floor" geom1="floor" geom2="stem_foot" condim="3"
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>
     <pair name="bar_pusher" geom1="pusher" geom2="bar" condim="1"
           friction="1 1 0.005 0.0001 0.0001" solref="0.02 1"/>

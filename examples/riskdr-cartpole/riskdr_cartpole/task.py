@@ -1,0 +1,100 @@
+"""The cart-pole task: keep the pole upright with the cart near the origin.
+
+State layout (``cartpole.xml``)::
+
+    qpos = qvel index   0 cart x [m]   1 pole angle θ [rad] (0 = upright)
+    ctrl                0 force on the cart, |u| <= 1 (gear 10 N)
+
+Costs, with ``wrap`` into ``(-π, π]``::
+
+    running  = w_x x² + w_theta (1 - cos θ) + w_v (ẋ² + θ̇²) + w_u u²
+    terminal = w_terminal (w_x x² + w_theta (1 - cos θ))
+
+Errors (used by metrics and plots): ``position = |x|``, ``orientation = |wrap(θ)|``.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from pydantic import Field
+
+from riskdr_core import PluginConfig, Task, plugin
+
+Array = jax.Array
+NQ = NV = 2
+
+
+def make_model(timestep: float = 0.01) -> mujoco.MjModel:
+    """A fresh nominal cart-pole ``MjModel`` with ``opt.timestep = timestep``."""
+    xml = resources.files("riskdr_cartpole").joinpath("cartpole.xml").read_text()
+    model = mujoco.MjModel.from_xml_string(xml)
+    model.opt.timestep = float(timestep)
+    return model
+
+
+def wrap(angle: Array) -> Array:
+    """An angle wrapped into ``(-π, π]``."""
+    return jnp.pi - jnp.mod(jnp.pi - angle, 2 * jnp.pi)
+
+
+class CartPoleConfig(PluginConfig):
+    """Options of the cart-pole task: float weights are traced params, ranges are static."""
+
+    w_x: float = Field(1.0, ge=0.0, description="cart position weight")
+    w_theta: float = Field(5.0, ge=0.0, description="pole angle weight, on 1 - cos θ")
+    w_v: float = Field(0.01, ge=0.0, description="velocity weight (cart and pole)")
+    w_u: float = Field(0.01, ge=0.0, description="control effort weight")
+    w_terminal: float = Field(1.0, ge=0.0, description="terminal cost factor")
+    cart_range: float = Field(0.2, ge=0.0, description="initial cart x ~ U(-r, r) [m]")
+    angle_range: float = Field(0.3, ge=0.0, le=math.pi,
+                               description="initial pole angle ~ U(-r, r) [rad]")
+    position_tolerance: float = Field(0.05, gt=0.0, description="goal: |x| below [m]")
+    orientation_tolerance: float = Field(0.05, gt=0.0, description="goal: |θ| below [rad]")
+
+
+def running_cost(qpos: Array, qvel: Array, ctrl: Array, params: dict) -> Array:
+    """The running cost of one state and control (pure ``jnp``, a scalar)."""
+    return (params["w_x"] * qpos[0] ** 2 + params["w_theta"] * (1.0 - jnp.cos(qpos[1]))
+            + params["w_v"] * jnp.sum(qvel ** 2) + params["w_u"] * jnp.sum(ctrl ** 2))
+
+
+def terminal_cost(qpos: Array, qvel: Array, params: dict) -> Array:
+    """``w_terminal`` times the position and angle terms of the running cost."""
+    del qvel
+    return params["w_terminal"] * (params["w_x"] * qpos[0] ** 2
+                                   + params["w_theta"] * (1.0 - jnp.cos(qpos[1])))
+
+
+def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
+    """``position = |x|`` [m] and ``orientation = |wrap(θ)|`` [rad]."""
+    del qvel
+    return {"position": jnp.abs(qpos[0]), "orientation": jnp.abs(wrap(qpos[1]))}
+
+
+@plugin(CartPoleConfig, summary="Cart-pole: balance the pole upright at the origin")
+def cartpole(config: CartPoleConfig) -> Task:
+    """Cart-pole: balance the pole upright at the origin."""
+    cart, angle = config.cart_range, config.angle_range
+    pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
+
+    def initial_state(key: Array) -> tuple[Array, Array]:
+        kx, kt = jax.random.split(key)
+        x = jax.random.uniform(kx, (), minval=-cart, maxval=cart)
+        theta = jax.random.uniform(kt, (), minval=-angle, maxval=angle)
+        return jnp.stack([x, theta]), jnp.zeros((NV,))
+
+    def goal_reached(errs: dict[str, Array]) -> Array:
+        return (errs["position"] < pos_tol) & (errs["orientation"] < ori_tol)
+
+    params = {k: jnp.asarray(getattr(config, k), jnp.float32)
+              for k in ("w_x", "w_theta", "w_v", "w_u", "w_terminal")}
+    return Task(name="cartpole", make_model=make_model, running_cost=running_cost,
+                terminal_cost=terminal_cost, initial_state=initial_state, errors=errors,
+                goal_reached=goal_reached, params=params, default_sampler="cartpole",
+                summary="cart-pole balancing (qpos = [cart x, pole angle])",
+                render_camera="side")

@@ -1,0 +1,60 @@
+"""``riskdr bench``: a tiny benchmark through the CLI prints valid JSON lines (no timings
+are asserted)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from typer.testing import CliRunner
+
+from riskdr_core.cli.main import app
+
+KEYS = {"backend", "samples", "domains", "replan_ms_median", "replan_ms_p10",
+        "replan_ms_p90", "compile_s", "steps_per_s", "floor_ms_median", "floor_ratio",
+        "device"}
+
+
+def _lines(output: str) -> list[dict]:
+    return [json.loads(line) for line in output.splitlines() if line.startswith("{")]
+
+
+@pytest.mark.parametrize(("backend", "domains"), [("mujoco", (1, 2)), ("mjx", (1,))])
+def test_bench_json_lines(backend, domains):
+    flags = [x for r in domains for x in ("--domains", str(r))]
+    result = CliRunner().invoke(app, [
+        "bench", "--json", "--backend", backend, "--samples", "4", *flags, "--repeats", "2",
+        "--horizon", "0.05"])
+    assert result.exit_code == 0, result.output
+    rows = _lines(result.stdout)
+    assert len(rows) == len(domains)
+    assert len(result.stdout.strip().splitlines()) == len(domains)  # stdout: JSON only
+    for row, R in zip(rows, domains, strict=True):
+        assert set(row) >= KEYS
+        assert row["backend"] == backend
+        assert row["samples"] == 4 and row["domains"] == R
+        assert row["horizon_steps"] == 5
+        for k in KEYS - {"backend", "samples", "domains", "device"}:
+            assert isinstance(row[k], float) and math.isfinite(row[k]) and row[k] > 0, k
+        assert row["replan_ms_p10"] <= row["replan_ms_median"] <= row["replan_ms_p90"]
+        assert isinstance(row["device"], str) and row["device"]
+
+
+def test_bench_table_and_persistent_cache(tmp_path):
+    cache = tmp_path / "jax-cache"
+    result = CliRunner().invoke(app, [
+        "bench", "--backend", "mujoco", "-K", "4", "-R", "0", "--repeats", "1",
+        "--horizon", "0.03", "--nthread", "1", "--persistent-cache", str(cache)])
+    assert result.exit_code == 0, result.output
+    assert "physics floor" in result.stdout and "mujoco" in result.stdout
+    assert cache.is_dir()
+
+
+def test_bench_library_call():
+    from riskdr_core import bench
+
+    rows = list(bench.run_bench(["mujoco"], samples=4, domains=[1], repeats=1, horizon=0.02,
+                                backend_configs={"mujoco": {"nthread": 0}}))
+    assert len(rows) == 1 and rows[0]["backend_config"] == {"nthread": 0}
+    assert "0 threads" in rows[0]["device"]
