@@ -13,7 +13,9 @@ Per measurement (one backend, ``K``, ``R``):
 * ``floor_ms_median``: the **physics floor**: the same ``K·R`` rollouts of ``H`` steps with
   no sampling and no costs (MJX: a jitted ``vmap`` over domains × tapes of a ``lax.scan`` of
   ``mjx.step``; MuJoCo: one ``mujoco.rollout`` call);
-* ``floor_ratio = replan / floor`` (1 = no planning overhead);
+* ``floor_ratio = replan / floor`` (1 = no planning overhead; per iteration when
+  ``iterations > 1``), the median over the timed repeats of the ratio of each replan to the
+  floor call right after it, which cancels most of a shared machine's load changes;
 * ``steps_per_s = K·R·H / replan``.
 
 Replan and floor calls alternate, so both see the same machine load.
@@ -194,7 +196,10 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
         "compile_s": compile_s, "steps_per_s": steps / (med * 1e-3),
         "floor_ms_median": fmed, "floor_ms_p10": fp10, "floor_ms_p90": fp90,
         "floor_compile_s": floor_compile_s,
-        "floor_ratio": med / (fmed * planner.spec.iterations), "device": device,
+        # pairs of adjacent calls see the same machine load: the median of their ratios
+        "floor_ratio": float(np.median(np.asarray(rt) / np.asarray(ft)))
+        / planner.spec.iterations,
+        "device": device,
         "jax": jax.__version__, "backend_config": dict(backend_config or {}),
     }
 

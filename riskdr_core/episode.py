@@ -197,6 +197,15 @@ class Episode:
             final_qpos)
         return EpisodeResult(records, final_qpos, err["position"], err["orientation"])
 
+    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
+        """Several cells at once: ``params`` stacked with a leading cell axis ``C`` (e.g. the
+        risk operators of one R, via ``risk_index``); results get shape ``(C, S, ...)``.
+
+        On a GPU this shares the sequential-step latency between cells; under ``vmap`` the
+        risk bank's ``lax.switch`` evaluates every operator (they are cheap next to physics).
+        """
+        return jax.vmap(self.run, in_axes=(None, 0))(keys, params)
+
     def compiled_run(self) -> Callable[[jax.Array, PlannerParams], EpisodeResult]:
         """``jax.jit(self.run)``; this object is frozen, so the jit never goes stale."""
         return jax.jit(self.run)

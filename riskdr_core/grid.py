@@ -77,6 +77,11 @@ class StudySpec(_Model):
     seed_batch: int | None = Field(
         None, ge=1, description="run at most this many seeds per call (bounds memory; "
                                 "default: all seeds of a cell in one vmapped call)")
+    cells_per_call: int = Field(
+        1, ge=1, description="run up to this many cells of one compiled group in one call "
+                             "(Episode.run_cells; fewer sequential steps on a GPU, no gain "
+                             "on a CPU); results then match one cell per call only to float "
+                             "round-off")
 
 
 class StudyConfig(RunConfig):

@@ -219,16 +219,25 @@ def _atomic_write_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def code_version(env: dict[str, Any]) -> dict[str, Any]:
+    """The parts of :func:`~riskdr_core.results.environment` that can change results."""
+    return {"git_revision": env.get("git_revision"), "versions": env.get("versions", {})}
+
+
 def write_cell(out: Path, cell: Cell, seeds: list[int], trials: list[dict[str, Any]],
-               curves: dict[str, np.ndarray], timing: dict[str, Any]) -> None:
-    """Commit one finished cell: its .npz first, then its .json (the commit marker)."""
+               curves: dict[str, np.ndarray], timing: dict[str, Any],
+               code: dict[str, Any] | None = None) -> None:
+    """Commit one finished cell: its .npz first, then its .json (the commit marker).
+
+    ``code`` (:func:`code_version`) records which code computed the cell.
+    """
     npz = _cell_npz(out, cell.id)
     digest = _atomic_write_npz(npz, curves)
     atomic_write_json(_cell_json(out, cell.id), {
         "format": CELL_FORMAT, "id": cell.id, "config_hash": cell.hash, "seeds": seeds,
         "values": cell.values, "labels": cell.labels,
         "config": cell.config.model_dump(mode="json"), "trials": trials, "timing": timing,
-        "curves_file": npz.name, "curves_sha256": digest,
+        "curves_file": npz.name, "curves_sha256": digest, "code": code or {},
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
 
 
@@ -307,14 +316,19 @@ class _GroupRunner:
 
     With several local devices (GPUs, or CPU devices made with
     ``XLA_FLAGS=--xla_force_host_platform_device_count=N``) the seeds of each call are
-    split over them (padded to a multiple of the device count).
+    split over them (padded to a multiple of the device count). With ``cells_per_call > 1``
+    (jittable backends) several cells of the group run in one call
+    (:meth:`~riskdr_core.episode.Episode.run_cells`, the last call padded by repeating a
+    cell); each cell's ``wall_s`` is then the call's wall time divided by its cells.
 
     Compiled episodes are kept in a small in-process cache keyed by the group's static key,
-    its risk bank, the seed batch size and the device count, so calling :func:`run_study`
-    again in the same process (a changed float option, ``force=True``) does not recompile.
+    its risk bank, the seed batch size, cells per call and the device count, so calling
+    :func:`run_study` again in the same process (a changed float option, ``force=True``)
+    does not recompile.
     """
 
-    def __init__(self, group: Group, seeds: list[int], seed_batch: int | None):
+    def __init__(self, group: Group, seeds: list[int], seed_batch: int | None,
+                 cells_per_call: int = 1):
         import jax
 
         from riskdr_core import build
@@ -322,17 +336,20 @@ class _GroupRunner:
         self.group = group
         self.seeds = seeds
         self.batch = min(seed_batch or len(seeds), len(seeds))
+        self.cpc = max(1, min(cells_per_call, len(group.cells)))
         self.devices = jax.local_devices()
         self.cache_key = (group.key, tuple(build.risk_static_key(r) for r in group.bank),
-                          self.batch, len(self.devices))
+                          self.batch, self.cpc, len(self.devices))
         self.sharded = False
+        self.stacked = False
         self.episode: Any = None
         self.fn: Callable[..., Any] | None = None
         self.compile_s = 0.0
         self.task: Any = None
         if self.cache_key in _COMPILED:
             _COMPILED.move_to_end(self.cache_key)
-            self.episode, self.fn, self.task, self.sharded = _COMPILED[self.cache_key]
+            self.episode, self.fn, self.task, self.sharded, self.stacked = (
+                _COMPILED[self.cache_key])
 
     @property
     def call_size(self) -> int:
@@ -356,7 +373,17 @@ class _GroupRunner:
             keys = jax.device_put(keys, NamedSharding(mesh, PartitionSpec("seeds")))
         return keys
 
-    def _build(self, params_fn: Callable[[Any], Any]) -> None:
+    def _params(self, planner: Any, cells: list[Cell]) -> Any:
+        import jax
+        import jax.numpy as jnp
+
+        ps = [cell_planner_params(planner, c, self.group.risk_index[c.id]) for c in cells]
+        if not self.stacked:
+            return ps[0]
+        ps += [ps[-1]] * (self.cpc - len(ps))
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *ps)
+
+    def _build(self, cells: list[Cell]) -> None:
         from riskdr_core import build
 
         cfg = self.group.cells[0].config
@@ -365,10 +392,14 @@ class _GroupRunner:
         t0 = time.perf_counter()
         if comps.backend.jittable:
             self.episode = build.build_episode(cfg, risks=risks, comps=comps)
-            params = params_fn(self.episode.planner)
             self.sharded = len(self.devices) > 1
+            self.stacked = self.cpc > 1
+            params = self._params(self.episode.planner, cells)
             keys = self._keys(self.seeds[:self.batch])
-            self.fn = self.episode.compiled_run().lower(keys, params).compile()
+            import jax
+
+            run = jax.jit(self.episode.run_cells) if self.stacked else self.episode.compiled_run()
+            self.fn = run.lower(keys, params).compile()
         else:
             try:
                 from riskdr_core.host_episode import build_host_episode
@@ -379,49 +410,70 @@ class _GroupRunner:
             self.fn = self.episode.run
         self.compile_s = time.perf_counter() - t0
         self.task = comps.task
-        _COMPILED[self.cache_key] = (self.episode, self.fn, self.task, self.sharded)
+        _COMPILED[self.cache_key] = (self.episode, self.fn, self.task, self.sharded,
+                                     self.stacked)
         while len(_COMPILED) > _COMPILED_MAX:
             _COMPILED.popitem(last=False)
 
+    @property
+    def cells_per_call(self) -> int:
+        """Cells per call: ``cells_per_call`` when stacked, else 1 (known after building)."""
+        return self.cpc if self.stacked or self.fn is None else 1
+
     def run(self, cell: Cell) -> tuple[list[dict[str, Any]], dict[str, np.ndarray],
                                         dict[str, Any]]:
+        """Run one cell: (trials, curves, timing)."""
+        return self.run_many([cell])[0]
+
+    def run_many(self, cells: list[Cell]
+                 ) -> list[tuple[list[dict[str, Any]], dict[str, np.ndarray], dict[str, Any]]]:
+        """Run the first cells of ``cells``: all of them in one call per seed batch when
+        stacked (at most ``cells_per_call``), else the first one only; returns one
+        ``(trials, curves, timing)`` per cell run."""
         import jax
 
         from riskdr_core import metrics
 
-        index = self.group.risk_index[cell.id]
         compile_s = 0.0
         if self.fn is None:
-            self._build(lambda planner: cell_planner_params(planner, cell, index))
+            self._build(cells)
             compile_s = self.compile_s
-        params = cell_planner_params(self.episode.planner, cell, index)
+        if not self.stacked:
+            cells = cells[:1]
+        params = self._params(self.episode.planner, cells)
         S, b = len(self.seeds), self.batch
+        axis = 1 if self.stacked else 0  # the seed axis of the results
         parts = []
         t0 = time.perf_counter()
         for start in range(0, S, b):
             chunk = self.seeds[start:start + b]
-            res = self.fn(self._keys(chunk), params)
-            res = jax.block_until_ready(res)
-            n_real = len(chunk)
-            parts.append(jax.tree.map(lambda x, n=n_real: np.asarray(x)[:n], res))
-        wall = time.perf_counter() - t0
+            res = jax.block_until_ready(self.fn(self._keys(chunk), params))
+            idx = (slice(None),) * axis + (slice(0, len(chunk)),)
+            parts.append(jax.tree.map(lambda x, i=idx: np.asarray(x)[i], res))
+        wall = (time.perf_counter() - t0) / len(cells)
         result = (parts[0] if len(parts) == 1 else
-                  jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts))
-        period = cell.config.episode.replan_period
-        n = int(np.asarray(result.records.cost).shape[1])
-        planning_ms = wall * 1e3 / n
-        trials = metrics.trial_metrics(result, self.task, period, planning_ms)
-        for seed, t in zip(self.seeds, trials, strict=True):
-            t["seed"] = seed
-            t["planning_ms_per_seed"] = planning_ms / S
-        curves = {k: np.asarray(v, np.float64) for k, v in metrics.curves(result).items()}
-        curves["time"] = np.arange(n) * period
-        timing = {"wall_s": wall, "compile_s": compile_s, "num_replans": n,
-                  "num_seeds": S, "seed_batch": b, "seeds_per_call": self.call_size,
-                  "planning_ms": planning_ms, "planning_ms_per_seed": planning_ms / S,
-                  "devices": [str(d) for d in (self.devices if self.sharded
-                                               else self.devices[:1])]}
-        return trials, curves, timing
+                  jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts))
+        out = []
+        for i, cell in enumerate(cells):
+            res_i = jax.tree.map(lambda x, i=i: x[i], result) if self.stacked else result
+            period = cell.config.episode.replan_period
+            n = int(np.asarray(res_i.records.cost).shape[1])
+            planning_ms = wall * 1e3 / n
+            trials = metrics.trial_metrics(res_i, self.task, period, planning_ms)
+            for seed, t in zip(self.seeds, trials, strict=True):
+                t["seed"] = seed
+                t["planning_ms_per_seed"] = planning_ms / S
+            curves = {k: np.asarray(v, np.float64) for k, v in metrics.curves(res_i).items()}
+            curves["time"] = np.arange(n) * period
+            timing = {"wall_s": wall, "compile_s": compile_s if i == 0 else 0.0,
+                      "num_replans": n, "num_seeds": S, "seed_batch": b,
+                      "seeds_per_call": self.call_size,
+                      "cells_per_call": self.cpc if self.stacked else 1,
+                      "planning_ms": planning_ms, "planning_ms_per_seed": planning_ms / S,
+                      "devices": [str(d) for d in (self.devices if self.sharded
+                                                   else self.devices[:1])]}
+            out.append((trials, curves, timing))
+        return out
 
 
 @contextlib.contextmanager
@@ -503,7 +555,9 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
     cells_dir.mkdir(exist_ok=True)
     _clean_temp_files(cells_dir)
     atomic_write_json(out / "study.json", study_record(study, cells, groups))
-    atomic_write_json(out / "environment.json", environment())
+    env = environment()
+    code = code_version(env)
+    atomic_write_json(out / "environment.json", env)
 
     ids = {c.id for c in cells}
     stale = sorted(p.stem for p in cells_dir.glob("*.json") if p.stem not in ids)
@@ -513,6 +567,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
             + (" ..." if len(stale) > 5 else ""))
     todo: dict[str, bool] = {}
     skipped: list[str] = []
+    other_code: list[str] = []
     for c in cells:
         if force:
             todo[c.id] = True
@@ -520,11 +575,17 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         rec, why = read_cell(out, c, seeds)
         if rec is not None:
             skipped.append(c.id)
+            if rec.get("code") and rec["code"] != code:
+                other_code.append(c.id)
             todo[c.id] = False
         else:
             todo[c.id] = True
             if why:
                 log(f"note: recomputing cell {c.id}: {why}")
+    if other_code:
+        log(f"note: {len(other_code)} finished cell(s) were computed by other code (riskdr "
+            "git revision or package versions differ); they are kept: use --force to "
+            "recompute them")
     if skipped:
         log(f"resuming: {len(skipped)} of {len(cells)} cells already finished in {out}")
     computed: list[str] = []
@@ -535,22 +596,26 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                 pending = [c for c in g.cells if todo[c.id]]
                 if not pending:
                     continue
-                runner = _GroupRunner(g, seeds, study.study.seed_batch)
-                for c in pending:
+                runner = _GroupRunner(g, seeds, study.study.seed_batch,
+                                      study.study.cells_per_call)
+                while pending:
+                    batch = pending[:runner.cells_per_call]
                     update(description=(f"compiling group {gi + 1}/{len(groups)}"
-                                        if runner.fn is None else f"{c.name}"))
-                    trials, curves, timing = runner.run(c)
-                    if timing["compile_s"]:
-                        say(f"group {gi + 1}/{len(groups)} ({len(g.cells)} cells, risk bank "
-                            f"{[r.name for r in g.bank]}): compiled in "
-                            f"{timing['compile_s']:.1f} s")
-                    write_cell(out, c, seeds, trials, curves, timing)
-                    computed.append(c.id)
-                    update(advance=1, description=c.name)
-                    say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
-                        f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
-                    if on_cell is not None:
-                        on_cell(c, timing)
+                                        if runner.fn is None else batch[0].name))
+                    done = runner.run_many(batch)  # the first len(done) cells of batch
+                    pending = pending[len(done):]
+                    for c, (trials, curves, timing) in zip(batch, done, strict=False):
+                        if timing["compile_s"]:
+                            say(f"group {gi + 1}/{len(groups)} ({len(g.cells)} cells, risk "
+                                f"bank {[r.name for r in g.bank]}): compiled in "
+                                f"{timing['compile_s']:.1f} s")
+                        write_cell(out, c, seeds, trials, curves, timing, code)
+                        computed.append(c.id)
+                        update(advance=1, description=c.name)
+                        say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
+                            f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
+                        if on_cell is not None:
+                            on_cell(c, timing)
     except KeyboardInterrupt:
         log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
             f"{out}; run the same command again to resume")

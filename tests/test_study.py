@@ -323,38 +323,84 @@ def test_cell_files_are_checked(tmp_path):
     assert res.missing == [c.id for c in cells] and not res.trials
 
 
-def test_seed_batches_are_padded_and_reassembled(monkeypatch):
-    """seed_batch splits a cell's seeds into equal calls (the last one padded)."""
+def _fake_result(seeds, offset):
+    """An EpisodeResult whose cost is seed + offset (shapes (..., S, 3))."""
     import jax.numpy as jnp
 
     from riskdr_core.episode import EpisodeResult, StepRecord
 
-    (cell,) = cells_of({}, seeds=5)
+    cost = (jnp.asarray(seeds)[None, :] + jnp.asarray(offset).reshape(-1, 1))[..., None]
+    cost = cost * jnp.ones(3)
+    if jnp.ndim(offset) == 0:
+        cost = cost[0]
+    z = jnp.zeros_like(cost)
+    rec = StepRecord(cost=cost, position_error=z + 1.0, orientation_error=z, qpos=z,
+                     ctrl=z, best_score=z, nonfinite=z.astype(int), all_nonfinite=z > 0)
+    return EpisodeResult(rec, z, cost[..., 0], z[..., 0])
+
+
+class _FakeTask:
+    goal_reached = staticmethod(lambda e: e["position"] < 0.5)
+
+
+@pytest.fixture
+def fake_physics(monkeypatch):
+    """_GroupRunner without physics: cost = seed + 10 * risk index; records every call."""
+    calls = []
+
+    def fake_build(self, cells):
+        self.stacked = self.cpc > 1
+
+        def fn(keys, params):
+            seeds = np.asarray(keys)[:, 1].astype(float)
+            calls.append((seeds.tolist(), np.asarray(params).tolist()))
+            return _fake_result(seeds, 10.0 * np.asarray(params))
+
+        self.fn, self.task = fn, _FakeTask
+        self.episode = type("E", (), {"planner": None})
+        self.compile_s = 0.01
+
+    monkeypatch.setattr(S._GroupRunner, "_build", fake_build)
+    monkeypatch.setattr(S, "cell_planner_params",
+                        lambda planner, cell, index: np.float32(index))
+    return calls
+
+
+def test_seed_batches_are_padded_and_reassembled(fake_physics):
+    """seed_batch splits a cell's seeds into equal calls (the last one padded)."""
+    (cell,) = cells_of({}, seeds=5, planner={"samples": 3})
     (group,) = S.group_cells([cell])
     runner = S._GroupRunner(group, [1, 2, 3, 4, 5], seed_batch=2)
     runner.devices = runner.devices[:1]
-    calls = []
-
-    def fake_run(keys, params):
-        seeds = np.asarray(keys)[:, 1].astype(float)
-        calls.append(seeds.tolist())
-        z = jnp.zeros((len(seeds), 3))
-        cost = jnp.asarray(seeds)[:, None] * jnp.ones(3)
-        rec = StepRecord(cost=cost, position_error=z + 1.0, orientation_error=z, qpos=z,
-                         ctrl=z, best_score=z, nonfinite=z.astype(int), all_nonfinite=z > 0)
-        return EpisodeResult(rec, z, jnp.asarray(seeds), z[:, 0])
-
-    class Task:
-        goal_reached = staticmethod(lambda e: e["position"] < 0.5)
-
-    monkeypatch.setattr(S, "cell_planner_params", lambda *a: None)
-    runner.fn, runner.episode, runner.task = fake_run, type("E", (), {"planner": None}), Task
-    trials, curves, timing = runner.run(cell)
-    assert calls == [[1, 2], [3, 4], [5, 5]]
+    ((trials, curves, timing),) = runner.run_many([cell])
+    assert [c[0] for c in fake_physics] == [[1, 2], [3, 4], [5, 5]]
     assert [t["seed"] for t in trials] == [1, 2, 3, 4, 5]
     assert [t["time_avg_cost"] for t in trials] == [1.0, 2.0, 3.0, 4.0, 5.0]
     assert [t["final_position_error"] for t in trials] == [1.0, 2.0, 3.0, 4.0, 5.0]
     assert curves["cost"].shape == (5, 3) and timing["seeds_per_call"] == 2
+
+
+@pytest.mark.parametrize("cells_per_call", [1, 2])
+def test_study_loop_commits_every_cell(fake_physics, tmp_path, cells_per_call):
+    """The run loop (without physics): every cell committed once with its own results,
+    several cells per call when asked (the last call padded)."""
+    d = study_dict({"risk.name": ["mean", "max", "min"]}, seeds=3, planner={"samples": 3})
+    d["study"]["cells_per_call"] = cells_per_call
+    d["study"]["seed_batch"] = 2
+    seen = []
+    res = S.run_study(d, tmp_path / "res", log=lambda m: None, figures=False,
+                      on_cell=lambda c, t: seen.append((c.id, t["cells_per_call"])))
+    assert res.complete and len(res.computed) == 3 == len(seen)
+    assert {n for _, n in seen} == {cells_per_call}
+    for i, c in enumerate(res.cells):  # cost = seed + 10 * risk index
+        assert [t["time_avg_cost"] for t in res.cell_trials(c.id)] == [
+            pytest.approx(s + 10 * i) for s in (1, 2, 3)]
+    seeds_per_call = [c[0] for c in fake_physics]
+    assert all(len(x) == 2 for x in seeds_per_call)
+    if cells_per_call == 2:
+        assert [c[1] for c in fake_physics] == [[0, 1], [0, 1], [2, 2], [2, 2]]
+    else:
+        assert [c[1] for c in fake_physics] == [0, 0, 1, 1, 2, 2]
 
 
 def test_load_results_errors(tmp_path):
@@ -449,6 +495,13 @@ def test_resume_skips_finished_cells(tiny, tmp_path):
     assert res.computed == [] and seen == [] and len(res.skipped) == 4
     assert {p.name: p.stat().st_mtime_ns for p in (out / "cells").iterdir()} == mtimes
     assert res.trials == res0.trials
+
+    # cells made by other code are kept, with a note
+    js = out / "cells" / f"{res0.cells[0].id}.json"
+    js.write_text(json.dumps(dict(json.loads(js.read_text()), code={"git_revision": "x"})))
+    notes = []
+    res = S.run_study(study_dict(TINY_GRID), out, log=notes.append)
+    assert res.computed == [] and any("computed by other code" in n for n in notes)
 
     # a cell file whose hash does not match is recomputed, with a note
     victim = res0.cells[1].id

@@ -36,6 +36,8 @@ from riskdr_core.plugin import PluginConfig, plugin
 from riskdr_core.protocols import Backend
 from riskdr_core.rollout import Rollout
 
+DEFAULT_CHUNK = 2  # rollouts per thread-pool task
+
 
 def default_nthread() -> int:
     """Threads used when the config leaves ``nthread`` unset: ``os.cpu_count()``."""
@@ -126,7 +128,11 @@ class HostRun:
         self.nthread = default_nthread() if nthread is None else int(nthread)
         if self.nthread < 0:
             raise ValueError(f"nthread must be >= 0, got {self.nthread}")
-        self.chunk_size = chunk_size
+        # Small chunks let idle threads take over the work of a descheduled one: on a
+        # shared 2-core CPU mujoco.rollout's default (B / (10 nthread) rollouts per task)
+        # was up to 2x slower at R = 32 (docs/performance.md); on an idle one it made no
+        # difference.
+        self.chunk_size = DEFAULT_CHUNK if chunk_size is None else int(chunk_size)
         self.nq, self.nv = int(mj_model.nq), int(mj_model.nv)
         self.dt = float(mj_model.opt.timestep)
         self._spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
@@ -134,7 +140,7 @@ class HostRun:
         self._pool = mj_rollout.Rollout(nthread=self.nthread)
         self._datas = [mujoco.MjData(mj_model) for _ in range(max(1, self.nthread))]
         self._lock = threading.Lock()  # one rollout call at a time per pool / MjData set
-        self._buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._buffers: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._model_lists: dict[tuple[int, ...], tuple[list[Any], tuple[Any, ...]]] = {}
         self._costs = jax.jit(self.cost_fn)
 
@@ -158,7 +164,7 @@ class HostRun:
         return rows
 
     def _buffer(self, B: int, H: int) -> tuple[np.ndarray, np.ndarray]:
-        key = B * 100003 + H
+        key = (B, H)
         buf = self._buffers.get(key)
         if buf is None:
             if len(self._buffers) > 8:
@@ -294,7 +300,8 @@ class MujocoConfig(PluginConfig):
     nthread: int | None = Field(None, ge=0, description="rollout threads (default: "
                                 "os.cpu_count(); 0 runs on the calling thread)")
     chunk_size: int | None = Field(None, ge=1, description="rollouts per thread-pool task "
-                                   "(default: mujoco.rollout's choice)")
+                                   f"(default {DEFAULT_CHUNK}: balances threads on shared "
+                                   "cores)")
 
 
 @plugin(MujocoConfig, summary="native MuJoCo (C) on CPU threads via mujoco.rollout")

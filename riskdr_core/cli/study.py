@@ -27,6 +27,10 @@ def study(
         "--list-presets", help="List the shipped presets and exit.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures at the end.")] = True,
     progress: Annotated[bool, typer.Option(help="Show a progress bar with ETA.")] = True,
+    cpu_devices: Annotated[int | None, typer.Option(
+        min=1, help="Split each cell's seeds over N CPU devices (XLA host devices; about 2x "
+                    "faster on a 2-core CPU; results then match one device only to float "
+                    "round-off). Default: XLA_FLAGS as set.")] = None,
     overrides: Set = None,
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
@@ -51,6 +55,8 @@ def study(
         cfg = grid.load_study(config, overrides or [])
         name = config.stem
     out_dir = out or Path("results") / name
+    if cpu_devices is not None:
+        _set_cpu_devices(cpu_devices)
 
     import time
 
@@ -62,6 +68,22 @@ def study(
     typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
                f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, figures)")
+
+
+def _set_cpu_devices(n: int) -> None:
+    """Ask XLA for ``n`` host devices; only works before JAX starts its backends."""
+    import os
+    import re
+
+    flags = re.sub(r"--xla_force_host_platform_device_count=\S+", "",
+                   os.environ.get("XLA_FLAGS", "")).strip()
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+    import jax
+
+    cpus = jax.local_devices(backend="cpu")
+    if len(cpus) != n:
+        typer.echo(f"note: --cpu-devices {n} had no effect (JAX already started with "
+                   f"{len(cpus)} CPU device(s))", err=True)
 
 
 def plot(

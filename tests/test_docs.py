@@ -1,0 +1,68 @@
+"""The docs' generated reference pages (docs/hooks.py) cover the code, and the site builds
+with ``mkdocs build --strict`` where mkdocs is installed (the ``docs`` extra)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def hooks():
+    spec = importlib.util.spec_from_file_location("riskdr_docs_hooks", ROOT / "docs" / "hooks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_configuration_page_covers_models_and_plugins(hooks):
+    from riskdr_core import config, grid, registry
+
+    page = hooks.configuration_md()
+    for model in (config.RunConfig, config.PlannerConfig, config.EpisodeConfig,
+                  config.PluginRef, grid.StudySpec):
+        for name in model.model_fields:
+            assert f"| `{name}` |" in page, (model.__name__, name)
+    for info in registry.available():
+        if info.distribution == "riskdr":
+            assert f"#### `{info.name}`" in page, info
+    # the run file with every default is valid TOML and a valid run config
+    block = page.split("## A run file with every default")[1].split("```toml\n")[1]
+    config.validate_run(tomllib.loads(block.split("```")[0]))
+
+
+def test_cli_page_covers_every_command(hooks):
+    import typer
+
+    from riskdr_core.cli.main import app
+
+    page = hooks.cli_md()
+    root = typer.main.get_command(app)
+    ctx = typer.Context(root, info_name="riskdr")
+    for name in root.list_commands(ctx):
+        assert f"### `riskdr {name}`" in page
+    assert "`--set <list[str]>`" in page and "riskdr new-plugin [OPTIONS]" in page
+
+
+def test_toml_writer_round_trips(hooks):
+    data = {"name": "x", "config": {"a": 1.5, "b": [1, 2], "t": {"u": "v"},
+                                    "rules": [{"f": "g", "c": [{"k": 1}]}]}}
+    assert tomllib.loads(hooks.toml_table("s", data)) == {"s": data}
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mkdocs") is None, reason="needs the docs extra")
+def test_mkdocs_build_strict(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir",
+                          str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
+                         env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert out.returncode == 0, out.stderr[-4000:]
+    assert (tmp_path / "site" / "reference" / "configuration" / "index.html").is_file()
+    assert (tmp_path / "site" / "reference" / "cli" / "index.html").is_file()
