@@ -18,7 +18,7 @@ A config file (TOML or YAML) mirrors :class:`RunConfig`::
     domains = 16
     seconds = 7.0
 
-Every field is documented in ``docs/configuration.md`` (generated from these models).
+Every field is documented in ``docs/reference/configuration.md`` (generated from these models).
 Overrides use dotted paths: ``--set risk.config.alpha=0.1 --set episode.domains=8``.
 """
 
