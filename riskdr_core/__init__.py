@@ -28,6 +28,18 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
+_LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
+         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape"}
+
+
+def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'riskdr_core' has no attribute {name!r}")
+
+
 __all__ = [
     "Backend",
     "ConfigError",
@@ -42,12 +54,16 @@ __all__ = [
     "SPCAlgorithm",
     "SPCInfo",
     "SPCState",
+    "StudyResults",
     "Task",
     "UpdateWeight",
     "__version__",
     "available",
     "inspect_plugins",
+    "landscape",
     "load",
+    "load_results",
     "names",
     "plugin",
+    "run_study",
 ]

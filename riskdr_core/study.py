@@ -66,10 +66,14 @@ from riskdr_core.grid import (
 from riskdr_core.results import atomic_write_json, atomic_write_text, environment, prepare_out_dir
 
 __all__ = [
+    "Cell",
     "Group",
+    "StudyConfig",
     "StudyResults",
     "group_cells",
+    "load_preset",
     "load_results",
+    "load_study",
     "run_study",
     "summarize",
     "write_outputs",
