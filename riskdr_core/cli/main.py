@@ -39,13 +39,10 @@ def _root(
 
 
 def _register() -> None:
-    from riskdr_core.cli import plugins, run
+    from riskdr_core.cli import bench, plugins, run, scaffold, study
 
-    plugins.register(app)
-    run.register(app)
-    from riskdr_core.cli import bench; bench.register(app)  # noqa: E702, I001
-    from riskdr_core.cli import study; study.register(app)  # noqa: E702, I001
-    from riskdr_core.cli import scaffold; scaffold.register(app)  # noqa: E702, I001
+    for module in (plugins, run, study, bench, scaffold):
+        module.register(app)
 
 
 _register()
