@@ -70,7 +70,9 @@ def grouped_bar_plot(groups: list[str], series: list[str], mean: np.ndarray, se:
         ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
     if L > 1 or series[0] != "all":
-        ax.legend(fontsize=8, frameon=False, title=legend_title, title_fontsize=8)
+        # below the axes, so it never hides a bar or an error bar
+        ax.legend(fontsize=8, frameon=False, title=legend_title, title_fontsize=8,
+                  loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=min(L, 4))
     fig.tight_layout()
     return save(fig, stem)
 
