@@ -123,14 +123,9 @@ def load_plugin(group: str, name: str) -> Plugin:
 
 def format_validation_error(where: str, exc: ValidationError) -> str:
     """One line per problem: field, value given and what is allowed."""
-    parts = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "(config)"
-        if err["type"] == "extra_forbidden":
-            parts.append(f"{loc}: unknown key")
-        else:
-            parts.append(f"{loc}={err.get('input')!r}: {err['msg']}")
-    return f"invalid config for {where}: " + "; ".join(parts)
+    from riskdr_core.config import format_errors
+
+    return format_errors(exc, f"config for {where}")
 
 
 def load(group: str, name: str, **config: Any) -> Any:
