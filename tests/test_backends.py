@@ -55,6 +55,23 @@ def _compare(a, b):
     return float(np.max(np.abs(a - b) / scale))
 
 
+def _check_agreement(ra, ta, rb, tb):
+    """MJX (float32) vs MuJoCo C (float64) through contacts.
+
+    Observed on Push-T with the two-foot floor contact: per-step running costs within ~3.5 %
+    (contact onset and the block's small hops on its feet differ slightly), totals within
+    ~1.1 %, and the same ranking of tapes by total in every domain, which is what the
+    planner uses. (With box-plane floor contacts it was ~1.2e-3 per step, at twice the cost.)
+    """
+    assert _compare(ra, rb) < 6e-2
+    assert _compare(ta, tb) < 6e-2
+    Ja = np.asarray(ra).sum(-1) + np.asarray(ta)
+    Jb = np.asarray(rb).sum(-1) + np.asarray(tb)
+    assert _compare(Ja, Jb) < 2e-2
+    for r in range(Ja.shape[1]):
+        assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
+
+
 def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
     task, sampler, model, _ = pusht
     mjx_ro, mj_ro = rollouts
@@ -66,9 +83,7 @@ def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
     assert rb.dtype == jnp.float32 and tb.dtype == jnp.float32
     # step 0 is the initial state itself: identical
     np.testing.assert_allclose(np.asarray(ra)[:, :, 0], np.asarray(rb)[:, :, 0], rtol=1e-6)
-    # observed (Push-T, contacts): max relative diff ~1.2e-3 running, ~1e-3 terminal
-    assert _compare(ra, rb) < 5e-3
-    assert _compare(ta, tb) < 5e-3
+    _check_agreement(ra, ta, rb, tb)
 
 
 def test_mujoco_matches_mjx_nominal(pusht, rollouts):
@@ -81,8 +96,7 @@ def test_mujoco_matches_mjx_nominal(pusht, rollouts):
     ra, ta = jax.jit(mjx_ro.run)(mjx_ro.prepare(theta), qpos, qvel, u, task.params)
     rb, tb = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
     assert rb.shape == (K, 1, H) and tb.shape == (K, 1)
-    assert _compare(ra, rb) < 5e-3
-    assert _compare(ta, tb) < 5e-3
+    _check_agreement(ra, ta, rb, tb)
 
 
 def test_mujoco_semantics_against_mj_step(pusht, rollouts):
