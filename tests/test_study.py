@@ -193,7 +193,7 @@ def test_presets():
     assert sorted({c.config.episode.domains for c in cells}) == [0, 4, 16, 32, 64]
     assert len(S.group_cells(cells)) == 5
     quick = G.expand(G.load_preset("quick"))
-    assert len(S.group_cells(quick)) == 2
+    assert len(S.group_cells(quick)) == 3  # one group per R; the operators share it
     with pytest.raises(ConfigError, match="did you mean 'quick'") as err:
         G.load_preset("quik")
     assert "paper" in str(err.value)
