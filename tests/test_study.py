@@ -538,8 +538,9 @@ def test_plot_cli_regenerates(tiny, tmp_path):
     assert (out / "trials.csv").read_text() == (tiny[0] / "trials.csv").read_text()
 
 
-def test_kill_resume_subprocess(tiny, tmp_path):
-    """SIGKILL a real `riskdr study` after its first cell, then resume and finish."""
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_kill_resume_subprocess(tiny, tmp_path, sig):
+    """Kill a real `riskdr study` after its first cell, then resume and finish."""
     # same static config as the tiny study's R = 2 group, so the in-process resume below
     # reuses its compiled episode; four cells of about a second each
     spec = tmp_path / "kill.toml"
@@ -560,8 +561,11 @@ def test_kill_resume_subprocess(tiny, tmp_path):
                 break
             time.sleep(0.02)
         assert proc.poll() is None, proc.stdout.read().decode()
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(30)
+        proc.send_signal(sig)
+        code = proc.wait(60)
+        if sig == signal.SIGINT:  # Ctrl-C: a clean exit, no traceback
+            text = proc.stdout.read().decode()
+            assert code == 130 and "Traceback" not in text, text
     finally:
         if proc.poll() is None:
             proc.kill()
