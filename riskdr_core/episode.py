@@ -217,6 +217,13 @@ def theta_fields(sampler: DomainSampler, model: Any) -> tuple[str, ...]:
     return tuple(sorted(shapes))
 
 
+def execution_grid(planner: Planner, spec: EpisodeSpec) -> np.ndarray:
+    """The tape on the execution steps of one replan period: ``(E, n)`` float32."""
+    p = planner.spec
+    times = np.arange(spec.exec_steps) * spec.exec_dt
+    return spline.basis(p.num_knots, p.horizon, p.interpolation, times).astype(np.float32)
+
+
 def make_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
                  planner_model: Any, exec_model: Any) -> Episode:
     """Build an :class:`Episode`; ``*_model`` are ``mjx.Model``s at the two timesteps."""
@@ -225,8 +232,6 @@ def make_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
         raise ValueError("make_episode needs a jittable backend; use "
                          "riskdr_core.host_episode for host backends")
     fields = theta_fields(sampler, planner_model)
-    p = planner.spec
-    times = np.arange(spec.exec_steps) * spec.exec_dt
-    grid = spline.basis(p.num_knots, p.horizon, p.interpolation, times).astype(np.float32)
+    grid = execution_grid(planner, spec)
     return Episode(planner=planner, sampler=sampler, spec=spec, planner_model=planner_model,
                    exec_model=exec_model, fields=fields, exec_grid=grid)

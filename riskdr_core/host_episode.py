@@ -31,7 +31,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core import spline
 from riskdr_core.episode import (
     Carry,
     Episode,
@@ -39,6 +38,7 @@ from riskdr_core.episode import (
     EpisodeSpec,
     SeedSetup,
     StepRecord,
+    execution_grid,
     theta_fields,
 )
 from riskdr_core.planner import Planner, PlannerInfo, PlannerParams
@@ -383,9 +383,7 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
         raise ValueError("make_host_episode needs a host backend; use "
                          "riskdr_core.episode.make_episode for jittable ones")
     fields = theta_fields(sampler, planner_model)
-    p = planner.spec
-    times = np.arange(spec.exec_steps) * spec.exec_dt
-    grid = spline.basis(p.num_knots, p.horizon, p.interpolation, times).astype(np.float32)
+    grid = execution_grid(planner, spec)
     return HostEpisode(planner=planner, sampler=sampler, spec=spec,
                        planner_model=planner_model, exec_model=exec_model, fields=fields,
                        exec_grid=grid)

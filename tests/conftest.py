@@ -18,3 +18,30 @@ def pytest_configure(config: pytest.Config) -> None:
     os.makedirs(cache, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+@pytest.fixture
+def cli_main(capsys):
+    """Call the console-script entry point ``riskdr_core.cli.main.main`` in-process.
+
+    Returns ``run(argv, capsys) -> (exit code, stdout, stderr)``; unlike typer's CliRunner it
+    goes through ``main()``'s error handling (one line, exit 2, no traceback).
+    """
+    import sys
+
+    from riskdr_core.cli.main import main
+
+    def run(argv, _capsys=None):
+        old = sys.argv
+        sys.argv = ["riskdr", *argv]
+        code = 0
+        try:
+            main()
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        finally:
+            sys.argv = old
+        out = capsys.readouterr()
+        return code, out.out, out.err
+
+    return run

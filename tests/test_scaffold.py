@@ -14,24 +14,9 @@ import pytest
 
 from riskdr_core import ConfigError
 from riskdr_core import scaffold as S  # noqa: N812
-from riskdr_core.cli.main import main
 
 # test-only: MJX compiles of the task kind's closed-loop test are ~2x faster unoptimized
 FAST_XLA = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-
-
-def run_main(argv, capsys):
-    old = sys.argv
-    sys.argv = ["riskdr", *argv]
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = old
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 # ------------------------------------------------------------------------------ errors
@@ -70,15 +55,15 @@ def test_registered_name_is_refused(kind, name, group, tmp_path):
         S.new_plugin(kind, name, tmp_path)
 
 
-def test_cli_errors_exit_2(tmp_path, capsys):
-    code, _, err = run_main(["new-plugin", "risk", "Bad-Name", "--out", str(tmp_path)], capsys)
+def test_cli_errors_exit_2(tmp_path, capsys, cli_main):
+    code, _, err = cli_main(["new-plugin", "risk", "Bad-Name", "--out", str(tmp_path)], capsys)
     assert code == 2 and "lowercase Python identifier" in err and "Traceback" not in err
-    code, _, err = run_main(["new-plugin", "nope", "foo", "--out", str(tmp_path)], capsys)
+    code, _, err = cli_main(["new-plugin", "nope", "foo", "--out", str(tmp_path)], capsys)
     assert code == 2 and "unknown plugin kind 'nope'" in err
 
 
-def test_cli_creates(tmp_path, capsys):
-    code, out, _ = run_main(["new-plugin", "risk", "cli_made", "--out", str(tmp_path)],
+def test_cli_creates(tmp_path, capsys, cli_main):
+    code, out, _ = cli_main(["new-plugin", "risk", "cli_made", "--out", str(tmp_path)],
                             capsys)
     assert code == 0 and "created" in out and "pip install -e" in out
     assert (tmp_path / "riskdr-cli-made" / "riskdr_cli_made" / "__init__.py").is_file()

@@ -24,7 +24,7 @@ from typer.testing import CliRunner
 from riskdr_core import ConfigError
 from riskdr_core import grid as G  # noqa: N812
 from riskdr_core import study as S  # noqa: N812
-from riskdr_core.cli.main import app, main
+from riskdr_core.cli.main import app
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -38,21 +38,6 @@ def study_dict(grid=None, seeds=2, **base):
 
 def cells_of(grid, **kw):
     return G.expand(G.load_study(study_dict(grid, **kw)))
-
-
-def run_main(argv, capsys):
-    """Call the console-script entry point; returns (exit code, stdout, stderr)."""
-    old = sys.argv
-    sys.argv = ["riskdr", *argv]
-    code = 0
-    try:
-        main()
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = old
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 # ------------------------------------------------------------------------------ grid
@@ -428,24 +413,24 @@ def test_cli_list_presets():
     (["study", "--preset", "quick", "--set", "study.grid.episode.domain=[1]"],
      "unknown grid field"),
 ])
-def test_cli_errors_exit_2(argv, needle, capsys):
-    code, _, err = run_main(argv, capsys)
+def test_cli_errors_exit_2(argv, needle, capsys, cli_main):
+    code, _, err = cli_main(argv, capsys)
     assert code == 2
     assert err.startswith("error: ") and needle in err and len(err.strip().splitlines()) == 1
 
 
-def test_cli_errors_files(tmp_path, capsys):
+def test_cli_errors_files(tmp_path, capsys, cli_main):
     bad = tmp_path / "bad.toml"
     bad.write_text("seeds = [")
-    code, _, err = run_main(["study", str(bad)], capsys)
+    code, _, err = cli_main(["study", str(bad)], capsys)
     assert code == 2 and "malformed" in err
     f = tmp_path / "f.txt"
     f.write_text("x")
-    code, _, err = run_main(["plot", str(f)], capsys)
+    code, _, err = cli_main(["plot", str(f)], capsys)
     assert code == 2 and "is a file" in err
     good = tmp_path / "s.toml"
     good.write_text("[study]\nseeds = 1\n")
-    code, _, err = run_main(["study", str(good), "--out", str(f)], capsys)
+    code, _, err = cli_main(["study", str(good), "--out", str(f)], capsys)
     assert code == 2 and "is a file" in err
 
 
