@@ -18,7 +18,8 @@ Per measurement (one backend, ``K``, ``R``):
   floor call right after it, which cancels most of a shared machine's load changes;
 * ``steps_per_s = K·R·H / replan``.
 
-Replan and floor calls alternate, so both see the same machine load.
+Replan and floor calls alternate, so both see the same machine load, and the floor of each
+call steps exactly the tapes that replan sampled (same contacts, same physics work).
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ import jax.numpy as jnp
 import numpy as np
 
 DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
+MJX_CPU_MAX_BATCH = 2048
+"""Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU: with jax 0.10.1
+on a 2-core CPU, XLA's CPU runtime intermittently deadlocked (all threads idle in
+``block_until_ready``) on batches of 4096; larger floors map over chunks of domains."""
 DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 
 
@@ -85,7 +90,21 @@ def _workload(backend: str, samples: int, domains: int, horizon: float, knots: i
             "qvel": qvel, "theta": theta, "params": params, "key": k_plan}
 
 
-def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], Any], str]:
+def _keys(key: jax.Array, n: int) -> list[jax.Array]:
+    """One sampling key per call, made before timing (fresh samples, no key op timed)."""
+    return list(jax.random.split(key, n))
+
+
+def _tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]) -> list[jax.Array]:
+    """The controls ``(K, H, nu)`` that the first iteration of replan ``i`` rolls out
+    (``Planner.step``'s first key): the floor of call ``i`` steps exactly these tapes, so
+    both see the same contacts."""
+    propose = jax.jit(planner.propose)
+    split = jax.jit(lambda k: jax.random.split(k, planner.spec.iterations)[0])
+    return [jax.block_until_ready(propose(state, params, split(k))[1]) for k in keys]
+
+
+def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
     from mujoco import mjx
 
     planner = w["planner"]
@@ -96,11 +115,12 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], An
     step = jax.jit(planner.step)
     qpos, qvel = jnp.asarray(w["qpos"]), jnp.asarray(w["qvel"])
 
-    def replan(i: int) -> Any:
-        return jax.block_until_ready(step(state, params, models, qpos, qvel,
-                                          jax.random.fold_in(w["key"], i)))
+    keys = w["keys"]
 
-    _, controls = jax.jit(planner.propose)(state, params, w["key"])
+    def replan(i: int) -> Any:
+        return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))
+
+    tapes = _tapes(planner, state, params, keys)
     model = rollout.model
     data0 = mjx.make_data(model)
     axes = rollout.in_axes
@@ -112,10 +132,25 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], An
         d, _ = jax.lax.scan(body, data0.replace(qpos=qpos, qvel=qvel), u)
         return d.qpos
 
-    physics = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(axes, None)))
+    over_tapes = jax.vmap(one, in_axes=(None, 0))
+    K = int(tapes[0].shape[0])
+    R = int(next(iter(w["theta"].values())).shape[0])
+    chunk = max(1, MJX_CPU_MAX_BATCH // K)
+    if jax.devices()[0].platform != "cpu" or chunk >= R:
+        physics = jax.jit(jax.vmap(over_tapes, in_axes=(axes, None)))
+    else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain chunks
+        fields = tuple(w["theta"])
 
-    def floor() -> Any:
-        return jax.block_until_ready(physics(models, controls))
+        def chunked(m: Any, u: jax.Array) -> jax.Array:
+            def part(theta_r: dict[str, jax.Array]) -> jax.Array:
+                return over_tapes(m.replace(**theta_r), u)
+
+            return jax.lax.map(part, {f: getattr(m, f) for f in fields}, batch_size=chunk)
+
+        physics = jax.jit(chunked)
+
+    def floor(i: int) -> Any:
+        return jax.block_until_ready(physics(models, tapes[i]))
 
     dev = jax.devices()[0]
     device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
@@ -123,8 +158,8 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], An
     return replan, floor, device
 
 
-def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], Any], str]:
-    from riskdr_core.host_episode import host_plan_step, planner_fns
+def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
+    from riskdr_core.host_episode import host_plan_step
 
     planner = w["planner"]
     rollout = planner.rollout
@@ -134,24 +169,26 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[], A
     qpos = np.asarray(w["qpos"], np.float64)
     qvel = np.asarray(w["qvel"], np.float64)
 
+    keys = w["keys"]
+
     def replan(i: int) -> Any:
         return jax.block_until_ready(host_plan_step(planner, state, params, models, qpos,
-                                                    qvel, jax.random.fold_in(w["key"], i)))
+                                                    qvel, keys[i]))
 
-    _, controls = planner_fns(planner)["propose"](state, params, w["key"])
+    tapes = _tapes(planner, state, params, keys)
     run = rollout.run
     physics = getattr(run, "physics", None)
     if physics is None:  # a third-party host backend: its run is the floor
-        def floor() -> Any:
-            return jax.block_until_ready(run(models, qpos, qvel, controls, params.task))
+        def floor(i: int) -> Any:
+            return jax.block_until_ready(run(models, qpos, qvel, tapes[i], params.task))
     else:
         from riskdr_backends.mujoco_backend import full_state
 
         init = full_state(w["mj_model"], qpos, qvel)[None]
-        ctrl = np.asarray(controls, np.float64)[None]
+        ctrls = [np.asarray(u, np.float64)[None] for u in tapes]
 
-        def floor() -> Any:
-            return physics([models], init, ctrl)
+        def floor(i: int) -> Any:
+            return physics([models], init, ctrls[i])
 
     threads = getattr(run, "nthread", None)
     device = f"cpu: {cpu_name()}" + (f", {threads} threads" if threads is not None else "")
@@ -165,6 +202,7 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     w = _workload(backend, samples, domains, horizon, knots, backend_config, iterations)
+    w["keys"] = _keys(w["key"], repeats + 2)
     planner = w["planner"]
     jittable = planner.rollout.jittable
     replan, floor, device = (_mjx_calls if jittable else _host_calls)(w)
@@ -172,17 +210,17 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     replan(0)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    floor()
+    floor(0)
     floor_compile_s = time.perf_counter() - t0
     replan(1)  # one warm call each before timing
-    floor()
+    floor(1)
     rt, ft = [], []
     for i in range(repeats):
         t0 = time.perf_counter()
         replan(2 + i)
         rt.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        floor()
+        floor(2 + i)  # the same tapes as that replan
         ft.append(time.perf_counter() - t0)
     med, p10, p90 = _percentiles(rt)
     fmed, fp10, fp90 = _percentiles(ft)
@@ -204,17 +242,71 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     }
 
 
+_MARK = "@@riskdr-bench@@"
+_CHILD = ("import json, sys\n"
+          "from riskdr_core.bench import measure\n"
+          "kw = json.loads(sys.argv[1])\n"
+          f"print({_MARK!r} + json.dumps(measure(**kw)), flush=True)\n")
+
+
+def failed(backend: str, samples: int, domains: int, error: str) -> dict[str, Any]:
+    """The row of a measurement that did not finish: timings ``None`` plus ``error``."""
+    row: dict[str, Any] = {"backend": backend, "samples": samples, "domains": domains}
+    for k in ("replan_ms_median", "replan_ms_p10", "replan_ms_p90", "compile_s",
+              "steps_per_s", "floor_ms_median", "floor_ms_p10", "floor_ms_p90",
+              "floor_ratio"):
+        row[k] = None
+    row.update(device=f"cpu: {cpu_name()}", jax=jax.__version__, error=error)
+    return row
+
+
+def measure_isolated(timeout: float | None = None, **kwargs: Any) -> dict[str, Any]:
+    """:func:`measure` in a fresh Python process, killed after ``timeout`` seconds.
+
+    Isolates compiles and memory between measurements and survives a hung runtime (see
+    :data:`MJX_CPU_MAX_BATCH`); a measurement that fails or times out gives :func:`failed`.
+    """
+    import json
+    import subprocess
+    import sys
+
+    env = os.environ.copy()
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:  # the parent's --persistent-cache
+        env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+        env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
+            jax.config.jax_persistent_cache_min_compile_time_secs)
+    who = (kwargs["backend"], kwargs.get("samples", 128), kwargs.get("domains", 4))
+    try:
+        proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(kwargs)],
+                              capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return failed(*who, f"timed out after {timeout:g} s")
+    for line in proc.stdout.splitlines():
+        if line.startswith(_MARK):
+            return json.loads(line[len(_MARK):])
+    tail = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+    return failed(*who, tail)
+
+
 def run_bench(backends: Sequence[str] = DEFAULT_BACKENDS, samples: int = 128,
               domains: Sequence[int] = DEFAULT_DOMAINS, repeats: int = 10, *,
               horizon: float = 0.5, knots: int = 6, iterations: int = 1,
-              backend_configs: dict[str, dict[str, Any]] | None = None
+              backend_configs: dict[str, dict[str, Any]] | None = None,
+              isolate: bool = False, timeout: float | None = None
               ) -> Iterator[dict[str, Any]]:
-    """Measure every (backend, R) pair; yields one dict per measurement as it completes."""
+    """Measure every (backend, R) pair; yields one dict per measurement as it completes.
+
+    ``isolate`` runs each measurement in its own process (:func:`measure_isolated`, with
+    ``timeout`` seconds each).
+    """
     for b in backends:
         for r in domains:
-            yield measure(b, samples, r, repeats, horizon=horizon, knots=knots,
-                          iterations=iterations,
-                          backend_config=(backend_configs or {}).get(b))
+            kw = dict(backend=b, samples=samples, domains=r, repeats=repeats,
+                      horizon=horizon, knots=knots, iterations=iterations,
+                      backend_config=(backend_configs or {}).get(b))
+            yield measure_isolated(timeout, **kw) if isolate else measure(**kw)
 
 
-__all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "cpu_name", "measure", "run_bench"]
+__all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "MJX_CPU_MAX_BATCH", "cpu_name", "failed",
+           "measure", "measure_isolated", "run_bench"]

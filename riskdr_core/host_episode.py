@@ -82,8 +82,14 @@ def planner_fns(planner: Planner) -> dict[str, Any]:
         return state, info._replace(nonfinite=nonfinite + info.nonfinite,
                                     all_nonfinite=all_bad | info.all_nonfinite)
 
+    def propose_nth(state: SPCState, params: PlannerParams, key: jax.Array, i: jax.Array
+                    ) -> tuple[jax.Array, jax.Array]:
+        # Planner.step's i-th iteration key, split inside the same call (one dispatch less)
+        return planner.propose(state, params, split(key)[i])
+
     update_s = jax.vmap(update, in_axes=(0, None, 0, 0, 0, 0, 0))
     fns = {"split": jax.jit(split), "keys": jax.jit(keys), "propose": jax.jit(planner.propose),
+           "propose_nth": jax.jit(propose_nth),
            "update": jax.jit(update), "keys_s": jax.jit(jax.vmap(keys)),
            "propose_s": jax.jit(jax.vmap(planner.propose, in_axes=(0, None, 0))),
            "update_s": jax.jit(update_s)}
@@ -116,13 +122,15 @@ def planner_fns(planner: Planner) -> dict[str, Any]:
 
 def plan_iterations(planner: Planner, state: SPCState, params: PlannerParams,
                     groups: Sequence[Any], qpos: np.ndarray, qvel: np.ndarray,
-                    keys: jax.Array, batched: bool) -> tuple[SPCState, PlannerInfo]:
+                    keys: jax.Array, batched: bool, split: bool = False
+                    ) -> tuple[SPCState, PlannerInfo]:
     """The iterations of one replan on a host rollout (``Planner.step``'s loop).
 
     ``batched``: ``state`` and ``keys (S, iterations, 2)`` have a seed axis, ``groups`` holds
     each seed's domain models and ``qpos (S, nq)`` / ``qvel (S, nv)`` (float64) the seeds'
     states; all seeds' rollouts go into one call. Otherwise ``groups = [models]`` and
-    ``qpos (nq,)``, ``qvel (nv,)``, ``keys (iterations, 2)``.
+    ``qpos (nq,)``, ``qvel (nv,)``, ``keys (iterations, 2)``, or, with ``split``, the key
+    that ``Planner.step`` would split into them (unbatched only).
     """
     fns = planner_fns(planner)
     run = planner.rollout.run
@@ -135,8 +143,11 @@ def plan_iterations(planner: Planner, state: SPCState, params: PlannerParams,
     vs = np.asarray(qvel, np.float64).reshape(len(groups), -1)
     info = None
     for i in range(planner.spec.iterations):
-        samples, controls = fns["propose" + sfx](state, params, keys[:, i] if batched
-                                                 else keys[i])
+        if split:
+            samples, controls = fns["propose_nth"](state, params, keys, np.int32(i))
+        else:
+            samples, controls = fns["propose" + sfx](state, params, keys[:, i] if batched
+                                                     else keys[i])
         if "finish" in fns:
             c = np.asarray(controls)
             traj, ok = run.states(groups, qs, vs, c if batched else c[None])
@@ -185,9 +196,8 @@ def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, mod
     Same keys as ``Planner.step`` (``split(key, iterations)``), so a jittable and a host
     backend see the same samples.
     """
-    keys = planner_fns(planner)["split"](key)
     return plan_iterations(planner, state, params, [models], np.asarray(qpos, np.float64),
-                           np.asarray(qvel, np.float64), keys, batched=False)
+                           np.asarray(qvel, np.float64), key, batched=False, split=True)
 
 
 # ----------------------------------------------------------------------------- the episode

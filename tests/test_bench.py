@@ -45,7 +45,8 @@ def test_bench_table_and_persistent_cache(tmp_path):
     cache = tmp_path / "jax-cache"
     result = CliRunner().invoke(app, [
         "bench", "--backend", "mujoco", "-K", "4", "-R", "0", "--repeats", "1",
-        "--horizon", "0.03", "--nthread", "1", "--persistent-cache", str(cache)])
+        "--horizon", "0.03", "--nthread", "1", "--persistent-cache", str(cache),
+        "--in-process"])
     assert result.exit_code == 0, result.output
     assert "physics floor" in result.stdout and "mujoco" in result.stdout
     assert cache.is_dir()
@@ -58,3 +59,12 @@ def test_bench_library_call():
                                 backend_configs={"mujoco": {"nthread": 0}}))
     assert len(rows) == 1 and rows[0]["backend_config"] == {"nthread": 0}
     assert "0 threads" in rows[0]["device"]
+
+
+def test_bench_isolated_timeout_gives_an_error_row():
+    from riskdr_core import bench
+
+    row = bench.measure_isolated(timeout=1.0, backend="mujoco", samples=4, domains=1,
+                                 repeats=1, horizon=0.02)
+    assert row["error"].startswith("timed out") and row["replan_ms_median"] is None
+    assert {"backend", "samples", "domains", "floor_ratio", "device"} <= set(row)

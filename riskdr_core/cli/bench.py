@@ -23,6 +23,11 @@ def bench(
         "--json", help="Print one JSON object per measurement per line.")] = False,
     persistent_cache: Annotated[Path | None, typer.Option(
         "--persistent-cache", help="Use a JAX persistent compilation cache in DIR.")] = None,
+    isolate: Annotated[bool, typer.Option(
+        "--isolate/--in-process",
+        help="Run each measurement in its own process (survives a hung runtime).")] = True,
+    timeout: Annotated[float, typer.Option(
+        min=1.0, help="Seconds per isolated measurement before it is killed.")] = 900.0,
     horizon: Annotated[float, typer.Option(hidden=True, min=0.0)] = 0.5,
     knots: Annotated[int, typer.Option(hidden=True, min=1)] = 6,
     iterations: Annotated[int, typer.Option(hidden=True, min=1)] = 1,
@@ -34,7 +39,7 @@ def bench(
 
     from riskdr_core import bench as lib
 
-    if as_json:  # keep stdout to JSON lines: MJX prints import notes (warp) on stdout
+    if as_json and not isolate:  # keep stdout JSON: MJX prints import notes on stdout
         with contextlib.redirect_stdout(sys.stderr), contextlib.suppress(ImportError):
             from mujoco import mjx  # noqa: F401
     if persistent_cache is not None:
@@ -50,15 +55,21 @@ def bench(
     configs = {"mujoco": {"nthread": nthread}} if nthread is not None else None
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
-                           iterations=iterations, backend_configs=configs):
+                           iterations=iterations, backend_configs=configs,
+                           isolate=isolate, timeout=timeout):
         if as_json:
             typer.echo(json.dumps(m))
+        elif m.get("error"):
+            typer.echo(f"{m['backend']} K={m['samples']} R={m['domains']}: "
+                       f"failed: {m['error']}", err=True)
         else:
             typer.echo(f"{m['backend']} K={m['samples']} R={m['domains']}: "
                        f"{m['replan_ms_median']:.1f} ms/replan", err=True)
         rows.append(m)
     if not as_json:
         _table(rows)
+    if any(m.get("error") for m in rows):
+        raise typer.Exit(1)
 
 
 def _table(rows: list[dict]) -> None:
@@ -70,6 +81,10 @@ def _table(rows: list[dict]) -> None:
                 "compile s"):
         t.add_column(col, justify="left" if col == "backend" else "right")
     for m in rows:
+        if m.get("error"):
+            t.add_row(m["backend"], str(m["samples"]), str(m["domains"]),
+                      f"[red]{m['error'][:40]}[/red]", "", "", "", "", "")
+            continue
         ratio = m["floor_ratio"]
         style = "green" if ratio <= 1.10 else "yellow"
         t.add_row(m["backend"], str(m["samples"]), str(m["domains"]),
@@ -83,6 +98,7 @@ def _table(rows: list[dict]) -> None:
         devices = sorted({m["device"] for m in rows})
         console.print("ratio = replan / physics floor (same K·R rollouts, no sampling or "
                       "costs); device: " + "; ".join(devices) + f" | jax {rows[0]['jax']}")
+
 
 
 def register(app: typer.Typer) -> None:
