@@ -12,7 +12,8 @@ Per measurement (one backend, ``K``, ``R``):
   host backends), fresh sampling key each call;
 * ``floor_ms_median``: the **physics floor**: the same ``K·R`` rollouts of ``H`` steps with
   no sampling and no costs (MJX: a jitted ``vmap`` over domains × tapes of a ``lax.scan`` of
-  ``mjx.step``; MuJoCo: one ``mujoco.rollout`` call);
+  ``mjx.step``; MuJoCo: one ``mujoco.rollout`` call; backends whose ``run`` has a
+  ``physics`` attribute, e.g. ``warp``: that, the bare physics of the same call);
 * ``floor_ratio = replan / floor`` (1 = no planning overhead; per iteration when
   ``iterations > 1``), the median over the timed repeats of the ratio of each replan to the
   floor call right after it, which cancels most of a shared machine's load changes;
@@ -121,6 +122,17 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
         return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))
 
     tapes = _tapes(planner, state, params, keys)
+    dev = jax.devices()[0]
+    device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
+        f"{dev.platform}: {dev.device_kind}"
+    own = getattr(rollout.run, "physics", None)
+    if own is not None:  # the backend's bare physics of the same call (e.g. warp)
+        bare = jax.jit(own)
+
+        def floor_own(i: int) -> Any:
+            return jax.block_until_ready(bare(models, qpos, qvel, tapes[i]))
+
+        return replan, floor_own, device
     model = rollout.model
     data0 = mjx.make_data(model)
     axes = rollout.in_axes
@@ -152,9 +164,6 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     def floor(i: int) -> Any:
         return jax.block_until_ready(physics(models, tapes[i]))
 
-    dev = jax.devices()[0]
-    device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
-        f"{dev.platform}: {dev.device_kind}"
     return replan, floor, device
 
 

@@ -1,0 +1,243 @@
+"""MuJoCo Warp rollouts as one JAX FFI call, the whole horizon in one CUDA graph.
+
+Imported only by the ``warp`` backend (it needs ``warp-lang`` and ``mujoco-warp``).
+
+The FFI call is *per world*: every input has a leading world axis ``W`` and world ``w``
+depends only on row ``w`` of each input, so ``vmap`` (over seeds, cells, ...) folds into
+the world axis (warp's ``broadcast_all`` method collapses leading batch dims):
+
+* ``theta (W, P)`` float32: the randomized model fields of each world, packed (see
+  :class:`WarpEngine.pack`),
+* ``qpos0 (W, nq)``, ``qvel0 (W, nv)``: the start state, with zero activation, warm start
+  and time, exactly like ``mjx.make_data(model).replace(qpos=..., qvel=...)``,
+* ``ctrl (W, H, nu)``: the controls,
+
+and it returns the states *before* each step plus the last: ``qpos (W, H + 1, nq)``,
+``qvel (W, H + 1, nv)``. Costs are computed by the caller, in JAX.
+
+For each world count ``W`` and horizon ``H`` the engine keeps its own ``mujoco_warp``
+model (randomized fields with a batch of ``W``), data and staging buffers; on CUDA the
+steps of a rollout are run once (which loads every kernel) and then captured into one CUDA
+graph that later calls replay between two batched copies.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco_warp as mjw
+import numpy as np
+import warp as wp
+
+wp.config.quiet = True
+
+
+@wp.kernel
+def _scatter(src: wp.array2d(dtype=wp.float32), offset: int,
+             dst: wp.array2d(dtype=wp.float32)):
+    w, j = wp.tid()
+    dst[w, j] = src[w, offset + j]
+
+
+@wp.kernel
+def _start(q0: wp.array2d(dtype=wp.float32), v0: wp.array2d(dtype=wp.float32),
+           qpos: wp.array2d(dtype=wp.float32), qvel: wp.array2d(dtype=wp.float32),
+           act: wp.array2d(dtype=wp.float32), warm: wp.array2d(dtype=wp.float32),
+           time: wp.array(dtype=wp.float32)):
+    w = wp.tid()
+    for i in range(qpos.shape[1]):
+        qpos[w, i] = q0[w, i]
+    for i in range(qvel.shape[1]):
+        qvel[w, i] = v0[w, i]
+        warm[w, i] = 0.0
+    for i in range(act.shape[1]):
+        act[w, i] = 0.0
+    time[w] = 0.0
+
+
+@wp.kernel
+def _record(t: int, ctrl_in: wp.array3d(dtype=wp.float32),
+            qpos: wp.array2d(dtype=wp.float32), qvel: wp.array2d(dtype=wp.float32),
+            out_q: wp.array3d(dtype=wp.float32), out_v: wp.array3d(dtype=wp.float32),
+            ctrl: wp.array2d(dtype=wp.float32)):
+    w = wp.tid()
+    for i in range(qpos.shape[1]):
+        out_q[w, t, i] = qpos[w, i]
+    for i in range(qvel.shape[1]):
+        out_v[w, t, i] = qvel[w, i]
+    if t < ctrl_in.shape[1]:
+        for j in range(ctrl.shape[1]):
+            ctrl[w, j] = ctrl_in[w, t, j]
+
+
+def _float_view(a: Any, rows: int) -> Any:
+    """``a`` (a contiguous warp array with ``rows`` leading rows) as float32 ``(rows, n)``."""
+    n = a.size * wp.types.type_size(a.dtype) // rows
+    return wp.array(ptr=a.ptr, dtype=wp.float32, shape=(rows, n), device=a.device,
+                    copy=False)
+
+
+@dataclass
+class _Buffers:
+    """Everything a rollout of ``W`` worlds × ``H`` steps touches on one device."""
+
+    model: Any
+    data: Any
+    views: list[tuple[Any, int]]  # (float view of a model field (W, n_f), offset in theta)
+    theta: Any
+    qpos0: Any
+    qvel0: Any
+    ctrl: Any
+    out_q: Any
+    out_v: Any
+    graph: Any = None
+    stream: Any = None
+    ready: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+class WarpEngine:
+    """Rollouts of one planner ``MjModel`` whose randomized fields are ``fields``.
+
+    Args:
+      mj_model: the planner's model (its timestep is the rollout's).
+      fields: the randomized ``MjModel`` field names; their values travel packed in
+        ``theta (W, P)`` in this order, each flattened row-major.
+      nconmax: contacts allocated per world (``naconmax = W * nconmax``).
+      njmax: constraint rows allocated per world.
+      graph: capture each rollout in a CUDA graph (CUDA only).
+      max_cached: how many ``(W, H)`` buffer sets to keep (least recently used go).
+    """
+
+    def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
+                 graph: bool = True, max_cached: int = 4):
+        self.mj_model = mj_model
+        self.fields = tuple(fields)
+        self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
+        self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
+        self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
+        self.nconmax, self.njmax = int(nconmax), int(njmax)
+        self.graph = graph
+        self.max_cached = max_cached
+        self._cache: collections.OrderedDict[tuple, _Buffers] = collections.OrderedDict()
+        self._lock = threading.Lock()
+        self.callable = wp.jax_callable(
+            self._make_callback(), num_outputs=2,
+            graph_mode=wp.JaxCallableGraphMode.NONE, vmap_method="broadcast_all")
+
+    # ------------------------------------------------------------------ buffers
+    def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
+        m = self.mj_model
+        with wp.ScopedDevice(device):
+            model = mjw.put_model(m, batch_sizes={f: W for f in self.fields})
+            # the planner's few line-search steps run out often and harmlessly; contact
+            # and constraint overflows (which drop contacts) still warn
+            model.opt.warn_overflow = (int(model.opt.warn_overflow)
+                                       & ~int(mjw.OverflowType.LS_ITERATIONS))
+            data = mjw.make_data(m, nworld=W, naconmax=W * self.nconmax, njmax=self.njmax)
+            views = []
+            for f, off, n in zip(self.fields, self.offsets, self.sizes, strict=True):
+                view = _float_view(getattr(model, f), W)
+                if view.shape[1] != n:
+                    raise RuntimeError(f"mujoco_warp's Model.{f} holds {view.shape[1]} floats "
+                                       f"per world, the MjModel {n}")
+                views.append((view, off))
+            z = lambda *shape: wp.zeros(shape, dtype=wp.float32)  # noqa: E731
+            return _Buffers(model=model, data=data, views=views, theta=z(W, self.width),
+                            qpos0=z(W, m.nq), qvel0=z(W, m.nv), ctrl=z(W, H, m.nu),
+                            out_q=z(W, H + 1, m.nq), out_v=z(W, H + 1, m.nv))
+
+    def buffers(self, W: int, H: int, device: Any) -> _Buffers:
+        """The (cached) buffers of ``W`` worlds × ``H`` steps on ``device``."""
+        key = (str(device), W, H)
+        with self._lock:
+            buf = self._cache.get(key)
+            if buf is None:
+                buf = self._cache[key] = self._allocate(W, H, device)
+                while len(self._cache) > self.max_cached:
+                    self._cache.popitem(last=False)
+            self._cache.move_to_end(key)
+            return buf
+
+    def clear(self) -> None:
+        """Free every cached model, data, staging buffer and graph."""
+        with self._lock:
+            self._cache.clear()
+
+    # ------------------------------------------------------------------ the rollout
+    def _steps(self, b: _Buffers) -> None:
+        """Launch one rollout on the current stream: staging inputs → staging outputs."""
+        W, H = b.ctrl.shape[0], b.ctrl.shape[1]
+        d = b.data
+        for view, off in b.views:
+            wp.launch(_scatter, dim=view.shape, inputs=[b.theta, off], outputs=[view])
+        wp.launch(_start, dim=W, inputs=[b.qpos0, b.qvel0],
+                  outputs=[d.qpos, d.qvel, d.act, d.qacc_warmstart, d.time])
+        for t in range(H + 1):
+            wp.launch(_record, dim=W, inputs=[t, b.ctrl, d.qpos, d.qvel],
+                      outputs=[b.out_q, b.out_v, d.ctrl])
+            if t < H:
+                mjw.step(b.model, d)
+
+    def run(self, b: _Buffers) -> None:
+        """One rollout on ``b``'s staging buffers (graph replay where captured)."""
+        device = b.ctrl.device
+        if not (self.graph and device.is_cuda):
+            self._steps(b)
+            return
+        if b.graph is None:
+            self._steps(b)  # loads every kernel's module outside the capture
+            b.stream = wp.Stream(device)  # capture off JAX's stream, replay on it
+            with wp.ScopedStream(b.stream, sync_enter=False), \
+                    wp.ScopedCapture(force_module_load=False) as capture:
+                self._steps(b)
+            b.graph = capture.graph
+        wp.capture_launch(b.graph)
+
+    def _make_callback(self) -> Any:
+        engine = self
+
+        def rollout(theta: wp.array2d(dtype=wp.float32), qpos0: wp.array2d(dtype=wp.float32),
+                    qvel0: wp.array2d(dtype=wp.float32), ctrl: wp.array3d(dtype=wp.float32),
+                    qpos: wp.array3d(dtype=wp.float32), qvel: wp.array3d(dtype=wp.float32)):
+            W, H = ctrl.shape[0], ctrl.shape[1]
+            b = engine.buffers(W, H, ctrl.device)
+            with b.lock:
+                wp.copy(b.theta, theta)
+                wp.copy(b.qpos0, qpos0)
+                wp.copy(b.qvel0, qvel0)
+                wp.copy(b.ctrl, ctrl)
+                engine.run(b)
+                wp.copy(qpos, b.out_q)
+                wp.copy(qvel, b.out_v)
+
+        return rollout
+
+    def __call__(self, theta: Any, qpos0: Any, qvel0: Any, ctrl: Any) -> tuple[Any, Any]:
+        """JAX arrays in, JAX arrays out (see the module docstring for shapes); jittable."""
+        W, H = ctrl.shape[0], ctrl.shape[1]
+        m = self.mj_model
+        qpos, qvel = self.callable(
+            theta, qpos0, qvel0, ctrl,
+            output_dims={"qpos": (W, H + 1, m.nq), "qvel": (W, H + 1, m.nv)})
+        return qpos, qvel
+
+    def pack(self, theta: dict[str, Any]) -> Any:
+        """``theta`` (field → ``(R, *shape)``) as float32 ``(R, P)`` in :attr:`fields` order."""
+        import jax.numpy as jnp
+
+        if not self.fields:
+            R = 1 if not theta else next(iter(theta.values())).shape[0]
+            return jnp.zeros((R, 1), jnp.float32)
+        missing = sorted(set(self.fields) - set(theta))
+        if missing:
+            raise ValueError(f"theta lacks the randomized fields {missing}")
+        R = theta[self.fields[0]].shape[0]
+        return jnp.concatenate([jnp.reshape(jnp.asarray(theta[f], jnp.float32), (R, -1))
+                                for f in self.fields], axis=1)
+
+
+__all__ = ["WarpEngine"]

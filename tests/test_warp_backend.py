@@ -1,0 +1,145 @@
+"""The ``warp`` backend (MuJoCo Warp through one JAX FFI call) keeps the rollout contract.
+
+Runs on Warp's CPU kernels here (CI has no GPU); the CUDA-graph path is exercised by
+``riskdr bench --backend warp`` on a GPU (docs/performance.md). Skipped where MuJoCo Warp
+is not installed (``pip install "riskdr[warp]"``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco_warp")
+
+from riskdr_core import registry
+from riskdr_core.episode import theta_fields
+
+K, H, R = 6, 15, 3
+
+
+@pytest.fixture(scope="module")
+def pusht():
+    task = registry.load("tasks", "pusht")
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    return task, sampler, model, theta_fields(sampler, model)
+
+
+@pytest.fixture(scope="module")
+def rollouts(pusht):
+    from riskdr_backends.mjx_backend import make_mjx_rollout
+    from riskdr_backends.warp_backend import make_warp_rollout
+
+    task, _, model, fields = pusht
+    return make_mjx_rollout(task, model, fields), make_warp_rollout(task, model, fields)
+
+
+@pytest.fixture(scope="module")
+def inputs(pusht):
+    _, sampler, model, _ = pusht
+    # pusher 4 mm below the T's stem, pushing +y: contacts from the first steps
+    qpos = jnp.array([0.02, 0.01, 0.2, 0.0, 0.01, -0.15])
+    u = jax.random.uniform(jax.random.PRNGKey(0), (K, H, 2), minval=-1.0, maxval=1.0)
+    u = u.at[:, :, 1].set(jnp.abs(u[:, :, 1]))
+    theta = sampler.sample(jax.random.PRNGKey(3), model, R)
+    return qpos, jnp.zeros(6), u, theta
+
+
+@pytest.fixture(scope="module")
+def warp_run(rollouts):
+    return jax.jit(rollouts[1].run)
+
+
+def _rel(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert a.shape == b.shape and np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+    return float(np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-3)))
+
+
+def test_warp_matches_mjx_on_randomized_domains(pusht, rollouts, inputs, warp_run):
+    task = pusht[0]
+    mjx_ro, warp_ro = rollouts
+    qpos, qvel, u, theta = inputs
+    ra, ta = jax.jit(mjx_ro.run)(mjx_ro.prepare(theta), qpos, qvel, u, task.params)
+    rb, tb = warp_run(warp_ro.prepare(theta), qpos, qvel, u, task.params)
+    assert rb.shape == (K, R, H) and tb.shape == (K, R)
+    # both float32 with the same Newton solver; the line searches differ (MuJoCo Warp's is
+    # iterative with 8 steps), which moves contact onsets slightly: observed per step 3 %,
+    # totals about 1 % at worst, most to 6 digits
+    assert _rel(ra, rb) < 6e-2 and _rel(ta, tb) < 2e-2
+    Ja, Jb = np.asarray(ra).sum(-1) + ta, np.asarray(rb).sum(-1) + tb
+    assert _rel(Ja, Jb) < 2e-2
+    assert np.all(np.argmin(Ja, 0) == np.argmin(Jb, 0))
+    # the domains matter: the same tape costs differently across them
+    assert np.ptp(Jb, axis=1).max() > 1e-4
+
+
+def test_warp_physics_records_states_before_each_step(pusht, rollouts, inputs):
+    import mujoco
+
+    model = pusht[2]
+    warp_ro = rollouts[1]
+    qpos, qvel, u, theta = inputs
+    qs, vs = jax.jit(warp_ro.run.physics)(warp_ro.prepare(theta), qpos, qvel, u)
+    assert qs.shape == (K, R, H + 1, model.nq) and vs.shape == (K, R, H + 1, model.nv)
+    np.testing.assert_allclose(qs[:, :, 0], np.broadcast_to(qpos, (K, R, model.nq)))
+    # nominal domain against MuJoCo C, step by step (float32 vs float64)
+    from riskdr_core.domains import nominal_theta
+
+    nominal = warp_ro.prepare(nominal_theta(model, pusht[3]))
+    q1, _ = jax.jit(warp_ro.run.physics)(nominal, qpos, qvel, u[:1])
+    d = mujoco.MjData(model)
+    d.qpos[:] = np.asarray(qpos)
+    for t in range(H):
+        d.ctrl[:] = np.asarray(u[0, t])
+        mujoco.mj_step(model, d)
+    np.testing.assert_allclose(np.asarray(q1[0, 0, H]), d.qpos, atol=2e-3)
+
+
+def test_warp_vmap_over_seeds_is_a_reshape(pusht, rollouts, inputs, warp_run):
+    task = pusht[0]
+    warp_ro = rollouts[1]
+    qpos, qvel, u, theta = inputs
+    models = warp_ro.prepare(theta)
+    r1, t1 = warp_run(models, qpos, qvel, u, task.params)
+    many = jax.jit(jax.vmap(warp_ro.run, in_axes=(0, None, None, 0, None)))
+    r2, t2 = many(jnp.stack([models, models[::-1]]), qpos, qvel,
+                  jnp.stack([u, u[::-1]]), task.params)
+    np.testing.assert_allclose(t2[0], t1, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(t2[1], t1[::-1, ::-1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(r2[1], r1[::-1, ::-1], rtol=1e-5, atol=1e-6)
+
+
+def test_warp_config_and_missing_fields(pusht, rollouts):
+    from riskdr_core.errors import ConfigError
+
+    backend = registry.load("backends", "warp", nconmax=4, graph=False)
+    assert backend.name == "warp" and backend.jittable
+    with pytest.raises(ConfigError, match="nconmax"):
+        registry.load("backends", "warp", nconmax=0)
+    with pytest.raises(ValueError, match="lacks the randomized fields"):
+        rollouts[1].prepare({"body_mass": jnp.ones((2, pusht[2].nbody))})
+
+
+def test_warp_episode_runs_like_mjx():
+    """A short closed-loop episode with the warp planner: same seed tree, close costs."""
+    from riskdr_core import build
+    from riskdr_core.config import RunConfig
+    from riskdr_core.episode import seed_keys
+
+    def episode(backend):
+        cfg = RunConfig.model_validate({
+            "task": {"name": "pusht"}, "backend": {"name": backend},
+            "planner": {"samples": 8, "horizon": 0.1},
+            "episode": {"seconds": 0.06, "domains": 2}})
+        ep = build.build_episode(cfg)
+        return ep, ep.compiled_run()(seed_keys([1]), ep.planner.default_params(0))
+
+    ep_w, res_w = episode("warp")
+    _, res_m = episode("mjx")
+    assert res_w.records.cost.shape == (1, ep_w.spec.num_replans)
+    np.testing.assert_allclose(res_w.records.cost, res_m.records.cost, rtol=5e-2)
+    np.testing.assert_allclose(res_w.final_qpos, res_m.final_qpos, atol=5e-3)
