@@ -143,3 +143,17 @@ def test_warp_episode_runs_like_mjx():
     assert res_w.records.cost.shape == (1, ep_w.spec.num_replans)
     np.testing.assert_allclose(res_w.records.cost, res_m.records.cost, rtol=5e-2)
     np.testing.assert_allclose(res_w.final_qpos, res_m.final_qpos, atol=5e-3)
+
+
+def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht):
+    import mujoco
+    from riskdr_backends.warp_backend import contact_capacity
+
+    # Push-T: two sphere feet on the floor (condim 3: 4 pyramidal rows each) and the
+    # sphere pusher against two boxes (condim 1)
+    assert contact_capacity(pusht[2]) == (4, 10)
+    box = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom type="plane" size="1 1 1"/><body><freejoint/>'
+        '<geom type="box" size=".1 .1 .1"/></body></worldbody></mujoco>')
+    ncon, njmax = contact_capacity(box)
+    assert ncon >= 4 and njmax >= 4 * ncon

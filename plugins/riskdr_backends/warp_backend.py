@@ -21,6 +21,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from pydantic import Field
 
 from riskdr_core.errors import ConfigError
@@ -47,15 +48,64 @@ def _engine_module() -> Any:
 class WarpConfig(PluginConfig):
     """Options of the MuJoCo Warp backend."""
 
-    nconmax: int = Field(8, ge=1, le=4096, description=(
-        "contacts allocated per world (naconmax = worlds x nconmax); MuJoCo Warp drops "
-        "contacts beyond it, so raise it for tasks with more simultaneous contacts"))
-    njmax: int = Field(48, ge=1, le=65536, description=(
-        "constraint rows allocated per world (a pyramidal condim-3 contact takes 4)"))
+    nconmax: int | None = Field(None, ge=1, le=4096, description=(
+        "contacts allocated per world (naconmax = worlds x nconmax); default: the most the "
+        "model can make (see contact_capacity); MuJoCo Warp drops contacts beyond it"))
+    njmax: int | None = Field(None, ge=1, le=65536, description=(
+        "constraint rows allocated per world; default: the most the model can make"))
     graph: bool = Field(True, description=(
         "capture each rollout's steps in one CUDA graph (CUDA only; ignored on CPU)"))
     max_cached: int = Field(4, ge=1, le=64, description=(
         "rollout sizes (worlds x horizon) whose buffers and graphs are kept"))
+
+
+# Most contacts one collision of two geom types makes (MuJoCo's primitive colliders; convex
+# pairs through the general collider use mjMAXCONPAIR-like bounds, capped here at 8).
+_SPHERE, _CAPSULE = 2, 3
+
+
+def _pair_contacts(type1: int, type2: int) -> int:
+    if _SPHERE in (type1, type2):
+        return 1
+    if _CAPSULE in (type1, type2):
+        return 2
+    return 8
+
+
+def _rows(condim: int, elliptic: bool) -> int:
+    """Constraint rows of one contact: pyramidal ``2 (condim - 1)``, elliptic ``condim``."""
+    if condim == 1:
+        return 1
+    return condim if elliptic else 2 * (condim - 1)
+
+
+def contact_capacity(mj_model: Any) -> tuple[int, int]:
+    """``(nconmax, njmax)`` per world that always suffice for ``mj_model``.
+
+    Explicit ``<pair>``s are counted exactly by geom type (a sphere touches anything once,
+    a capsule at most twice, else at most 8); where geoms also collide through
+    ``contype``/``conaffinity``, MuJoCo Warp's own default for that part is added. Rows add
+    joint limits, equality constraints (6 rows each at most) and friction loss.
+    """
+    import mujoco
+
+    m = mj_model
+    elliptic = m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    ncon = njmax = 0
+    for i in range(m.npair):
+        n = _pair_contacts(int(m.geom_type[m.pair_geom1[i]]), int(m.geom_type[m.pair_geom2[i]]))
+        ncon += n
+        njmax += n * _rows(int(m.pair_dim[i]), elliptic)
+    ct, ca = np.asarray(m.geom_contype), np.asarray(m.geom_conaffinity)
+    if np.any((ct[:, None] & ca[None, :]) | (ca[:, None] & ct[None, :])):
+        from mujoco_warp._src import io as mjw_io  # its heuristic for general scenes
+
+        dyn = int(getattr(mjw_io, "_default_nconmax", lambda _: 64)(m))
+        ncon += dyn
+        njmax += dyn * _rows(int(np.max(m.geom_condim)), elliptic)
+    njmax += int(np.sum(m.jnt_limited)) + int(np.sum(m.tendon_limited)) + 6 * m.neq
+    njmax += int(np.sum(np.asarray(m.dof_frictionloss) > 0))
+    return max(ncon, 1), max(njmax, 1)
 
 
 def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
@@ -71,9 +121,11 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
     from mujoco import mjx
 
     config = config or WarpConfig()
-    engine = _engine_module().WarpEngine(mj_model, fields, nconmax=config.nconmax,
-                                         njmax=config.njmax, graph=config.graph,
-                                         max_cached=config.max_cached)
+    module = _engine_module()
+    nconmax, njmax = contact_capacity(mj_model)
+    engine = module.WarpEngine(mj_model, fields, nconmax=config.nconmax or nconmax,
+                               njmax=config.njmax or njmax, graph=config.graph,
+                               max_cached=config.max_cached)
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 
@@ -122,4 +174,4 @@ def warp(config: WarpConfig) -> Backend:
                    summary="MuJoCo Warp, jittable, CUDA graphs")
 
 
-__all__ = ["INSTALL_HINT", "WarpConfig", "make_warp_rollout", "warp"]
+__all__ = ["INSTALL_HINT", "WarpConfig", "contact_capacity", "make_warp_rollout", "warp"]
