@@ -41,6 +41,17 @@ MJX_CPU_MAX_BATCH = 2048
 on a 2-core CPU, XLA's CPU runtime intermittently deadlocked (all threads idle in
 ``block_until_ready``) on batches of 4096; larger floors map over chunks of domains."""
 DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
+"""Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
+
+
+def default_backends() -> tuple[str, ...]:
+    """:data:`DEFAULT_BACKENDS`, plus ``warp`` where MuJoCo Warp is installed and JAX runs
+    on a GPU (on CPU Warp's kernels run serially: correct, but no benchmark)."""
+    import importlib.util
+
+    on_gpu = jax.default_backend() == "gpu"
+    has_warp = importlib.util.find_spec("mujoco_warp") is not None
+    return (*DEFAULT_BACKENDS, "warp") if on_gpu and has_warp else DEFAULT_BACKENDS
 
 
 def cpu_name() -> str:
@@ -298,7 +309,7 @@ def measure_isolated(timeout: float | None = None, **kwargs: Any) -> dict[str, A
     return failed(*who, tail)
 
 
-def run_bench(backends: Sequence[str] = DEFAULT_BACKENDS, samples: int = 128,
+def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
               domains: Sequence[int] = DEFAULT_DOMAINS, repeats: int = 10, *,
               horizon: float = 0.5, knots: int = 6, iterations: int = 1,
               backend_configs: dict[str, dict[str, Any]] | None = None,
@@ -309,7 +320,7 @@ def run_bench(backends: Sequence[str] = DEFAULT_BACKENDS, samples: int = 128,
     ``isolate`` runs each measurement in its own process (:func:`measure_isolated`, with
     ``timeout`` seconds each).
     """
-    for b in backends:
+    for b in (default_backends() if backends is None else backends):
         for r in domains:
             kw = dict(backend=b, samples=samples, domains=r, repeats=repeats,
                       horizon=horizon, knots=knots, iterations=iterations,
@@ -317,5 +328,6 @@ def run_bench(backends: Sequence[str] = DEFAULT_BACKENDS, samples: int = 128,
             yield measure_isolated(timeout, **kw) if isolate else measure(**kw)
 
 
-__all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "MJX_CPU_MAX_BATCH", "cpu_name", "failed",
+__all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "MJX_CPU_MAX_BATCH", "cpu_name",
+           "default_backends", "failed",
            "measure", "measure_isolated", "run_bench"]

@@ -68,3 +68,14 @@ def test_bench_isolated_timeout_gives_an_error_row():
                                  repeats=1, horizon=0.02)
     assert row["error"].startswith("timed out") and row["replan_ms_median"] is None
     assert {"backend", "samples", "domains", "floor_ratio", "device"} <= set(row)
+
+
+def test_bench_backend_option_reaches_the_plugin(cli_main):
+    code, out, _ = cli_main(["bench", "--backend", "mujoco", "-K", "4", "-R", "1",
+                             "--repeats", "1", "--horizon", "0.02", "--in-process", "--json",
+                             "--option", "mujoco.chunk_size=2", "--option", "mujoco.nthread=1"])
+    assert code == 0
+    row = json.loads(out.strip().splitlines()[-1])
+    assert row["backend_config"] == {"chunk_size": 2, "nthread": 1}
+    code, _, err = cli_main(["bench", "--option", "chunk_size=2"])
+    assert code != 0 and "BACKEND.KEY=VALUE" in err

@@ -11,7 +11,8 @@ import typer
 
 def bench(
     backend: Annotated[list[str] | None, typer.Option(
-        "--backend", help="Rollout backend (repeatable; default: mjx and mujoco).")] = None,
+        "--backend", help="Rollout backend (repeatable; default: mjx and mujoco, plus warp on "
+        "a GPU with MuJoCo Warp installed).")] = None,
     domains: Annotated[list[int] | None, typer.Option(
         "--domains", "-R", help="R domains (repeatable; default: 1 4 16 32).")] = None,
     samples: Annotated[int, typer.Option("--samples", "-K", min=1,
@@ -21,6 +22,9 @@ def bench(
         min=0, help="Threads of the mujoco backend (default: all cores).")] = None,
     as_json: Annotated[bool, typer.Option(
         "--json", help="Print one JSON object per measurement per line.")] = False,
+    option: Annotated[list[str] | None, typer.Option(
+        "--option", help="A backend option, BACKEND.KEY=VALUE (repeatable), e.g. "
+        "--option warp.graph=false or --option mujoco.chunk_size=8.")] = None,
     persistent_cache: Annotated[Path | None, typer.Option(
         "--persistent-cache", help="Use a JAX persistent compilation cache in DIR.")] = None,
     isolate: Annotated[bool, typer.Option(
@@ -48,14 +52,17 @@ def bench(
         persistent_cache.mkdir(parents=True, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", str(persistent_cache))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    backends = list(backend or lib.DEFAULT_BACKENDS)
+    backends = list(backend or lib.default_backends())
     rs = list(domains or lib.DEFAULT_DOMAINS)
     if any(r < 0 for r in rs):
         raise typer.BadParameter("--domains must be >= 0")
-    configs = {"mujoco": {"nthread": nthread}} if nthread is not None else None
+    configs: dict[str, dict] = {"mujoco": {"nthread": nthread}} if nthread is not None else {}
+    for opt in option or []:
+        name, key, value = _option(opt)
+        configs.setdefault(name, {})[key] = value
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
-                           iterations=iterations, backend_configs=configs,
+                           iterations=iterations, backend_configs=configs or None,
                            isolate=isolate, timeout=timeout):
         if as_json:
             typer.echo(json.dumps(m))
@@ -70,6 +77,18 @@ def bench(
         _table(rows)
     if any(m.get("error") for m in rows):
         raise typer.Exit(1)
+
+
+def _option(text: str) -> tuple[str, str, object]:
+    """``BACKEND.KEY=VALUE`` → ``(backend, key, value)``; VALUE is read as YAML."""
+    import yaml
+
+    head, sep, raw = text.partition("=")
+    name, dot, key = head.partition(".")
+    if not (sep and dot and name and key):
+        raise typer.BadParameter(f"--option {text!r}: expected BACKEND.KEY=VALUE, e.g. "
+                                 "warp.graph=false")
+    return name.strip(), key.strip(), yaml.safe_load(raw)
 
 
 def _table(rows: list[dict]) -> None:
