@@ -45,3 +45,15 @@ def cli_main(capsys):
         return code, out.out, out.err
 
     return run
+
+
+@pytest.fixture(scope="session")
+def pusht():
+    """Push-T's task, default sampler, planner ``MjModel`` (10 ms) and randomized fields."""
+    from riskdr_core import registry
+    from riskdr_core.episode import theta_fields
+
+    task = registry.load("tasks", "pusht")
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    return task, sampler, model, theta_fields(sampler, model)

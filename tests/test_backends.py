@@ -15,18 +15,9 @@ import numpy as np
 import pytest
 
 from riskdr_core import registry
-from riskdr_core.episode import seed_keys, theta_fields
+from riskdr_core.episode import seed_keys
 
 K, H, R = 8, 20, 3
-
-
-@pytest.fixture(scope="module")
-def pusht():
-    task = registry.load("tasks", "pusht")
-    sampler = registry.load("samplers", "pusht")
-    model = task.make_model(0.01)
-    fields = theta_fields(sampler, model)
-    return task, sampler, model, fields
 
 
 @pytest.fixture(scope="module")

@@ -15,17 +15,8 @@ import pytest
 pytest.importorskip("mujoco_warp")
 
 from riskdr_core import registry
-from riskdr_core.episode import theta_fields
 
 K, H, R = 6, 15, 3
-
-
-@pytest.fixture(scope="module")
-def pusht():
-    task = registry.load("tasks", "pusht")
-    sampler = registry.load("samplers", "pusht")
-    model = task.make_model(0.01)
-    return task, sampler, model, theta_fields(sampler, model)
 
 
 @pytest.fixture(scope="module")
