@@ -255,3 +255,16 @@ def test_runner_simulate_uses_host_episode():
     assert np.asarray(result.records.cost).shape == (1, 3)
     assert np.all(np.isfinite(np.asarray(result.records.cost)))
     assert compile_s > 0 and len(times) == 3
+
+
+def test_warp_backend_without_mujoco_warp_says_how_to_install(monkeypatch, cli_main):
+    import sys
+
+    from riskdr_core.errors import ConfigError
+
+    monkeypatch.setitem(sys.modules, "mujoco_warp", None)  # as if not installed
+    monkeypatch.delitem(sys.modules, "riskdr_backends.warp_engine", raising=False)
+    with pytest.raises(ConfigError, match=r"riskdr\[warp\]"):
+        registry.load("backends", "warp")
+    code, _, err = cli_main(["run", "--set", "backend.name=warp", "--seconds", "0.02"])
+    assert code != 0 and "riskdr[warp]" in err and "Traceback" not in err
