@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,9 +94,8 @@ class _Buffers:
     ctrl: Any
     out_q: Any
     out_v: Any
-    graph: Any = None
+    graph: Any = None  # None: not captured yet; False: capture failed, run uncaptured
     stream: Any = None
-    ready: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
@@ -183,18 +183,29 @@ class WarpEngine:
                 mjw.step(b.model, d)
 
     def run(self, b: _Buffers) -> None:
-        """One rollout on ``b``'s staging buffers (graph replay where captured)."""
+        """One rollout on ``b``'s staging buffers (graph replay where captured).
+
+        If capturing fails (an old driver, a kernel that syncs with the host), the steps
+        run uncaptured from then on, with one warning: slower, same results.
+        """
         device = b.ctrl.device
-        if not (self.graph and device.is_cuda):
+        if not (self.graph and device.is_cuda) or b.graph is False:
             self._steps(b)
             return
         if b.graph is None:
             self._steps(b)  # loads every kernel's module outside the capture
-            b.stream = wp.Stream(device)  # capture off JAX's stream, replay on it
-            with wp.ScopedStream(b.stream, sync_enter=False), \
-                    wp.ScopedCapture(force_module_load=False) as capture:
-                self._steps(b)
-            b.graph = capture.graph
+            try:
+                b.stream = wp.Stream(device)  # capture off JAX's stream, replay on it
+                with wp.ScopedStream(b.stream, sync_enter=False), \
+                        wp.ScopedCapture(force_module_load=False) as capture:
+                    self._steps(b)
+                b.graph = capture.graph
+            except Exception as exc:  # any capture failure degrades to uncaptured steps
+                b.graph = False
+                warnings.warn(f"riskdr warp backend: CUDA graph capture failed "
+                              f"({type(exc).__name__}: {exc}); running the steps "
+                              "uncaptured", RuntimeWarning, stacklevel=2)
+            return  # this call's rollout is the one that _steps just ran
         wp.capture_launch(b.graph)
 
     def _make_callback(self) -> Any:
