@@ -44,14 +44,34 @@ DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 """Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
 
 
-def default_backends() -> tuple[str, ...]:
-    """:data:`DEFAULT_BACKENDS`, plus ``warp`` where MuJoCo Warp is installed and JAX runs
-    on a GPU (on CPU Warp's kernels run serially: correct, but no benchmark)."""
+def _cuda_likely() -> bool:
+    """Whether JAX will find an NVIDIA GPU, decided *without* starting JAX's backend (which
+    would preallocate GPU memory in a parent process that only spawns measurements)."""
+    import glob
     import importlib.util
 
-    on_gpu = jax.default_backend() == "gpu"
+    platforms = os.environ.get("JAX_PLATFORMS", "")
+    if platforms and not any(p in platforms for p in ("cuda", "gpu")):
+        return False
+    plugins = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_plugins.xla_cuda12",
+               "jax_plugins.xla_cuda13")
+
+    def found(name: str) -> bool:
+        try:
+            return importlib.util.find_spec(name) is not None
+        except ModuleNotFoundError:
+            return False
+
+    return bool(glob.glob("/dev/nvidia[0-9]*")) and any(found(p) for p in plugins)
+
+
+def default_backends() -> tuple[str, ...]:
+    """:data:`DEFAULT_BACKENDS`, plus ``warp`` where MuJoCo Warp is installed and a CUDA
+    GPU is present (on CPU Warp's kernels run serially: correct, but no benchmark)."""
+    import importlib.util
+
     has_warp = importlib.util.find_spec("mujoco_warp") is not None
-    return (*DEFAULT_BACKENDS, "warp") if on_gpu and has_warp else DEFAULT_BACKENDS
+    return (*DEFAULT_BACKENDS, "warp") if has_warp and _cuda_likely() else DEFAULT_BACKENDS
 
 
 def cpu_name() -> str:

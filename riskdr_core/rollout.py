@@ -22,12 +22,15 @@ class Rollout:
     """A backend's rollout for one planner model and one set of randomized fields.
 
     Attributes:
-      model: the backend's nominal model (an ``mjx.Model`` for MJX, an ``MjModel`` otherwise).
+      model: the backend's nominal model (an ``mjx.Model`` for MJX and Warp, whose episode
+        executes in MJX; an ``MjModel`` for host backends).
       prepare: ``theta -> models``: the backend's batched representation of ``R`` domains.
-      in_axes: for jittable backends, the ``vmap`` axes of ``models`` (0 on randomized
-        fields); ``None`` otherwise.
+      in_axes: where ``models`` is a batched ``mjx.Model`` (MJX), its ``vmap`` axes (0 on
+        randomized fields); ``None`` otherwise (host backends; Warp's packed ``(R, P)``).
       run: ``(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params) ->
-        (running (K, R, H), terminal (K, R))``.
+        (running (K, R, H), terminal (K, R))``. A jittable ``run`` may carry a
+        ``physics(models, qpos, qvel, controls)`` attribute, the same call without costs,
+        which ``riskdr bench`` times as the physics floor.
       jittable: whether ``run`` can be traced by JAX.
     """
 
