@@ -131,9 +131,11 @@ def _tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]) -> list
     """The controls ``(K, H, nu)`` that the first iteration of replan ``i`` rolls out
     (``Planner.step``'s first key): the floor of call ``i`` steps exactly these tapes, so
     both see the same contacts."""
-    propose = jax.jit(planner.propose)
-    split = jax.jit(lambda k: jax.random.split(k, planner.spec.iterations)[0])
-    return [jax.block_until_ready(propose(state, params, split(k))[1]) for k in keys]
+    from riskdr_core.host_episode import planner_fns
+
+    propose_nth = planner_fns(planner)["propose_nth"]
+    return [jax.block_until_ready(propose_nth(state, params, k, np.int32(0))[1])
+            for k in keys]
 
 
 def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
@@ -179,7 +181,7 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     K = int(tapes[0].shape[0])
     R = int(next(iter(w["theta"].values())).shape[0])
     chunk = max(1, MJX_CPU_MAX_BATCH // K)
-    if jax.devices()[0].platform != "cpu" or chunk >= R:
+    if dev.platform != "cpu" or chunk >= R:
         physics = jax.jit(jax.vmap(over_tapes, in_axes=(axes, None)))
     else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain chunks
         fields = tuple(w["theta"])

@@ -80,15 +80,15 @@ def bench(
 
 
 def _option(text: str) -> tuple[str, str, object]:
-    """``BACKEND.KEY=VALUE`` → ``(backend, key, value)``; VALUE is read as YAML."""
-    import yaml
+    """``BACKEND.KEY=VALUE`` → ``(backend, key, value)``; VALUE parsed like ``--set``'s."""
+    from riskdr_core.config import parse_value
 
     head, sep, raw = text.partition("=")
     name, dot, key = head.partition(".")
     if not (sep and dot and name and key):
         raise typer.BadParameter(f"--option {text!r}: expected BACKEND.KEY=VALUE, e.g. "
                                  "warp.graph=false")
-    return name.strip(), key.strip(), yaml.safe_load(raw)
+    return name.strip(), key.strip(), parse_value(raw.strip())
 
 
 def _table(rows: list[dict]) -> None:
@@ -117,7 +117,6 @@ def _table(rows: list[dict]) -> None:
         devices = sorted({m["device"] for m in rows})
         console.print("ratio = replan / physics floor (same K·R rollouts, no sampling or "
                       "costs); device: " + "; ".join(devices) + f" | jax {rows[0]['jax']}")
-
 
 
 def register(app: typer.Typer) -> None:
