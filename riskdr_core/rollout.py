@@ -17,6 +17,24 @@ from typing import Any
 import jax
 
 
+def costs_from_states(task: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
+                      task_params: Any) -> tuple[jax.Array, jax.Array]:
+    """The contract's costs from recorded states, for backends that step outside JAX.
+
+    ``qpos (B, H + 1, nq)`` and ``qvel (B, H + 1, nv)`` hold ``x_0 .. x_H`` of ``B``
+    rollouts, ``controls (B, H, nu)`` their controls. Returns ``running (B, H)`` (step ``t``
+    on ``x_t, u_t``) and ``terminal (B,)`` (on ``x_H``). Jittable.
+    """
+    B, H, nu = controls.shape
+    nq, nv = qpos.shape[-1], qvel.shape[-1]
+    running = jax.vmap(task.running_cost, in_axes=(0, 0, 0, None))(
+        qpos[:, :H].reshape(B * H, nq), qvel[:, :H].reshape(B * H, nv),
+        controls.reshape(B * H, nu), task_params).reshape(B, H)
+    terminal = jax.vmap(task.terminal_cost, in_axes=(0, 0, None))(
+        qpos[:, H], qvel[:, H], task_params)
+    return running, terminal
+
+
 @dataclass(frozen=True, eq=False)
 class Rollout:
     """A backend's rollout for one planner model and one set of randomized fields.

@@ -34,7 +34,7 @@ from pydantic import Field
 from riskdr_core.domains import apply_to_mjmodel
 from riskdr_core.plugin import PluginConfig, plugin
 from riskdr_core.protocols import Backend
-from riskdr_core.rollout import Rollout
+from riskdr_core.rollout import Rollout, costs_from_states
 
 DEFAULT_CHUNK = 2  # rollouts per thread-pool task
 
@@ -234,15 +234,12 @@ class HostRun:
         ok = ok.reshape(S, R, K, H)
         x0 = jnp.concatenate([q0, v0], axis=-1).astype(traj.dtype)  # (S, nq + nv)
         x0 = jnp.broadcast_to(x0[:, None, None, None], (S, R, K, 1, nq + nv))
-        x_run = jnp.concatenate([x0, traj[..., :-1, :]], axis=-2)  # x_0 .. x_{H-1}
+        x = jnp.concatenate([x0, traj], axis=-2).reshape(S * R * K, H + 1, nq + nv)
         u = jnp.broadcast_to(controls[:, None], (S, R, K, H, nu)).astype(jnp.float32)
-        N = S * R * K * H
-        running = jax.vmap(self.task.running_cost, in_axes=(0, 0, 0, None))(
-            x_run[..., :nq].reshape(N, nq), x_run[..., nq:].reshape(N, nv),
-            u.reshape(N, nu), task_params).reshape(S, R, K, H)
-        x_H = traj[..., -1, :].reshape(S * R * K, nq + nv)
-        terminal = jax.vmap(self.task.terminal_cost, in_axes=(0, 0, None))(
-            x_H[:, :nq], x_H[:, nq:], task_params).reshape(S, R, K)
+        running, terminal = costs_from_states(self.task, x[..., :nq], x[..., nq:],
+                                              u.reshape(S * R * K, H, nu), task_params)
+        running = running.reshape(S, R, K, H)
+        terminal = terminal.reshape(S, R, K)
         # a rollout that diverged is NaN from its first bad step on: invalid x_{t+1} makes
         # the running costs of steps > t and the terminal cost NaN
         good = jnp.cumprod(ok.astype(jnp.int32), axis=-1).astype(bool)  # x_{t+1} valid

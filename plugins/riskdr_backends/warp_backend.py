@@ -27,7 +27,7 @@ from pydantic import Field
 from riskdr_core.errors import ConfigError
 from riskdr_core.plugin import PluginConfig, plugin
 from riskdr_core.protocols import Backend
-from riskdr_core.rollout import Rollout
+from riskdr_core.rollout import Rollout, costs_from_states
 
 INSTALL_HINT = 'pip install "riskdr[warp]"  (warp-lang and mujoco-warp)'
 
@@ -132,8 +132,9 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
     def prepare(theta: dict[str, jax.Array]) -> jax.Array:
         return engine.pack(theta)
 
-    def physics(models: jax.Array, qpos: jax.Array, qvel: jax.Array, controls: jax.Array
-                ) -> tuple[jax.Array, jax.Array]:
+    def flat(models: jax.Array, qpos: jax.Array, qvel: jax.Array, controls: jax.Array
+             ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """One FFI call over ``W = K·R`` worlds: states ``(W, H + 1, ·)``, controls."""
         K, H, nu = controls.shape
         R, P = models.shape
         W = K * R
@@ -142,19 +143,22 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
         v0 = jnp.broadcast_to(jnp.asarray(qvel, jnp.float32), (W, nv))
         u = jnp.broadcast_to(controls[:, None], (K, R, H, nu)).reshape(W, H, nu)
         qs, vs = engine(theta, q0, v0, u)
+        return qs, vs, u
+
+    def physics(models: jax.Array, qpos: jax.Array, qvel: jax.Array, controls: jax.Array
+                ) -> tuple[jax.Array, jax.Array]:
+        qs, vs, _ = flat(models, qpos, qvel, controls)
+        K, H, _ = controls.shape
+        R = models.shape[0]
         return qs.reshape(K, R, H + 1, nq), vs.reshape(K, R, H + 1, nv)
 
     def run(models: jax.Array, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
             task_params: Any) -> tuple[jax.Array, jax.Array]:
-        qs, vs = physics(models, qpos, qvel, controls)
-        H = controls.shape[1]
-        cost = jax.vmap(task.running_cost, in_axes=(0, 0, 0, None))  # over time
-        cost = jax.vmap(jax.vmap(cost, in_axes=(0, 0, None, None)),  # domains (same tape)
-                        in_axes=(0, 0, 0, None))  # tapes
-        running = cost(qs[:, :, :H], vs[:, :, :H], controls, task_params)
-        term = jax.vmap(jax.vmap(task.terminal_cost, in_axes=(0, 0, None)),
-                        in_axes=(0, 0, None))
-        return running, term(qs[:, :, H], vs[:, :, H], task_params)
+        qs, vs, u = flat(models, qpos, qvel, controls)
+        running, terminal = costs_from_states(task, qs, vs, u, task_params)
+        K, H, _ = controls.shape
+        R = models.shape[0]
+        return running.reshape(K, R, H), terminal.reshape(K, R)
 
     run.physics = physics  # type: ignore[attr-defined]
     run.engine = engine  # type: ignore[attr-defined]
