@@ -17,7 +17,11 @@ Per measurement (one backend, ``K``, ``R``):
 * ``floor_ratio = replan / floor`` (1 = no planning overhead; per iteration when
   ``iterations > 1``), the median over the timed repeats of the ratio of each replan to the
   floor call right after it, which cancels most of a shared machine's load changes;
-* ``steps_per_s = K·R·H / replan``.
+* ``steps_per_s = K·R·H / replan``;
+* ``jax_peak_mb`` / ``warp_peak_mb``: peak device memory of the measuring process (MiB):
+  JAX's allocator's ``peak_bytes_in_use`` (not its preallocated pool) and Warp's CUDA
+  memory pool (the ``warp`` backend's model, data and buffers live there, outside JAX);
+  ``None`` where the platform keeps no such statistic (JAX on CPU; Warp not run on CUDA).
 
 Replan and floor calls alternate, so both see the same machine load, and the floor of each
 call steps exactly the tapes that replan sampled (same contacts, same physics work).
@@ -87,6 +91,28 @@ def cpu_name() -> str:
         pass
     name = name or platform.processor() or platform.machine()
     return f"{name} ({os.cpu_count()} cores)"
+
+
+def peak_memory_mb() -> dict[str, float | None]:
+    """Peak device memory of this process so far, MiB (see the module docstring):
+    ``{"jax_peak_mb": ..., "warp_peak_mb": ...}``, each ``None`` where not measured."""
+    import sys
+
+    out: dict[str, float | None] = {"jax_peak_mb": None, "warp_peak_mb": None}
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+    except Exception:  # some platforms raise instead of returning None
+        stats = {}
+    if "peak_bytes_in_use" in stats:
+        out["jax_peak_mb"] = stats["peak_bytes_in_use"] / 2**20
+    wp = sys.modules.get("warp")  # only if the backend imported it: never import it here
+    if wp is not None:
+        try:
+            if wp.is_cuda_available() and wp.is_mempool_enabled("cuda:0"):
+                out["warp_peak_mb"] = wp.get_mempool_used_mem_high("cuda:0") / 2**20
+        except Exception:  # Warp builds without these queries
+            pass
+    return out
 
 
 def _percentiles(times_s: Sequence[float]) -> tuple[float, float, float]:
@@ -279,7 +305,7 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
         # pairs of adjacent calls see the same machine load: the median of their ratios
         "floor_ratio": float(np.median(np.asarray(rt) / np.asarray(ft)))
         / planner.spec.iterations,
-        "device": device,
+        "device": device, **peak_memory_mb(),
         "jax": jax.__version__, "backend_config": dict(backend_config or {}),
     }
 
@@ -296,9 +322,11 @@ def failed(backend: str, samples: int, domains: int, error: str) -> dict[str, An
     row: dict[str, Any] = {"backend": backend, "samples": samples, "domains": domains}
     for k in ("replan_ms_median", "replan_ms_p10", "replan_ms_p90", "compile_s",
               "steps_per_s", "floor_ms_median", "floor_ms_p10", "floor_ms_p90",
-              "floor_ratio"):
+              "floor_ratio", "jax_peak_mb", "warp_peak_mb"):
         row[k] = None
-    row.update(device=f"cpu: {cpu_name()}", jax=jax.__version__, error=error)
+    # the parent process never starts JAX's backend (see _cuda_likely): name the host only
+    where = "a CUDA GPU host" if _cuda_likely() else "cpu"
+    row.update(device=f"{where}: {cpu_name()}", jax=jax.__version__, error=error)
     return row
 
 
@@ -352,4 +380,4 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
 
 __all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "MJX_CPU_MAX_BATCH", "cpu_name",
            "default_backends", "failed",
-           "measure", "measure_isolated", "run_bench"]
+           "measure", "measure_isolated", "peak_memory_mb", "run_bench"]

@@ -91,18 +91,26 @@ def _option(text: str) -> tuple[str, str, object]:
     return name.strip(), key.strip(), parse_value(raw.strip())
 
 
+def _mem(m: dict) -> str:
+    """Peak device memory cell: JAX's plus Warp's pool, MiB; '-' where not measured."""
+    parts = [m.get(k) for k in ("jax_peak_mb", "warp_peak_mb")]
+    if all(p is None for p in parts):
+        return "-"
+    return f"{sum(p or 0.0 for p in parts):.0f}"
+
+
 def _table(rows: list[dict]) -> None:
     from rich.console import Console
     from rich.table import Table
 
     t = Table(title="riskdr bench: one replan vs the physics floor")
     for col in ("backend", "K", "R", "replan ms", "p10-p90", "floor ms", "ratio", "steps/s",
-                "compile s"):
+                "compile s", "peak MiB"):
         t.add_column(col, justify="left" if col == "backend" else "right")
     for m in rows:
         if m.get("error"):
             t.add_row(m["backend"], str(m["samples"]), str(m["domains"]),
-                      f"[red]{m['error'][:40]}[/red]", "", "", "", "", "")
+                      f"[red]{m['error'][:40]}[/red]", "", "", "", "", "", "")
             continue
         ratio = m["floor_ratio"]
         style = "green" if ratio <= 1.10 else "yellow"
@@ -110,7 +118,7 @@ def _table(rows: list[dict]) -> None:
                   f"{m['replan_ms_median']:.1f}",
                   f"{m['replan_ms_p10']:.1f}-{m['replan_ms_p90']:.1f}",
                   f"{m['floor_ms_median']:.1f}", f"[{style}]{ratio:.2f}[/{style}]",
-                  f"{m['steps_per_s'] / 1e3:.0f}k", f"{m['compile_s']:.1f}")
+                  f"{m['steps_per_s'] / 1e3:.0f}k", f"{m['compile_s']:.1f}", _mem(m))
     console = Console()
     console.print(t)
     if rows:
