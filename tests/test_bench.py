@@ -39,6 +39,8 @@ def test_bench_json_lines(backend, domains):
             assert isinstance(row[k], float) and math.isfinite(row[k]) and row[k] > 0, k
         assert row["replan_ms_p10"] <= row["replan_ms_median"] <= row["replan_ms_p90"]
         assert isinstance(row["device"], str) and row["device"]
+        for k in ("jax_peak_mb", "warp_peak_mb"):  # None on CPU; a size where measured
+            assert row[k] is None or (isinstance(row[k], float) and row[k] > 0), k
 
 
 def test_bench_table_and_persistent_cache(tmp_path):
@@ -79,3 +81,17 @@ def test_bench_backend_option_reaches_the_plugin(cli_main):
     assert row["backend_config"] == {"chunk_size": 2, "nthread": 1}
     code, _, err = cli_main(["bench", "--option", "chunk_size=2"])
     assert code != 0 and "BACKEND.KEY=VALUE" in err
+
+
+def test_peak_memory_is_measured_where_the_platform_reports_it():
+    import jax
+
+    from riskdr_core import bench
+
+    mem = bench.peak_memory_mb()
+    assert set(mem) == {"jax_peak_mb", "warp_peak_mb"}
+    stats = jax.devices()[0].memory_stats()
+    if stats and "peak_bytes_in_use" in stats:
+        assert mem["jax_peak_mb"] == pytest.approx(stats["peak_bytes_in_use"] / 2**20)
+    else:
+        assert mem["jax_peak_mb"] is None
