@@ -115,6 +115,29 @@ def test_warp_config_and_missing_fields(pusht, rollouts):
         rollouts[1].prepare({"body_mass": jnp.ones((2, pusht[2].nbody))})
 
 
+def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+    from riskdr_core.errors import ConfigError
+
+    task, _, model, fields = pusht
+    qpos, qvel, u, theta = inputs
+    fixed = make_warp_rollout(task, model, fields, WarpConfig(
+        opt={"graph_conditional": False, "ls_iterations": 5}))
+    models = fixed.prepare(theta)
+    q1, v1 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)
+    opt = fixed.run.engine.buffers(K * R, H, "cpu").model.opt
+    assert opt.graph_conditional is False and opt.ls_iterations == 5
+    # converged worlds skip the remaining iterations either way: the same physics
+    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    assert float(jnp.max(jnp.abs(q1 - q0))) < 1e-3
+    for bad, match in (({"nope": 1}, "opt.nope.*allowed: .*iterations"),
+                       ({"cone": 1}, "opt.cone")):
+        with pytest.raises(ConfigError, match=match):
+            make_warp_rollout(task, model, fields, WarpConfig(opt=bad))
+    with pytest.raises(ConfigError, match="opt"):  # not an integer or a flag
+        registry.load("backends", "warp", opt={"iterations": 0.5})
+
+
 def test_warp_episode_runs_like_mjx():
     """A short closed-loop episode with the warp planner: same seed tree, close costs."""
     from riskdr_core import build

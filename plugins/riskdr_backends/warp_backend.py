@@ -57,6 +57,10 @@ class WarpConfig(PluginConfig):
         "capture each rollout's steps in one CUDA graph (CUDA only; ignored on CPU)"))
     max_cached: int = Field(4, ge=1, le=64, description=(
         "rollout sizes (worlds x horizon) whose buffers and graphs are kept"))
+    opt: dict[str, int | bool] = Field(default_factory=dict, description=(
+        "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
+        "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
+        "the planner's physics (the executed true model is untouched)"))
 
 
 # Most contacts one collision of two geom types makes (MuJoCo's primitive colliders; convex
@@ -123,9 +127,10 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
     config = config or WarpConfig()
     module = _engine_module()
     nconmax, njmax = contact_capacity(mj_model)
+    opt = module.check_opt(config.opt)
     engine = module.WarpEngine(mj_model, fields, nconmax=config.nconmax or nconmax,
                                njmax=config.njmax or njmax, graph=config.graph,
-                               max_cached=config.max_cached)
+                               max_cached=config.max_cached, opt=opt)
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

@@ -35,6 +35,37 @@ import warp as wp
 
 wp.config.quiet = True
 
+_OPT_SKIP = frozenset({"warn_overflow", "cone"})  # warnings: the engine's; cone: sizes rows
+
+
+def opt_fields() -> tuple[str, ...]:
+    """The ``mujoco_warp`` ``Option`` fields a rollout may override: the integer and flag
+    ones (solver, iterations, flags, ...); array fields come from the ``MjModel``."""
+    import dataclasses
+
+    out = []
+    for f in dataclasses.fields(mjw.Option):
+        name = f.name.lstrip("_")
+        if name not in _OPT_SKIP and isinstance(f.type, type) and issubclass(f.type, int):
+            out.append(name)  # int, bool and the int enums/flags; not the warp arrays
+    return tuple(sorted(out))
+
+
+def check_opt(opt: dict[str, Any]) -> dict[str, int | bool]:
+    """``opt`` if every key names an overridable field (:func:`opt_fields`), else a
+    :class:`~riskdr_core.errors.ConfigError` that names the bad key and the allowed ones."""
+    from riskdr_core.errors import ConfigError
+
+    allowed = opt_fields()
+    for key, value in opt.items():
+        if key not in allowed:
+            raise ConfigError(f"backend.config.opt.{key}: not a MuJoCo Warp option this "
+                              f"backend can override; allowed: {', '.join(allowed)}")
+        if not isinstance(value, bool | int):
+            raise ConfigError(f"backend.config.opt.{key}: expected an integer or a "
+                              f"boolean, got {value!r}")
+    return dict(opt)
+
 
 @wp.kernel
 def _scatter(src: wp.array2d(dtype=wp.float32), offset: int,
@@ -110,10 +141,13 @@ class WarpEngine:
       njmax: constraint rows allocated per world.
       graph: capture each rollout in a CUDA graph (CUDA only).
       max_cached: how many ``(W, H)`` buffer sets to keep (least recently used go).
+      opt: ``Model.opt`` overrides of the rollouts (see :func:`check_opt`).
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
-                 graph: bool = True, max_cached: int = 4):
+                 graph: bool = True, max_cached: int = 4,
+                 opt: dict[str, int | bool] | None = None):
+        self.opt = check_opt(dict(opt or {}))
         self.mj_model = mj_model
         self.fields = tuple(fields)
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
@@ -133,10 +167,15 @@ class WarpEngine:
         m = self.mj_model
         with wp.ScopedDevice(device):
             model = mjw.put_model(m, batch_sizes={f: W for f in self.fields})
-            # the planner's few line-search steps run out often and harmlessly; contact
-            # and constraint overflows (which drop contacts) still warn
+            for key, value in self.opt.items():
+                setattr(model.opt, key, value)
+            # the planner's fixed solver and line-search iteration budgets run out often
+            # and by design (MJX runs the same fixed budgets silently): those overflows
+            # would print once per world and step from the GPU. Contact and constraint
+            # overflows (which drop contacts) still warn.
             model.opt.warn_overflow = (int(model.opt.warn_overflow)
-                                       & ~int(mjw.OverflowType.LS_ITERATIONS))
+                                       & ~int(mjw.OverflowType.LS_ITERATIONS)
+                                       & ~int(mjw.OverflowType.ITERATIONS))
             data = mjw.make_data(m, nworld=W, naconmax=W * self.nconmax, njmax=self.njmax)
             views = []
             for f, off, n in zip(self.fields, self.offsets, self.sizes, strict=True):

@@ -1,0 +1,102 @@
+"""Where a MuJoCo Warp rollout's time goes: kernel GPU time of one planner rollout.
+
+Usage::
+
+    python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
+                                      [--opt KEY=VALUE ...]
+
+The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
+(Push-T, seed 1's state and domains, the first replan's tapes) × ``H = 50`` steps. Prints
+one JSON object with
+
+* ``graph_ms``: median wall time of one rollout replayed from its CUDA graph;
+* ``uncaptured_ms``: the same steps launched one by one (no graph);
+* ``kernel_gpu_ms``: the sum of the kernel times of one uncaptured rollout (Warp's activity
+  timing, CUDA only) and ``launches``: how many kernels it launched;
+* ``top``: the ``--top`` kernels by total GPU time (name, launches, ms).
+
+``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
+gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
+solver iterations, fewer constraint rows help). ``--opt`` overrides the rollouts' MuJoCo
+Warp ``Model.opt`` (the backend's ``opt`` config), e.g. ``--opt graph_conditional=false``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import time
+
+import numpy as np
+
+from riskdr_core import bench
+from riskdr_core.config import parse_value
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-K", "--samples", type=int, default=128)
+    ap.add_argument("-R", "--domains", type=int, default=16)
+    ap.add_argument("--horizon", type=float, default=0.5)
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
+    args = ap.parse_args()
+    opt = {k: parse_value(v) for k, _, v in (o.partition("=") for o in args.opt)}
+
+    import warp as wp
+
+    K, R = args.samples, max(args.domains, 1)
+    w = bench._workload("warp", K, args.domains, args.horizon, 6, {"opt": opt}, 1)
+    planner = w["planner"]
+    engine = planner.rollout.run.engine
+    models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
+    state = planner.init(w["params"])
+    u = np.asarray(bench._tapes(planner, state, w["params"], bench._keys(w["key"], 1))[0],
+                   np.float32)  # (K, H, nu)
+    H = u.shape[1]
+    W = K * R  # world k·R + r: tape k in domain r
+    device = wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
+    b = engine.buffers(W, H, device)
+    b.theta.assign(np.tile(models, (K, 1)).astype(np.float32))
+    b.qpos0.assign(np.broadcast_to(np.asarray(w["qpos"], np.float32), (W, b.qpos0.shape[1])))
+    b.qvel0.assign(np.broadcast_to(np.asarray(w["qvel"], np.float32), (W, b.qvel0.shape[1])))
+    b.ctrl.assign(np.repeat(u, R, axis=0))
+
+    def timed(fn: object, n: int) -> float:
+        ts = []
+        for _ in range(n):
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            fn()
+            wp.synchronize_device(device)
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts) * 1e3)
+
+    engine.run(b)  # loads kernels (and captures the graph on CUDA)
+    engine.run(b)
+    row: dict[str, object] = {"worlds": W, "steps": H, "opt": opt, "device": str(device),
+                              "graph": bool(b.graph)}
+    row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
+    row["uncaptured_ms"] = timed(lambda: engine._steps(b), max(3, args.repeats // 4))
+    if device.is_cuda:
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+        engine._steps(b)
+        results = wp.timing_end()
+        per = collections.defaultdict(lambda: [0, 0.0])
+        for r in results:
+            per[r.name][0] += 1
+            per[r.name][1] += r.elapsed
+        row["kernel_gpu_ms"] = sum(v[1] for v in per.values())
+        row["launches"] = sum(v[0] for v in per.values())
+        top = sorted(per.items(), key=lambda kv: -kv[1][1])[:args.top]
+        row["top"] = [[name[:80], n, round(ms, 4)] for name, (n, ms) in top]
+    else:
+        row["kernel_gpu_ms"] = row["launches"] = None
+        row["top"] = "kernel timing needs CUDA"
+    print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
