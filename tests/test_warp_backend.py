@@ -117,6 +117,7 @@ def test_warp_config_and_missing_fields(pusht, rollouts):
 
 def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
     from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+
     from riskdr_core.errors import ConfigError
 
     task, _, model, fields = pusht
@@ -127,9 +128,14 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
     q1, v1 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)
     opt = fixed.run.engine.buffers(K * R, H, "cpu").model.opt
     assert opt.graph_conditional is False and opt.ls_iterations == 5
+    fixed.run.engine.clear()  # frees every cached size; the next call rebuilds it
+    assert not fixed.run.engine._cache
+    q2, _v2 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)
+    np.testing.assert_array_equal(q2, q1)
     # converged worlds skip the remaining iterations either way: the same physics
     q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
     assert float(jnp.max(jnp.abs(q1 - q0))) < 1e-3
+    assert float(jnp.max(jnp.abs(v1 - v0))) < 1e-2
     for bad, match in (({"nope": 1}, "opt.nope.*allowed: .*iterations"),
                        ({"cone": 1}, "opt.cone")):
         with pytest.raises(ConfigError, match=match):
