@@ -257,7 +257,8 @@ def test_runner_simulate_uses_host_episode():
     assert compile_s > 0 and len(times) == 3
 
 
-def test_warp_backend_without_mujoco_warp_says_how_to_install(monkeypatch, cli_main):
+def test_warp_backend_without_mujoco_warp_says_how_to_install(monkeypatch, cli_main,
+                                                              tmp_path):
     import sys
 
     from riskdr_core.errors import ConfigError
@@ -268,3 +269,9 @@ def test_warp_backend_without_mujoco_warp_says_how_to_install(monkeypatch, cli_m
         registry.load("backends", "warp")
     code, _, err = cli_main(["run", "--set", "backend.name=warp", "--seconds", "0.02"])
     assert code != 0 and "riskdr[warp]" in err and "Traceback" not in err
+    # the paper preset plans with warp: its error names the way out too
+    code, _, err = cli_main(["study", "--preset", "paper", "--no-progress", "--out",
+                             str(tmp_path / "paper")])
+    assert code != 0 and "backend.name=mjx" in err and "Traceback" not in err
+    assert not (tmp_path / "paper" / "cells").exists() or not any(
+        (tmp_path / "paper" / "cells").iterdir())

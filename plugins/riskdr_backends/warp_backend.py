@@ -41,7 +41,8 @@ def _engine_module() -> Any:
             from riskdr_backends import warp_engine
     except ImportError as exc:
         raise ConfigError(f"backend 'warp' needs MuJoCo Warp, which is not installed "
-                          f"({exc}); install it with: {INSTALL_HINT}") from None
+                          f"({exc}); install it with: {INSTALL_HINT}, or plan with "
+                          "another backend: --set backend.name=mjx (or mujoco)") from None
     return warp_engine
 
 
