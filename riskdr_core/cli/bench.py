@@ -120,6 +120,8 @@ def _table(rows: list[dict]) -> None:
                   f"{m['floor_ms_median']:.1f}", f"[{style}]{ratio:.2f}[/{style}]",
                   f"{m['steps_per_s'] / 1e3:.0f}k", f"{m['compile_s']:.1f}", _mem(m))
     console = Console()
+    if not console.is_terminal:  # piped or captured: 80 columns would cut the headers
+        console = Console(width=max(console.width, 120))
     console.print(t)
     if rows:
         devices = sorted({m["device"] for m in rows})
