@@ -126,8 +126,11 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
         opt={"graph_conditional": False, "ls_iterations": 5}))
     models = fixed.prepare(theta)
     q1, v1 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)
-    opt = fixed.run.engine.buffers(K * R, H, "cpu").model.opt
+    mjw_model = fixed.run.engine.buffers(K * R, H, "cpu").model
+    opt = mjw_model.opt
     assert opt.graph_conditional is False and opt.ls_iterations == 5
+    # camera and light poses are skipped (they never reach the recorded states)
+    assert model.ncam > 0 and model.nlight > 0 and mjw_model.ncam == mjw_model.nlight == 0
     fixed.run.engine.clear()  # frees every cached size; the next call rebuilds it
     assert not fixed.run.engine._cache
     q2, _v2 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)

@@ -169,6 +169,9 @@ class WarpEngine:
             model = mjw.put_model(m, batch_sizes={f: W for f in self.fields})
             for key, value in self.opt.items():
                 setattr(model.opt, key, value)
+            # camera and light poses never reach the recorded states (costs see qpos and
+            # qvel only): with no cameras and lights, Warp skips their two kernels per step
+            model.ncam = model.nlight = 0
             # the planner's fixed solver and line-search iteration budgets run out often
             # and by design (MJX runs the same fixed budgets silently): those overflows
             # would print once per world and step from the GPU. Contact and constraint
