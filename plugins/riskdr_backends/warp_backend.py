@@ -128,10 +128,9 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
     config = config or WarpConfig()
     module = _engine_module()
     nconmax, njmax = contact_capacity(mj_model)
-    opt = module.check_opt(config.opt)
     engine = module.WarpEngine(mj_model, fields, nconmax=config.nconmax or nconmax,
                                njmax=config.njmax or njmax, graph=config.graph,
-                               max_cached=config.max_cached, opt=opt)
+                               max_cached=config.max_cached, opt=config.opt)  # checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 
