@@ -261,10 +261,15 @@ def test_warp_backend_without_mujoco_warp_says_how_to_install(monkeypatch, cli_m
                                                               tmp_path):
     import sys
 
+    import riskdr_backends
+
     from riskdr_core.errors import ConfigError
 
     monkeypatch.setitem(sys.modules, "mujoco_warp", None)  # as if not installed
     monkeypatch.delitem(sys.modules, "riskdr_backends.warp_engine", raising=False)
+    # an earlier import leaves the submodule on its package too, which `from ... import`
+    # would return without importing it again
+    monkeypatch.delattr(riskdr_backends, "warp_engine", raising=False)
     with pytest.raises(ConfigError, match=r"riskdr\[warp\]"):
         registry.load("backends", "warp")
     code, _, err = cli_main(["run", "--set", "backend.name=warp", "--seconds", "0.02"])
