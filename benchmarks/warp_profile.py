@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
-                                      [--opt KEY=VALUE ...]
+                                      [--streams N] [--opt KEY=VALUE ...]
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
 (Push-T, seed 1's state and domains, the first replan's tapes) × ``H = 50`` steps. Prints
@@ -11,6 +11,9 @@ one JSON object with
 
 * ``graph_ms``: median wall time of one rollout replayed from its CUDA graph;
 * ``uncaptured_ms``: the same steps launched one by one (no graph);
+* ``ffi_ms``: the whole FFI call from JAX (``jax.jit`` of the engine on inputs already
+  laid out per world: staging copies, the Python callback and the replay);
+  ``ffi_ms - graph_ms`` is the cost of the call around the graph;
 * ``kernel_gpu_ms``: the sum of the kernel times of one uncaptured rollout (Warp's activity
   timing, CUDA only) and ``launches``: how many kernels it launched;
 * ``top``: the ``--top`` kernels by total GPU time (name, launches, ms).
@@ -18,7 +21,9 @@ one JSON object with
 ``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
 gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
 solver iterations, fewer constraint rows help). ``--opt`` overrides the rollouts' MuJoCo
-Warp ``Model.opt`` (the backend's ``opt`` config), e.g. ``--opt graph_conditional=false``.
+Warp ``Model.opt`` (the backend's ``opt`` config), e.g. ``--opt graph_conditional=false``;
+``--streams N`` splits the worlds into ``N`` groups replayed concurrently (the backend's
+``streams`` config).
 """
 
 from __future__ import annotations
@@ -34,6 +39,22 @@ from riskdr_core import bench
 from riskdr_core.config import parse_value
 
 
+def _ffi_ms(engine: object, b: object, repeats: int) -> float:
+    """Median ms of the engine's JAX FFI call on ``b``'s inputs, as device arrays."""
+    import jax
+
+    args = [jax.device_put(a.numpy()) for a in (b.theta, b.qpos0, b.qvel0, b.ctrl)]
+    call = jax.jit(engine.__call__)
+    jax.block_until_ready(call(*args))
+    jax.block_until_ready(call(*args))
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(call(*args))
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts) * 1e3)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-K", "--samples", type=int, default=128)
@@ -41,6 +62,7 @@ def main() -> None:
     ap.add_argument("--horizon", type=float, default=0.5)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--streams", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     opt = {k: parse_value(v) for k, _, v in (o.partition("=") for o in args.opt)}
@@ -48,7 +70,8 @@ def main() -> None:
     import warp as wp
 
     K, R = args.samples, max(args.domains, 1)
-    w = bench._workload("warp", K, args.domains, args.horizon, 6, {"opt": opt}, 1)
+    w = bench._workload("warp", K, args.domains, args.horizon, 6,
+                        {"opt": opt, "streams": args.streams}, 1)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
@@ -77,9 +100,10 @@ def main() -> None:
     engine.run(b)  # loads kernels (and captures the graph on CUDA)
     engine.run(b)
     row: dict[str, object] = {"worlds": W, "steps": H, "opt": opt, "device": str(device),
-                              "graph": bool(b.graph)}
+                              "streams": len(b.groups), "graph": bool(b.graph)}
     row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
     row["uncaptured_ms"] = timed(lambda: engine._steps(b), max(3, args.repeats // 4))
+    row["ffi_ms"] = _ffi_ms(engine, b, args.repeats)
     if device.is_cuda:
         wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
         engine._steps(b)
@@ -92,6 +116,8 @@ def main() -> None:
         row["launches"] = sum(v[0] for v in per.values())
         top = sorted(per.items(), key=lambda kv: -kv[1][1])[:args.top]
         row["top"] = [[name[:80], n, round(ms, 4)] for name, (n, ms) in top]
+        row["launches_per_kernel"] = {name[:80]: n for name, (n, _) in
+                                      sorted(per.items(), key=lambda kv: -kv[1][0])}
     else:
         row["kernel_gpu_ms"] = row["launches"] = None
         row["top"] = "kernel timing needs CUDA"

@@ -7,6 +7,8 @@ is not installed (``pip install "riskdr[warp]"``).
 
 from __future__ import annotations
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -145,6 +147,30 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
             make_warp_rollout(task, model, fields, WarpConfig(opt=bad))
     with pytest.raises(ConfigError, match="opt"):  # not an integer or a flag
         registry.load("backends", "warp", opt={"iterations": 0.5})
+
+
+def test_warp_streams_split_worlds_without_changing_physics(pusht, rollouts, inputs):
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+    from riskdr_backends.warp_engine import split_worlds
+
+    task, _, model, fields = pusht
+    qpos, qvel, u, theta = inputs
+    split = make_warp_rollout(task, model, fields, WarpConfig(streams=4))
+    q1, v1 = jax.jit(split.run.physics)(split.prepare(theta), qpos, qvel, u)
+    groups = split.run.engine.buffers(K * R, H, "cpu").groups
+    assert [g.rows.stop - g.rows.start for g in groups] == [5, 5, 4, 4]  # 18 worlds
+    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    np.testing.assert_array_equal(q1, q0)  # worlds never interact: bit-identical
+    np.testing.assert_array_equal(v1, v0)
+    for W in (1, 5, 18, 2048):
+        for n in (1, 3, 4, 7):
+            rows = split_worlds(W, n)
+            sizes = [r.stop - r.start for r in rows]
+            assert len(rows) == min(n, W) and sum(sizes) == W and rows[0].start == 0
+            assert all(a.stop == b.start for a, b in itertools.pairwise(rows))
+            assert max(sizes) - min(sizes) <= 1
+    with pytest.raises(Exception, match="streams"):
+        registry.load("backends", "warp", streams=0)
 
 
 def test_warp_episode_runs_like_mjx():

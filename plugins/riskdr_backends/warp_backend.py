@@ -58,6 +58,10 @@ class WarpConfig(PluginConfig):
         "capture each rollout's steps in one CUDA graph (CUDA only; ignored on CPU)"))
     max_cached: int = Field(4, ge=1, le=64, description=(
         "rollout sizes (worlds x horizon) whose buffers and graphs are kept"))
+    streams: int = Field(1, ge=1, le=32, description=(
+        "split each rollout's worlds into this many groups, each with its own CUDA graph, "
+        "replayed concurrently on its own CUDA stream (a step is a chain of tiny kernels, "
+        "bound by launch latency: independent chains overlap); same results for any value"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -130,7 +134,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
     nconmax, njmax = contact_capacity(mj_model)
     engine = module.WarpEngine(mj_model, fields, nconmax=config.nconmax or nconmax,
                                njmax=config.njmax or njmax, graph=config.graph,
-                               max_cached=config.max_cached, opt=config.opt)  # checks opt
+                               max_cached=config.max_cached, opt=config.opt,
+                               streams=config.streams)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

@@ -113,21 +113,49 @@ def _float_view(a: Any, rows: int) -> Any:
 
 
 @dataclass
-class _Buffers:
-    """Everything a rollout of ``W`` worlds × ``H`` steps touches on one device."""
+class _Group:
+    """One group of worlds ``rows`` of a rollout: its own model, data and CUDA graph."""
 
+    rows: slice
     model: Any
     data: Any
-    views: list[tuple[Any, int]]  # (float view of a model field (W, n_f), offset in theta)
+    views: list[tuple[Any, int]]  # (float view of a model field (W_g, n_f), offset in theta)
+    graph: Any = None  # the captured steps of this group (CUDA)
+    stream: Any = None  # the stream its graph was captured on and replays on
+
+
+@dataclass
+class _Buffers:
+    """Everything a rollout of ``W`` worlds × ``H`` steps touches on one device: staging
+    buffers of all ``W`` worlds and the groups that split them."""
+
+    groups: list[_Group]
     theta: Any
     qpos0: Any
     qvel0: Any
     ctrl: Any
     out_q: Any
     out_v: Any
-    graph: Any = None  # None: not captured yet; False: capture failed, run uncaptured
-    stream: Any = None
+    graph: Any = None  # None: not captured yet; True: every group captured; False: failed
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def model(self) -> Any:
+        """The first group's ``mujoco_warp`` model (every group's options are the same)."""
+        return self.groups[0].model
+
+
+def split_worlds(W: int, streams: int) -> list[slice]:
+    """``W`` worlds as ``min(streams, W)`` contiguous groups whose sizes differ by at most
+    one (the first ones take the remainder)."""
+    n = max(1, min(int(streams), W))
+    q, r = divmod(W, n)
+    out, start = [], 0
+    for g in range(n):
+        stop = start + q + (g < r)
+        out.append(slice(start, stop))
+        start = stop
+    return out
 
 
 class WarpEngine:
@@ -142,11 +170,19 @@ class WarpEngine:
       graph: capture each rollout in a CUDA graph (CUDA only).
       max_cached: how many ``(W, H)`` buffer sets to keep (least recently used go).
       opt: ``Model.opt`` overrides of the rollouts (see :func:`check_opt`).
+      streams: split the ``W`` worlds into this many groups (:func:`split_worlds`), each
+        with its own model, data and CUDA graph, replayed concurrently on its own CUDA
+        stream. A rollout step is a chain of ~95 tiny dependent kernels, bound by launch
+        latency, not by the GPU's width: independent chains overlap. Each world's physics
+        is the same in any group (worlds never interact), so results do not depend on it.
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
-                 opt: dict[str, int | bool] | None = None):
+                 opt: dict[str, int | bool] | None = None, streams: int = 1):
+        if int(streams) < 1:
+            raise ValueError(f"streams must be >= 1, got {streams}")
+        self.streams = int(streams)
         self.opt = check_opt(dict(opt or {}))
         self.mj_model = mj_model
         self.fields = tuple(fields)
@@ -163,8 +199,10 @@ class WarpEngine:
             graph_mode=wp.JaxCallableGraphMode.NONE, vmap_method="broadcast_all")
 
     # ------------------------------------------------------------------ buffers
-    def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
+    def _group(self, rows: slice, device: Any) -> _Group:
+        """Model and data of ``rows.stop - rows.start`` worlds on ``device``."""
         m = self.mj_model
+        W = rows.stop - rows.start
         with wp.ScopedDevice(device):
             model = mjw.put_model(m, batch_sizes={f: W for f in self.fields})
             for key, value in self.opt.items():
@@ -187,10 +225,16 @@ class WarpEngine:
                     raise RuntimeError(f"mujoco_warp's Model.{f} holds {view.shape[1]} floats "
                                        f"per world, the MjModel {n}")
                 views.append((view, off))
+        return _Group(rows=rows, model=model, data=data, views=views)
+
+    def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
+        m = self.mj_model
+        groups = [self._group(rows, device) for rows in split_worlds(W, self.streams)]
+        with wp.ScopedDevice(device):
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32)  # noqa: E731
-            return _Buffers(model=model, data=data, views=views, theta=z(W, self.width),
-                            qpos0=z(W, m.nq), qvel0=z(W, m.nv), ctrl=z(W, H, m.nu),
-                            out_q=z(W, H + 1, m.nq), out_v=z(W, H + 1, m.nv))
+            return _Buffers(groups=groups, theta=z(W, self.width), qpos0=z(W, m.nq),
+                            qvel0=z(W, m.nv), ctrl=z(W, H, m.nu), out_q=z(W, H + 1, m.nq),
+                            out_v=z(W, H + 1, m.nv))
 
     def buffers(self, W: int, H: int, device: Any) -> _Buffers:
         """The (cached) buffers of ``W`` worlds × ``H`` steps on ``device``."""
@@ -210,25 +254,35 @@ class WarpEngine:
             self._cache.clear()
 
     # ------------------------------------------------------------------ the rollout
-    def _steps(self, b: _Buffers) -> None:
-        """Launch one rollout on the current stream: staging inputs → staging outputs."""
-        W, H = b.ctrl.shape[0], b.ctrl.shape[1]
-        d = b.data
-        for view, off in b.views:
-            wp.launch(_scatter, dim=view.shape, inputs=[b.theta, off], outputs=[view])
-        wp.launch(_start, dim=W, inputs=[b.qpos0, b.qvel0],
+    def _steps(self, b: _Buffers, g: _Group | None = None) -> None:
+        """Launch one rollout of group ``g`` (all groups, one after the other, if None) on
+        the current stream: staging inputs → staging outputs."""
+        if g is None:
+            for group in b.groups:
+                self._steps(b, group)
+            return
+        rows, d = g.rows, g.data
+        theta, q0, v0 = b.theta[rows], b.qpos0[rows], b.qvel0[rows]
+        ctrl, out_q, out_v = b.ctrl[rows], b.out_q[rows], b.out_v[rows]
+        W, H = ctrl.shape[0], ctrl.shape[1]
+        for view, off in g.views:
+            wp.launch(_scatter, dim=view.shape, inputs=[theta, off], outputs=[view])
+        wp.launch(_start, dim=W, inputs=[q0, v0],
                   outputs=[d.qpos, d.qvel, d.act, d.qacc_warmstart, d.time])
         for t in range(H + 1):
-            wp.launch(_record, dim=W, inputs=[t, b.ctrl, d.qpos, d.qvel],
-                      outputs=[b.out_q, b.out_v, d.ctrl])
+            wp.launch(_record, dim=W, inputs=[t, ctrl, d.qpos, d.qvel],
+                      outputs=[out_q, out_v, d.ctrl])
             if t < H:
-                mjw.step(b.model, d)
+                mjw.step(g.model, d)
 
     def run(self, b: _Buffers) -> None:
         """One rollout on ``b``'s staging buffers (graph replay where captured).
 
-        If capturing fails (an old driver, a kernel that syncs with the host), the steps
-        run uncaptured from then on, with one warning: slower, same results.
+        On CUDA each group's steps are captured once into its own graph on its own stream;
+        a replay forks from the current stream (JAX's) to the groups' streams and joins
+        back, so the groups run concurrently. If capturing fails (an old driver, a kernel
+        that syncs with the host), the steps run uncaptured from then on, with one
+        warning: slower, same results.
         """
         device = b.ctrl.device
         if not (self.graph and device.is_cuda) or b.graph is False:
@@ -237,18 +291,29 @@ class WarpEngine:
         if b.graph is None:
             self._steps(b)  # loads every kernel's module outside the capture
             try:
-                b.stream = wp.Stream(device)  # capture off JAX's stream, replay on it
-                with wp.ScopedStream(b.stream, sync_enter=False), \
-                        wp.ScopedCapture(force_module_load=False) as capture:
-                    self._steps(b)
-                b.graph = capture.graph
+                for g in b.groups:  # capture off JAX's stream, replay on the group's
+                    g.stream = wp.Stream(device)
+                    with wp.ScopedStream(g.stream, sync_enter=False), \
+                            wp.ScopedCapture(force_module_load=False) as capture:
+                        self._steps(b, g)
+                    g.graph = capture.graph
+                b.graph = True
             except Exception as exc:  # any capture failure degrades to uncaptured steps
                 b.graph = False
                 warnings.warn(f"riskdr warp backend: CUDA graph capture failed "
                               f"({type(exc).__name__}: {exc}); running the steps "
                               "uncaptured", RuntimeWarning, stacklevel=2)
             return  # this call's rollout is the one that _steps just ran
-        wp.capture_launch(b.graph)
+        if len(b.groups) == 1:
+            wp.capture_launch(b.groups[0].graph)
+            return
+        main = wp.get_stream(device)
+        inputs_ready = main.record_event()
+        for g in b.groups:
+            g.stream.wait_event(inputs_ready)
+            wp.capture_launch(g.graph, stream=g.stream)
+        for g in b.groups:
+            main.wait_stream(g.stream)
 
     def _make_callback(self) -> Any:
         engine = self
