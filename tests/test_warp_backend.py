@@ -169,7 +169,9 @@ def test_warp_streams_split_worlds_without_changing_physics(pusht, rollouts, inp
             assert len(rows) == min(n, W) and sum(sizes) == W and rows[0].start == 0
             assert all(a.stop == b.start for a, b in itertools.pairwise(rows))
             assert max(sizes) - min(sizes) <= 1
-    with pytest.raises(Exception, match="streams"):
+    from riskdr_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="streams"):
         registry.load("backends", "warp", streams=0)
 
 

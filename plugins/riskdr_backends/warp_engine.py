@@ -18,7 +18,9 @@ and it returns the states *before* each step plus the last: ``qpos (W, H + 1, nq
 For each world count ``W`` and horizon ``H`` the engine keeps its own ``mujoco_warp``
 model (randomized fields with a batch of ``W``), data and staging buffers; on CUDA the
 steps of a rollout are run once (which loads every kernel) and then captured into one CUDA
-graph that later calls replay between two batched copies.
+graph that later calls replay between two batched copies. With ``streams = N`` the ``W``
+worlds are split into ``N`` groups, each with its own model, data and graph, replayed
+concurrently on their own CUDA streams (fork from and join back to JAX's stream).
 """
 
 from __future__ import annotations
