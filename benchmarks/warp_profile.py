@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
                                       [--streams N] [--opt KEY=VALUE ...]
+    python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
 (Push-T, seed 1's state and domains, the first replan's tapes) × ``H = 50`` steps. Prints
@@ -24,6 +25,14 @@ solver iterations, fewer constraint rows help). ``--opt`` overrides the rollouts
 Warp ``Model.opt`` (the backend's ``opt`` config), e.g. ``--opt graph_conditional=false``;
 ``--streams N`` splits the worlds into ``N`` groups replayed concurrently (the backend's
 ``streams`` config).
+
+``--iterations-sweep CAPS`` instead prints one JSON object per Newton iteration cap (same
+worlds and tapes, uncaptured, CPU or GPU): ``sum_max_niter`` (the per-step maximum of
+MuJoCo Warp's ``solver_niter`` over all worlds, summed over the steps: what a
+graph-conditional solver loop launches; ``sum_max_niter_per_group``: the same per world
+group of ``--streams``), ``mean_niter`` (per world and step) and
+``max_pos_err_m`` / ``max_yaw_err`` (worst final block and pusher position / block yaw
+error against a 50-iteration solve at tolerance 1e-12).
 """
 
 from __future__ import annotations
@@ -55,6 +64,39 @@ def _ffi_ms(engine: object, b: object, repeats: int) -> float:
     return float(np.median(ts) * 1e3)
 
 
+def _iterations_sweep(engine: object, b: object, W: int, H: int, device: object,
+                      caps: list[int]) -> None:
+    """One JSON row per iteration cap: solver iterations launched and the states' error."""
+    def rollout(iterations: int, tolerance: float | None = None) -> tuple:
+        s = engine._allocate(W, H, device)
+        for a, src in ((s.theta, b.theta), (s.qpos0, b.qpos0), (s.qvel0, b.qvel0),
+                       (s.ctrl, b.ctrl)):
+            a.assign(src)
+        per_step = np.zeros((H, W), np.int64)
+        for g in s.groups:
+            g.model.opt.iterations = iterations
+            if tolerance is not None:
+                g.model.opt.tolerance.fill_(tolerance)
+
+        def record(t: int, g: object) -> None:
+            per_step[t, g.rows] = g.data.solver_niter.numpy()
+
+        engine._steps(s, after_step=record)
+        return per_step, s.out_q.numpy(), [g.rows for g in s.groups]
+
+    _, ref_q, _ = rollout(50, 1e-12)
+    for cap in caps:
+        niter, q, groups = rollout(cap)
+        err = np.abs(q[:, -1] - ref_q[:, -1])  # final states (W, nq)
+        print(json.dumps({"worlds": W, "steps": H, "iterations": cap,
+                          "sum_max_niter": int(niter.max(axis=1).sum()),
+                          "sum_max_niter_per_group": [int(niter[:, rows].max(axis=1).sum())
+                                                      for rows in groups],
+                          "mean_niter": round(float(niter.mean()), 3),
+                          "max_pos_err_m": float(err[:, [0, 1, 4, 5]].max()),
+                          "max_yaw_err": float(err[:, 2].max())}), flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-K", "--samples", type=int, default=128)
@@ -64,6 +106,8 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--streams", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--iterations-sweep", default=None, metavar="CAPS",
+                    help="comma-separated Newton iteration caps, e.g. 3,4,5,6")
     args = ap.parse_args()
     opt = {k: parse_value(v) for k, _, v in (o.partition("=") for o in args.opt)}
 
@@ -86,6 +130,11 @@ def main() -> None:
     b.qpos0.assign(np.broadcast_to(np.asarray(w["qpos"], np.float32), (W, b.qpos0.shape[1])))
     b.qvel0.assign(np.broadcast_to(np.asarray(w["qvel"], np.float32), (W, b.qvel0.shape[1])))
     b.ctrl.assign(np.repeat(u, R, axis=0))
+
+    if args.iterations_sweep:
+        caps = [int(c) for c in args.iterations_sweep.split(",")]
+        _iterations_sweep(engine, b, W, H, device, caps)
+        return
 
     def timed(fn: object, n: int) -> float:
         ts = []

@@ -256,12 +256,15 @@ class WarpEngine:
             self._cache.clear()
 
     # ------------------------------------------------------------------ the rollout
-    def _steps(self, b: _Buffers, g: _Group | None = None) -> None:
+    def _steps(self, b: _Buffers, g: _Group | None = None,
+               after_step: Any = None) -> None:
         """Launch one rollout of group ``g`` (all groups, one after the other, if None) on
-        the current stream: staging inputs → staging outputs."""
+        the current stream: staging inputs → staging outputs. ``after_step(t, group)``, if
+        given, runs on the host after step ``t`` is launched (diagnostics; never captured).
+        """
         if g is None:
             for group in b.groups:
-                self._steps(b, group)
+                self._steps(b, group, after_step)
             return
         rows, d = g.rows, g.data
         theta, q0, v0 = b.theta[rows], b.qpos0[rows], b.qvel0[rows]
@@ -276,6 +279,8 @@ class WarpEngine:
                       outputs=[out_q, out_v, d.ctrl])
             if t < H:
                 mjw.step(g.model, d)
+                if after_step is not None:
+                    after_step(t, g)
 
     def run(self, b: _Buffers) -> None:
         """One rollout on ``b``'s staging buffers (graph replay where captured).
