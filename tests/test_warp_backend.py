@@ -133,6 +133,11 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
     assert opt.graph_conditional is False and opt.ls_iterations == 5
     # camera and light poses are skipped (they never reach the recorded states)
     assert model.ncam > 0 and model.nlight > 0 and mjw_model.ncam == mjw_model.nlight == 0
+    # Push-T has no friction loss: its per-step kernel is disabled (no rows either way)
+    import mujoco_warp as mjw
+
+    assert not model.dof_frictionloss.any()
+    assert opt.disableflags & int(mjw.DisableBit.FRICTIONLOSS)
     fixed.run.engine.clear()  # frees every cached size; the next call rebuilds it
     assert not fixed.run.engine._cache
     q2, _v2 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)

@@ -188,6 +188,10 @@ class WarpEngine:
         self.opt = check_opt(dict(opt or {}))
         self.mj_model = mj_model
         self.fields = tuple(fields)
+        self._no_frictionloss = (
+            not {"dof_frictionloss", "tendon_frictionloss"} & set(self.fields)
+            and not np.any(np.asarray(mj_model.dof_frictionloss))
+            and not np.any(np.asarray(mj_model.tendon_frictionloss)))
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -212,6 +216,11 @@ class WarpEngine:
             # camera and light poses never reach the recorded states (costs see qpos and
             # qvel only): with no cameras and lights, Warp skips their two kernels per step
             model.ncam = model.nlight = 0
+            if self._no_frictionloss and "disableflags" not in self.opt:
+                # no dof or tendon has friction loss (and none is randomized): the per-step
+                # kernel that would make its constraint rows has nothing to do
+                model.opt.disableflags = (int(model.opt.disableflags)
+                                          | int(mjw.DisableBit.FRICTIONLOSS))
             # the planner's fixed solver and line-search iteration budgets run out often
             # and by design (MJX runs the same fixed budgets silently): those overflows
             # would print once per world and step from the GPU. Contact and constraint
