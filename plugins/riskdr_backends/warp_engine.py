@@ -139,6 +139,7 @@ class _Buffers:
     out_q: Any
     out_v: Any
     graph: Any = None  # None: not captured yet; True: every group captured; False: failed
+    ready: Any = None  # with several groups: the event they wait on (inputs staged)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     @property
@@ -313,6 +314,7 @@ class WarpEngine:
                             wp.ScopedCapture(force_module_load=False) as capture:
                         self._steps(b, g)
                     g.graph = capture.graph
+                b.ready = wp.Event(device)
                 b.graph = True
             except Exception as exc:  # any capture failure degrades to uncaptured steps
                 b.graph = False
@@ -323,10 +325,13 @@ class WarpEngine:
         if len(b.groups) == 1:
             wp.capture_launch(b.groups[0].graph)
             return
+        # JAX's stream comes wrapped anew on every call: record into the buffers' own
+        # event (its per-call default would create one); the joins use each group
+        # stream's cached event
         main = wp.get_stream(device)
-        inputs_ready = main.record_event()
+        main.record_event(b.ready)
         for g in b.groups:
-            g.stream.wait_event(inputs_ready)
+            g.stream.wait_event(b.ready)
             wp.capture_launch(g.graph, stream=g.stream)
         for g in b.groups:
             main.wait_stream(g.stream)
