@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
                                       [--streams N] [--opt KEY=VALUE ...]
+                                      [--no-arena] [--no-prune]
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
@@ -17,7 +18,11 @@ one JSON object with
   ``ffi_ms - graph_ms`` is the cost of the call around the graph;
 * ``kernel_gpu_ms``: the sum of the kernel times of one uncaptured rollout (Warp's activity
   timing, CUDA only) and ``launches``: how many kernels it launched;
-* ``top``: the ``--top`` kernels by total GPU time (name, launches, ms).
+* ``top``: the ``--top`` kernels by total GPU time (name, launches, ms);
+* ``graph_nodes``: the captured graph's nodes by kind (kernels, ``MEM_ALLOC``,
+  ``MEM_FREE``, ``MEMSET``, ...; the outer graph, not the solver loop's body) and
+  ``arena``: the step arena's hits and misses (``--no-arena``: the backend's
+  ``arena = false``; ``--no-prune``: ``prune = false``).
 
 ``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
 gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
@@ -40,6 +45,9 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import os
+import re
+import tempfile
 import time
 
 import numpy as np
@@ -62,6 +70,22 @@ def _ffi_ms(engine: object, b: object, repeats: int) -> float:
         jax.block_until_ready(call(*args))
         ts.append(time.perf_counter() - t0)
     return float(np.median(ts) * 1e3)
+
+
+def _graph_nodes(graph: object) -> dict[str, int]:
+    """The nodes of the outer captured graph by kind (kernel names without their hash)."""
+    import warp as wp
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "graph.dot")
+        wp.capture_debug_dot_print(graph, path, verbose=False)
+        with open(path) as f:
+            text = f.read()
+    kinds: collections.Counter[str] = collections.Counter()
+    for graph_id, label in re.findall(r'"graph_(\d+)_node_\d+"\[[^\]]*label="\d+\n([^\n"]*)', text):
+        if graph_id == "1":
+            kinds[re.sub(r"_[0-9a-f]{8}$", "", label.split("_cuda_kernel")[0])] += 1
+    return {"total": sum(kinds.values()), **dict(kinds.most_common())}
 
 
 def _iterations_sweep(engine: object, b: object, W: int, H: int, device: object,
@@ -106,6 +130,8 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--streams", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--no-arena", action="store_true", help="backend config arena = false")
+    ap.add_argument("--no-prune", action="store_true", help="backend config prune = false")
     ap.add_argument("--iterations-sweep", default=None, metavar="CAPS",
                     help="comma-separated Newton iteration caps, e.g. 3,4,5,6")
     args = ap.parse_args()
@@ -115,7 +141,8 @@ def main() -> None:
 
     K, R = args.samples, max(args.domains, 1)
     w = bench._workload("warp", K, args.domains, args.horizon, 6,
-                        {"opt": opt, "streams": args.streams}, 1)
+                        {"opt": opt, "streams": args.streams, "arena": not args.no_arena,
+                         "prune": not args.no_prune}, 1)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
@@ -149,7 +176,8 @@ def main() -> None:
     engine.run(b)  # loads kernels (and captures the graph on CUDA)
     engine.run(b)
     row: dict[str, object] = {"worlds": W, "steps": H, "opt": opt, "device": str(device),
-                              "streams": len(b.groups), "graph": bool(b.graph)}
+                              "streams": len(b.groups), "graph": bool(b.graph),
+                              "arena": not args.no_arena, "prune": not args.no_prune}
     row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
     row["uncaptured_ms"] = timed(lambda: engine._steps(b), max(3, args.repeats // 4))
     row["ffi_ms"] = _ffi_ms(engine, b, args.repeats)
@@ -167,6 +195,12 @@ def main() -> None:
         row["top"] = [[name[:80], n, round(ms, 4)] for name, (n, ms) in top]
         row["launches_per_kernel"] = {name[:80]: n for name, (n, _) in
                                       sorted(per.items(), key=lambda kv: -kv[1][0])}
+        if b.graph:
+            row["graph_nodes"] = _graph_nodes(b.groups[0].graph)
+        arenas = [g.arena for g in b.groups if g.arena is not None]
+        row["arena"] = ({"hits": sum(a.hits for a in arenas),
+                         "misses": sum(a.misses for a in arenas),
+                         "blocks": sum(len(a.owned) for a in arenas)} if arenas else None)
     else:
         row["kernel_gpu_ms"] = row["launches"] = None
         row["top"] = "kernel timing needs CUDA"

@@ -180,6 +180,90 @@ def test_warp_streams_split_worlds_without_changing_physics(pusht, rollouts, inp
         registry.load("backends", "warp", streams=0)
 
 
+def test_warp_pruned_kernels_do_nothing_for_the_model(pusht, rollouts, inputs):
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+    from riskdr_backends.warp_engine import _LaunchFilter, prunable_kernels
+
+    task, _, model, fields = pusht
+    qpos, qvel, u, theta = inputs
+    full = make_warp_rollout(task, model, fields, WarpConfig(prune=False))
+    assert not full.run.engine.pruned
+    q1, v1 = jax.jit(full.run.physics)(full.prepare(theta), qpos, qvel, u)
+    pruned = rollouts[1].run.engine.pruned
+    keys = {key for _, key in pruned}
+    assert keys == {"_gravity_force__locals__kernel", "_apply_ft",
+                    "_qfrc_actuator_gravcomp_limits", "_qderiv_tendon_damping",
+                    "_next_activation", "_spring_damper_dof_passive"}
+    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    np.testing.assert_array_equal(q0, q1)  # skipped launches change nothing, bit for bit
+    np.testing.assert_array_equal(v0, v1)
+    # every pruned key names a kernel that MuJoCo Warp really launches once per step (an
+    # upstream rename would otherwise make pruning silently do nothing)
+    engine = rollouts[1].run.engine
+    b = engine.buffers(K * R, H, "cpu")
+    with _LaunchFilter(pruned) as f:
+        engine._launch_steps(b, b.groups[0], None)
+    assert dict(f.skipped) == dict.fromkeys(keys, H)
+    import warp as wp
+
+    assert wp.launch is f._launch  # the filter is gone after the call
+    # a model that has the term keeps its kernel; so does one that randomizes it
+    import copy
+
+    damped = copy.deepcopy(model)
+    damped.dof_damping[0] = 0.1
+    damped.body_gravcomp[1] = 1.0
+    left = {key for _, key in prunable_kernels(damped, fields)}
+    assert "_spring_damper_dof_passive" not in left
+    assert "_gravity_force__locals__kernel" not in left
+    left = {key for _, key in prunable_kernels(model, (*fields, "dof_damping"))}
+    assert "_spring_damper_dof_passive" not in left and "_next_activation" in left
+
+
+def test_step_arena_reuses_freed_blocks_and_passes_the_rest_on():
+    """The arena's bookkeeping (CUDA-only in use; checked here with a counting allocator)."""
+    import threading
+
+    from riskdr_backends.warp_engine import StepArena
+
+    class Counting:
+        def __init__(self, start):
+            self.next, self.live = start, set()
+
+        def allocate(self, size):
+            self.next += 4096
+            self.live.add(self.next)
+            return self.next
+
+        def deallocate(self, ptr, size):
+            self.live.remove(ptr)  # a double free or a foreign pointer raises
+
+    base, backing = Counting(0), Counting(10**9)
+    arena = StepArena(base, backing)
+    arena.thread = threading.get_ident()
+    a, b = arena.allocate(64), arena.allocate(128)  # outside capture: the arena's own
+    assert {a, b} == backing.live and not base.live
+    arena.deallocate(a, 64)
+    assert arena.allocate(64) == a  # a freed block of that size comes back
+    assert arena.allocate(32) in backing.live and len(backing.live) == 3
+    arena.capturing = True
+    arena.deallocate(b, 128)
+    assert arena.allocate(128) == b  # captured: a hit makes no allocation at all
+    c = arena.allocate(256)  # a miss while capturing goes to the device's allocator
+    assert c in base.live
+    arena.deallocate(c, 256)
+    assert not base.live
+    out = []  # another thread's requests never touch the arena's blocks
+    t = threading.Thread(target=lambda: out.append(arena.allocate(64)))
+    t.start()
+    t.join()
+    assert out[0] in base.live
+    arena.deallocate(out[0], 64)
+    assert not base.live and arena.hits == 2
+    arena.release()
+    assert not backing.live and not arena.free
+
+
 def test_warp_episode_runs_like_mjx():
     """A short closed-loop episode with the warp planner: same seed tree, close costs."""
     from riskdr_core import build

@@ -21,11 +21,25 @@ steps of a rollout are run once (which loads every kernel) and then captured int
 graph that later calls replay between two batched copies. With ``streams = N`` the ``W``
 worlds are split into ``N`` groups, each with its own model, data and graph, replayed
 concurrently on their own CUDA streams (fork from and join back to JAX's stream).
+
+Two things keep the graph short (a step is a chain of ~60 tiny kernels plus the solver
+loop, bound by the latency of each graph node, not by the GPU's width):
+
+* **a step arena** (``arena``, CUDA): ``mujoco_warp.step`` allocates ~32 temporary arrays
+  per step. Captured, each allocation and each free becomes a graph node (3,200 of the
+  7,500 nodes of a 50-step Push-T rollout). While the engine runs its steps, Warp's
+  allocator for the device is a :class:`StepArena` that hands a freed block to the next
+  request of the same size instead (the steps run in order on one stream, so a block is
+  only reused after every earlier use): no allocation node is captured.
+* **pruned kernels** (``prune``): kernels that provably do nothing for the model (e.g. the
+  gravity-compensation force when no body has gravcomp, the activation update when
+  ``na = 0``) are not launched (:func:`prunable_kernels`); the states are bit-identical.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import threading
 import warnings
 from dataclasses import dataclass, field
@@ -107,6 +121,173 @@ def _record(t: int, ctrl_in: wp.array3d(dtype=wp.float32),
             ctrl[w, j] = ctrl_in[w, t, j]
 
 
+# (module, kernel key) of per-step MuJoCo Warp kernels, and when each one does nothing
+def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[str, str]]:
+    """The per-step ``mujoco_warp`` kernels that do nothing for ``mj_model`` when the fields
+    ``fields`` are randomized, as ``(python module, kernel key)`` pairs.
+
+    Each kernel below only adds a force term or advances a state that is identically zero
+    for such a model (and stays zero: ``mujoco_warp.make_data`` zeroes it and nothing else
+    writes it), so skipping its launch leaves every state bit-identical:
+
+    * ``_gravity_force``: gravity compensation, when no body has ``gravcomp``;
+    * ``_apply_ft``: applied Cartesian forces (``xfrc_applied``, never set by the engine),
+      when there is no fluid model (density and viscosity 0) and no flex, which launch the
+      same kernel with other forces;
+    * ``_qfrc_actuator_gravcomp_limits``: actuator gravity compensation and joint actuator
+      force limits, when no joint has either;
+    * ``_qderiv_tendon_damping``: when there are no tendons;
+    * ``_next_activation``: when there are no actuator activations (``na = 0``);
+    * ``_spring_damper_dof_passive``: joint springs and dampers, when every joint stiffness,
+      dof damping and actuator damping (and their polynomial terms) is 0.
+    """
+    m = mj_model
+    randomized = set(fields)
+
+    def zero(*names: str) -> bool:
+        return all(name not in randomized and not np.any(np.asarray(getattr(m, name, 0)))
+                   for name in names)
+
+    out = set()
+    if zero("body_gravcomp"):
+        out.add(("mujoco_warp._src.passive", "_gravity_force__locals__kernel"))
+    if (float(m.opt.density) == 0.0 and float(m.opt.viscosity) == 0.0
+            and not {"opt.density", "opt.viscosity"} & randomized and int(m.nflex) == 0):
+        out.add(("mujoco_warp._src.support", "_apply_ft"))
+    if zero("jnt_actfrclimited", "jnt_actgravcomp"):
+        out.add(("mujoco_warp._src.forward", "_qfrc_actuator_gravcomp_limits"))
+    if int(m.ntendon) == 0:
+        out.add(("mujoco_warp._src.derivative", "_qderiv_tendon_damping"))
+    if int(m.na) == 0:
+        out.add(("mujoco_warp._src.forward", "_next_activation"))
+    if zero("jnt_stiffness", "jnt_stiffnesspoly", "dof_damping", "dof_dampingpoly",
+            "actuator_damping", "actuator_dampingpoly"):
+        out.add(("mujoco_warp._src.passive", "_spring_damper_dof_passive"))
+    return frozenset(out)
+
+
+class _LaunchFilter:
+    """While entered, ``warp.launch`` skips the kernels ``pruned`` (``(module, key)``
+    pairs) launched from this thread; every other launch (other threads, other kernels)
+    goes through unchanged. Counts what it skipped in :attr:`skipped`."""
+
+    _lock = threading.Lock()  # one filter installed at a time (they nest per engine call)
+
+    def __init__(self, pruned: frozenset[tuple[str, str]]):
+        self.pruned = pruned
+        self.skipped: collections.Counter[str] = collections.Counter()
+
+    def __enter__(self) -> _LaunchFilter:
+        self._lock.acquire()
+        self._thread = threading.get_ident()
+        self._launch = launch = wp.launch
+        pruned, skipped, thread = self.pruned, self.skipped, self._thread
+
+        def filtered(kernel: Any, *args: Any, **kwargs: Any) -> Any:
+            func = getattr(kernel, "func", None)
+            key = (getattr(func, "__module__", None), getattr(kernel, "key", None))
+            if key in pruned and threading.get_ident() == thread:
+                skipped[key[1]] += 1
+                return None
+            return launch(kernel, *args, **kwargs)
+
+        wp.launch = filtered
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        wp.launch = self._launch
+        self._lock.release()
+
+
+class StepArena:
+    """A Warp allocator (``allocate``/``deallocate``) for one world group's steps on one
+    CUDA stream: a freed block goes to a free list and the next request of the same size
+    gets it back, so a captured rollout contains no allocation or free nodes.
+
+    Blocks come from CUDA's plain ``cudaMalloc`` (outside any capture) and live as long as
+    the arena. Reuse is safe because every step of a group runs in order on one stream:
+    a block freed on the host is only handed out to work enqueued after its last user. A
+    request that misses while ``capturing`` is passed to ``base`` (the device's own
+    allocator, a captured allocation as without the arena), and so is every request from
+    another thread.
+
+    Args:
+      base: the allocator to pass misses during capture and other threads' requests to.
+      backing: the allocator of the arena's own blocks (``cudaMalloc``; ``base`` if None).
+    """
+
+    deallocate_requires_context_guard = True
+
+    def __init__(self, base: Any, backing: Any = None, device: Any = None):
+        self.base = base
+        self.backing = backing if backing is not None else base
+        self.device = device
+        self.free: dict[int, list[int]] = collections.defaultdict(list)
+        self.owned: list[tuple[int, int]] = []  # (ptr, size) of the arena's own blocks
+        self.passed: set[int] = set()  # pointers that came from base
+        self.capturing = False
+        self.thread: int | None = None
+        self.hits = self.misses = 0
+
+    def allocate(self, size_in_bytes: int) -> int:
+        if threading.get_ident() != self.thread:
+            ptr = self.base.allocate(size_in_bytes)
+            self.passed.add(ptr)
+            return ptr
+        blocks = self.free.get(size_in_bytes)
+        if blocks:
+            self.hits += 1
+            return blocks.pop()
+        self.misses += 1
+        if self.capturing:
+            ptr = self.base.allocate(size_in_bytes)
+            self.passed.add(ptr)
+            return ptr
+        ptr = self.backing.allocate(size_in_bytes)
+        self.owned.append((ptr, size_in_bytes))
+        return ptr
+
+    def deallocate(self, ptr: int, size_in_bytes: int) -> None:
+        if ptr in self.passed:
+            self.passed.discard(ptr)
+            self.base.deallocate(ptr, size_in_bytes)
+        else:
+            self.free[size_in_bytes].append(ptr)
+
+    def release(self) -> None:
+        """Give the arena's own blocks back (``cudaFree`` waits for the device)."""
+        owned, self.owned = self.owned, []
+        self.free.clear()
+        if not owned:
+            return
+        with (self.device.context_guard if self.device is not None
+              else contextlib.nullcontext()):
+            for ptr, size in owned:
+                self.backing.deallocate(ptr, size)
+
+
+class _ArenaScope:
+    """Installs ``arena`` as ``device``'s Warp allocator for this thread's steps."""
+
+    def __init__(self, arena: StepArena | None, device: Any, capturing: bool = False):
+        self.arena, self.device, self.capturing = arena, device, capturing
+
+    def __enter__(self) -> None:
+        if self.arena is None:
+            return
+        self._previous = wp.get_device_allocator(self.device)
+        self.arena.thread, self.arena.capturing = threading.get_ident(), self.capturing
+        wp.set_device_allocator(self.device, self.arena)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.arena is None:
+            return
+        builtin = getattr(self.device, "current_allocator", None)
+        wp.set_device_allocator(self.device,
+                                None if self._previous is builtin else self._previous)
+        self.arena.thread, self.arena.capturing = None, False
+
+
 def _float_view(a: Any, rows: int) -> Any:
     """``a`` (a contiguous warp array with ``rows`` leading rows) as float32 ``(rows, n)``."""
     n = a.size * wp.types.type_size(a.dtype) // rows
@@ -124,6 +305,15 @@ class _Group:
     views: list[tuple[Any, int]]  # (float view of a model field (W_g, n_f), offset in theta)
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
+    arena: StepArena | None = None  # the steps' temporaries (CUDA, with ``arena``)
+
+    def __del__(self) -> None:
+        if self.arena is not None:
+            try:
+                self.graph = None  # the graph's nodes point into the arena's blocks
+                self.arena.release()
+            except Exception:  # interpreter shutdown: CUDA may be gone
+                pass
 
 
 @dataclass
@@ -178,11 +368,16 @@ class WarpEngine:
         stream. A rollout step is a chain of ~95 tiny dependent kernels, bound by launch
         latency, not by the GPU's width: independent chains overlap. Each world's physics
         is the same in any group (worlds never interact), so results do not depend on it.
+      prune: skip the launches of the kernels that do nothing for this model
+        (:func:`prunable_kernels`; bit-identical states).
+      arena: on CUDA, serve the steps' temporary arrays from a :class:`StepArena` per world
+        group (no allocation nodes in the captured graph; same states).
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
-                 opt: dict[str, int | bool] | None = None, streams: int = 1):
+                 opt: dict[str, int | bool] | None = None, streams: int = 1,
+                 prune: bool = True, arena: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -193,6 +388,8 @@ class WarpEngine:
             not {"dof_frictionloss", "tendon_frictionloss"} & set(self.fields)
             and not np.any(np.asarray(mj_model.dof_frictionloss))
             and not np.any(np.asarray(mj_model.tendon_frictionloss)))
+        self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
+        self.arena = bool(arena)
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -237,7 +434,11 @@ class WarpEngine:
                     raise RuntimeError(f"mujoco_warp's Model.{f} holds {view.shape[1]} floats "
                                        f"per world, the MjModel {n}")
                 views.append((view, off))
-        return _Group(rows=rows, model=model, data=data, views=views)
+            arena = None
+            if self.arena and device.is_cuda:
+                arena = StepArena(wp.get_device_allocator(device),
+                                  getattr(device, "default_allocator", None), device)
+        return _Group(rows=rows, model=model, data=data, views=views, arena=arena)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -267,15 +468,21 @@ class WarpEngine:
 
     # ------------------------------------------------------------------ the rollout
     def _steps(self, b: _Buffers, g: _Group | None = None,
-               after_step: Any = None) -> None:
+               after_step: Any = None, capturing: bool = False) -> None:
         """Launch one rollout of group ``g`` (all groups, one after the other, if None) on
         the current stream: staging inputs → staging outputs. ``after_step(t, group)``, if
         given, runs on the host after step ``t`` is launched (diagnostics; never captured).
+        ``capturing``: the launches are being captured (the arena then passes misses on).
         """
         if g is None:
             for group in b.groups:
-                self._steps(b, group, after_step)
+                self._steps(b, group, after_step, capturing)
             return
+        prune = _LaunchFilter(self.pruned) if self.pruned else contextlib.nullcontext()
+        with _ArenaScope(g.arena, b.ctrl.device, capturing), prune:
+            self._launch_steps(b, g, after_step)
+
+    def _launch_steps(self, b: _Buffers, g: _Group, after_step: Any) -> None:
         rows, d = g.rows, g.data
         theta, q0, v0 = b.theta[rows], b.qpos0[rows], b.qvel0[rows]
         ctrl, out_q, out_v = b.ctrl[rows], b.out_q[rows], b.out_v[rows]
@@ -312,7 +519,7 @@ class WarpEngine:
                     g.stream = wp.Stream(device)
                     with wp.ScopedStream(g.stream, sync_enter=False), \
                             wp.ScopedCapture(force_module_load=False) as capture:
-                        self._steps(b, g)
+                        self._steps(b, g, capturing=True)
                     g.graph = capture.graph
                 b.ready = wp.Event(device)
                 b.graph = True
