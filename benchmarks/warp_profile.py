@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
                                       [--streams N] [--opt KEY=VALUE ...]
-                                      [--no-arena] [--no-prune]
+                                      [--no-prune]
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
@@ -20,9 +20,9 @@ one JSON object with
   timing, CUDA only) and ``launches``: how many kernels it launched;
 * ``top``: the ``--top`` kernels by total GPU time (name, launches, ms);
 * ``graph_nodes``: the captured graph's nodes by kind (kernels, ``MEM_ALLOC``,
-  ``MEM_FREE``, ``MEMSET``, ...; the outer graph, not the solver loop's body) and
-  ``arena``: the step arena's hits and misses (``--no-arena``: the backend's
-  ``arena = false``; ``--no-prune``: ``prune = false``).
+  ``MEM_FREE``, ``MEMSET``, ...; the outer graph, not the solver loop's body).
+
+``--no-prune`` launches every kernel (the backend's ``prune = false``).
 
 ``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
 gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
@@ -130,7 +130,6 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--streams", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--no-arena", action="store_true", help="backend config arena = false")
     ap.add_argument("--no-prune", action="store_true", help="backend config prune = false")
     ap.add_argument("--iterations-sweep", default=None, metavar="CAPS",
                     help="comma-separated Newton iteration caps, e.g. 3,4,5,6")
@@ -141,8 +140,7 @@ def main() -> None:
 
     K, R = args.samples, max(args.domains, 1)
     w = bench._workload("warp", K, args.domains, args.horizon, 6,
-                        {"opt": opt, "streams": args.streams, "arena": not args.no_arena,
-                         "prune": not args.no_prune}, 1)
+                        {"opt": opt, "streams": args.streams, "prune": not args.no_prune}, 1)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
@@ -177,7 +175,7 @@ def main() -> None:
     engine.run(b)
     row: dict[str, object] = {"worlds": W, "steps": H, "opt": opt, "device": str(device),
                               "streams": len(b.groups), "graph": bool(b.graph),
-                              "arena": not args.no_arena, "prune": not args.no_prune}
+                              "prune": not args.no_prune}
     row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
     row["uncaptured_ms"] = timed(lambda: engine._steps(b), max(3, args.repeats // 4))
     row["ffi_ms"] = _ffi_ms(engine, b, args.repeats)
@@ -197,10 +195,6 @@ def main() -> None:
                                       sorted(per.items(), key=lambda kv: -kv[1][0])}
         if b.graph:
             row["graph_nodes"] = _graph_nodes(b.groups[0].graph)
-        arenas = [g.arena for g in b.groups if g.arena is not None]
-        row["arena"] = ({"hits": sum(a.hits for a in arenas),
-                         "misses": sum(a.misses for a in arenas),
-                         "blocks": sum(len(a.owned) for a in arenas)} if arenas else None)
     else:
         row["kernel_gpu_ms"] = row["launches"] = None
         row["top"] = "kernel timing needs CUDA"

@@ -220,50 +220,6 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht, rollouts, inputs):
     assert "_spring_damper_dof_passive" not in left and "_next_activation" in left
 
 
-def test_step_arena_reuses_freed_blocks_and_passes_the_rest_on():
-    """The arena's bookkeeping (CUDA-only in use; checked here with a counting allocator)."""
-    import threading
-
-    from riskdr_backends.warp_engine import StepArena
-
-    class Counting:
-        def __init__(self, start):
-            self.next, self.live = start, set()
-
-        def allocate(self, size):
-            self.next += 4096
-            self.live.add(self.next)
-            return self.next
-
-        def deallocate(self, ptr, size):
-            self.live.remove(ptr)  # a double free or a foreign pointer raises
-
-    base, backing = Counting(0), Counting(10**9)
-    arena = StepArena(base, backing)
-    arena.thread = threading.get_ident()
-    a, b = arena.allocate(64), arena.allocate(128)  # outside capture: the arena's own
-    assert {a, b} == backing.live and not base.live
-    arena.deallocate(a, 64)
-    assert arena.allocate(64) == a  # a freed block of that size comes back
-    assert arena.allocate(32) in backing.live and len(backing.live) == 3
-    arena.capturing = True
-    arena.deallocate(b, 128)
-    assert arena.allocate(128) == b  # captured: a hit makes no allocation at all
-    c = arena.allocate(256)  # a miss while capturing goes to the device's allocator
-    assert c in base.live
-    arena.deallocate(c, 256)
-    assert not base.live
-    out = []  # another thread's requests never touch the arena's blocks
-    t = threading.Thread(target=lambda: out.append(arena.allocate(64)))
-    t.start()
-    t.join()
-    assert out[0] in base.live
-    arena.deallocate(out[0], 64)
-    assert not base.live and arena.hits == 2
-    arena.release()
-    assert not backing.live and not arena.free
-
-
 def test_warp_episode_runs_like_mjx():
     """A short closed-loop episode with the warp planner: same seed tree, close costs."""
     from riskdr_core import build

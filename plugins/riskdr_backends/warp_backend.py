@@ -65,9 +65,6 @@ class WarpConfig(PluginConfig):
     prune: bool = Field(True, description=(
         "skip the per-step MuJoCo Warp kernels that do nothing for the model (e.g. gravity "
         "compensation when no body has it); the states are bit-identical"))
-    arena: bool = Field(True, description=(
-        "serve each rollout step's temporary arrays from a per-group arena (CUDA): the "
-        "captured graph then has no allocation and free nodes; same states"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -141,8 +138,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
     engine = module.WarpEngine(mj_model, fields, nconmax=config.nconmax or nconmax,
                                njmax=config.njmax or njmax, graph=config.graph,
                                max_cached=config.max_cached, opt=config.opt,
-                               streams=config.streams, prune=config.prune,
-                               arena=config.arena)  # the engine checks opt
+                               streams=config.streams,
+                               prune=config.prune)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

@@ -22,18 +22,11 @@ graph that later calls replay between two batched copies. With ``streams = N`` t
 worlds are split into ``N`` groups, each with its own model, data and graph, replayed
 concurrently on their own CUDA streams (fork from and join back to JAX's stream).
 
-Two things keep the graph short (a step is a chain of ~60 tiny kernels plus the solver
-loop, bound by the latency of each graph node, not by the GPU's width):
-
-* **a step arena** (``arena``, CUDA): ``mujoco_warp.step`` allocates ~32 temporary arrays
-  per step. Captured, each allocation and each free becomes a graph node (3,200 of the
-  7,500 nodes of a 50-step Push-T rollout). While the engine runs its steps, Warp's
-  allocator for the device is a :class:`StepArena` that hands a freed block to the next
-  request of the same size instead (the steps run in order on one stream, so a block is
-  only reused after every earlier use): no allocation node is captured.
-* **pruned kernels** (``prune``): kernels that provably do nothing for the model (e.g. the
-  gravity-compensation force when no body has gravcomp, the activation update when
-  ``na = 0``) are not launched (:func:`prunable_kernels`); the states are bit-identical.
+A step is a chain of ~60 tiny kernels plus the solver loop, bound by the latency of each
+kernel node, not by the GPU's width. With ``prune`` the kernels that provably do nothing
+for the model (e.g. the gravity-compensation force when no body has gravcomp, the
+activation update when ``na = 0``) are not launched (:func:`prunable_kernels`); the states
+are bit-identical.
 """
 
 from __future__ import annotations
@@ -199,95 +192,6 @@ class _LaunchFilter:
         self._lock.release()
 
 
-class StepArena:
-    """A Warp allocator (``allocate``/``deallocate``) for one world group's steps on one
-    CUDA stream: a freed block goes to a free list and the next request of the same size
-    gets it back, so a captured rollout contains no allocation or free nodes.
-
-    Blocks come from CUDA's plain ``cudaMalloc`` (outside any capture) and live as long as
-    the arena. Reuse is safe because every step of a group runs in order on one stream:
-    a block freed on the host is only handed out to work enqueued after its last user. A
-    request that misses while ``capturing`` is passed to ``base`` (the device's own
-    allocator, a captured allocation as without the arena), and so is every request from
-    another thread.
-
-    Args:
-      base: the allocator to pass misses during capture and other threads' requests to.
-      backing: the allocator of the arena's own blocks (``cudaMalloc``; ``base`` if None).
-    """
-
-    deallocate_requires_context_guard = True
-
-    def __init__(self, base: Any, backing: Any = None, device: Any = None):
-        self.base = base
-        self.backing = backing if backing is not None else base
-        self.device = device
-        self.free: dict[int, list[int]] = collections.defaultdict(list)
-        self.owned: list[tuple[int, int]] = []  # (ptr, size) of the arena's own blocks
-        self.passed: set[int] = set()  # pointers that came from base
-        self.capturing = False
-        self.thread: int | None = None
-        self.hits = self.misses = 0
-
-    def allocate(self, size_in_bytes: int) -> int:
-        if threading.get_ident() != self.thread:
-            ptr = self.base.allocate(size_in_bytes)
-            self.passed.add(ptr)
-            return ptr
-        blocks = self.free.get(size_in_bytes)
-        if blocks:
-            self.hits += 1
-            return blocks.pop()
-        self.misses += 1
-        if self.capturing:
-            ptr = self.base.allocate(size_in_bytes)
-            self.passed.add(ptr)
-            return ptr
-        ptr = self.backing.allocate(size_in_bytes)
-        self.owned.append((ptr, size_in_bytes))
-        return ptr
-
-    def deallocate(self, ptr: int, size_in_bytes: int) -> None:
-        if ptr in self.passed:
-            self.passed.discard(ptr)
-            self.base.deallocate(ptr, size_in_bytes)
-        else:
-            self.free[size_in_bytes].append(ptr)
-
-    def release(self) -> None:
-        """Give the arena's own blocks back (``cudaFree`` waits for the device)."""
-        owned, self.owned = self.owned, []
-        self.free.clear()
-        if not owned:
-            return
-        with (self.device.context_guard if self.device is not None
-              else contextlib.nullcontext()):
-            for ptr, size in owned:
-                self.backing.deallocate(ptr, size)
-
-
-class _ArenaScope:
-    """Installs ``arena`` as ``device``'s Warp allocator for this thread's steps."""
-
-    def __init__(self, arena: StepArena | None, device: Any, capturing: bool = False):
-        self.arena, self.device, self.capturing = arena, device, capturing
-
-    def __enter__(self) -> None:
-        if self.arena is None:
-            return
-        self._previous = wp.get_device_allocator(self.device)
-        self.arena.thread, self.arena.capturing = threading.get_ident(), self.capturing
-        wp.set_device_allocator(self.device, self.arena)
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.arena is None:
-            return
-        builtin = getattr(self.device, "current_allocator", None)
-        wp.set_device_allocator(self.device,
-                                None if self._previous is builtin else self._previous)
-        self.arena.thread, self.arena.capturing = None, False
-
-
 def _float_view(a: Any, rows: int) -> Any:
     """``a`` (a contiguous warp array with ``rows`` leading rows) as float32 ``(rows, n)``."""
     n = a.size * wp.types.type_size(a.dtype) // rows
@@ -305,15 +209,6 @@ class _Group:
     views: list[tuple[Any, int]]  # (float view of a model field (W_g, n_f), offset in theta)
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
-    arena: StepArena | None = None  # the steps' temporaries (CUDA, with ``arena``)
-
-    def __del__(self) -> None:
-        if self.arena is not None:
-            try:
-                self.graph = None  # the graph's nodes point into the arena's blocks
-                self.arena.release()
-            except Exception:  # interpreter shutdown: CUDA may be gone
-                pass
 
 
 @dataclass
@@ -370,14 +265,12 @@ class WarpEngine:
         is the same in any group (worlds never interact), so results do not depend on it.
       prune: skip the launches of the kernels that do nothing for this model
         (:func:`prunable_kernels`; bit-identical states).
-      arena: on CUDA, serve the steps' temporary arrays from a :class:`StepArena` per world
-        group (no allocation nodes in the captured graph; same states).
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
-                 prune: bool = True, arena: bool = True):
+                 prune: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -389,7 +282,6 @@ class WarpEngine:
             and not np.any(np.asarray(mj_model.dof_frictionloss))
             and not np.any(np.asarray(mj_model.tendon_frictionloss)))
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
-        self.arena = bool(arena)
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -434,11 +326,7 @@ class WarpEngine:
                     raise RuntimeError(f"mujoco_warp's Model.{f} holds {view.shape[1]} floats "
                                        f"per world, the MjModel {n}")
                 views.append((view, off))
-            arena = None
-            if self.arena and device.is_cuda:
-                arena = StepArena(wp.get_device_allocator(device),
-                                  getattr(device, "default_allocator", None), device)
-        return _Group(rows=rows, model=model, data=data, views=views, arena=arena)
+        return _Group(rows=rows, model=model, data=data, views=views)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -468,18 +356,17 @@ class WarpEngine:
 
     # ------------------------------------------------------------------ the rollout
     def _steps(self, b: _Buffers, g: _Group | None = None,
-               after_step: Any = None, capturing: bool = False) -> None:
+               after_step: Any = None) -> None:
         """Launch one rollout of group ``g`` (all groups, one after the other, if None) on
         the current stream: staging inputs → staging outputs. ``after_step(t, group)``, if
         given, runs on the host after step ``t`` is launched (diagnostics; never captured).
-        ``capturing``: the launches are being captured (the arena then passes misses on).
         """
         if g is None:
             for group in b.groups:
-                self._steps(b, group, after_step, capturing)
+                self._steps(b, group, after_step)
             return
         prune = _LaunchFilter(self.pruned) if self.pruned else contextlib.nullcontext()
-        with _ArenaScope(g.arena, b.ctrl.device, capturing), prune:
+        with prune:
             self._launch_steps(b, g, after_step)
 
     def _launch_steps(self, b: _Buffers, g: _Group, after_step: Any) -> None:
@@ -519,7 +406,7 @@ class WarpEngine:
                     g.stream = wp.Stream(device)
                     with wp.ScopedStream(g.stream, sync_enter=False), \
                             wp.ScopedCapture(force_module_load=False) as capture:
-                        self._steps(b, g, capturing=True)
+                        self._steps(b, g)
                     g.graph = capture.graph
                 b.ready = wp.Event(device)
                 b.graph = True
