@@ -60,8 +60,9 @@ class WarpConfig(PluginConfig):
         "rollout sizes (worlds x horizon) whose buffers and graphs are kept"))
     streams: int = Field(1, ge=1, le=32, description=(
         "split each rollout's worlds into this many groups, each with its own CUDA graph, "
-        "replayed concurrently on its own CUDA stream (a step is a chain of tiny kernels, "
-        "bound by launch latency: independent chains overlap); same results for any value"))
+        "replayed concurrently on its own CUDA stream; same results for any value. Slower "
+        "on Push-T (4 groups: 26.8 vs 18.8 ms per R = 16 replan on an H200): each group "
+        "launches the whole kernel chain"))
     prune: bool = Field(True, description=(
         "skip the per-step MuJoCo Warp kernels that do nothing for the model (e.g. gravity "
         "compensation when no body has it); the states are bit-identical"))

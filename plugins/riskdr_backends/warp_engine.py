@@ -114,7 +114,6 @@ def _record(t: int, ctrl_in: wp.array3d(dtype=wp.float32),
             ctrl[w, j] = ctrl_in[w, t, j]
 
 
-# (module, kernel key) of per-step MuJoCo Warp kernels, and when each one does nothing
 def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[str, str]]:
     """The per-step ``mujoco_warp`` kernels that do nothing for ``mj_model`` when the fields
     ``fields`` are randomized, as ``(python module, kernel key)`` pairs.
@@ -144,8 +143,7 @@ def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[
     out = set()
     if zero("body_gravcomp"):
         out.add(("mujoco_warp._src.passive", "_gravity_force__locals__kernel"))
-    if (float(m.opt.density) == 0.0 and float(m.opt.viscosity) == 0.0
-            and not {"opt.density", "opt.viscosity"} & randomized and int(m.nflex) == 0):
+    if float(m.opt.density) == 0.0 and float(m.opt.viscosity) == 0.0 and int(m.nflex) == 0:
         out.add(("mujoco_warp._src.support", "_apply_ft"))
     if zero("jnt_actfrclimited", "jnt_actgravcomp"):
         out.add(("mujoco_warp._src.forward", "_qfrc_actuator_gravcomp_limits"))
@@ -164,7 +162,7 @@ class _LaunchFilter:
     pairs) launched from this thread; every other launch (other threads, other kernels)
     goes through unchanged. Counts what it skipped in :attr:`skipped`."""
 
-    _lock = threading.Lock()  # one filter installed at a time (they nest per engine call)
+    _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]]):
         self.pruned = pruned
@@ -260,9 +258,9 @@ class WarpEngine:
       opt: ``Model.opt`` overrides of the rollouts (see :func:`check_opt`).
       streams: split the ``W`` worlds into this many groups (:func:`split_worlds`), each
         with its own model, data and CUDA graph, replayed concurrently on its own CUDA
-        stream. A rollout step is a chain of ~95 tiny dependent kernels, bound by launch
-        latency, not by the GPU's width: independent chains overlap. Each world's physics
-        is the same in any group (worlds never interact), so results do not depend on it.
+        stream. Each world's physics is the same in any group (worlds never interact), so
+        results do not depend on it. On Push-T it is slower (each group launches the whole
+        kernel chain and the GPU's launch throughput is the limit; docs/performance.md).
       prune: skip the launches of the kernels that do nothing for this model
         (:func:`prunable_kernels`; bit-identical states).
     """
