@@ -114,6 +114,13 @@ def _record(t: int, ctrl_in: wp.array3d(dtype=wp.float32),
             ctrl[w, j] = ctrl_in[w, t, j]
 
 
+def _absent(mj_model: Any, fields: tuple[str, ...], *names: str) -> bool:
+    """Whether every ``MjModel`` field ``names`` is all zero and none is randomized (in
+    ``fields``): the model term they make is zero in every world."""
+    return all(name not in fields and not np.any(np.asarray(getattr(mj_model, name, 0)))
+               for name in names)
+
+
 def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[str, str]]:
     """The per-step ``mujoco_warp`` kernels that do nothing for ``mj_model`` when the fields
     ``fields`` are randomized, as ``(python module, kernel key)`` pairs.
@@ -134,11 +141,9 @@ def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[
       dof damping and actuator damping (and their polynomial terms) is 0.
     """
     m = mj_model
-    randomized = set(fields)
 
     def zero(*names: str) -> bool:
-        return all(name not in randomized and not np.any(np.asarray(getattr(m, name, 0)))
-                   for name in names)
+        return _absent(m, fields, *names)
 
     out = set()
     if zero("body_gravcomp"):
@@ -275,10 +280,8 @@ class WarpEngine:
         self.opt = check_opt(dict(opt or {}))
         self.mj_model = mj_model
         self.fields = tuple(fields)
-        self._no_frictionloss = (
-            not {"dof_frictionloss", "tendon_frictionloss"} & set(self.fields)
-            and not np.any(np.asarray(mj_model.dof_frictionloss))
-            and not np.any(np.asarray(mj_model.tendon_frictionloss)))
+        self._no_frictionloss = _absent(mj_model, self.fields, "dof_frictionloss",
+                                        "tendon_frictionloss")
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
