@@ -67,6 +67,11 @@ class WarpConfig(PluginConfig):
         "skip the per-step MuJoCo Warp kernels that do nothing for the model (e.g. gravity "
         "compensation when no body has it) and the memsets of arrays nothing writes any "
         "more; the states are bit-identical"))
+    fused_solver: bool = Field(True, description=(
+        "solve the constraints with riskdr's fused Newton solver (one kernel launch per "
+        "step instead of MuJoCo Warp's ~50; the same method, results equal to the "
+        "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
+        "Jacobian, nv <= 16, njmax <= 64; otherwise MuJoCo Warp's own solver"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -141,7 +146,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                njmax=config.njmax or njmax, graph=config.graph,
                                max_cached=config.max_cached, opt=config.opt,
                                streams=config.streams,
-                               prune=config.prune)  # the engine checks opt
+                               prune=config.prune,
+                               fused_solver=config.fused_solver)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

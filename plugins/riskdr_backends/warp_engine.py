@@ -42,6 +42,9 @@ from typing import Any
 import mujoco_warp as mjw
 import numpy as np
 import warp as wp
+from mujoco_warp._src import solver as _mjw_solver
+
+from riskdr_backends import warp_solver
 
 wp.config.quiet = True
 
@@ -187,17 +190,21 @@ def prunable_zeroes(model: Any, pruned: frozenset[tuple[str, str]]) -> frozenset
 
 class _LaunchFilter:
     """While entered, ``warp.launch`` skips the kernels ``pruned`` (``(module, key)``
-    pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``), both only
-    when called from this thread; every other launch and memset (other threads, other
-    kernels and arrays) goes through unchanged. Counts what it skipped in
-    :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids)."""
+    pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``), and, if
+    ``solve`` is given, MuJoCo Warp's constraint solver (``solver.solve(m, d)``) is
+    replaced by ``solve(m, d)``; all three only when called from this thread: every other
+    launch, memset and solve (other threads, other kernels and arrays) goes through
+    unchanged. Counts what it skipped in :attr:`skipped` (kernel keys) and
+    :attr:`skipped_zeroes` (array ids), and the replaced solves in :attr:`solves`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]],
-                 zeroed: frozenset[int] = frozenset()):
+                 zeroed: frozenset[int] = frozenset(), solve: Any = None):
         self.pruned = pruned
         self.zeroed = zeroed
+        self.solve = solve
+        self.solves = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -226,11 +233,23 @@ class _LaunchFilter:
         wp.launch = filtered
         if zeroed:
             wp.array.zero_ = zero_
+        self._solve = upstream = _mjw_solver.solve
+        if self.solve is not None:
+            fused = self.solve
+
+            def solve(m: Any, d: Any) -> None:
+                if threading.get_ident() != thread:
+                    return upstream(m, d)
+                self.solves += 1
+                return fused(m, d)
+
+            _mjw_solver.solve = solve
         return self
 
     def __exit__(self, *exc: Any) -> None:
         wp.launch = self._launch
         wp.array.zero_ = self._zero
+        _mjw_solver.solve = self._solve
         self._lock.release()
 
 
@@ -250,6 +269,7 @@ class _Group:
     data: Any
     views: list[tuple[Any, int]]  # (float view of a model field (W_g, n_f), offset in theta)
     zeroed: frozenset[int] = frozenset()  # ids of data arrays whose zero_() is skipped
+    solve: Any = None  # the fused constraint solver's solve(m, d), None: MuJoCo Warp's
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -309,12 +329,16 @@ class WarpEngine:
       prune: skip the launches of the kernels that do nothing for this model
         (:func:`prunable_kernels`) and the memsets of arrays that stay zero
         (:func:`prunable_zeroes`); bit-identical states.
+      fused_solver: solve the constraints with :mod:`riskdr_backends.warp_solver` (one
+        kernel per step instead of MuJoCo Warp's ~50) where the model allows it
+        (:attr:`fused_solver_reason` says why not); the same Newton method, results equal
+        to the solver's tolerance.
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
-                 prune: bool = True):
+                 prune: bool = True, fused_solver: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -325,6 +349,9 @@ class WarpEngine:
                                         "tendon_frictionloss")
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
+        self.fused_solver = bool(fused_solver)
+        #: why the fused solver is not used (None: it is; set once a model is built)
+        self.fused_solver_reason: str | None = None if fused_solver else "turned off"
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -371,7 +398,15 @@ class WarpEngine:
                 views.append((view, off))
         names = prunable_zeroes(model, self.pruned) if self.prune else frozenset()
         zeroed = frozenset(id(getattr(data, name)) for name in names)
-        return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed)
+        solve = None
+        if self.fused_solver:
+            self.fused_solver_reason = warp_solver.unsupported(model, self.njmax)
+            if self.fused_solver_reason is None:
+                m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int,
+                                 device=device)
+                solve = lambda m, d: warp_solver.solve(m, d, m_adr)  # noqa: E731
+        return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
+                      solve=solve)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -410,8 +445,8 @@ class WarpEngine:
             for group in b.groups:
                 self._steps(b, group, after_step)
             return
-        prune = (_LaunchFilter(self.pruned, g.zeroed) if self.pruned or g.zeroed
-                 else contextlib.nullcontext())
+        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve)
+                 if self.pruned or g.zeroed or g.solve else contextlib.nullcontext())
         with prune:
             self._launch_steps(b, g, after_step)
 

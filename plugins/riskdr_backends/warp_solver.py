@@ -1,0 +1,388 @@
+"""A fused Newton constraint solver for MuJoCo Warp: one kernel launch per step.
+
+MuJoCo Warp's Newton solver launches ~15 kernels to initialize and ~11 per iteration
+(line search, constraint update, gradient, Hessian factorization, convergence check),
+each over ``(world, row)`` or ``(world, dof)``, inside a CUDA-graph conditional loop that
+runs until the slowest world converges. For a model with a handful of dofs and constraint
+rows (Push-T: ``nv = 6``, ``njmax = 10``), those ~50 launches per step are bound by the
+launch latency of a graph node (~3-4 µs each), not by arithmetic. :func:`solve` runs the
+same algorithm with one thread per world, all of it in registers, in one launch.
+
+The algorithm is MuJoCo's primal Newton method on the same problem:
+
+* start from ``qacc_warmstart`` (``qacc_smooth`` for a world without constraint rows, as
+  MuJoCo Warp does; always the warm start when ``run_qacc_smooth`` is off);
+* minimize ``0.5 (a - a_s)ᵀ M (a - a_s) + Σ_i s_i(J_i a - aref_i)`` with ``s_i``
+  quadratic (equality rows; limits and pyramidal contacts while ``J_i a < aref_i``) or
+  Huber-linear (friction-loss rows);
+* each iteration: an exact line search along ``-H⁻¹ g`` (a safeguarded 1-D Newton on the
+  piecewise quadratic, at most ``ls_iterations`` evaluations, stopping once the
+  directional derivative is below MuJoCo Warp's ``gtol``), then the new active set, a
+  fresh Cholesky factorization of ``H = M + Jᵀ D J`` (active rows) and the gradient;
+* stop on MuJoCo Warp's criteria (scaled by the inverse trace of ``M``): no step, an
+  improvement or gradient norm or Newton decrement below ``tolerance``, or
+  ``iterations`` reached (which sets ``OverflowType.ITERATIONS`` like MuJoCo Warp).
+
+It writes what MuJoCo Warp's solver writes and the rest of the step reads: ``qacc``,
+``efc.Ma`` (the implicit integrators' right-hand side), ``efc.force``, ``efc.state``,
+``qfrc_constraint``, ``solver_niter`` and the iteration overflow bit. The result agrees with
+MuJoCo Warp's to the solver's tolerance, not bit for bit (a different line-search path
+and no incremental Hessian updates); ``tests/test_warp_backend.py`` compares the two.
+
+:func:`unsupported` names why a model cannot use it (another solver, elliptic cones,
+sparse Jacobians, sleeping islands, the discrete integrator, noslip, or sizes whose
+registers would spill); the engine then keeps MuJoCo Warp's solver.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import mujoco_warp as mjw
+import numpy as np
+import warp as wp
+from mujoco_warp._src import smooth as _smooth
+from mujoco_warp._src import types as _types
+
+MAX_NV = 16  # dofs: H (nv × nv) and its factor live in registers
+MAX_NJMAX = 64  # constraint rows per world: two register vectors of this length
+
+_QUADRATIC = int(_types.ConstraintState.QUADRATIC)
+_SATISFIED = int(_types.ConstraintState.SATISFIED)
+_LINEARNEG = int(_types.ConstraintState.LINEARNEG)
+_LINEARPOS = int(_types.ConstraintState.LINEARPOS)
+_ITERATIONS = int(mjw.OverflowType.ITERATIONS)
+_MINVAL = 1e-15  # mujoco.mjMINVAL
+
+
+def unsupported(model: Any, njmax: int) -> str | None:
+    """Why ``model`` (a ``mujoco_warp`` Model) with ``njmax`` rows per world cannot use
+    :func:`solve`, or None if it can."""
+    opt = model.opt
+    if int(opt.solver) != int(mjw.SolverType.NEWTON):
+        return "the fused solver is a Newton solver (opt.solver is not Newton)"
+    if int(opt.cone) != int(mjw.ConeType.PYRAMIDAL):
+        return "elliptic friction cones are not supported"
+    if model.is_sparse:
+        return "sparse constraint Jacobians are not supported"
+    if int(opt.integrator) == int(mjw.IntegratorType.DISCRETE):
+        return "the discrete integrator is not supported"
+    if int(opt.enableflags) & int(mjw.EnableBit.SLEEP):
+        return "sleeping islands are not supported"
+    if int(opt.noslip_iterations) > 0:
+        return "the noslip solver is not supported"
+    if int(opt.iterations) < 1:
+        return "opt.iterations must be at least 1"
+    if not 0 < model.nv <= MAX_NV:
+        return f"nv = {model.nv} is outside 1..{MAX_NV}"
+    if not 0 < njmax <= MAX_NJMAX:
+        return f"njmax = {njmax} is outside 1..{MAX_NJMAX}"
+    return None
+
+
+def dense_m_address(model: Any) -> np.ndarray:
+    """``(nv, nv)`` int32: where ``M[i, j]`` sits in a row of ``Data.M`` (the lower
+    triangle, row by row, ``M_rowadr``/``M_rownnz``/``M_colind``), mirrored to the upper
+    triangle; -1 where ``M`` is structurally zero."""
+    nv = model.nv
+    rowadr = model.M_rowadr.numpy()
+    rownnz = model.M_rownnz.numpy()
+    colind = model.M_colind.numpy()
+    adr = np.full((nv, nv), -1, np.int32)
+    for i in range(nv):
+        for k in range(int(rownnz[i])):
+            j = int(colind[rowadr[i] + k])
+            adr[i, j] = adr[j, i] = rowadr[i] + k
+    return adr
+
+
+@functools.cache
+def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bool,
+            from_smooth: bool) -> Any:
+    """The solver kernel for ``nv`` dofs and ``nj`` rows (all sizes and budgets static)."""
+    NV, NJ = nv, nj
+    QUADRATIC, SATISFIED, LINEARNEG, LINEARPOS = _QUADRATIC, _SATISFIED, _LINEARNEG, _LINEARPOS
+    ITERATIONS_BIT, MINVAL = _ITERATIONS, _MINVAL
+    ITERATIONS, LS_ITERATIONS = iterations, ls_iterations
+    WARMSTART, FROM_SMOOTH = warmstart, from_smooth
+    vec = wp.types.vector(length=NV, dtype=float)
+    mat = wp.types.matrix(shape=(NV, NV), dtype=float)
+    rowvec = wp.types.vector(length=NJ, dtype=float)
+
+    @wp.func
+    def row_cost(kind: int, x: float, jv: float, D: float, floss: float) -> wp.vec3:
+        """One row's (cost, d/dα, d²/dα²) at ``J a - aref = x``, moving along ``jv``:
+        kind 0 equality, 1 friction loss, 2 limit or pyramidal contact."""
+        if kind == 1:
+            rf = floss / wp.max(D, MINVAL)
+            if x <= -rf:
+                return wp.vec3(-floss * (0.5 * rf + x), -floss * jv, 0.0)
+            if x >= rf:
+                return wp.vec3(-floss * (0.5 * rf - x), floss * jv, 0.0)
+        elif kind == 2:
+            if x >= 0.0:
+                return wp.vec3(0.0, 0.0, 0.0)
+        return wp.vec3(0.5 * D * x * x, D * x * jv, D * jv * jv)
+
+    @wp.func
+    def row_kind(r: int, ne: int, nf: int) -> int:
+        if r < ne:
+            return 0
+        if r < ne + nf:
+            return 1
+        return 2
+
+    @wp.func
+    def factor_solve(H: mat, g: vec) -> vec:
+        """``H⁻¹ g`` by a Cholesky factorization of the symmetric positive ``H``."""
+        L = mat()
+        for i in range(NV):
+            for j in range(i + 1):
+                s = H[i, j]
+                for k in range(j):
+                    s -= L[i, k] * L[j, k]
+                if i == j:
+                    L[i, i] = wp.sqrt(wp.max(s, MINVAL))
+                else:
+                    L[i, j] = s / L[j, j]
+        y = vec()
+        for i in range(NV):
+            s = g[i]
+            for k in range(i):
+                s -= L[i, k] * y[k]
+            y[i] = s / L[i, i]
+        x = vec()
+        for ii in range(NV):
+            i = NV - 1 - ii
+            s = y[i]
+            for k in range(i + 1, NV):
+                s -= L[k, i] * x[k]
+            x[i] = s / L[i, i]
+        return x
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def kernel(
+        m_adr: wp.array2d(dtype=int),
+        opt_tolerance: wp.array(dtype=float),
+        opt_ls_tolerance: wp.array(dtype=float),
+        M_in: wp.array2d(dtype=float),
+        ne_in: wp.array(dtype=int),
+        nf_in: wp.array(dtype=int),
+        nefc_in: wp.array(dtype=int),
+        qacc_warmstart_in: wp.array2d(dtype=float),
+        qacc_smooth_in: wp.array2d(dtype=float),
+        qfrc_smooth_in: wp.array2d(dtype=float),
+        efc_J_in: wp.array3d(dtype=float),
+        efc_D_in: wp.array2d(dtype=float),
+        efc_aref_in: wp.array2d(dtype=float),
+        efc_frictionloss_in: wp.array2d(dtype=float),
+        qacc_out: wp.array2d(dtype=float),
+        efc_Ma_out: wp.array2d(dtype=float),
+        efc_force_out: wp.array2d(dtype=float),
+        efc_state_out: wp.array2d(dtype=int),
+        qfrc_constraint_out: wp.array2d(dtype=float),
+        solver_niter_out: wp.array(dtype=int),
+        overflow_out: wp.array(dtype=int),
+    ):
+        w = wp.tid()
+        nefc = wp.min(nefc_in[w], NJ)
+        ne = ne_in[w]
+        nf = nf_in[w]
+        tolerance = opt_tolerance[w % opt_tolerance.shape[0]]
+        ls_tolerance = opt_ls_tolerance[w % opt_ls_tolerance.shape[0]]
+
+        M = mat()
+        trace = float(0.0)
+        for i in range(NV):
+            for j in range(NV):
+                adr = m_adr[i, j]
+                if adr >= 0:
+                    M[i, j] = M_in[w, adr]
+            trace += M[i, i]
+        scale = 1.0 / wp.max(trace, MINVAL)
+
+        f = vec()
+        qacc = vec()
+        for i in range(NV):
+            f[i] = qfrc_smooth_in[w, i]
+            if wp.static(WARMSTART or not FROM_SMOOTH):
+                qacc[i] = qacc_warmstart_in[w, i]
+                if wp.static(FROM_SMOOTH):
+                    if nefc == 0:
+                        qacc[i] = qacc_smooth_in[w, i]
+            else:
+                qacc[i] = qacc_smooth_in[w, i]
+        Ma = M @ qacc
+
+        jar = rowvec()
+        for r in range(NJ):
+            if r < nefc:
+                s = -efc_aref_in[w, r]
+                for i in range(NV):
+                    s += efc_J_in[w, r, i] * qacc[i]
+                jar[r] = s
+
+        # gradient and Newton direction at the start
+        H = M * 1.0
+        qfrc_c = vec()
+        for r in range(NJ):
+            if r < nefc:
+                kind = row_kind(r, ne, nf)
+                D = efc_D_in[w, r]
+                p = row_cost(kind, jar[r], 1.0, D, efc_frictionloss_in[w, r])
+                force = -p[1]
+                quad = p[2] > 0.0
+                for i in range(NV):
+                    Jri = efc_J_in[w, r, i]
+                    qfrc_c[i] += Jri * force
+                    if quad:
+                        for j in range(NV):
+                            H[i, j] += D * Jri * efc_J_in[w, r, j]
+        grad = Ma - f - qfrc_c
+        Mgrad = factor_solve(H, grad)
+        search = -Mgrad
+
+        niter = int(0)
+        done = bool(False)
+        while not done:
+            # ---- exact line search along `search` (convex, piecewise quadratic in α)
+            Mv = M @ search
+            jv = rowvec()
+            for r in range(NJ):
+                if r < nefc:
+                    s = float(0.0)
+                    for i in range(NV):
+                        s += efc_J_in[w, r, i] * search[i]
+                    jv[r] = s
+            g1 = wp.dot(search, Ma - f)
+            g2 = wp.dot(search, Mv)
+            gtol = wp.max(tolerance * ls_tolerance * wp.length(search) / scale, 1e-6)
+
+            # α = 0: value 0 (costs are relative to the current point), derivative d0
+            d0 = g1
+            c0 = float(0.0)
+            for r in range(NJ):
+                if r < nefc:
+                    p = row_cost(row_kind(r, ne, nf), jar[r], jv[r], efc_D_in[w, r],
+                                 efc_frictionloss_in[w, r])
+                    d0 += p[1]
+                    c0 += p[0]
+            alpha = float(0.0)
+            best = float(0.0)  # the lowest cost found, relative to α = 0
+            if d0 < -gtol:
+                lo = float(0.0)
+                hi = float(0.0)
+                has_hi = bool(False)
+                a = float(0.0)
+                da = d0
+                dda = g2
+                for r in range(NJ):
+                    if r < nefc:
+                        p = row_cost(row_kind(r, ne, nf), jar[r], jv[r], efc_D_in[w, r],
+                                     efc_frictionloss_in[w, r])
+                        dda += p[2]
+                for _ls in range(LS_ITERATIONS):
+                    nxt = a - da / wp.max(dda, MINVAL)  # Newton step
+                    if has_hi and (nxt <= lo or nxt >= hi):
+                        nxt = 0.5 * (lo + hi)  # outside the bracket: bisect
+                    a = nxt
+                    c = 0.5 * g2 * a * a + g1 * a - c0
+                    da = g1 + g2 * a
+                    dda = g2
+                    for r in range(NJ):
+                        if r < nefc:
+                            p = row_cost(row_kind(r, ne, nf), jar[r] + a * jv[r], jv[r],
+                                         efc_D_in[w, r], efc_frictionloss_in[w, r])
+                            c += p[0]
+                            da += p[1]
+                            dda += p[2]
+                    if c < best:
+                        best = c
+                        alpha = a
+                    if wp.abs(da) < gtol:
+                        break
+                    if da < 0.0:
+                        lo = a
+                    else:
+                        hi = a
+                        has_hi = True
+
+            niter += 1
+            if alpha == 0.0:
+                done = True
+            else:
+                qacc += alpha * search
+                Ma += alpha * Mv
+                for r in range(NJ):
+                    if r < nefc:
+                        jar[r] = jar[r] + alpha * jv[r]
+                H = M * 1.0
+                qfrc_c = vec()
+                for r in range(NJ):
+                    if r < nefc:
+                        D = efc_D_in[w, r]
+                        p = row_cost(row_kind(r, ne, nf), jar[r], 1.0, D,
+                                     efc_frictionloss_in[w, r])
+                        force = -p[1]
+                        quad = p[2] > 0.0
+                        for i in range(NV):
+                            Jri = efc_J_in[w, r, i]
+                            qfrc_c[i] += Jri * force
+                            if quad:
+                                for j in range(NV):
+                                    H[i, j] += D * Jri * efc_J_in[w, r, j]
+                grad = Ma - f - qfrc_c
+                Mgrad = factor_solve(H, grad)
+                improvement = scale * (-best)
+                gradient = scale * wp.length(grad)
+                decrement = scale * 0.5 * wp.dot(grad, Mgrad)
+                done = ((improvement > 0.0 and improvement < tolerance)
+                        or gradient < tolerance or decrement < tolerance)
+                search = -Mgrad
+            if not done and niter == ITERATIONS:
+                overflow_out[w] = overflow_out[w] | ITERATIONS_BIT
+                done = True
+
+        # ---- outputs (forces and states at the final point)
+        qfrc_c = vec()
+        for r in range(NJ):
+            if r < nefc:
+                kind = row_kind(r, ne, nf)
+                p = row_cost(kind, jar[r], 1.0, efc_D_in[w, r], efc_frictionloss_in[w, r])
+                force = -p[1]
+                state = QUADRATIC
+                if p[2] == 0.0:
+                    state = SATISFIED
+                    if kind == 1:
+                        state = LINEARPOS
+                        if jar[r] < 0.0:
+                            state = LINEARNEG
+                efc_force_out[w, r] = force
+                efc_state_out[w, r] = state
+                for i in range(NV):
+                    qfrc_c[i] += efc_J_in[w, r, i] * force
+        Ma = M @ qacc
+        for i in range(NV):
+            qacc_out[w, i] = qacc[i]
+            efc_Ma_out[w, i] = Ma[i]
+            qfrc_constraint_out[w, i] = qfrc_c[i]
+        solver_niter_out[w] = niter
+
+    return kernel
+
+
+def solve(m: Any, d: Any, m_adr: Any) -> None:
+    """Run the fused solver on ``d`` (a drop-in for ``mujoco_warp``'s ``solver.solve``
+    when :func:`unsupported` is None; ``m_adr`` is :func:`dense_m_address` on the device).
+    """
+    warmstart = not (int(m.opt.disableflags) & int(mjw.DisableBit.WARMSTART))
+    from_smooth = not _smooth.skip_qacc_smooth(m, d)
+    kernel = _kernel(m.nv, d.njmax, int(m.opt.iterations), int(m.opt.ls_iterations),
+                     warmstart, from_smooth)
+    wp.launch(kernel, dim=d.nworld,
+              inputs=[m_adr, m.opt.tolerance, m.opt.ls_tolerance, d.M, d.ne, d.nf, d.nefc,
+                      d.qacc_warmstart, d.qacc_smooth, d.qfrc_smooth, d.efc.J, d.efc.D,
+                      d.efc.aref, d.efc.frictionloss],
+              outputs=[d.qacc, d.efc.Ma, d.efc.force, d.efc.state, d.qfrc_constraint,
+                       d.solver_niter, d.overflow])
