@@ -238,6 +238,53 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht, rollouts, inputs):
         g.model.opt.enableflags = int(g.model.opt.enableflags) & ~int(mjw.EnableBit.ENERGY)
 
 
+def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht, rollouts, inputs):
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    task, _, model, fields = pusht
+    qpos, qvel, u, theta = inputs
+    engine = rollouts[1].run.engine  # the default: fused where the model allows it
+    upstream = make_warp_rollout(task, model, fields, WarpConfig(fused_solver=False))
+    q1, v1 = jax.jit(upstream.run.physics)(upstream.prepare(theta), qpos, qvel, u)
+    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    assert engine.fused_solver_reason is None
+    assert upstream.run.engine.fused_solver_reason == "turned off"
+    # the same Newton method to the same tolerance: the states agree far below the
+    # planner's noise (observed ~1e-6 over 15 steps of pushing)
+    assert float(jnp.max(jnp.abs(q0 - q1))) < 1e-4
+    assert float(jnp.max(jnp.abs(v0 - v1))) < 1e-3
+    # it really runs in place of MuJoCo Warp's solver: once per step, and none of
+    # MuJoCo Warp's solver kernels is launched
+    b = engine.buffers(K * R, H, "cpu")
+    g = b.groups[0]
+    import warp as wp
+    from mujoco_warp._src import solver as mjw_solver
+
+    launched = []
+    with _LaunchFilter(engine.pruned, g.zeroed, g.solve) as f:
+        inner = wp.launch
+
+        def spy(kernel, *args, **kwargs):
+            launched.append(getattr(getattr(kernel, "func", None), "__module__", ""))
+            return inner(kernel, *args, **kwargs)
+
+        wp.launch = spy
+        try:
+            engine._launch_steps(b, g, None)
+        finally:
+            wp.launch = inner
+    assert f.solves == H
+    assert mjw_solver.__name__ not in launched and len(launched) > H
+    assert mjw_solver.solve is f._solve  # restored on exit
+    # a model it does not support keeps MuJoCo Warp's solver, with the reason
+    cg = make_warp_rollout(task, model, fields, WarpConfig(opt={"solver": 1}))
+    q2, _ = jax.jit(cg.run.physics)(cg.prepare(theta), qpos, qvel, u)
+    assert "Newton" in cg.run.engine.fused_solver_reason
+    assert cg.run.engine.buffers(K * R, H, "cpu").groups[0].solve is None
+    assert bool(jnp.isfinite(q2).all())  # CG's own physics (6 iterations: not Newton's)
+
+
 def test_warp_episode_runs_like_mjx():
     """A short closed-loop episode with the warp planner: same seed tree, close costs."""
     from riskdr_core import build
