@@ -192,7 +192,7 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
         ls_tolerance = opt_ls_tolerance[w % opt_ls_tolerance.shape[0]]
 
         M = mat()
-        trace = 0.0
+        trace = float(0.0)
         for i in range(NV):
             for j in range(NV):
                 adr = m_adr[i, j]
@@ -241,15 +241,15 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
         Mgrad = factor_solve(H, grad)
         search = -Mgrad
 
-        niter = 0
-        done = False
+        niter = int(0)
+        done = bool(False)
         while not done:
             # ---- exact line search along `search` (convex, piecewise quadratic in α)
             Mv = M @ search
             jv = rowvec()
             for r in range(NJ):
                 if r < nefc:
-                    s = 0.0
+                    s = float(0.0)
                     for i in range(NV):
                         s += efc_J_in[w, r, i] * search[i]
                     jv[r] = s
@@ -259,20 +259,20 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
 
             # α = 0: value 0 (costs are relative to the current point), derivative d0
             d0 = g1
-            c0 = 0.0
+            c0 = float(0.0)
             for r in range(NJ):
                 if r < nefc:
                     p = row_cost(row_kind(r, ne, nf), jar[r], jv[r], efc_D_in[w, r],
                                  efc_frictionloss_in[w, r])
                     d0 += p[1]
                     c0 += p[0]
-            alpha = 0.0
-            best = 0.0  # the lowest cost found, relative to α = 0
+            alpha = float(0.0)
+            best = float(0.0)  # the lowest cost found, relative to α = 0
             if d0 < -gtol:
-                lo = 0.0
-                hi = 0.0
-                has_hi = False
-                a = 0.0
+                lo = float(0.0)
+                hi = float(0.0)
+                has_hi = bool(False)
+                a = float(0.0)
                 da = d0
                 dda = g2
                 for r in range(NJ):
