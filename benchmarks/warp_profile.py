@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
                                       [--streams N] [--opt KEY=VALUE ...]
-                                      [--no-prune]
+                                      [--no-prune] [--no-fused-solver]
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
@@ -28,7 +28,8 @@ one JSON object with
 * ``graph_nodes``: the captured graph's nodes by kind (kernels, ``MEM_ALLOC``,
   ``MEM_FREE``, ``MEMSET``, ...; the outer graph, not the solver loop's body).
 
-``--no-prune`` launches every kernel (the backend's ``prune = false``).
+``--no-prune`` launches every kernel (the backend's ``prune = false``); ``--no-fused-solver``
+runs MuJoCo Warp's own constraint solver (``fused_solver = false``).
 
 ``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
 gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
@@ -199,6 +200,8 @@ def main() -> None:
     ap.add_argument("--streams", type=int, default=1)
     ap.add_argument("--opt", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--no-prune", action="store_true", help="backend config prune = false")
+    ap.add_argument("--no-fused-solver", action="store_true",
+                    help="backend config fused_solver = false (MuJoCo Warp's own solver)")
     ap.add_argument("--iterations-sweep", default=None, metavar="CAPS",
                     help="comma-separated Newton iteration caps, e.g. 3,4,5,6")
     args = ap.parse_args()
@@ -208,7 +211,8 @@ def main() -> None:
 
     K, R = args.samples, max(args.domains, 1)
     w = bench._workload("warp", K, args.domains, args.horizon, 6,
-                        {"opt": opt, "streams": args.streams, "prune": not args.no_prune}, 1)
+                        {"opt": opt, "streams": args.streams, "prune": not args.no_prune,
+                         "fused_solver": not args.no_fused_solver}, 1)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
@@ -243,7 +247,8 @@ def main() -> None:
     engine.run(b)
     row: dict[str, object] = {"worlds": W, "steps": H, "opt": opt, "device": str(device),
                               "streams": len(b.groups), "graph": bool(b.graph),
-                              "prune": not args.no_prune}
+                              "prune": not args.no_prune,
+                              "fused_solver": engine.fused_solver_reason is None}
     row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
     replay = b.graph and device.is_cuda
     if replay:  # before any FFI call: see graph_event_ms_after_ffi
