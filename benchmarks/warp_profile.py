@@ -6,6 +6,7 @@ Usage::
                                       [--streams N] [--opt KEY=VALUE ...]
                                       [--no-prune] [--no-fused-solver]
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
+    python benchmarks/warp_profile.py -R 16 --compare-solvers
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
 (Push-T, seed 1's state and domains, the first replan's tapes) × ``H = 50`` steps. Prints
@@ -45,6 +46,10 @@ graph-conditional solver loop launches; ``sum_max_niter_per_group``: the same pe
 group of ``--streams``), ``mean_niter`` (per world and step) and
 ``max_pos_err_m`` / ``max_yaw_err`` (worst final block and pusher position / block yaw
 error against a 50-iteration solve at tolerance 1e-12).
+
+``--compare-solvers`` instead prints one JSON object: the same rollout (uncaptured) with the
+fused constraint solver and with MuJoCo Warp's own, ``max_abs_dqpos`` / ``max_abs_dqvel``
+(over all worlds and steps), ``max_final_pos_err_m`` and both solvers' iteration counts.
 """
 
 from __future__ import annotations
@@ -157,14 +162,51 @@ def _graph_nodes(graph: object) -> dict[str, int]:
     return {"total": sum(kinds.values()), **dict(kinds.most_common())}
 
 
+def _fresh(engine: object, b: object, W: int, H: int, device: object) -> object:
+    """New buffers (own models and data) with ``b``'s inputs."""
+    s = engine._allocate(W, H, device)
+    for a, src in ((s.theta, b.theta), (s.qpos0, b.qpos0), (s.qvel0, b.qvel0),
+                   (s.ctrl, b.ctrl)):
+        a.assign(src)
+    return s
+
+
+def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) -> None:
+    """One JSON row: the rollout with the fused solver against MuJoCo Warp's solver."""
+    if engine.fused_solver_reason is not None:
+        raise SystemExit(f"the fused solver is off: {engine.fused_solver_reason}")
+    runs = {}
+    for fused in (True, False):
+        s = _fresh(engine, b, W, H, device)
+        if not fused:
+            for g in s.groups:
+                g.solve = None
+        niter = np.zeros((H, W), np.int64)
+
+        def record(t: int, g: object, niter: np.ndarray = niter) -> None:
+            niter[t, g.rows] = g.data.solver_niter.numpy()
+
+        engine._steps(s, after_step=record)
+        runs[fused] = niter, s.out_q.numpy(), s.out_v.numpy()
+    (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
+    print(json.dumps({"worlds": W, "steps": H,
+                      "max_abs_dqpos": float(np.abs(q1 - q0).max()),
+                      "max_abs_dqvel": float(np.abs(v1 - v0).max()),
+                      "max_final_pos_err_m": float(np.abs(q1[:, -1] - q0[:, -1])[
+                          :, [0, 1, 4, 5]].max()),
+                      "sum_max_niter_fused": int(n1.max(axis=1).sum()),
+                      "sum_max_niter_mujoco_warp": int(n0.max(axis=1).sum()),
+                      "mean_niter_fused": round(float(n1.mean()), 3),
+                      "mean_niter_mujoco_warp": round(float(n0.mean()), 3),
+                      "worlds_steps_niter_differ": round(float((n1 != n0).mean()), 4)}),
+          flush=True)
+
+
 def _iterations_sweep(engine: object, b: object, W: int, H: int, device: object,
                       caps: list[int]) -> None:
     """One JSON row per iteration cap: solver iterations launched and the states' error."""
     def rollout(iterations: int, tolerance: float | None = None) -> tuple:
-        s = engine._allocate(W, H, device)
-        for a, src in ((s.theta, b.theta), (s.qpos0, b.qpos0), (s.qvel0, b.qvel0),
-                       (s.ctrl, b.ctrl)):
-            a.assign(src)
+        s = _fresh(engine, b, W, H, device)
         per_step = np.zeros((H, W), np.int64)
         for g in s.groups:
             g.model.opt.iterations = iterations
@@ -202,6 +244,8 @@ def main() -> None:
     ap.add_argument("--no-prune", action="store_true", help="backend config prune = false")
     ap.add_argument("--no-fused-solver", action="store_true",
                     help="backend config fused_solver = false (MuJoCo Warp's own solver)")
+    ap.add_argument("--compare-solvers", action="store_true",
+                    help="the rollout's states with the fused solver against MuJoCo Warp's")
     ap.add_argument("--iterations-sweep", default=None, metavar="CAPS",
                     help="comma-separated Newton iteration caps, e.g. 3,4,5,6")
     args = ap.parse_args()
@@ -228,6 +272,9 @@ def main() -> None:
     b.qvel0.assign(np.broadcast_to(np.asarray(w["qvel"], np.float32), (W, b.qvel0.shape[1])))
     b.ctrl.assign(np.repeat(u, R, axis=0))
 
+    if args.compare_solvers:
+        _compare_solvers(engine, b, W, H, device)
+        return
     if args.iterations_sweep:
         caps = [int(c) for c in args.iterations_sweep.split(",")]
         _iterations_sweep(engine, b, W, H, device, caps)
