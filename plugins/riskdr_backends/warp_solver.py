@@ -47,6 +47,9 @@ from mujoco_warp._src import types as _types
 
 MAX_NV = 16  # dofs: H (nv × nv) and its factor live in registers
 MAX_NJMAX = 64  # constraint rows per world: two register vectors of this length
+# threads per block: each thread is one world's whole (serial) solve, so small blocks
+# spread the worlds over more SMs (2,048 worlds: 32 blocks instead of Warp's default 8)
+BLOCK_DIM = 64
 
 _QUADRATIC = int(_types.ConstraintState.QUADRATIC)
 _SATISFIED = int(_types.ConstraintState.SATISFIED)
@@ -378,7 +381,7 @@ def solve(m: Any, d: Any, m_adr: Any) -> None:
     from_smooth = not _smooth.skip_qacc_smooth(m, d)
     kernel = _kernel(m.nv, d.njmax, int(m.opt.iterations), int(m.opt.ls_iterations),
                      warmstart, from_smooth)
-    wp.launch(kernel, dim=d.nworld,
+    wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
               inputs=[m_adr, m.opt.tolerance, m.opt.ls_tolerance, d.M, d.ne, d.nf, d.nefc,
                       d.qacc_warmstart, d.qacc_smooth, d.qfrc_smooth, d.efc.J, d.efc.D,
                       d.efc.aref, d.efc.frictionloss],
