@@ -171,3 +171,27 @@ def test_dense_address_and_unsupported_models(solver_setup):
             assert match in warp_solver.unsupported(m, NJMAX)
         finally:
             setattr(m.opt, field, old)
+
+
+def test_fused_solver_without_rows_returns_the_unconstrained_acceleration():
+    import mujoco_warp as mjw
+    import warp as wp
+
+    from riskdr_backends import warp_solver
+
+    xml = """<mujoco><worldbody><geom type="plane" size="1 1 0.1"/>
+      <body pos="0 0 1"><freejoint/><geom type="sphere" size="0.05"/></body>
+      </worldbody></mujoco>"""
+    mjm = mujoco.MjModel.from_xml_string(xml)
+    with wp.ScopedDevice("cpu"):
+        m = mjw.put_model(mjm)
+        d = mjw.make_data(mjm, nworld=2, naconmax=8, njmax=8)
+        d.qvel.assign(np.array([[0.1, 0, 0, 0, 0.3, 0], [0, -0.2, 0, 0.5, 0, 0]], np.float32))
+        assert warp_solver.unsupported(m, 8) is None
+        m_adr = wp.array(warp_solver.dense_m_address(m), dtype=int)
+        up, fu = _solve_both(m, d, m_adr)
+    assert (fu["nefc"] == 0).all()  # the ball flies 1 m above the floor: no rows
+    np.testing.assert_allclose(fu["qacc"], d.qacc_smooth.numpy(), atol=1e-6)
+    np.testing.assert_allclose(fu["qacc"], up["qacc"], atol=1e-6)
+    np.testing.assert_allclose(fu["qacc"][:, 2], -9.81, rtol=1e-5)
+    assert (fu["qfrc_constraint"] == 0).all() and (fu["solver_niter"] == 1).all()

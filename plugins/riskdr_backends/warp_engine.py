@@ -27,7 +27,9 @@ kernel node, not by the GPU's width. With ``prune`` the kernels that provably do
 for the model (e.g. the gravity-compensation force when no body has gravcomp, the
 activation update when ``na = 0``) are not launched (:func:`prunable_kernels`), nor the
 memsets of arrays that nothing writes any more (:func:`prunable_zeroes`); the states are
-bit-identical.
+bit-identical. With ``fused_solver`` the constraint solver — MuJoCo Warp's ~50 launches per
+step — is one kernel with one thread per world (:mod:`riskdr_backends.warp_solver`; the
+same Newton method, results equal to the solver's tolerance), where the model allows it.
 """
 
 from __future__ import annotations
