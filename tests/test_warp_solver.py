@@ -176,7 +176,6 @@ def test_dense_address_and_unsupported_models(solver_setup):
 def test_fused_solver_without_rows_returns_the_unconstrained_acceleration():
     import mujoco_warp as mjw
     import warp as wp
-
     from riskdr_backends import warp_solver
 
     xml = """<mujoco><worldbody><geom type="plane" size="1 1 0.1"/>
