@@ -46,27 +46,34 @@ XML = """
 W, NJMAX = 8, 48
 
 
-@pytest.fixture(scope="module")
-def solver_setup():
+def _stepped(iterations: int, tolerance: float, qvel: np.ndarray, ctrl: np.ndarray):
+    """The model (MjModel, mujoco_warp Model and Data, M address map) after 30 steps of
+    ``W`` worlds from rest pose with ``qvel`` (W, nv) and ``ctrl`` (W, nu): in contact."""
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends import warp_solver
 
-    mjm = mujoco.MjModel.from_xml_string(XML.format(iterations=100, tolerance=1e-10))
+    mjm = mujoco.MjModel.from_xml_string(XML.format(iterations=iterations,
+                                                    tolerance=tolerance))
     with wp.ScopedDevice("cpu"):
         m = mjw.put_model(mjm)
         m.opt.warn_overflow = 0
         d = mjw.make_data(mjm, nworld=W, naconmax=W * 16, njmax=NJMAX)
-        rng = np.random.default_rng(0)
-        qvel = np.zeros((W, mjm.nv), np.float32)
-        qvel[:, 0] = rng.uniform(-3, 3, W)  # the arm swings into its limits and the floor
-        qvel[:, 2:5] = rng.uniform(-0.5, 0.5, (W, 3))  # the box slides
-        d.qvel.assign(qvel)
-        d.ctrl.assign(rng.uniform(-1, 1, (W, mjm.nu)).astype(np.float32))
+        d.qvel.assign(qvel.astype(np.float32))
+        d.ctrl.assign(ctrl.astype(np.float32))
         for _ in range(30):  # into contact (the box falls 2 cm, the arm hits)
             mjw.step(m, d)
         m_adr = wp.array(warp_solver.dense_m_address(m), dtype=int)
     return mjm, m, d, m_adr
+
+
+@pytest.fixture(scope="module")
+def solver_setup():
+    rng = np.random.default_rng(0)
+    qvel = np.zeros((W, 8))
+    qvel[:, 0] = rng.uniform(-3, 3, W)  # the arm swings into its limits and the floor
+    qvel[:, 2:5] = rng.uniform(-0.5, 0.5, (W, 3))  # the box slides
+    return _stepped(100, 1e-10, qvel, rng.uniform(-1, 1, (W, 1)))
 
 
 def _solve_both(m, d, m_adr):
@@ -124,18 +131,12 @@ def test_fused_solver_matches_mujoco_warp_on_every_row_kind(solver_setup):
 def test_fused_solver_keeps_the_iteration_budget_and_flags_it():
     import mujoco_warp as mjw
     import warp as wp
+    from riskdr_backends import warp_solver
 
-    mjm = mujoco.MjModel.from_xml_string(XML.format(iterations=1, tolerance=1e-12))
+    qvel = np.zeros((W, 8))
+    qvel[:, 0] = 3.0
+    _, m, d, m_adr = _stepped(1, 1e-12, qvel, np.zeros((W, 1)))
     with wp.ScopedDevice("cpu"):
-        m = mjw.put_model(mjm)
-        m.opt.warn_overflow = 0
-        d = mjw.make_data(mjm, nworld=W, naconmax=W * 16, njmax=NJMAX)
-        d.qvel.assign(np.tile(np.array([3.0] + [0.0] * (mjm.nv - 1), np.float32), (W, 1)))
-        for _ in range(30):
-            mjw.step(m, d)
-        from riskdr_backends import warp_solver
-
-        m_adr = wp.array(warp_solver.dense_m_address(m), dtype=int)
         d.qacc_warmstart.zero_()  # a cold start: one Newton step cannot be enough
         up, fu = _solve_both(m, d, m_adr)
         assert (fu["solver_niter"] == 1).all() and (up["solver_niter"] == 1).all()

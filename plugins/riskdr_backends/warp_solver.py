@@ -34,8 +34,8 @@ sparse Jacobians, sleeping islands, the discrete integrator, noslip, or sizes wh
 registers would spill); the engine then keeps MuJoCo Warp's solver.
 """
 
-from __future__ import annotations
-
+# no `from __future__ import annotations`: Warp resolves the @wp.func annotations (closure
+# types) at definition
 import functools
 from typing import Any
 
@@ -163,6 +163,30 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
             x[i] = s / L[i, i]
         return x
 
+    @wp.func
+    def gradient_step(M: mat, Ma: vec, f: vec, jar: rowvec, w: int, nefc: int, ne: int,
+                      nf: int, efc_J: wp.array3d(dtype=float),
+                      efc_D: wp.array2d(dtype=float),
+                      efc_frictionloss: wp.array2d(dtype=float)):
+        """The gradient ``g = M a - f - Jᵀ force`` at the rows' ``J a - aref = jar`` and
+        the Newton step ``H⁻¹ g``, ``H = M + Σ_quadratic rows D_r J_rᵀ J_r``."""
+        H = M * 1.0
+        qfrc_c = vec()
+        for r in range(NJ):
+            if r < nefc:
+                D = efc_D[w, r]
+                p = row_cost(row_kind(r, ne, nf), jar[r], 1.0, D, efc_frictionloss[w, r])
+                force = -p[1]
+                quad = p[2] > 0.0
+                for i in range(NV):
+                    Jri = efc_J[w, r, i]
+                    qfrc_c[i] += Jri * force
+                    if quad:
+                        for j in range(NV):
+                            H[i, j] += D * Jri * efc_J[w, r, j]
+        grad = Ma - f - qfrc_c
+        return grad, factor_solve(H, grad)
+
     @wp.kernel(module="unique", enable_backward=False)
     def kernel(
         m_adr: wp.array2d(dtype=int),
@@ -225,23 +249,8 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
                 jar[r] = s
 
         # gradient and Newton direction at the start
-        H = M * 1.0
-        qfrc_c = vec()
-        for r in range(NJ):
-            if r < nefc:
-                kind = row_kind(r, ne, nf)
-                D = efc_D_in[w, r]
-                p = row_cost(kind, jar[r], 1.0, D, efc_frictionloss_in[w, r])
-                force = -p[1]
-                quad = p[2] > 0.0
-                for i in range(NV):
-                    Jri = efc_J_in[w, r, i]
-                    qfrc_c[i] += Jri * force
-                    if quad:
-                        for j in range(NV):
-                            H[i, j] += D * Jri * efc_J_in[w, r, j]
-        grad = Ma - f - qfrc_c
-        Mgrad = factor_solve(H, grad)
+        grad, Mgrad = gradient_step(M, Ma, f, jar, w, nefc, ne, nf, efc_J_in, efc_D_in,
+                                    efc_frictionloss_in)
         search = -Mgrad
 
         niter = int(0)
@@ -318,23 +327,8 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
                 for r in range(NJ):
                     if r < nefc:
                         jar[r] = jar[r] + alpha * jv[r]
-                H = M * 1.0
-                qfrc_c = vec()
-                for r in range(NJ):
-                    if r < nefc:
-                        D = efc_D_in[w, r]
-                        p = row_cost(row_kind(r, ne, nf), jar[r], 1.0, D,
-                                     efc_frictionloss_in[w, r])
-                        force = -p[1]
-                        quad = p[2] > 0.0
-                        for i in range(NV):
-                            Jri = efc_J_in[w, r, i]
-                            qfrc_c[i] += Jri * force
-                            if quad:
-                                for j in range(NV):
-                                    H[i, j] += D * Jri * efc_J_in[w, r, j]
-                grad = Ma - f - qfrc_c
-                Mgrad = factor_solve(H, grad)
+                grad, Mgrad = gradient_step(M, Ma, f, jar, w, nefc, ne, nf, efc_J_in,
+                                            efc_D_in, efc_frictionloss_in)
                 improvement = scale * (-best)
                 gradient = scale * wp.length(grad)
                 decrement = scale * 0.5 * wp.dot(grad, Mgrad)
