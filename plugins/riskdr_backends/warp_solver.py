@@ -269,15 +269,18 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
             g2 = wp.dot(search, Mv)
             gtol = wp.max(tolerance * ls_tolerance * wp.length(search) / scale, 1e-6)
 
-            # α = 0: value 0 (costs are relative to the current point), derivative d0
+            # α = 0: the rows' cost c0 (costs are relative to the current point), the
+            # derivative d0 and the curvature dd0
             d0 = g1
+            dd0 = g2
             c0 = float(0.0)
             for r in range(NJ):
                 if r < nefc:
                     p = row_cost(row_kind(r, ne, nf), jar[r], jv[r], efc_D_in[w, r],
                                  efc_frictionloss_in[w, r])
-                    d0 += p[1]
                     c0 += p[0]
+                    d0 += p[1]
+                    dd0 += p[2]
             alpha = float(0.0)
             best = float(0.0)  # the lowest cost found, relative to α = 0
             if d0 < -gtol:
@@ -286,12 +289,7 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
                 has_hi = bool(False)
                 a = float(0.0)
                 da = d0
-                dda = g2
-                for r in range(NJ):
-                    if r < nefc:
-                        p = row_cost(row_kind(r, ne, nf), jar[r], jv[r], efc_D_in[w, r],
-                                     efc_frictionloss_in[w, r])
-                        dda += p[2]
+                dda = dd0
                 for _ls in range(LS_ITERATIONS):
                     nxt = a - da / wp.max(dda, MINVAL)  # Newton step
                     if has_hi and (nxt <= lo or nxt >= hi):
