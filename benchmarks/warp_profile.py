@@ -171,6 +171,17 @@ def _fresh(engine: object, b: object, W: int, H: int, device: object) -> object:
     return s
 
 
+def _steps_niter(engine: object, s: object, W: int, H: int) -> np.ndarray:
+    """Run one uncaptured rollout on ``s``; ``solver_niter`` of every step, ``(H, W)``."""
+    niter = np.zeros((H, W), np.int64)
+
+    def record(t: int, g: object) -> None:
+        niter[t, g.rows] = g.data.solver_niter.numpy()
+
+    engine._steps(s, after_step=record)
+    return niter
+
+
 def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) -> None:
     """One JSON row: the rollout with the fused solver against MuJoCo Warp's solver."""
     if engine.fused_solver_reason is not None:
@@ -181,13 +192,7 @@ def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) 
         if not fused:
             for g in s.groups:
                 g.solve = None
-        niter = np.zeros((H, W), np.int64)
-
-        def record(t: int, g: object, niter: np.ndarray = niter) -> None:
-            niter[t, g.rows] = g.data.solver_niter.numpy()
-
-        engine._steps(s, after_step=record)
-        runs[fused] = niter, s.out_q.numpy(), s.out_v.numpy()
+        runs[fused] = _steps_niter(engine, s, W, H), s.out_q.numpy(), s.out_v.numpy()
     (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
     print(json.dumps({"worlds": W, "steps": H,
                       "max_abs_dqpos": float(np.abs(q1 - q0).max()),
@@ -207,17 +212,11 @@ def _iterations_sweep(engine: object, b: object, W: int, H: int, device: object,
     """One JSON row per iteration cap: solver iterations launched and the states' error."""
     def rollout(iterations: int, tolerance: float | None = None) -> tuple:
         s = _fresh(engine, b, W, H, device)
-        per_step = np.zeros((H, W), np.int64)
         for g in s.groups:
             g.model.opt.iterations = iterations
             if tolerance is not None:
                 g.model.opt.tolerance.fill_(tolerance)
-
-        def record(t: int, g: object) -> None:
-            per_step[t, g.rows] = g.data.solver_niter.numpy()
-
-        engine._steps(s, after_step=record)
-        return per_step, s.out_q.numpy(), [g.rows for g in s.groups]
+        return _steps_niter(engine, s, W, H), s.out_q.numpy(), [g.rows for g in s.groups]
 
     _, ref_q, _ = rollout(50, 1e-12)
     for cap in caps:
