@@ -43,7 +43,7 @@ DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
 MJX_CPU_MAX_BATCH = 2048
 """Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU: with jax 0.10.1
 on a 2-core CPU, XLA's CPU runtime intermittently deadlocked (all threads idle in
-``block_until_ready``) on batches of 4096; larger floors map over chunks of domains."""
+``block_until_ready``) on batches of 4096; larger floors map over batches of domains."""
 DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 """Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
 
@@ -206,19 +206,20 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     over_tapes = jax.vmap(one, in_axes=(None, 0))
     K = int(tapes[0].shape[0])
     R = int(next(iter(w["theta"].values())).shape[0])
-    chunk = max(1, MJX_CPU_MAX_BATCH // K)
-    if dev.platform != "cpu" or chunk >= R:
+    domain_batch = max(1, MJX_CPU_MAX_BATCH // K)
+    if dev.platform != "cpu" or domain_batch >= R:
         physics = jax.jit(jax.vmap(over_tapes, in_axes=(axes, None)))
-    else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain chunks
+    else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain batches
         fields = tuple(w["theta"])
 
-        def chunked(m: Any, u: jax.Array) -> jax.Array:
+        def batched(m: Any, u: jax.Array) -> jax.Array:
             def part(theta_r: dict[str, jax.Array]) -> jax.Array:
                 return over_tapes(m.replace(**theta_r), u)
 
-            return jax.lax.map(part, {f: getattr(m, f) for f in fields}, batch_size=chunk)
+            return jax.lax.map(part, {f: getattr(m, f) for f in fields},
+                               batch_size=domain_batch)
 
-        physics = jax.jit(chunked)
+        physics = jax.jit(batched)
 
     def floor(i: int) -> Any:
         return jax.block_until_ready(physics(models, tapes[i]))

@@ -45,25 +45,27 @@ def error_plot(time: np.ndarray, position: np.ndarray, orientation: np.ndarray,
 
 
 # ------------------------------------------------------------------- study figures
-def grouped_bar_plot(groups: list[str], series: list[str], mean: np.ndarray, se: np.ndarray,
-                     stem: Path, *, xlabel: str = "", ylabel: str = "",
-                     title: str | None = None, legend_title: str | None = None) -> list[Path]:
-    """Bars of ``mean[g, s]`` ± ``se[g, s]``: one cluster per group, one bar per series.
+def clustered_bar_plot(clusters: list[str], series: list[str], mean: np.ndarray,
+                       se: np.ndarray, stem: Path, *, xlabel: str = "", ylabel: str = "",
+                       title: str | None = None, legend_title: str | None = None
+                       ) -> list[Path]:
+    """Bars of ``mean[c, s]`` ± ``se[c, s]`` (shapes ``(C, L)``): one cluster of bars per
+    entry of ``clusters`` (x tick labels), one bar per series.
 
     NaN entries (cells not finished) leave a gap.
     """
     plt = _plt()
     mean, se = np.asarray(mean, float), np.asarray(se, float)
-    G, L = len(groups), len(series)
+    C, L = len(clusters), len(series)
     width = 0.8 / max(L, 1)
-    fig, ax = plt.subplots(figsize=(max(4.5, 0.45 * G * max(L, 1) + 2.0), 3.6))
-    x = np.arange(G)
+    fig, ax = plt.subplots(figsize=(max(4.5, 0.45 * C * max(L, 1) + 2.0), 3.6))
+    x = np.arange(C)
     for s in range(L):
         pos = x - 0.4 + width * (s + 0.5)
         ok = np.isfinite(mean[:, s])
         ax.bar(pos[ok], mean[ok, s], width * 0.92, yerr=np.nan_to_num(se[ok, s]), capsize=3,
                label=series[s], color=f"C{s % 10}")
-    ax.set_xticks(x, groups)
+    ax.set_xticks(x, clusters)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:

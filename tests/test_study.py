@@ -25,6 +25,8 @@ from riskdr_core import ConfigError
 from riskdr_core import grid as G  # noqa: N812
 from riskdr_core import study as S  # noqa: N812
 from riskdr_core.cli.main import app
+from riskdr_core.study import groups as study_groups
+from riskdr_core.study import stats as study_stats
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -245,7 +247,7 @@ def test_statistics_against_hand_values(tmp_path):
     from riskdr_core.metrics import mean_se
 
     assert mean_se([1.0, 2.0, 3.0, 4.0]) == (2.5, pytest.approx(math.sqrt(5 / 3) / 2))
-    m, se = S._curve_mean_se(np.array([[1.0, 2.0], [3.0, np.nan]]))
+    m, se = study_stats.curve_mean_se(np.array([[1.0, 2.0], [3.0, np.nan]]))
     np.testing.assert_allclose(m, [2.0, 2.0])
     np.testing.assert_allclose(se, [math.sqrt(2) / math.sqrt(2), 0.0])
 
@@ -330,7 +332,7 @@ class _FakeTask:
 
 @pytest.fixture
 def fake_physics(monkeypatch):
-    """_GroupRunner without physics: cost = seed + 10 * risk index; records every call."""
+    """GroupRunner without physics: cost = seed + 10 * risk index; records every call."""
     calls = []
 
     def fake_build(self, cells):
@@ -345,8 +347,8 @@ def fake_physics(monkeypatch):
         self.episode = type("E", (), {"planner": None})
         self.compile_s = 0.01
 
-    monkeypatch.setattr(S._GroupRunner, "_build", fake_build)
-    monkeypatch.setattr(S, "cell_planner_params",
+    monkeypatch.setattr(study_groups.GroupRunner, "_build", fake_build)
+    monkeypatch.setattr(study_groups, "cell_planner_params",
                         lambda planner, cell, index: np.float32(index))
     return calls
 
@@ -355,7 +357,7 @@ def test_seed_batches_are_padded_and_reassembled(fake_physics):
     """seed_batch splits a cell's seeds into equal calls (the last one padded)."""
     (cell,) = cells_of({}, seeds=5, planner={"samples": 3})
     (group,) = S.group_cells([cell])
-    runner = S._GroupRunner(group, [1, 2, 3, 4, 5], seed_batch=2)
+    runner = S.GroupRunner(group, [1, 2, 3, 4, 5], seed_batch=2)
     runner.devices = runner.devices[:1]
     ((trials, curves, timing),) = runner.run_many([cell])
     assert [c[0] for c in fake_physics] == [[1, 2], [3, 4], [5, 5]]

@@ -1,0 +1,98 @@
+"""Studies: a grid of run configs × S seeds, resumable, into one results directory.
+
+``run_study(config, out_dir)`` expands the grid (:mod:`riskdr_core.grid`), sorts the cells
+into *compile groups* (cells that share one compiled episode,
+:func:`riskdr_core.build.static_key`: same static sizes, any risk operator via the planner's
+risk bank, any float options of the algorithm / task), compiles one episode per group and
+runs each cell's seeds in one ``vmap``-ed call, cell after cell. Each finished cell is
+committed at once, atomically::
+
+    RESULTS/
+      study.json          resolved study config, the expanded cells, groups and risk banks
+      environment.json    versions, devices, git revision
+      cells/<id>.npz      per-step curves of a cell (cost, position / orientation error)
+      cells/<id>.json     the cell's resolved config, hash, seeds, per-trial metrics and
+                          timing; written last (write-then-rename): a cell counts as finished
+                          only when this file exists and matches its .npz (sha256)
+      trials.csv          one row per cell × seed (plus trials.parquet if pyarrow is present)
+      curves.npz          per-step curves of every cell: "<id>/time", "<id>/position_error"...
+      summary.md          mean ± SE per cell
+      fig2a_cost.png/pdf, fig2b_position_error.png/pdf, cost_vs_<param>.png/pdf
+
+Re-running the same command resumes: finished cells whose config hash and seeds match are
+skipped; a cell file made with other seeds or another config is never mixed in (it is
+recomputed, with a note). ``force=True`` recomputes every cell. A killed run (SIGINT,
+SIGKILL) loses at most the cell in progress.
+
+Timing: ``planning_ms`` is the wall time of a cell's run divided by its number of replans,
+with the ``S`` seeds batched in one call (it includes the execution steps on the true model
+and excludes compilation); ``planning_ms_per_seed`` divides it by ``S`` further.
+
+Devices: with several local devices (GPUs, or CPU devices from
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``, about 2x faster on a 2-core CPU) the
+seeds of each call are split over them. Results then agree with a one-device run only to
+float round-off (XLA compiles the partitioned program differently), so each cell records
+its devices in ``timing``.
+
+The package holds one concept per module:
+
+* :mod:`riskdr_core.study.groups`: compile groups and the runner of a group's episode;
+* :mod:`riskdr_core.study.run`: :func:`run_study`, the resumable loop over the groups;
+* :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks,
+  :func:`load_results` and :class:`StudyResults`;
+* :mod:`riskdr_core.study.stats`: statistics as pure NumPy functions;
+* :mod:`riskdr_core.study.summary`: ``summary.md``, ``trials.csv`` and the other tables;
+* :mod:`riskdr_core.study.figures`: the figures.
+"""
+
+from riskdr_core.grid import Cell, StudyConfig, load_preset, load_study
+from riskdr_core.study.figures import default_figure_domains, make_figures
+from riskdr_core.study.groups import (
+    Group,
+    GroupRunner,
+    cell_planner_params,
+    clear_compiled,
+    group_cells,
+)
+from riskdr_core.study.run import run_study, study_record
+from riskdr_core.study.store import (
+    CELL_FORMAT,
+    CURVES,
+    METRICS,
+    STUDY_FORMAT,
+    StudyResults,
+    code_version,
+    load_results,
+    read_cell,
+    write_cell,
+)
+from riskdr_core.study.summary import summarize, summary_markdown, trials_csv, write_outputs
+
+__all__ = [
+    "CELL_FORMAT",
+    "CURVES",
+    "METRICS",
+    "STUDY_FORMAT",
+    "Cell",
+    "Group",
+    "GroupRunner",
+    "StudyConfig",
+    "StudyResults",
+    "cell_planner_params",
+    "clear_compiled",
+    "code_version",
+    "default_figure_domains",
+    "group_cells",
+    "load_preset",
+    "load_results",
+    "load_study",
+    "make_figures",
+    "read_cell",
+    "run_study",
+    "study_record",
+    "summarize",
+    "summary_markdown",
+    "trials_csv",
+    "write_cell",
+    "write_outputs",
+]

@@ -1,0 +1,144 @@
+"""Study figures: ``fig2a_cost``, ``fig2b_position_error`` and ``cost_vs_<param>``.
+
+Each figure is written as PNG and PDF by :mod:`riskdr_core.plots` from a study's
+:class:`~riskdr_core.study.store.StudyResults`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from riskdr_core.grid import DOMAINS_AXIS, Cell, plugin_field
+from riskdr_core.study.stats import curve_mean_se
+from riskdr_core.study.store import StudyResults
+from riskdr_core.study.summary import summarize
+
+# ------------------------------------------------------------------------------ figures
+_RISK_NAMES = {"mean": "mean (average)", "max": "max (pessimistic)",
+               "min": "min (optimistic)"}
+
+
+def _display(path: str, label: str) -> str:
+    if path in ("risk.name", "risk"):
+        return _RISK_NAMES.get(label, label)
+    return label
+
+
+def _series_label(cell: Cell, paths: list[str]) -> str:
+    return ", ".join(_display(p, cell.labels[p]) for p in paths) or "all"
+
+
+def _tick(cell: Cell, path: str) -> str:
+    v = cell.values[path]
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        return f"{v:g}"
+    return _display(path, cell.labels[path])
+
+
+def _x_axis(results: StudyResults) -> str | None:
+    paths = [p for p, _ in results.axes]
+    if DOMAINS_AXIS in paths:
+        return DOMAINS_AXIS
+    return paths[0] if paths else None
+
+
+def _axis_title(path: str) -> str:
+    return {"episode.domains": "randomized domains R", "risk.name": "risk operator",
+            "planner.samples": "samples K"}.get(path, path)
+
+
+def _numeric_axes(results: StudyResults) -> list[str]:
+    out = []
+    for path, values in results.axes:
+        if path == DOMAINS_AXIS or len(values) < 2 or plugin_field(path):
+            continue
+        if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            out.append(path)
+    return out
+
+
+def default_figure_domains(values: list[int]) -> list[int]:
+    """Up to three R values for fig2b: the smallest, a middle one and the largest."""
+    v = sorted(set(values))
+    if len(v) <= 3:
+        return v
+    return [v[0], v[len(v) // 2], v[-1]]
+
+
+def make_figures(results: StudyResults) -> list[Path]:
+    """fig2a_cost, fig2b_position_error and cost_vs_<param> (PNG + PDF), from results."""
+    from riskdr_core import plots
+
+    out = results.out_dir
+    stats = {d["cell"]: d for d in summarize(results)}
+    done = [c for c in results.cells if c.id in stats]
+    if not done:
+        return []
+    written: list[Path] = []
+    xpath = _x_axis(results)
+    others = [p for p, _ in results.axes if p != xpath]
+
+    # fig2a: time-averaged cost ± SE, one cluster of bars per R (or first-axis value), one
+    # bar per series
+    clusters = list(dict.fromkeys(_tick(c, xpath) for c in results.cells)) if xpath else ["all"]
+    series = list(dict.fromkeys(_series_label(c, others) for c in results.cells))
+    mean = np.full((len(clusters), len(series)), np.nan)
+    se = np.full_like(mean, np.nan)
+    for c in done:
+        ci = clusters.index(_tick(c, xpath)) if xpath else 0
+        si = series.index(_series_label(c, others))
+        mean[ci, si], se[ci, si] = stats[c.id]["time_avg_cost"]
+    n_seeds = len(results.config.seed_list())
+    written += plots.clustered_bar_plot(
+        clusters, series, mean, se, out / "fig2a_cost",
+        xlabel=_axis_title(xpath) if xpath else "", ylabel="time-averaged total cost",
+        title=f"time-averaged cost (± SE, S = {n_seeds})",
+        legend_title=", ".join(_axis_title(p) for p in others) or None)
+
+    # fig2b: block position error over time ± SE, one panel per selected R
+    if xpath == DOMAINS_AXIS:
+        rs = results.config.study.figure_domains or default_figure_domains(
+            [c.config.episode.domains for c in results.cells])
+        panel_cells = [(f"R = {r}", [c for c in done if c.config.episode.domains == r])
+                       for r in rs]
+        line_paths = others
+    else:
+        panel_cells = [("", done)]
+        line_paths = [p for p, _ in results.axes]
+    panels = []
+    for title, members in panel_cells:
+        lines = []
+        for c in members:
+            cv = results.curves[c.id]
+            pe = np.asarray(cv["position_error"], float)
+            m, s = curve_mean_se(pe)
+            lines.append((_series_label(c, line_paths), np.asarray(cv["time"]), m, s))
+        panels.append((title, lines))
+    written += plots.band_plot(panels, out / "fig2b_position_error", xlabel="time [s]",
+                               ylabel="block position error [m]")
+
+    # cost vs each swept numeric parameter, one line per value of the other axes
+    names = [p.rsplit(".", 1)[-1] for p in _numeric_axes(results)]
+    for path in _numeric_axes(results):
+        name = path.rsplit(".", 1)[-1]
+        stem = f"cost_vs_{name}" if names.count(name) == 1 else f"cost_vs_{path}".replace(
+            ".", "_")
+        rest = [p for p, _ in results.axes if p != path]
+        xs = [v for p, vals in results.axes if p == path for v in vals]
+        by_line: dict[str, list[float]] = {}
+        by_line_se: dict[str, list[float]] = {}
+        for c in results.cells:
+            lab = _series_label(c, rest)
+            by_line.setdefault(lab, [np.nan] * len(xs))
+            by_line_se.setdefault(lab, [np.nan] * len(xs))
+            if c.id in stats:
+                i = xs.index(c.values[path])
+                by_line[lab][i], by_line_se[lab][i] = stats[c.id]["time_avg_cost"]
+        lines = [(lab, np.asarray(xs, float), np.asarray(by_line[lab]),
+                  np.asarray(by_line_se[lab])) for lab in by_line]
+        written += plots.sweep_plot(lines, out / stem, xlabel=path,
+                                    ylabel="time-averaged total cost",
+                                    title=f"cost vs {name} (± SE)")
+    return written

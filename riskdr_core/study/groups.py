@@ -1,0 +1,258 @@
+"""Compile groups and their runner.
+
+A *compile group* (:class:`Group`) is the set of cells of a study that share one compiled
+episode: same :func:`riskdr_core.build.static_key` (static sizes and static plugin options),
+with every risk operator of the group in one risk bank and every float option as traced
+params. :class:`GroupRunner` builds the group's episode once and runs its cells' seeds:
+all ``S`` seeds of a cell in one ``vmap``-ed call, or ``study.seed_batch`` seeds per call
+(*seed batches*), and with ``study.cells_per_call > 1`` several cells per call.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from riskdr_core.config import PluginRef
+from riskdr_core.errors import ConfigError
+from riskdr_core.grid import Cell
+
+
+@dataclass(frozen=True)
+class Group:
+    """Cells that share one compiled episode.
+
+    Attributes:
+      key: :func:`riskdr_core.build.static_key` of its cells.
+      cells: in grid order.
+      bank: the risk bank (one plugin ref per distinct risk static key, in the order of
+        first appearance among *all* cells of the group, so a resumed run compiles the
+        same bank).
+      risk_index: cell id -> index of its risk operator in ``bank``.
+    """
+
+    key: str
+    cells: tuple[Cell, ...]
+    bank: tuple[PluginRef, ...]
+    risk_index: dict[str, int] = field(hash=False)
+
+
+def group_cells(cells: list[Cell]) -> list[Group]:
+    """Group cells by static key (first appearance order)."""
+    from riskdr_core import build
+
+    by_key: dict[str, list[Cell]] = {}
+    for c in cells:
+        by_key.setdefault(build.static_key(c.config), []).append(c)
+    groups = []
+    for key, members in by_key.items():
+        bank_keys: list[str] = []
+        bank: list[PluginRef] = []
+        index: dict[str, int] = {}
+        for c in members:
+            rk = build.risk_static_key(c.config.risk)
+            if rk not in bank_keys:
+                bank_keys.append(rk)
+                bank.append(c.config.risk)
+            index[c.id] = bank_keys.index(rk)
+        groups.append(Group(key, tuple(members), tuple(bank), index))
+    return groups
+
+
+# ------------------------------------------------------------------------------ running
+def _cast(tree: Any) -> Any:
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), tree)
+
+
+def cell_planner_params(planner: Any, cell: Cell, risk_index: int) -> Any:
+    """The :class:`~riskdr_core.planner.PlannerParams` of one cell: its risk operator's
+    params at ``risk_index`` and its own SPC and task float params."""
+    from riskdr_core import build, registry
+
+    cfg = cell.config
+    params = build.cell_params(planner, build.load_risk(cfg.risk), risk_index)
+    spc = registry.load("spc", cfg.algorithm.name, **cfg.algorithm.config)
+    task = registry.load("tasks", cfg.task.name, **cfg.task.config)
+    return params._replace(spc=_cast(spc.params), task=_cast(task.params))
+
+
+_COMPILED: OrderedDict[tuple[Any, ...], tuple[Any, Any, Any, float]] = OrderedDict()
+_COMPILED_MAX = 4
+
+
+def clear_compiled() -> None:
+    """Drop the in-process cache of compiled episodes."""
+    _COMPILED.clear()
+
+
+class GroupRunner:
+    """Builds (once) and runs the episode of one group.
+
+    With several local devices (GPUs, or CPU devices made with
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N``) the seeds of each call are
+    split over them (padded to a multiple of the device count). With ``cells_per_call > 1``
+    (jittable backends) several cells of the group run in one call
+    (:meth:`~riskdr_core.episode.Episode.run_cells`, the last call padded by repeating a
+    cell); each cell's ``wall_s`` is then the call's wall time divided by its cells.
+
+    Compiled episodes are kept in a small in-process cache keyed by the group's static key,
+    its risk bank, the seed batch size, cells per call and the device count, so calling
+    :func:`run_study` again in the same process (a changed float option, ``force=True``)
+    does not recompile.
+    """
+
+    def __init__(self, group: Group, seeds: list[int], seed_batch: int | None,
+                 cells_per_call: int = 1):
+        import jax
+
+        from riskdr_core import build
+
+        self.group = group
+        self.seeds = seeds
+        self.batch = min(seed_batch or len(seeds), len(seeds))
+        self.cpc = max(1, min(cells_per_call, len(group.cells)))
+        self.devices = jax.local_devices()
+        self.cache_key = (group.key, tuple(build.risk_static_key(r) for r in group.bank),
+                          self.batch, self.cpc, len(self.devices))
+        self.sharded = False
+        self.stacked = False
+        self.episode: Any = None
+        self.fn: Callable[..., Any] | None = None
+        self.compile_s = 0.0
+        self.task: Any = None
+        if self.cache_key in _COMPILED:
+            _COMPILED.move_to_end(self.cache_key)
+            self.episode, self.fn, self.task, self.sharded, self.stacked = (
+                _COMPILED[self.cache_key])
+
+    @property
+    def call_size(self) -> int:
+        """Seeds per call: the batch, padded to a multiple of the devices when sharded."""
+        n = len(self.devices)
+        return -(-self.batch // n) * n if self.sharded else self.batch
+
+    def _keys(self, seeds: list[int]) -> Any:
+        """Keys of ``seeds`` padded to :attr:`call_size` (repeating the last seed), split
+        over the local devices along the seed axis when there are several."""
+        import jax
+
+        from riskdr_core.episode import seed_keys
+
+        padded = seeds + [seeds[-1]] * (self.call_size - len(seeds))
+        keys = seed_keys(padded)
+        if self.sharded:
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            mesh = Mesh(np.array(self.devices), ("seeds",))
+            keys = jax.device_put(keys, NamedSharding(mesh, PartitionSpec("seeds")))
+        return keys
+
+    def _params(self, planner: Any, cells: list[Cell]) -> Any:
+        import jax
+        import jax.numpy as jnp
+
+        ps = [cell_planner_params(planner, c, self.group.risk_index[c.id]) for c in cells]
+        if not self.stacked:
+            return ps[0]
+        ps += [ps[-1]] * (self.cpc - len(ps))
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *ps)
+
+    def _build(self, cells: list[Cell]) -> None:
+        from riskdr_core import build
+
+        cfg = self.group.cells[0].config
+        comps = build.load_components(cfg)
+        risks = tuple(build.load_risk(r) for r in self.group.bank)
+        t0 = time.perf_counter()
+        if comps.backend.jittable:
+            self.episode = build.build_episode(cfg, risks=risks, comps=comps)
+            self.sharded = len(self.devices) > 1
+            self.stacked = self.cpc > 1
+            params = self._params(self.episode.planner, cells)
+            keys = self._keys(self.seeds[:self.batch])
+            import jax
+
+            run = jax.jit(self.episode.run_cells) if self.stacked else self.episode.compiled_run()
+            self.fn = run.lower(keys, params).compile()
+        else:
+            try:
+                from riskdr_core.host_episode import build_host_episode
+            except ImportError as exc:
+                raise ConfigError(f"backend {cfg.backend.name!r} runs on the host, but "
+                                  f"riskdr_core.host_episode is unavailable: {exc}") from None
+            self.episode = build_host_episode(cfg, comps=comps, risks=risks)
+            self.fn = self.episode.run
+        self.compile_s = time.perf_counter() - t0
+        self.task = comps.task
+        _COMPILED[self.cache_key] = (self.episode, self.fn, self.task, self.sharded,
+                                     self.stacked)
+        while len(_COMPILED) > _COMPILED_MAX:
+            _COMPILED.popitem(last=False)
+
+    @property
+    def cells_per_call(self) -> int:
+        """Cells per call: ``cells_per_call`` when stacked, else 1 (known after building)."""
+        return self.cpc if self.stacked or self.fn is None else 1
+
+    def run(self, cell: Cell) -> tuple[list[dict[str, Any]], dict[str, np.ndarray],
+                                        dict[str, Any]]:
+        """Run one cell: (trials, curves, timing)."""
+        return self.run_many([cell])[0]
+
+    def run_many(self, cells: list[Cell]
+                 ) -> list[tuple[list[dict[str, Any]], dict[str, np.ndarray], dict[str, Any]]]:
+        """Run the first cells of ``cells``: all of them in one call per seed batch when
+        stacked (at most ``cells_per_call``), else the first one only; returns one
+        ``(trials, curves, timing)`` per cell run."""
+        import jax
+
+        from riskdr_core import metrics
+
+        compile_s = 0.0
+        if self.fn is None:
+            self._build(cells)
+            compile_s = self.compile_s
+        if not self.stacked:
+            cells = cells[:1]
+        params = self._params(self.episode.planner, cells)
+        S, b = len(self.seeds), self.batch
+        axis = 1 if self.stacked else 0  # the seed axis of the results
+        parts = []
+        t0 = time.perf_counter()
+        for start in range(0, S, b):
+            batch_seeds = self.seeds[start:start + b]
+            res = jax.block_until_ready(self.fn(self._keys(batch_seeds), params))
+            idx = (slice(None),) * axis + (slice(0, len(batch_seeds)),)
+            parts.append(jax.tree.map(lambda x, i=idx: np.asarray(x)[i], res))
+        wall = (time.perf_counter() - t0) / len(cells)
+        result = (parts[0] if len(parts) == 1 else
+                  jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts))
+        out = []
+        for i, cell in enumerate(cells):
+            res_i = jax.tree.map(lambda x, i=i: x[i], result) if self.stacked else result
+            period = cell.config.episode.replan_period
+            n = int(np.asarray(res_i.records.cost).shape[1])
+            planning_ms = wall * 1e3 / n
+            trials = metrics.trial_metrics(res_i, self.task, period, planning_ms)
+            for seed, t in zip(self.seeds, trials, strict=True):
+                t["seed"] = seed
+                t["planning_ms_per_seed"] = planning_ms / S
+            curves = {k: np.asarray(v, np.float64) for k, v in metrics.curves(res_i).items()}
+            curves["time"] = np.arange(n) * period
+            timing = {"wall_s": wall, "compile_s": compile_s if i == 0 else 0.0,
+                      "num_replans": n, "num_seeds": S, "seed_batch": b,
+                      "seeds_per_call": self.call_size,
+                      "cells_per_call": self.cpc if self.stacked else 1,
+                      "planning_ms": planning_ms, "planning_ms_per_seed": planning_ms / S,
+                      "devices": [str(d) for d in (self.devices if self.sharded
+                                                   else self.devices[:1])]}
+            out.append((trials, curves, timing))
+        return out

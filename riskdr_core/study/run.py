@@ -1,0 +1,179 @@
+"""Running a study: resolve the config, expand and group the grid, run what is not finished.
+
+:func:`run_study` writes ``study.json`` and ``environment.json``, skips the cells already
+committed with the same config hash and seeds, runs the rest compile group by compile group
+(:mod:`riskdr_core.study.groups`), commits each cell as soon as it is finished
+(:mod:`riskdr_core.study.store`) and writes the tables and figures at the end
+(:mod:`riskdr_core.study.summary`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from riskdr_core.grid import Cell, StudyConfig, expand, load_preset, load_study
+from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
+from riskdr_core.study.groups import Group, GroupRunner, group_cells
+from riskdr_core.study.store import (
+    STUDY_FORMAT,
+    StudyResults,
+    clean_temp_files,
+    code_version,
+    collect,
+    read_cell,
+    write_cell,
+)
+from riskdr_core.study.summary import write_outputs
+
+
+@contextlib.contextmanager
+def _progress(enabled: bool, total: int, log: Callable[[str], None]
+              ) -> Iterator[tuple[Callable[..., None], Callable[[str], None]]]:
+    if not enabled:
+        yield (lambda **_: None), log
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
+                  MofNCompleteColumn(), TextColumn("cells"), TimeElapsedColumn(),
+                  TextColumn("ETA"), TimeRemainingColumn()) as bar:
+        job = bar.add_task("study", total=total)
+
+        def update(**kw: Any) -> None:
+            bar.update(job, **kw)
+
+        yield update, bar.console.print
+
+
+def _resolve(config: StudyConfig | str | Path | dict[str, Any]) -> StudyConfig:
+    if isinstance(config, StudyConfig):
+        return config
+    if isinstance(config, str) and not Path(config).suffix and not Path(config).exists():
+        return load_preset(config)
+    return load_study(config)
+
+
+def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
+                 ) -> dict[str, Any]:
+    """What ``study.json`` holds."""
+    from riskdr_core import __version__
+
+    gid = {c.id: i for i, g in enumerate(groups) for c in g.cells}
+    return {"format": STUDY_FORMAT, "riskdr_version": __version__,
+            "config": study.file_dict(), "seeds": study.seed_list(),
+            "axes": [{"path": p, "values": v} for p, v in study.axes()],
+            "groups": [{"index": i, "cells": [c.id for c in g.cells],
+                        "risk_bank": [r.model_dump(mode="json") for r in g.bank]}
+                       for i, g in enumerate(groups)],
+            "cells": [dict(c.as_dict(), group=gid[c.id],
+                           risk_index=groups[gid[c.id]].risk_index[c.id]) for c in cells]}
+
+
+def run_study(config: StudyConfig | str | Path | dict[str, Any],
+              out_dir: str | Path = "results/study", *, force: bool = False,
+              progress: bool = False, log: Callable[[str], None] = print,
+              on_cell: Callable[[Cell, dict[str, Any]], None] | None = None,
+              figures: bool = True) -> StudyResults:
+    """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
+
+    Args:
+      config: a :class:`~riskdr_core.grid.StudyConfig`, a study file path, a dict, or a
+        preset name.
+      out_dir: the results directory (created; an existing file there is an error).
+      force: recompute every cell, even finished ones.
+      progress: show a rich progress bar (with ETA) over cells.
+      log: where notes go (skipped / recomputed cells, compile times).
+      on_cell: called as ``on_cell(cell, timing)`` after each *computed* cell is committed.
+      figures: write figures (trials.csv, curves.npz and summary.md are always written).
+
+    Raises:
+      ConfigError: invalid study config or results directory (nothing runs).
+    """
+    study = _resolve(config)
+    cells = expand(study)
+    groups = group_cells(cells)
+    seeds = study.seed_list()
+    out = prepare_out_dir(out_dir)
+    cells_dir = out / "cells"
+    cells_dir.mkdir(exist_ok=True)
+    clean_temp_files(cells_dir)
+    atomic_write_json(out / "study.json", study_record(study, cells, groups))
+    env = environment()
+    code = code_version(env)
+    atomic_write_json(out / "environment.json", env)
+
+    ids = {c.id for c in cells}
+    stale = sorted(p.stem for p in cells_dir.glob("*.json") if p.stem not in ids)
+    if stale:
+        log(f"note: ignoring {len(stale)} cell file(s) in {cells_dir} that are not part of "
+            f"this study (another config): {', '.join(stale[:5])}"
+            + (" ..." if len(stale) > 5 else ""))
+    todo: dict[str, bool] = {}
+    skipped: list[str] = []
+    other_code: list[str] = []
+    for c in cells:
+        if force:
+            todo[c.id] = True
+            continue
+        rec, why = read_cell(out, c, seeds)
+        if rec is not None:
+            skipped.append(c.id)
+            if rec.get("code") and rec["code"] != code:
+                other_code.append(c.id)
+            todo[c.id] = False
+        else:
+            todo[c.id] = True
+            if why:
+                log(f"note: recomputing cell {c.id}: {why}")
+    if other_code:
+        log(f"note: {len(other_code)} finished cell(s) were computed by other code (riskdr "
+            "git revision or package versions differ); they are kept: use --force to "
+            "recompute them")
+    if skipped:
+        log(f"resuming: {len(skipped)} of {len(cells)} cells already finished in {out}")
+    computed: list[str] = []
+    try:
+        with _progress(progress, len(cells), log) as (update, say):
+            update(completed=len(skipped), description="study")
+            for gi, g in enumerate(groups):
+                pending = [c for c in g.cells if todo[c.id]]
+                if not pending:
+                    continue
+                runner = GroupRunner(g, seeds, study.study.seed_batch,
+                                      study.study.cells_per_call)
+                while pending:
+                    call_cells = pending[:runner.cells_per_call]
+                    update(description=(f"compiling group {gi + 1}/{len(groups)}"
+                                        if runner.fn is None else call_cells[0].name))
+                    done = runner.run_many(call_cells)  # the first len(done) of call_cells
+                    pending = pending[len(done):]
+                    for c, (trials, curves, timing) in zip(call_cells, done, strict=False):
+                        if timing["compile_s"]:
+                            say(f"group {gi + 1}/{len(groups)} ({len(g.cells)} cells, risk "
+                                f"bank {[r.name for r in g.bank]}): compiled in "
+                                f"{timing['compile_s']:.1f} s")
+                        write_cell(out, c, seeds, trials, curves, timing, code)
+                        computed.append(c.id)
+                        update(advance=1, description=c.name)
+                        say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
+                            f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
+                        if on_cell is not None:
+                            on_cell(c, timing)
+    except KeyboardInterrupt:
+        log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
+            f"{out}; run the same command again to resume")
+        raise
+    results = collect(out, study, cells, seeds)
+    results.computed, results.skipped = computed, skipped
+    write_outputs(results, figures=figures)
+    return results

@@ -1,0 +1,262 @@
+"""The study result store: cell files on disk, atomic commits, resume checks, loading.
+
+Layout of a results directory (see :mod:`riskdr_core.study`)::
+
+    cells/<id>.npz      per-step curves of a cell (cost, position / orientation error)
+    cells/<id>.json     the cell's record; written last (write-then-rename): a cell counts
+                        as finished only when this file exists and matches its .npz
+
+:func:`write_cell` commits one cell, :func:`read_cell` returns a finished cell's record or
+why it is not trusted, :func:`load_results` reads a whole directory back as
+:class:`StudyResults`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from riskdr_core.config import RunConfig
+from riskdr_core.errors import ConfigError
+from riskdr_core.grid import Cell, StudyConfig, load_study, plugin_field
+from riskdr_core.results import atomic_write_json
+
+CELL_FORMAT = "riskdr-study-cell/1"
+STUDY_FORMAT = "riskdr-study/1"
+CURVES = ("cost", "position_error", "orientation_error")
+METRICS = ("time_avg_cost", "final_position_error", "final_orientation_error",
+           "time_to_goal", "success", "planning_ms", "planning_ms_per_seed", "nonfinite")
+
+
+# ------------------------------------------------------------------------------ results
+@dataclass
+class StudyResults:
+    """A study's results (from :func:`~riskdr_core.study.run_study` or :func:`load_results`).
+
+    Attributes:
+      out_dir: the results directory.
+      config: the study config.
+      cells: every cell of the grid, in grid order.
+      trials: one row per finished cell × seed, as in ``trials.csv``: ``cell``, one column
+        per grid axis (its path), ``seed`` and the metrics (``time_avg_cost``,
+        ``final_position_error``, ``final_orientation_error``, ``time_to_goal``, ``success``,
+        ``planning_ms``, ``planning_ms_per_seed``, ``nonfinite``).
+      curves: cell id -> ``{"time": (N,), "cost" | "position_error" | "orientation_error":
+        (S, N)}``.
+      timing: cell id -> ``{wall_s, compile_s, num_replans, planning_ms, ...}``.
+      computed / skipped / missing: cell ids computed by this call, found finished, and
+        not finished (a study interrupted or still running).
+    """
+
+    out_dir: Path
+    config: StudyConfig
+    cells: list[Cell]
+    trials: list[dict[str, Any]]
+    curves: dict[str, dict[str, np.ndarray]]
+    timing: dict[str, dict[str, Any]]
+    computed: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return not self.missing
+
+    @property
+    def axes(self) -> list[tuple[str, list[Any]]]:
+        return self.config.axes()
+
+    def cell(self, **labels: Any) -> Cell:
+        """The cell with these grid labels, keyed by last path component: ``cell(domains=
+        'R4', name='max')``; full paths work through a dict: ``cell(**{'risk.name': 'max'})``."""
+        for c in self.cells:
+            if all(_match(c, k, v) for k, v in labels.items()):
+                return c
+        raise KeyError(f"no cell with {labels}")
+
+    def cell_trials(self, cell_id: str) -> list[dict[str, Any]]:
+        return [t for t in self.trials if t["cell"] == cell_id]
+
+    def summary(self) -> list[dict[str, Any]]:
+        from riskdr_core.study.summary import summarize
+
+        return summarize(self)
+
+
+def _match(cell: Cell, key: str, value: Any) -> bool:
+    for path, label in cell.labels.items():
+        if path == key or path.rsplit(".", 1)[-1] == key:
+            return value in (label, cell.values[path])
+    return False
+
+
+# ------------------------------------------------------------------------------ cell files
+def cell_json(out: Path, cell_id: str) -> Path:
+    return out / "cells" / f"{cell_id}.json"
+
+
+def cell_npz(out: Path, cell_id: str) -> Path:
+    return out / "cells" / f"{cell_id}.npz"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def atomic_write_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
+    """Write-then-rename an .npz; returns its sha256."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    tmp = path.parent / f".{path.name}.{os.getpid()}.tmp"
+    try:
+        with tmp.open("wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return hashlib.sha256(data).hexdigest()
+
+
+def code_version(env: dict[str, Any]) -> dict[str, Any]:
+    """The parts of :func:`~riskdr_core.results.environment` that can change results."""
+    return {"git_revision": env.get("git_revision"), "versions": env.get("versions", {})}
+
+
+def write_cell(out: Path, cell: Cell, seeds: list[int], trials: list[dict[str, Any]],
+               curves: dict[str, np.ndarray], timing: dict[str, Any],
+               code: dict[str, Any] | None = None) -> None:
+    """Commit one finished cell: its .npz first, then its .json (the commit marker).
+
+    ``code`` (:func:`code_version`) records which code computed the cell.
+    """
+    npz = cell_npz(out, cell.id)
+    digest = atomic_write_npz(npz, curves)
+    atomic_write_json(cell_json(out, cell.id), {
+        "format": CELL_FORMAT, "id": cell.id, "config_hash": cell.hash, "seeds": seeds,
+        "values": cell.values, "labels": cell.labels,
+        "config": cell.config.model_dump(mode="json"), "trials": trials, "timing": timing,
+        "curves_file": npz.name, "curves_sha256": digest, "code": code or {},
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+
+
+def read_cell(out: Path, cell: Cell, seeds: list[int]
+              ) -> tuple[dict[str, Any] | None, str | None]:
+    """A finished cell's record (with its curves under ``"curves"``), or ``(None, why)``.
+
+    ``why`` is None when there is no cell file at all, else the reason it is not trusted.
+    """
+    path = cell_json(out, cell.id)
+    if not path.is_file():
+        return None, None
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return None, f"unreadable cell file ({type(exc).__name__})"
+    if not isinstance(rec, dict) or rec.get("format") != CELL_FORMAT:
+        return None, "unknown cell file format"
+    if rec.get("config_hash") != cell.hash or rec.get("id") != cell.id:
+        return None, "it was made with another config (hash mismatch)"
+    if rec.get("seeds") != seeds:
+        return None, f"it was made with seeds {rec.get('seeds')} (now {seeds})"
+    npz = cell_npz(out, cell.id)
+    if not npz.is_file() or _sha256(npz) != rec.get("curves_sha256"):
+        return None, "its curves file is missing or does not match"
+    try:
+        with np.load(npz) as z:
+            curves = {k: np.asarray(z[k]) for k in z.files}
+    except (OSError, ValueError) as exc:
+        return None, f"unreadable curves file ({type(exc).__name__})"
+    if any(k not in curves or curves[k].shape[0] != len(seeds) for k in CURVES):
+        return None, "its curves file lacks curves for every seed"
+    if len(rec.get("trials", [])) != len(seeds):
+        return None, "it lacks trials for every seed"
+    rec["curves"] = curves
+    return rec, None
+
+
+def clean_temp_files(cells_dir: Path) -> None:
+    """Remove the temp files a killed run left behind."""
+    for p in cells_dir.glob(".*.tmp"):
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
+# ------------------------------------------------------------------------------ loading
+def row_value(path: str, value: Any, label: str) -> Any:
+    """A grid value as a ``trials.csv`` cell: plugin specs by label, other non-scalars as
+    JSON."""
+    if plugin_field(path):
+        return label
+    if isinstance(value, str | int | float | bool) or value is None:
+        return value
+    return json.dumps(value, sort_keys=True)
+
+
+def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
+            ) -> StudyResults:
+    """The finished cells of ``cells`` in ``out`` as :class:`StudyResults`."""
+    trials: list[dict[str, Any]] = []
+    curves: dict[str, dict[str, np.ndarray]] = {}
+    timing: dict[str, dict[str, Any]] = {}
+    missing: list[str] = []
+    for c in cells:
+        rec, _ = read_cell(out, c, seeds)
+        if rec is None:
+            missing.append(c.id)
+            continue
+        curves[c.id] = rec["curves"]
+        timing[c.id] = rec.get("timing", {})
+        for t in rec["trials"]:
+            row: dict[str, Any] = {"cell": c.id}
+            for path, v in c.values.items():
+                row[path] = row_value(path, v, c.labels[path])
+            row["seed"] = t["seed"]
+            for m in METRICS:
+                key = "nonfinite_rollouts" if m == "nonfinite" else m
+                row[m] = t.get(key, float("nan"))
+            trials.append(row)
+    return StudyResults(out, study, cells, trials, curves, timing, missing=missing)
+
+
+def load_results(path: str | Path) -> StudyResults:
+    """Load a study results directory (finished cells; the rest is listed in ``missing``).
+
+    Raises:
+      ConfigError: ``path`` is not a directory or holds no valid ``study.json``.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"results path {str(p)!r} is a file, not a study results directory")
+    if not p.is_dir():
+        raise ConfigError(f"results directory {str(p)!r} does not exist")
+    sj = p / "study.json"
+    if not sj.is_file():
+        raise ConfigError(f"{str(p)!r} is not a study results directory (no study.json)")
+    try:
+        rec = json.loads(sj.read_text())
+    except ValueError as exc:
+        raise ConfigError(f"{str(sj)!r} is malformed: {exc}") from None
+    if not isinstance(rec, dict) or rec.get("format") != STUDY_FORMAT:
+        raise ConfigError(f"{str(sj)!r} is not a riskdr study record")
+    study = load_study(rec["config"])
+    cells = [Cell(id=c["id"], name=c["name"], hash=c["hash"], values=c["values"],
+                  labels=c["labels"], config=RunConfig.model_validate(c["config"]))
+             for c in rec["cells"]]
+    return collect(p, study, cells, list(rec["seeds"]))
