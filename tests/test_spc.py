@@ -84,10 +84,20 @@ class Jitted:
         return self.run(self.params if params is None else params, jax.random.key(seed))
 
 
+def _not_installed(exc: Exception) -> bool:
+    """A plugin whose optional dependency is missing (e.g. evosax): skipped, not failed."""
+    return isinstance(exc, rd.PluginLoadError) and "not installed" in str(exc)
+
+
 @functools.cache
 def compiled(name):
     """The default-config plugin ``name`` of group spc, jitted once for the whole module."""
-    return Jitted(rd.load("spc", name))
+    try:
+        return Jitted(rd.load("spc", name))
+    except rd.PluginLoadError as exc:
+        if _not_installed(exc):
+            pytest.skip(f"spc plugin {name!r}: {exc}")
+        raise
 
 
 @functools.cache
@@ -111,7 +121,7 @@ def test_registered_builtins_are_healthy():
     assert {"predictive_sampling", "mppi", "cem", "weighted"} <= set(SPC_NAMES)
     assert {"best", "softmax", "elite"} <= set(WEIGHT_NAMES)
     for info in rd.inspect_plugins("spc") + rd.inspect_plugins("weights"):
-        if info.distribution == "riskdr":
+        if info.distribution == "riskdr" and "not installed" not in info.error:
             assert info.status == "ok", info.error
             assert info.summary
 

@@ -28,8 +28,9 @@ non-finite scores.
 
 evosax builds its (population-size and dimension dependent) default params at trace time;
 riskdr's params replace the fields listed per algorithm below, so changing them never
-recompiles. ``ask`` replays nothing random in ``tell``: the only state evosax's ``ask``
-changes (CMA-ES's eigendecomposition of ``C``) is deterministic, and ``tell`` recomputes it.
+recompiles. The SPC protocol's ``ask`` returns samples only; the one state change evosax's
+``ask`` makes (CMA-ES's eigendecomposition of ``C``) is deterministic, and ``tell`` redoes
+it before the update.
 """
 
 from __future__ import annotations
@@ -118,9 +119,8 @@ def _strategy(spec: _Spec, population_size: int, num_dims: int) -> Any:
         raise ConfigError(f"spc plugin {spec.name!r} needs at least {spec.min_population} "
                           f"samples (planner.samples), got {population_size}")
     if spec.even_population and population_size % 2:
-        raise ConfigError(f"spc plugin {spec.name!r} with antithetic sampling needs an even "
-                          f"number of samples (planner.samples), got {population_size}; "
-                          "or set antithetic = false")
+        raise ConfigError(f"spc plugin {spec.name!r} needs an even number of samples "
+                          f"(planner.samples), got {population_size}")
     # evosax computes arrays in its constructor: keep them concrete even when the first
     # call comes from inside a trace (the object outlives it in this cache)
     with jax.ensure_compile_time_eval():
@@ -274,7 +274,7 @@ class OpenESConfig(PluginConfig):
     optimizer: Literal["adam", "sgd"] = Field("adam", description=(
         "optax optimizer of the mean on the centered-rank gradient estimate (static)"))
     antithetic: bool = Field(True, description=(
-        "mirrored samples ±ε (static; needs an even number of samples K)"))
+        "mirrored samples ±ε (static); either way K must be even"))
 
 
 @plugin(OpenESConfig, summary=f"OpenAI-ES, rank-based gradient on the mean (evosax "
@@ -294,7 +294,7 @@ def open_es(config: OpenESConfig) -> SPCAlgorithm:
 
     spec = _Spec("open_es", build, lambda default, p: default, sync,
                  std=lambda est: jnp.broadcast_to(est.std, est.mean.shape), sign=-1.0,
-                 even_population=antithetic)
+                 even_population=True)  # evosax's Open_ES asserts it
     return make_strategy(spec, {"sigma": config.sigma,
                                 "tx": {"learning_rate": config.learning_rate}},
                          f"OpenAI-ES (evosax {EVOSAX_VERSION})")
