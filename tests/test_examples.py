@@ -42,6 +42,13 @@ def _jobs(out: Path) -> dict[str, list[str]]:
                   str(out / "study"), "--no-progress", *TINY, "--set", "episode.seconds=0.06",
                   "--set", "study.seeds=2", "--set", "study.grid.episode.domains=[2]",
                   "--set", "backend.name=mujoco"],
+        "spc_comparison": [*CLI, "study", str(EXAMPLES / "spc_comparison_study.toml"),
+                           "--out", str(out / "spc_comparison"), "--no-progress", *TINY,
+                           "--set", "episode.seconds=0.04", "--set", "study.seeds=1",
+                           "--set", 'study.grid.algorithm.name=["cma_es"]',
+                           "--set", "study.grid.episode.domains=[2]",
+                           "--set", "study.figure_domains=[2]",
+                           "--set", "backend.name=mujoco", "--no-figures"],
         "spc_run": [*CLI, "run", "--algorithm", "rank_weighted", "--backend", "mujoco",
                     "--domains", "2", "--samples", "4", "--seconds", "0.06", *TINY[2:],
                     "--no-video", "--out", str(out / "spc")],
@@ -84,7 +91,8 @@ def _done(runs, name: str) -> tuple[Path, str]:
 
 def test_every_example_is_exercised():
     have = {p.name for p in EXAMPLES.iterdir() if not p.name.startswith((".", "__"))}
-    assert have == {*PACKAGES, "mean_cvar_study.toml", "library_usage.py"}
+    assert have == {*PACKAGES, "mean_cvar_study.toml", "spc_comparison_study.toml",
+                    "library_usage.py"}
 
 
 def test_risk_plugin_study(runs):
@@ -99,6 +107,15 @@ def test_risk_plugin_study(runs):
     assert len(rows) == 6 and len(cells) == 3  # mean, cvar, mean_cvar x 2 seeds
     assert any("mean_cvar" in c for c in cells)
     assert all(float(r["time_avg_cost"]) > 0 for r in rows)
+
+
+def test_spc_comparison_study(runs):
+    out, _ = _done(runs, "spc_comparison")
+    with open(out / "spc_comparison" / "trials.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2  # cma_es x R = 2 x {mean, min} x 1 seed
+    assert {r["algorithm.name"] for r in rows} == {"cma_es"}
+    assert {r["risk.name"] for r in rows} == {"mean", "min"}
 
 
 def test_spc_plugin_demo(runs):
