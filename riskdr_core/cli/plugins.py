@@ -23,6 +23,7 @@ def list_plugins(
         typer.echo(json.dumps([i.as_dict() for i in infos], indent=2))
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title="riskdr plugins")
@@ -31,7 +32,8 @@ def list_plugins(
     for i in infos:
         status = i.status if i.status != "broken" else "[red]broken[/red]"
         summary = i.summary if i.status != "broken" else i.error
-        table.add_row(i.group, i.name, i.distribution, i.version, status, summary)
+        # escape: an install hint such as 'pip install "riskdr[evosax]"' is not rich markup
+        table.add_row(i.group, i.name, i.distribution, i.version, status, escape(summary))
     Console(width=160).print(table)
 
 
