@@ -201,12 +201,10 @@ def _keep(est: Any, p: Params) -> Any:
     return est
 
 
-def _cma_build(cls: type, elite_ratio: float, active: bool | None
-               ) -> Callable[[int, int], Any]:
+def _cma_build(cls: type, active: bool | None) -> Callable[[int, int], Any]:
     def build(population_size: int, num_dims: int) -> Any:
         es = cls(population_size=population_size, solution=jnp.zeros(num_dims))
-        es.elite_ratio = elite_ratio  # read by its default params (number of parents)
-        if active is not None:
+        if active is not None:  # read by its default params (the recombination weights)
             es.use_negative_weights = active
         return es
     return build
@@ -217,9 +215,6 @@ class _CMAConfig(PluginConfig):
     std_min: float = Field(0.05, ge=0.0, description="floor of the adapted step size σ")
     std_max: float = Field(10.0, gt=0.0, description="ceiling of the adapted step size σ")
     c_mean: float = Field(1.0, gt=0.0, description="learning rate of the mean (1 = CMA-ES)")
-    elite_ratio: float = Field(0.5, gt=0.0, le=1.0, description=(
-        "parents μ = max(1, ⌊elite_ratio · K⌋) with positive recombination weights "
-        "(static)"))
 
 
 class CMAESConfig(_CMAConfig):
@@ -243,7 +238,7 @@ def _cma_dict(config: _CMAConfig) -> dict[str, float]:
                              f"{EVOSAX_VERSION})")
 def cma_es(config: CMAESConfig) -> SPCAlgorithm:
     """CMA-ES with a full (n·nu)² covariance, through evosax."""
-    spec = _Spec("cma_es", _cma_build(CMA_ES, config.elite_ratio, config.active),
+    spec = _Spec("cma_es", _cma_build(CMA_ES, config.active),
                  _cma_params, _keep,
                  std=lambda est: est.std * jnp.sqrt(jnp.diagonal(est.C)), sign=1.0)
     return make_strategy(spec, _cma_dict(config),
@@ -253,7 +248,7 @@ def cma_es(config: CMAESConfig) -> SPCAlgorithm:
 @plugin(SepCMAESConfig, summary=f"Sep-CMA-ES, diagonal covariance (evosax {EVOSAX_VERSION})")
 def sep_cma_es(config: SepCMAESConfig) -> SPCAlgorithm:
     """Separable CMA-ES (diagonal covariance), through evosax."""
-    spec = _Spec("sep_cma_es", _cma_build(Sep_CMA_ES, config.elite_ratio, None),
+    spec = _Spec("sep_cma_es", _cma_build(Sep_CMA_ES, None),
                  _cma_params, _keep, std=lambda est: est.std * jnp.sqrt(est.C), sign=1.0)
     return make_strategy(spec, _cma_dict(config),
                          f"Sep-CMA-ES (evosax {EVOSAX_VERSION}), diagonal covariance")
