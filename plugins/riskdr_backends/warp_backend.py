@@ -83,12 +83,48 @@ class WarpConfig(PluginConfig):
 _SPHERE, _CAPSULE = 2, 3
 
 
+_PLANE, _BOX = 0, 6
+# enumerate contype/conaffinity candidates one by one up to this many geoms
+_MAX_ENUMERATED_GEOMS = 64
+
+
 def _pair_contacts(type1: int, type2: int) -> int:
     if _SPHERE in (type1, type2):
         return 1
     if _CAPSULE in (type1, type2):
         return 2
+    if {type1, type2} == {_PLANE, _BOX}:
+        return 4  # plane-box keeps the 4 deepest corners (MuJoCo C, MJX, MuJoCo Warp)
     return 8
+
+
+def _dynamic_pairs(m: Any) -> list[tuple[int, int]] | None:
+    """Geom pairs that may collide through contype/conaffinity (MuJoCo's broad-phase
+    filters: same body, both static, parent-child unless one is the world, <exclude>), or
+    None for a model with too many geoms to enumerate."""
+    if m.ngeom > _MAX_ENUMERATED_GEOMS:
+        return None
+    body, parent = np.asarray(m.geom_bodyid), np.asarray(m.body_parentid)
+    weld = np.asarray(m.body_weldid)
+    filterparent = not (int(m.opt.disableflags) & 512)  # mjDSBL_FILTERPARENT
+    sig = np.asarray(m.exclude_signature, dtype=np.int64)
+    excluded = {frozenset((int(s >> 16), int(s & 0xFFFF))) for s in sig}
+    ct, ca = np.asarray(m.geom_contype), np.asarray(m.geom_conaffinity)
+    out = []
+    for i in range(m.ngeom):
+        for j in range(i + 1, m.ngeom):
+            if not ((ct[i] & ca[j]) or (ct[j] & ca[i])):
+                continue
+            bi, bj = int(weld[body[i]]), int(weld[body[j]])
+            if bi == bj:
+                continue  # same (welded) body, static-static included
+            if filterparent and bi != 0 and bj != 0 and (
+                    int(weld[parent[bi]]) == bj or int(weld[parent[bj]]) == bi):
+                continue
+            if frozenset((int(body[i]), int(body[j]))) in excluded:
+                continue
+            out.append((i, j))
+    return out
 
 
 def _rows(condim: int, elliptic: bool) -> int:
@@ -102,8 +138,9 @@ def contact_capacity(mj_model: Any) -> tuple[int, int]:
     """``(nconmax, njmax)`` per world that always suffice for ``mj_model``.
 
     Explicit ``<pair>``s are counted exactly by geom type (a sphere touches anything once,
-    a capsule at most twice, else at most 8); where geoms also collide through
-    ``contype``/``conaffinity``, MuJoCo Warp's own default for that part is added. Rows add
+    a capsule at most twice, a box a plane at most 4 times, else at most 8); geoms that
+    collide through ``contype``/``conaffinity`` are counted the same way pair by pair (up
+    to 64 geoms; in bigger models MuJoCo Warp's own default for that part is added). Rows add
     joint limits, equality constraints (6 rows each at most) and friction loss.
     """
     import mujoco
@@ -116,7 +153,13 @@ def contact_capacity(mj_model: Any) -> tuple[int, int]:
         ncon += n
         njmax += n * _rows(int(m.pair_dim[i]), elliptic)
     ct, ca = np.asarray(m.geom_contype), np.asarray(m.geom_conaffinity)
-    if np.any((ct[:, None] & ca[None, :]) | (ca[:, None] & ct[None, :])):
+    pairs = _dynamic_pairs(m)
+    if pairs is not None:
+        for i, j in pairs:  # a contact's condim is the larger of its geoms'
+            n = _pair_contacts(int(m.geom_type[i]), int(m.geom_type[j]))
+            ncon += n
+            njmax += n * _rows(int(max(m.geom_condim[i], m.geom_condim[j])), elliptic)
+    elif np.any((ct[:, None] & ca[None, :]) | (ca[:, None] & ct[None, :])):
         from mujoco_warp._src import io as mjw_io  # its heuristic for general scenes
 
         dyn = int(getattr(mjw_io, "_default_nconmax", lambda _: 64)(m))

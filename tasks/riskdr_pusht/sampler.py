@@ -1,4 +1,5 @@
-"""Declarative uniform domain samplers: ``uniform`` (generic) and ``pusht`` (Table III).
+"""Declarative uniform domain samplers: ``uniform`` (generic), ``pusht`` and ``pusht_floor``
+(Table III).
 
 A sampler config is a list of **rules**; each rule draws uniform numbers and writes them into
 (part of) one model field, optionally scaling coupled fields by the same factor::
@@ -301,24 +302,48 @@ def uniform(config: UniformConfig) -> DomainSampler:
     return make_sampler("uniform", config, "declarative uniform randomization")
 
 
-# -------------------------------------------------------------------------- Push-T (Table III)
+# ------------------------------------------------------------------ Push-T (Table III)
+# geoms that touch something in ``pusht`` (the goal geoms are visual, contype 0)
+PUSHT_CONTACT_GEOMS = ("floor", "stem", "bar", "pusher")
+
 PUSHT_RULES: tuple[Rule, ...] = (
+    # sliding friction of every contacting geom; a contact uses the larger of its two geoms'
+    Rule(field="geom_friction", rows=PUSHT_CONTACT_GEOMS, cols=(0,), mode="set",
+         low=0.5, high=1.5, per="row"),
+    # contact time constant of every contacting geom; a contact uses the two geoms' mean
+    Rule(field="geom_solref", rows=PUSHT_CONTACT_GEOMS, cols=(0,), mode="set",
+         low=0.01, high=0.03, per="row"),
+    # body masses, each body its own factor, inertia scaled along (fixed geometry)
+    Rule(field="body_mass", mode="scale", low=0.8, high=1.2, per="row",
+         also_scale=(Coupled(field="body_inertia"),)),
+    # velocity-actuator gain kv per actuator: gainprm[0] = kv, biasprm[2] = -kv
+    Rule(field="actuator_gainprm", cols=(0,), mode="scale", low=0.8, high=1.2, per="row",
+         also_scale=(Coupled(field="actuator_biasprm", cols=(2,)),)),
+)
+
+PUSHT_NOTE = (
+    "Effective contact parameters: contacts come from geom contype/conaffinity, so MuJoCo/"
+    "MJX/MuJoCo Warp combine the two geoms' values: sliding friction = max of the two (the "
+    "pusher-block contact gets max(pusher, block box) of two U(0.5, 1.5) draws, so it is "
+    "skewed towards 1.5, density 2(x - 0.5) on [0.5, 1.5]; the block-floor contacts get "
+    "max(box, floor)); solref = the mean of the two geoms' (solmix 1), so a contact's time "
+    "constant is the mean of two U(0.01, 0.03) draws, and at timestep h MuJoCo uses "
+    "max(tau, 2h). Each body (block, pusher) has its own mass factor, shared by its "
+    "inertia; each actuator its own kv factor, shared by biasprm[2] = -kv.")
+
+# ``pusht_floor``: explicit contact pairs, so the rules act on pair_* fields
+PUSHT_FLOOR_RULES: tuple[Rule, ...] = (
     # sliding friction of each floor pair, both tangential directions equal; the
     # pusher-block pairs are frictionless (condim 1), their friction would have no effect
     Rule(field="pair_friction", rows=("bar_floor", "stem_floor"), cols=(0, 1), mode="set",
          low=0.5, high=1.5, per="row"),
     # contact time constant of every pair
     Rule(field="pair_solref", cols=(0,), mode="set", low=0.01, high=0.03, per="row"),
-    # body masses, each body its own factor, inertia scaled along (fixed geometry)
-    Rule(field="body_mass", mode="scale", low=0.8, high=1.2, per="row",
-         also_scale=(Coupled(field="body_inertia"),)),
-    # velocity-servo gain kv per actuator: gainprm[0] = kv, biasprm[2] = -kv
-    Rule(field="actuator_gainprm", cols=(0,), mode="scale", low=0.8, high=1.2, per="row",
-         also_scale=(Coupled(field="actuator_biasprm", cols=(2,)),)),
+    PUSHT_RULES[2],
+    PUSHT_RULES[3],
 )
 
-
-PUSHT_NOTE = (
+PUSHT_FLOOR_NOTE = (
     "Effective contact parameters: with explicit <pair>s MuJoCo/MJX use pair_friction and "
     "pair_solref as they are (no max/mix over geoms), so each floor pair's sliding friction "
     "is exactly U(0.5, 1.5), i.i.d. over the two pairs (bar, stem) and equal in both "
@@ -329,9 +354,16 @@ PUSHT_NOTE = (
 
 
 class PushTSamplerConfig(UniformConfig):
-    """The uniform sampler's schema with the paper's Table III rules as defaults."""
+    """The uniform sampler's schema with Table III rules for ``pusht`` as defaults."""
 
     rules: tuple[Rule, ...] = Field(PUSHT_RULES, description="randomization rules (Table III)")
+
+
+class PushTFloorSamplerConfig(UniformConfig):
+    """The uniform sampler's schema with Table III rules for ``pusht_floor`` as defaults."""
+
+    rules: tuple[Rule, ...] = Field(PUSHT_FLOOR_RULES,
+                                    description="randomization rules (Table III)")
 
 
 @plugin(PushTSamplerConfig, summary="Push-T domain randomization of Table III")
@@ -339,3 +371,12 @@ def pusht(config: PushTSamplerConfig) -> DomainSampler:
     """Push-T domain randomization of Table III (friction, time constant, mass, kv)."""
     note = PUSHT_NOTE if config.rules == PUSHT_RULES else ""
     return make_sampler("pusht", config, "Push-T Table III: friction, solref, mass, kv", note)
+
+
+@plugin(PushTFloorSamplerConfig,
+        summary="Table III domain randomization for the pusht_floor variant")
+def pusht_floor(config: PushTFloorSamplerConfig) -> DomainSampler:
+    """Table III on ``pusht_floor``: floor-pair friction, pair time constants, mass, kv."""
+    note = PUSHT_FLOOR_NOTE if config.rules == PUSHT_FLOOR_RULES else ""
+    return make_sampler("pusht_floor", config,
+                        "Push-T (floor variant) Table III: friction, solref, mass, kv", note)

@@ -1,17 +1,24 @@
-"""The Push-T task: a spherical pusher drives a T-shaped block to the origin, yaw 0.
+"""The Push-T tasks: a spherical pusher drives a T-shaped block to the origin, yaw 0.
 
-Model (``pusht.xml``, see ``docs/pusht.md``)::
+Two models (see ``docs/pusht.md``):
 
-    qpos = qvel index   0 block_x  1 block_y  2 block_yaw  3 block_z  4 pusher_x  5 pusher_y
-    ctrl                0 pusher vx  1 pusher vy   (velocity servos, |u| <= 1 m/s)
+* ``pusht`` (``pusht.xml``): the system of the paper's experiments. An 8 cm T (stem
+  0.02 x 0.08 m, bar 0.06 x 0.02 m) on planar joints, block origin at the stem centre,
+  velocity actuators kv = 0.1, Newton with 1 iteration (``solver_iterations``)::
 
-``block_z`` is the block's vertical offset from resting on the floor (0 = touching): it lets
-gravity press the block onto the floor so that floor friction acts (with the block held at a
-fixed height by its joints the floor contacts carry no normal force and no friction).
+      qpos = qvel index   0 block_x  1 block_y  2 block_yaw  3 pusher_x  4 pusher_y
 
-Costs (paper Table II), with ``p_b`` the block origin (area centroid of the T), ``phi`` its
-yaw, ``p_p`` / ``v_p`` the pusher position / velocity, ``p_des = 0``, ``phi_des = 0`` and
-``wrap`` into ``(-pi, pi]``::
+* ``pusht_floor`` (``pusht_floor.xml``): a variant with a 20 cm T whose vertical slide lets
+  floor friction act, frictionless pusher-block contact, kv = 10, implicitfast and 6 Newton
+  iterations::
+
+      qpos = qvel index   0 block_x  1 block_y  2 block_yaw  3 block_z  4 pusher_x  5 pusher_y
+
+``ctrl`` = commanded pusher velocity (vx, vy), ``|u| <= 1`` m/s, in both.
+
+Costs (paper Table II), with ``p_b`` the block origin, ``phi`` its yaw, ``p_p`` / ``v_p``
+the pusher position / velocity, ``p_des = 0``, ``phi_des = 0`` and ``wrap`` into
+``(-pi, pi]``::
 
     running  = w_p |p_des - p_b|^2 + w_q wrap(phi_des - phi)^2 + w_c |p_p - p_b|^2 + w_v |v_p|^2
     terminal = w_terminal (w_p |p_des - p_b|^2 + w_q wrap(phi_des - phi)^2)
@@ -22,6 +29,8 @@ Goal region: ``|p_b| < position_tolerance`` and ``|wrap(phi)| < orientation_tole
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from importlib import resources
 
 import jax
@@ -37,51 +46,95 @@ from riskdr_pusht.geometry import TGeometry, wrap_angle
 
 Array = jax.Array
 
-XML_FILE = "pusht.xml"
-
-# qpos / qvel layout (checked against the model's joint addresses in the tests)
-BLOCK_XY = slice(0, 2)
-BLOCK_YAW = 2
-BLOCK_Z = 3
-PUSHER_XY = slice(4, 6)
-NQ = NV = 6
-NU = 2
-JOINTS = ("block_x", "block_y", "block_yaw", "block_z", "pusher_x", "pusher_y")
+# terminal weight of ``pusht`` (Table II has running terms only; see docs/pusht.md)
+W_TERMINAL_PUSHT = 1.0
 
 
-def model_xml() -> str:
-    """The MJCF text of the Push-T model."""
-    return resources.files("riskdr_pusht").joinpath(XML_FILE).read_text()
+@dataclass(frozen=True)
+class Layout:
+    """Where a Push-T model keeps its state: qpos = qvel index of each joint.
+
+    Attributes:
+      xml: MJCF file name in the package.
+      joints: joint names in qpos order (one DOF each).
+      block_xy, pusher_xy: qpos slices of the block origin / pusher (x, y).
+      block_yaw: qpos index of the block yaw.
+      nu: number of actuators.
+    """
+
+    xml: str
+    joints: tuple[str, ...]
+    block_xy: slice
+    block_yaw: int
+    pusher_xy: slice
+    nu: int = 2
+
+    @property
+    def nq(self) -> int:
+        return len(self.joints)
 
 
-def make_model(timestep: float = 0.01) -> mujoco.MjModel:
+PUSHT = Layout(xml="pusht.xml",
+               joints=("block_x", "block_y", "block_yaw", "pusher_x", "pusher_y"),
+               block_xy=slice(0, 2), block_yaw=2, pusher_xy=slice(3, 5))
+PUSHT_FLOOR = Layout(xml="pusht_floor.xml",
+                     joints=("block_x", "block_y", "block_yaw", "block_z", "pusher_x",
+                             "pusher_y"),
+                     block_xy=slice(0, 2), block_yaw=2, pusher_xy=slice(4, 6))
+
+# the paper's model (task ``pusht``); ``pusht_floor`` has block_z at index 3 (PUSHT_FLOOR)
+XML_FILE = PUSHT.xml
+BLOCK_XY = PUSHT.block_xy
+BLOCK_YAW = PUSHT.block_yaw
+PUSHER_XY = PUSHT.pusher_xy
+NQ = NV = PUSHT.nq
+NU = PUSHT.nu
+JOINTS = PUSHT.joints
+
+
+def model_xml(layout: Layout = PUSHT) -> str:
+    """The MJCF text of a Push-T model (default: the paper's, ``pusht.xml``)."""
+    return resources.files("riskdr_pusht").joinpath(layout.xml).read_text()
+
+
+def make_model(timestep: float = 0.01, solver_iterations: int | None = None,
+               layout: Layout = PUSHT) -> mujoco.MjModel:
     """A fresh nominal Push-T ``MjModel`` with ``opt.timestep = timestep``.
 
-    Solver settings (from the XML, independent of ``timestep``): implicitfast integrator
-    (the servos' damping ``kv`` is integrated implicitly, stable at 10 ms), Newton solver
-    with 6 iterations, 8 line-search iterations and tolerance 1e-6, pyramidal cones.
-    MuJoCo's ``refsafe`` is on: contact time constants below ``2 * timestep`` act as
+    ``solver_iterations`` sets ``opt.iterations`` (``None``: the XML's, 1 for ``pusht``,
+    6 for ``pusht_floor``). The other solver settings come from the XML: ``pusht`` uses
+    MuJoCo's default (Euler) integrator and pyramidal cones, Newton with 4 line-search
+    iterations; ``pusht_floor`` implicitfast, Newton, 8 line-search iterations, tolerance
+    1e-6. MuJoCo's ``refsafe`` is on: contact time constants below ``2 * timestep`` act as
     ``2 * timestep`` (at 10 ms, sampled ``tau`` < 0.02 s behave like 0.02 s).
     """
     timestep = float(timestep)
     if not timestep > 0.0:
         raise ValueError(f"timestep must be positive, got {timestep}")
-    model = mujoco.MjModel.from_xml_string(model_xml())
+    model = mujoco.MjModel.from_xml_string(model_xml(layout))
     model.opt.timestep = timestep
+    if solver_iterations is not None:
+        if int(solver_iterations) < 1:
+            raise ValueError(f"solver_iterations must be >= 1, got {solver_iterations}")
+        model.opt.iterations = int(solver_iterations)
     return model
 
 
 class PushTConfig(PluginConfig):
-    """Options of the Push-T task (cost weights are traced params, the rest is static)."""
+    """Options of the ``pusht`` task (cost weights are traced params, the rest is static)."""
 
     w_p: float = Field(2.0, ge=0.0, description="block position weight (Table II)")
     w_q: float = Field(1.0, ge=0.0, description="block orientation weight (Table II)")
     w_c: float = Field(0.01, ge=0.0, description="pusher-close-to-block weight (Table II)")
     w_v: float = Field(0.01, ge=0.0, description="pusher velocity weight (Table II)")
     w_terminal: float = Field(
-        1.0, ge=0.0,
+        W_TERMINAL_PUSHT, ge=0.0,
         description="terminal cost = w_terminal * (position + orientation terms); "
                     "0 gives Table II exactly (no terminal term)")
+    solver_iterations: int = Field(
+        1, ge=1, le=1000,
+        description="Newton solver iterations of the model (opt.iterations), planner and "
+                    "executed model alike; 1 is the paper's setting")
     position_tolerance: float = Field(0.02, gt=0.0, description="goal: |p_b| below [m]")
     orientation_tolerance: float = Field(0.1, gt=0.0, le=math.pi,
                                          description="goal: |wrapped yaw| below [rad]")
@@ -95,50 +148,88 @@ class PushTConfig(PluginConfig):
                              description="min initial gap between pusher and T [m]")
 
 
-def running_cost(qpos: Array, qvel: Array, ctrl: Array, params: dict) -> Array:
-    """Table II running cost of one state (pure ``jnp``; ``ctrl`` is unused)."""
-    del ctrl
-    p_b = qpos[BLOCK_XY]
-    p_p = qpos[PUSHER_XY]
-    v_p = qvel[PUSHER_XY]
-    dphi = wrap_angle(0.0 - qpos[BLOCK_YAW])
-    return (params["w_p"] * jnp.sum(jnp.square(0.0 - p_b))
-            + params["w_q"] * jnp.square(dphi)
-            + params["w_c"] * jnp.sum(jnp.square(p_p - p_b))
-            + params["w_v"] * jnp.sum(jnp.square(v_p)))
+class PushTFloorConfig(PushTConfig):
+    """Options of the ``pusht_floor`` task: as ``pusht``, with its own solver default."""
+
+    w_terminal: float = Field(
+        1.0, ge=0.0,
+        description="terminal cost = w_terminal * (position + orientation terms); "
+                    "0 gives Table II exactly (no terminal term)")
+    solver_iterations: int = Field(
+        6, ge=1, le=1000,
+        description="Newton solver iterations of the model (opt.iterations), planner and "
+                    "executed model alike")
 
 
-def terminal_cost(qpos: Array, qvel: Array, params: dict) -> Array:
-    """``w_terminal`` times the block position and orientation terms."""
-    del qvel
-    p_b = qpos[BLOCK_XY]
-    dphi = wrap_angle(0.0 - qpos[BLOCK_YAW])
-    return params["w_terminal"] * (params["w_p"] * jnp.sum(jnp.square(p_b))
-                                   + params["w_q"] * jnp.square(dphi))
+@dataclass(frozen=True)
+class Costs:
+    """Table II costs and errors of one layout (pure ``jnp`` functions)."""
+
+    running_cost: Callable[[Array, Array, Array, dict], Array]
+    terminal_cost: Callable[[Array, Array, dict], Array]
+    errors: Callable[[Array, Array], dict[str, Array]]
 
 
-def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
-    """Block position error ``|p_b|`` [m] and orientation error ``|wrap(phi)|`` [rad]."""
-    del qvel
-    return {"position": jnp.linalg.norm(qpos[BLOCK_XY]),
-            "orientation": jnp.abs(wrap_angle(qpos[BLOCK_YAW]))}
+def make_costs(layout: Layout) -> Costs:
+    """The running / terminal costs and errors reading ``layout``'s qpos / qvel slots."""
+    bxy, yaw_i, pxy = layout.block_xy, layout.block_yaw, layout.pusher_xy
+
+    def running_cost(qpos: Array, qvel: Array, ctrl: Array, params: dict) -> Array:
+        """Table II running cost of one state (``ctrl`` is unused)."""
+        del ctrl
+        p_b = qpos[bxy]
+        p_p = qpos[pxy]
+        v_p = qvel[pxy]
+        dphi = wrap_angle(0.0 - qpos[yaw_i])
+        return (params["w_p"] * jnp.sum(jnp.square(0.0 - p_b))
+                + params["w_q"] * jnp.square(dphi)
+                + params["w_c"] * jnp.sum(jnp.square(p_p - p_b))
+                + params["w_v"] * jnp.sum(jnp.square(v_p)))
+
+    def terminal_cost(qpos: Array, qvel: Array, params: dict) -> Array:
+        """``w_terminal`` times the block position and orientation terms."""
+        del qvel
+        p_b = qpos[bxy]
+        dphi = wrap_angle(0.0 - qpos[yaw_i])
+        return params["w_terminal"] * (params["w_p"] * jnp.sum(jnp.square(p_b))
+                                       + params["w_q"] * jnp.square(dphi))
+
+    def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
+        """Block position error ``|p_b|`` [m] and orientation error ``|wrap(phi)|`` [rad]."""
+        del qvel
+        return {"position": jnp.linalg.norm(qpos[bxy]),
+                "orientation": jnp.abs(wrap_angle(qpos[yaw_i]))}
+
+    return Costs(running_cost, terminal_cost, errors)
 
 
-def make_initial_state(config: PushTConfig, geometry: TGeometry):
-    """``initial_state(key) -> (qpos, qvel)``: Table IV sampling, rejected until clear."""
+_PUSHT_COSTS = make_costs(PUSHT)
+running_cost = _PUSHT_COSTS.running_cost
+terminal_cost = _PUSHT_COSTS.terminal_cost
+errors = _PUSHT_COSTS.errors
+
+
+def make_initial_state(config: PushTConfig, geometry: TGeometry, layout: Layout = PUSHT):
+    """``initial_state(key) -> (qpos, qvel)``: Table IV sampling, redrawn until clear.
+
+    Block x, y ~ U(-r_b, r_b), yaw ~ U(-r_yaw, r_yaw), pusher x, y ~ U(-r_p, r_p); a draw
+    whose pusher is within ``clearance`` of the T is redrawn. Other DOFs (``block_z``) are 0.
+    """
     rb, ryaw, rp = (config.block_position_range, config.block_yaw_range,
                     config.pusher_position_range)
     margin = config.clearance
+    bxy, yaw_i, pxy, nq = layout.block_xy, layout.block_yaw, layout.pusher_xy, layout.nq
 
     def draw(key: Array) -> Array:
         kb, ky, kp = jax.random.split(key, 3)
         block = jax.random.uniform(kb, (2,), minval=-rb, maxval=rb)
         yaw = jax.random.uniform(ky, (), minval=-ryaw, maxval=ryaw)
         pusher = jax.random.uniform(kp, (2,), minval=-rp, maxval=rp)
-        return jnp.concatenate([block, yaw[None], jnp.zeros((1,)), pusher])
+        qpos = jnp.zeros((nq,), dtype=block.dtype)
+        return qpos.at[bxy].set(block).at[yaw_i].set(yaw).at[pxy].set(pusher)
 
     def clear(qpos: Array) -> Array:
-        gap = geometry.pusher_distance(qpos[BLOCK_XY], qpos[BLOCK_YAW], qpos[PUSHER_XY])
+        gap = geometry.pusher_distance(qpos[bxy], qpos[yaw_i], qpos[pxy])
         return gap > margin
 
     def initial_state(key: Array) -> tuple[Array, Array]:
@@ -154,16 +245,19 @@ def make_initial_state(config: PushTConfig, geometry: TGeometry):
             return k, draw(s)
 
         _, qpos = jax.lax.while_loop(cond, body, (key, qpos))
-        return qpos, jnp.zeros((NV,), dtype=qpos.dtype)
+        return qpos, jnp.zeros((nq,), dtype=qpos.dtype)
 
     return initial_state
 
 
-@plugin(PushTConfig, summary="Push-T: push a T-shaped block to the origin (MJX-ready)")
-def pusht(config: PushTConfig) -> Task:
-    """Push-T: push a T-shaped block to the origin (MJX-ready)."""
-    model = make_model()
-    _check_layout(model)
+def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> Task:
+    iterations = int(config.solver_iterations)
+
+    def make(timestep: float = 0.01) -> mujoco.MjModel:
+        return make_model(timestep, iterations, layout)
+
+    model = make()
+    _check_layout(model, layout)
     geometry = TGeometry.from_model(model)
     _check_feasible(config, geometry)
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
@@ -175,25 +269,40 @@ def pusht(config: PushTConfig) -> Task:
     dtype = jnp.result_type(float)
     params = {k: jnp.asarray(getattr(config, k), dtype=dtype)
               for k in ("w_p", "w_q", "w_c", "w_v", "w_terminal")}
+    costs = make_costs(layout)
     return Task(
-        name="pusht",
-        make_model=make_model,
-        running_cost=running_cost,
-        terminal_cost=terminal_cost,
-        initial_state=make_initial_state(config, geometry),
-        errors=errors,
+        name=name,
+        make_model=make,
+        running_cost=costs.running_cost,
+        terminal_cost=costs.terminal_cost,
+        initial_state=make_initial_state(config, geometry, layout),
+        errors=costs.errors,
         goal_reached=goal_reached,
         params=params,
-        default_sampler="pusht",
-        summary=("Push-T (qpos = [block x, y, yaw, z, pusher x, y]); goal |p_b| < "
-                 f"{pos_tol} m, |yaw| < {ori_tol} rad"),
+        default_sampler=name,
+        summary=(f"{summary} (qpos = [{', '.join(layout.joints)}]); goal |p_b| < "
+                 f"{pos_tol} m, |yaw| < {ori_tol} rad; {iterations} solver iteration(s)"),
         render_camera="top",
     )
 
 
-__all__ = ["BLOCK_XY", "BLOCK_YAW", "BLOCK_Z", "JOINTS", "NQ", "NU", "NV", "PUSHER_XY",
-           "PushTConfig", "errors", "make_initial_state", "make_model", "model_xml", "pusht",
-           "running_cost", "terminal_cost"]
+@plugin(PushTConfig, summary="Push-T as in the paper: an 8 cm T on planar joints (MJX-ready)")
+def pusht(config: PushTConfig) -> Task:
+    """Push-T as in the paper's experiments: push an 8 cm T-shaped block to the origin."""
+    return _make_task("pusht", config, PUSHT, "Push-T, the paper's model")
+
+
+@plugin(PushTFloorConfig,
+        summary="Push-T variant: a 20 cm T with floor friction, frictionless pusher")
+def pusht_floor(config: PushTFloorConfig) -> Task:
+    """Push-T variant: a 20 cm T on a floor with friction (vertical slide), kv = 10."""
+    return _make_task("pusht_floor", config, PUSHT_FLOOR, "Push-T with floor friction")
+
+
+__all__ = ["BLOCK_XY", "BLOCK_YAW", "JOINTS", "NQ", "NU", "NV", "PUSHER_XY", "PUSHT",
+           "PUSHT_FLOOR", "Costs", "Layout", "PushTConfig", "PushTFloorConfig", "errors",
+           "make_costs", "make_initial_state", "make_model", "model_xml", "pusht",
+           "pusht_floor", "running_cost", "terminal_cost"]
 
 
 def _check_feasible(config: PushTConfig, geometry: TGeometry, draws: int = 4096) -> None:
@@ -213,11 +322,11 @@ def _check_feasible(config: PushTConfig, geometry: TGeometry, draws: int = 4096)
             "block_position_range, or lower clearance")
 
 
-def _check_layout(model: mujoco.MjModel) -> None:
+
+def _check_layout(model: mujoco.MjModel, layout: Layout) -> None:
     """Raise if the model's joint layout differs from the documented one."""
     adr = [int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)])
-           for j in JOINTS]
-    if adr != list(range(NQ)) or model.nq != NQ or model.nv != NV or model.nu != NU:
+           for j in layout.joints]
+    nq = layout.nq
+    if adr != list(range(nq)) or model.nq != nq or model.nv != nq or model.nu != layout.nu:
         raise AssertionError(f"unexpected Push-T layout: qposadr {adr}, nq {model.nq}")
-
-
