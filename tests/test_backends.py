@@ -30,9 +30,10 @@ def rollouts(pusht):
 
 
 def _inputs():
-    # pusher 4 mm below the T's stem (stem bottom at y = -0.132, radius 0.01), pushing +y
-    qpos = jnp.array([0.02, 0.01, 0.2, 0.0, 0.01, -0.15])
-    qvel = jnp.zeros(6)
+    # the paper's Push-T (pusht): pusher 5 mm below the T's stem (stem bottom at -0.04 in
+    # the block frame, radius 0.01), the block turned by 0.2 rad, pushing +y
+    qpos = jnp.array([0.02, 0.01, 0.2, 0.031, -0.044])
+    qvel = jnp.zeros(5)
     u = jax.random.uniform(jax.random.PRNGKey(0), (K, H, 2), minval=-1.0, maxval=1.0)
     u = u.at[:, :, 1].set(jnp.abs(u[:, :, 1]))
     return qpos, qvel, u
@@ -49,10 +50,8 @@ def _compare(a, b):
 def _check_agreement(ra, ta, rb, tb):
     """MJX (float32) vs MuJoCo C (float64) through contacts.
 
-    Observed on Push-T with the two-foot floor contact: per-step running costs within ~3.5 %
-    (contact onset and the block's small hops on its feet differ slightly), totals within
-    ~1.1 %, and the same ranking of tapes by total in every domain, which is what the
-    planner uses. (With box-plane floor contacts it was ~1.2e-3 per step, at twice the cost.)
+    Observed on the paper's Push-T (1 Newton iteration, 10 ms): totals within ~1.5 % and
+    the same ranking of tapes by total in every domain, which is what the planner uses.
     """
     assert _compare(ra, rb) < 6e-2
     assert _compare(ta, tb) < 6e-2
@@ -121,13 +120,15 @@ def test_mass_randomization_reaches_simple_bodies(pusht):
 
     _, _, model, _ = pusht
     mass = np.array(model.body_mass)
+    pusher = mass[2]
     mass[2] *= 1.5  # the pusher (two slides: a "simple" body)
     m = apply_theta(copy.copy(model), {"body_mass": mass})
     d = mujoco.MjData(m)
+    d.qpos[:] = [0.0, 0.0, 0.0, 0.1, 0.1]  # pusher clear of the T
     d.ctrl[:] = [0.5, 0.0]
     mujoco.mj_forward(m, d)
-    assert d.qacc[4] == pytest.approx(d.qfrc_actuator[4] / (0.1 * 1.5), rel=1e-9)
-    assert model.dof_M0[4] == pytest.approx(0.1)  # the original is untouched
+    assert d.qacc[3] == pytest.approx(d.qfrc_actuator[3] / (pusher * 1.5), rel=1e-9)
+    assert model.dof_M0[3] == pytest.approx(pusher)  # the original is untouched
 
 
 def test_mujoco_deterministic_over_threads(pusht):
@@ -194,7 +195,7 @@ def test_host_episode_runs_and_is_deterministic(host_episode):
     b = ep.run(keys, params)
     N = ep.spec.num_replans
     assert np.asarray(a.records.cost).shape == (2, N)
-    assert np.asarray(a.records.qpos).shape == (2, N, 6)
+    assert np.asarray(a.records.qpos).shape == (2, N, 5)
     assert np.asarray(a.records.ctrl).shape == (2, N, 2)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

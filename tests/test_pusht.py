@@ -1,7 +1,9 @@
-"""Push-T task and its domain samplers: costs, initial states, DR ranges, real physics.
+"""Push-T tasks and their domain samplers: costs, initial states, DR ranges, real physics.
 
-One jitted MJX rollout (the model is an argument, so changing values or the timestep does not
-retrace) is shared by every physics test; MuJoCo C runs the same scripts for comparison.
+Most tests here are on the ``pusht_floor`` variant (explicit contact pairs, floor friction);
+the paper's ``pusht`` model has its own section at the end. One jitted MJX rollout (the
+model is an argument, so changing values or the timestep does not retrace) is shared by
+every physics test; MuJoCo C runs the same scripts for comparison.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from hypothesis import strategies as st
 from mujoco import mjx
 from riskdr_pusht import task as pt
 from riskdr_pusht.geometry import TGeometry, wrap_angle
+from riskdr_pusht.task import PUSHT, PUSHT_FLOOR
 
 import riskdr_core as rd
 from riskdr_core.domains import apply_theta, apply_to_mjmodel, batch_model, select
@@ -30,14 +33,22 @@ DR_FIELDS = {"pair_friction", "pair_solref", "body_mass", "body_inertia",
 
 
 # ---------------------------------------------------------------------------- fixtures
+FL = PUSHT_FLOOR
+BLOCK_Z = 3  # pusht_floor's vertical slide
+
+
+def floor_model(dt):
+    return pt.make_model(dt, layout=FL)
+
+
 @pytest.fixture(scope="module")
 def task():
-    return rd.load("tasks", "pusht")
+    return rd.load("tasks", "pusht_floor")
 
 
 @pytest.fixture(scope="module")
 def mj1():
-    return pt.make_model(0.001)
+    return floor_model(0.001)
 
 
 @pytest.fixture(scope="module")
@@ -115,8 +126,9 @@ def test_model_layout_and_options(task):
     m = task.make_model(0.004)
     assert isinstance(m, mujoco.MjModel) and m.opt.timestep == pytest.approx(0.004)
     assert task.make_model(0.004) is not m  # fresh model every call
-    assert (m.nq, m.nv, m.nu) == (pt.NQ, pt.NV, pt.NU) == (6, 6, 2)
-    for i, name in enumerate(pt.JOINTS):
+    assert (m.nq, m.nv, m.nu) == (FL.nq, FL.nq, FL.nu) == (6, 6, 2)
+    assert m.opt.iterations == 6
+    for i, name in enumerate(FL.joints):
         j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
         assert m.jnt_qposadr[j] == i and m.jnt_dofadr[j] == i
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -138,22 +150,22 @@ def test_model_layout_and_options(task):
     assert task.render_camera is not None
     assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, task.render_camera) >= 0
     with pytest.raises(ValueError):
-        pt.make_model(0.0)
+        floor_model(0.0)
 
 
 def test_plugin_config(task):
-    assert task.name == "pusht" and task.default_sampler == "pusht"
+    assert task.name == "pusht_floor" and task.default_sampler == "pusht_floor"
     assert {k: float(v) for k, v in task.params.items()} == pytest.approx(
         {"w_p": 2.0, "w_q": 1.0, "w_c": 0.01, "w_v": 0.01, "w_terminal": 1.0})
     assert all(v.dtype == jnp.float32 for v in task.params.values())
-    t = rd.load("tasks", "pusht", w_p=3.0, position_tolerance=0.05)
+    t = rd.load("tasks", "pusht_floor", w_p=3.0, position_tolerance=0.05)
     assert float(t.params["w_p"]) == 3.0
     assert bool(t.goal_reached({"position": jnp.array(0.04), "orientation": jnp.array(0.0)}))
     for bad in ({"w_p": -1.0}, {"position_tolerance": 0.0}, {"nope": 1}):
         with pytest.raises(rd.ConfigError):
-            rd.load("tasks", "pusht", **bad)
+            rd.load("tasks", "pusht_floor", **bad)
     with pytest.raises(rd.ConfigError, match="collision-free"):
-        rd.load("tasks", "pusht", block_position_range=0.0, pusher_position_range=0.005)
+        rd.load("tasks", "pusht_floor", block_position_range=0.0, pusher_position_range=0.005)
 
 
 # ------------------------------------------------------------------------------- costs
@@ -225,7 +237,7 @@ def test_initial_states_collision_free(task, mj1):
     qpos, qvel = jax.jit(jax.vmap(task.initial_state))(keys)
     qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel)
     assert qpos.shape == (400, 6) and qvel.shape == (400, 6)
-    assert (qvel == 0).all() and (qpos[:, pt.BLOCK_Z] == 0).all()
+    assert (qvel == 0).all() and (qpos[:, BLOCK_Z] == 0).all()
     assert (np.abs(qpos[:, [0, 1, 4, 5]]) <= 0.1).all()
     assert (np.abs(qpos[:, 2]) <= math.pi).all()
     assert qpos[:, 2].min() < -2.5 and qpos[:, 2].max() > 2.5  # covers the yaw range
@@ -249,10 +261,10 @@ def test_initial_states_collision_free(task, mj1):
 
 def test_rejection_actually_rejects(task):
     """Pusher start positions inside the T are drawn often; none survives."""
-    cfg = pt.PushTConfig(block_position_range=0.0, block_yaw_range=0.0,
-                         pusher_position_range=0.1)
-    geom = TGeometry.from_model(pt.make_model())
-    init = jax.jit(jax.vmap(pt.make_initial_state(cfg, geom)))
+    cfg = pt.PushTFloorConfig(block_position_range=0.0, block_yaw_range=0.0,
+                              pusher_position_range=0.1)
+    geom = TGeometry.from_model(floor_model(0.01))
+    init = jax.jit(jax.vmap(pt.make_initial_state(cfg, geom, FL)))
     qpos, _ = init(jax.random.split(jax.random.key(0), 300))
     gap = np.asarray(geom.pusher_distance(qpos[:, :2], qpos[:, 2], qpos[:, 4:6]))
     assert (gap > cfg.clearance).all()
@@ -265,7 +277,7 @@ def test_rejection_actually_rejects(task):
 # -------------------------------------------------------------------------- DR sampler
 @pytest.fixture(scope="module")
 def theta(mx1):
-    s = rd.load("samplers", "pusht")
+    s = rd.load("samplers", "pusht_floor")
     th = jax.jit(s.sample, static_argnums=2)(jax.random.key(0), mx1, 2000)
     return {k: np.asarray(v) for k, v in th.items()}
 
@@ -316,7 +328,7 @@ def test_sampler_theta_fits_batch_model(theta, mx1):
 
 
 def test_sampler_deterministic_and_describe(mx1):
-    s = rd.load("samplers", "pusht")
+    s = rd.load("samplers", "pusht_floor")
     a = s.sample(jax.random.key(3), mx1, 5)
     b = s.sample(jax.random.key(3), mx1, 5)
     c = s.sample(jax.random.key(4), mx1, 5)
@@ -349,7 +361,7 @@ def test_declarative_override_from_toml(mx1, mj1):
         high = 0.6
         also_scale = [{ field = "actuator_biasprm", cols = [2] }]
     """)
-    s = rd.load("samplers", "pusht", **cfg)  # same schema as uniform, defaults replaced
+    s = rd.load("samplers", "pusht_floor", **cfg)  # same schema as uniform, defaults replaced
     th = {k: np.asarray(v) for k, v in s.sample(jax.random.key(1), mx1, 500).items()}
     assert set(th) == {"pair_friction", "actuator_gainprm", "actuator_biasprm"}
     f = th["pair_friction"][:, :2, :2]
@@ -428,7 +440,7 @@ def test_rule_errors_at_sample_time(rule, exc, mx1):
 # ---------------------------------------------------------------------- physics: MJX vs C
 @pytest.mark.parametrize("dt", [0.001, 0.01])
 def test_mjx_matches_mujoco_scripted_push(dt, mjx_rollout):
-    mj = pt.make_model(dt)
+    mj = floor_model(dt)
     mx = mjx.put_model(mj)
     ctrls = push_script()
     cq, _, ctouch, jq, _, jdist = both(mj, mx, mjx_rollout, PUSH_QPOS, np.zeros(6), ctrls)
@@ -438,7 +450,7 @@ def test_mjx_matches_mujoco_scripted_push(dt, mjx_rollout):
     assert abs(jq[-1, 2] - cq[-1, 2]) < 2e-2
     assert np.abs(jq[:, :2] - cq[:, :2]).max() < 2e-3
     # the block stays on the floor (the two foot-plane contacts carry it)
-    assert np.abs(cq[:, pt.BLOCK_Z]).max() < 5e-3 and np.abs(jq[:, pt.BLOCK_Z]).max() < 5e-3
+    assert np.abs(cq[:, BLOCK_Z]).max() < 5e-3 and np.abs(jq[:, BLOCK_Z]).max() < 5e-3
     # MJX's contact slots are exactly the declared pairs; pusher contact seen as in C
     pusher_touch = (jdist[:, :2] < 0).any(axis=1)
     sure = np.abs(jdist[:, :2]).min(axis=1) > 1e-5
@@ -464,7 +476,7 @@ def _slide(mj, mx, rollout, mu):
     """Block launched at 0.5 m/s along x, pusher far away, floor friction mu."""
     th = {"pair_friction": np.array(mj.pair_friction)}
     th["pair_friction"][:2, :2] = mu
-    mjm = apply_to_mjmodel(pt.make_model(mj.opt.timestep), th)
+    mjm = apply_to_mjmodel(floor_model(mj.opt.timestep), th)
     mxm = apply_theta(mx, committed(th))
     qpos = np.array([0.0, 0.0, 0.0, 0.0, -0.3, 0.3])
     qvel = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -489,7 +501,7 @@ def test_floor_friction_decelerates_block(mj1, mx1, mjx_rollout):
 
 def test_planar_joints_alone_give_no_floor_friction():
     """Why ``block_z`` exists: without it the floor contacts carry no normal force."""
-    xml = pt.model_xml().replace(
+    xml = pt.model_xml(FL).replace(
         '<joint name="block_z" type="slide" axis="0 0 1"/>', "")
     m = mujoco.MjModel.from_xml_string(xml)
     m.opt.timestep = 0.001
@@ -521,7 +533,7 @@ def test_dr_fields_change_mjx_dynamics(mj1, mx1, mjx_rollout):
         "kv": {"actuator_gainprm": g, "actuator_biasprm": b},
     }
     for name, th in cases.items():
-        mjm = apply_to_mjmodel(pt.make_model(0.001), th)
+        mjm = apply_to_mjmodel(floor_model(0.001), th)
         cq, _, _, jq, _, _ = both(mjm, apply_theta(mx1, committed(th)), mjx_rollout, PUSH_QPOS,
                                   np.zeros(6), ctrls)
         effect = np.abs(jq[-1, :3] - jq0[-1, :3]).max()
@@ -532,8 +544,177 @@ def test_dr_fields_change_mjx_dynamics(mj1, mx1, mjx_rollout):
 
 def test_sampled_domain_mjx_vs_c(theta, mx1, mjx_rollout):
     one = select({k: jnp.asarray(v) for k, v in theta.items()}, 5)
-    mjm = apply_to_mjmodel(pt.make_model(0.001), one)
+    mjm = apply_to_mjmodel(floor_model(0.001), one)
     cq, _, _, jq, _, _ = both(mjm, apply_theta(mx1, committed(one)), mjx_rollout, PUSH_QPOS,
                               np.zeros(6), push_script())
     assert np.linalg.norm(cq[-1, :2]) > 0.01
     np.testing.assert_allclose(jq[-1, :2], cq[-1, :2], atol=2e-3)
+
+
+# ------------------------------------------------------------- the paper's model: pusht
+CONTACT_GEOMS = ("floor", "stem", "bar", "pusher")
+
+
+@pytest.fixture(scope="module")
+def paper_task():
+    return rd.load("tasks", "pusht")
+
+
+@pytest.fixture(scope="module")
+def paper_mj(paper_task):
+    return paper_task.make_model(0.01)
+
+
+def test_paper_model_facts(paper_task, paper_mj):
+    m = paper_mj
+    assert paper_task.name == "pusht" and paper_task.default_sampler == "pusht"
+    assert (m.nq, m.nv, m.nu) == (pt.NQ, pt.NV, pt.NU) == (5, 5, 2)
+    assert PUSHT.joints == pt.JOINTS
+    for i, name in enumerate(PUSHT.joints):
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        assert m.jnt_qposadr[j] == i and m.jnt_dofadr[j] == i
+    # options: 10 ms, Newton with 1 iteration and 4 line-search iterations, default
+    # integrator (Euler) and cone (pyramidal)
+    o = m.opt
+    assert o.timestep == pytest.approx(0.01) and o.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert (o.iterations, o.ls_iterations) == (1, 4)
+    assert o.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert o.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    # T of two boxes in the block frame; block origin = stem centre at z = 0.0095
+    g = {n: _gid(m, n) for n in (*CONTACT_GEOMS, "goal_stem", "goal_bar")}
+    np.testing.assert_allclose(m.geom_size[g["stem"]], [0.01, 0.04, 0.01])
+    np.testing.assert_allclose(m.geom_pos[g["stem"]], 0.0)
+    np.testing.assert_allclose(m.geom_size[g["bar"]], [0.03, 0.01, 0.01])
+    np.testing.assert_allclose(m.geom_pos[g["bar"]], [0.0, 0.03, 0.0])
+    block = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "block")
+    pusher = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pusher")
+    np.testing.assert_allclose(m.body_pos[block], [0.0, 0.0, 0.0095])
+    np.testing.assert_allclose(m.body_pos[pusher], [0.0, 0.0, 0.011])
+    assert m.geom_type[g["pusher"]] == mujoco.mjtGeom.mjGEOM_SPHERE
+    assert m.geom_size[g["pusher"], 0] == pytest.approx(0.01)
+    # contacts by default contype / conaffinity, parameters from the geom defaults
+    assert m.npair == 0
+    for n in CONTACT_GEOMS:
+        i = g[n]
+        assert (m.geom_contype[i], m.geom_conaffinity[i]) == (1, 1), n
+        np.testing.assert_allclose(m.geom_friction[i, 0], 1.0)
+        np.testing.assert_allclose(m.geom_solref[i], [0.02, 1.0])
+        np.testing.assert_allclose(m.geom_solimp[i, :3], [0.0, 0.95, 0.005])
+    for n in ("goal_stem", "goal_bar"):  # visual only
+        assert m.geom_contype[g[n]] == 0 and m.geom_conaffinity[g[n]] == 0
+    # velocity actuators kv = 0.1, |u| <= 1
+    np.testing.assert_allclose(m.actuator_gainprm[:, 0], 0.1)
+    np.testing.assert_allclose(m.actuator_biasprm[:, :3], [[0, 0, -0.1]] * 2)
+    np.testing.assert_allclose(m.actuator_ctrlrange, [[-1, 1], [-1, 1]])
+    assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, paper_task.render_camera) >= 0
+    assert m.vis.quality.shadowsize == 1024 and m.vis.quality.offsamples == 0
+
+
+def test_paper_solver_iterations_option():
+    assert rd.load("tasks", "pusht", solver_iterations=10).make_model(0.001).opt.iterations == 10
+    assert rd.load("tasks", "pusht_floor").make_model(0.01).opt.iterations == 6
+    with pytest.raises(rd.ConfigError, match="solver_iterations"):
+        rd.load("tasks", "pusht", solver_iterations=0)
+
+
+def test_paper_costs_read_the_five_dof_layout(paper_task):
+    p = paper_task.params
+    assert {k: float(v) for k, v in p.items()} == pytest.approx(
+        {"w_p": 2.0, "w_q": 1.0, "w_c": 0.01, "w_v": 0.01, "w_terminal": pt.W_TERMINAL_PUSHT})
+    q = jnp.array([0.03, -0.04, 0.2, 0.1, 0.2], jnp.float32)  # block x, y, yaw, pusher x, y
+    v = jnp.array([0.5, 0.5, 0.5, 0.3, -0.4], jnp.float32)
+    expect = 2.0 * 0.0025 + 0.04 + 0.01 * (0.07**2 + 0.24**2) + 0.01 * 0.25
+    assert float(paper_task.running_cost(q, v, jnp.zeros(2), p)) == pytest.approx(expect,
+                                                                                   rel=1e-5)
+    e = paper_task.errors(q, v)
+    assert float(e["position"]) == pytest.approx(0.05, rel=1e-5)  # stem centre to goal
+    assert float(e["orientation"]) == pytest.approx(0.2, rel=1e-5)
+    assert float(paper_task.terminal_cost(q, v, p)) == pytest.approx(
+        pt.W_TERMINAL_PUSHT * (2.0 * 0.0025 + 0.04), rel=1e-5)
+
+
+def test_paper_initial_states_collision_free(paper_task, paper_mj):
+    keys = jax.random.split(jax.random.key(11), 300)
+    qpos, qvel = jax.jit(jax.vmap(paper_task.initial_state))(keys)
+    qpos, qvel = np.asarray(qpos, np.float64), np.asarray(qvel)
+    assert qpos.shape == (300, 5) and (qvel == 0).all()
+    assert (np.abs(qpos[:, [0, 1, 3, 4]]) <= 0.1).all() and (np.abs(qpos[:, 2]) <= math.pi).all()
+    m = paper_mj
+    d = mujoco.MjData(m)
+    pid, boxes = _gid(m, PUSHER), (_gid(m, BAR), _gid(m, STEM))
+    geom = TGeometry.from_model(m)
+    gap = np.asarray(geom.pusher_distance(qpos[:, :2], qpos[:, 2], qpos[:, 3:5]))
+    assert (gap > 0.005).all()
+    fromto = np.zeros(6)
+    for i in range(len(qpos)):
+        d.qpos[:] = qpos[i]
+        mujoco.mj_forward(m, d)
+        assert not any(pid in d.contact.geom[c] for c in range(d.ncon))
+        dist = min(mujoco.mj_geomDistance(m, d, pid, b, 1.0, fromto) for b in boxes)
+        assert dist == pytest.approx(gap[i], abs=2e-4)  # analytic planar distance
+    # the small T is hit by far fewer raw pusher draws than the 20 cm one, but some are
+    raw = np.random.default_rng(0).uniform(-0.1, 0.1, (4000, 2))
+    raw_gap = np.asarray(geom.pusher_distance(np.zeros((4000, 2)), np.zeros(4000), raw))
+    assert 0.02 < np.mean(raw_gap <= 0.005) < 0.2
+
+
+@pytest.fixture(scope="module")
+def paper_theta(paper_mj):
+    s = rd.load("samplers", "pusht")
+    th = s.sample(jax.random.key(0), paper_mj, 2000)
+    return {k: np.asarray(v) for k, v in th.items()}
+
+
+def test_paper_sampler_ranges(paper_theta, paper_mj):
+    m = paper_mj
+    assert set(paper_theta) == {"geom_friction", "geom_solref", "body_mass", "body_inertia",
+                                "actuator_gainprm", "actuator_biasprm"}
+    rows = [_gid(m, n) for n in CONTACT_GEOMS]
+    others = [i for i in range(m.ngeom) if i not in rows]
+    f, s = paper_theta["geom_friction"], paper_theta["geom_solref"]
+    _uniform_ok(f[:, rows, 0], 0.5, 1.5)
+    _uniform_ok(s[:, rows, 0], 0.01, 0.03)
+    assert abs(np.corrcoef(f[:, rows[1], 0], f[:, rows[3], 0])[0, 1]) < 0.1  # per geom
+    np.testing.assert_allclose(f[:, :, 1:], np.broadcast_to(m.geom_friction[:, 1:],
+                                                            (2000, m.ngeom, 2)), rtol=1e-6)
+    np.testing.assert_allclose(f[:, others], np.broadcast_to(m.geom_friction[others],
+                                                             (2000, len(others), 3)))
+    np.testing.assert_allclose(s[:, :, 1], 1.0)
+    scale = paper_theta["body_mass"][:, 1:] / m.body_mass[1:]
+    _uniform_ok(scale, 0.8, 1.2)
+    np.testing.assert_allclose(paper_theta["body_inertia"][:, 1:] / m.body_inertia[1:],
+                               np.repeat(scale[:, :, None], 3, axis=2), rtol=1e-5)
+    g, b = paper_theta["actuator_gainprm"], paper_theta["actuator_biasprm"]
+    _uniform_ok(g[:, :, 0] / 0.1, 0.8, 1.2)
+    np.testing.assert_allclose(b[:, :, 2], -g[:, :, 0], rtol=1e-6)
+    text = rd.load("samplers", "pusht").describe()
+    assert "max" in text and "geom_friction" in text
+
+
+def test_paper_sampled_geoms_set_the_contacts_as_documented(paper_theta, paper_mj):
+    """A contact's sliding friction is the max of its geoms', its solref their mean."""
+    m = apply_to_mjmodel(pt.make_model(0.01), select(
+        {k: jnp.asarray(v) for k, v in paper_theta.items()}, 7))
+    f, s = m.geom_friction[:, 0], m.geom_solref[:, 0]
+    d = mujoco.MjData(m)
+    d.qpos[:] = [0.0, 0.0, 0.0, 0.0, -0.0495]  # pusher touching the stem's bottom face
+    mujoco.mj_forward(m, d)
+    seen = set()
+    for c in (d.contact[i] for i in range(d.ncon)):
+        g1, g2 = (int(x) for x in c.geom)
+        assert c.friction[0] == pytest.approx(max(f[g1], f[g2]), rel=1e-6)
+        assert c.solref[0] == pytest.approx(0.5 * (s[g1] + s[g2]), rel=1e-6)
+        seen.add(frozenset((g1, g2)))
+    assert frozenset((_gid(m, PUSHER), _gid(m, STEM))) in seen
+    assert frozenset((_gid(m, FLOOR), _gid(m, BAR))) in seen
+
+
+def test_paper_scripted_push_moves_the_block_in_the_plane(paper_mj):
+    """MuJoCo C at the paper's settings (10 ms, 1 iteration): the pusher pushes the T."""
+    ctrls = np.zeros((150, 2))
+    ctrls[:, 1] = 0.2
+    q0 = np.array([0.0, 0.0, 0.0, 0.005, -0.06])  # below the stem, slightly off-centre
+    cq, cv, touch = c_rollout(paper_mj, q0, np.zeros(5), ctrls)
+    assert touch.sum() > 50
+    assert 0.05 < cq[-1, 1] < 0.3 and abs(cq[-1, 0]) < 0.05  # pushed along +y
+    assert np.all(np.isfinite(cq)) and np.abs(cv[-1, 3:]).max() < 1.0

@@ -33,12 +33,13 @@ def rollouts(pusht):
 @pytest.fixture(scope="module")
 def inputs(pusht):
     _, sampler, model, _ = pusht
-    # pusher 4 mm below the T's stem, pushing +y: contacts from the first steps
-    qpos = jnp.array([0.02, 0.01, 0.2, 0.0, 0.01, -0.15])
+    # the paper's Push-T: pusher 5 mm below the T's stem, pushing +y: contacts from the
+    # first steps
+    qpos = jnp.array([0.02, 0.01, 0.2, 0.031, -0.044])
     u = jax.random.uniform(jax.random.PRNGKey(0), (K, H, 2), minval=-1.0, maxval=1.0)
     u = u.at[:, :, 1].set(jnp.abs(u[:, :, 1]))
     theta = sampler.sample(jax.random.PRNGKey(3), model, R)
-    return qpos, jnp.zeros(6), u, theta
+    return qpos, jnp.zeros(5), u, theta
 
 
 @pytest.fixture(scope="module")
@@ -310,9 +311,13 @@ def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht):
     import mujoco
     from riskdr_backends.warp_backend import contact_capacity
 
-    # Push-T: two sphere feet on the floor (condim 3: 4 pyramidal rows each) and the
-    # sphere pusher against two boxes (condim 1)
-    assert contact_capacity(pusht[2]) == (4, 10)
+    # the paper's Push-T, contacts by contype/conaffinity: two boxes on the floor plane
+    # (4 corners each), the sphere pusher against both boxes and the floor, all condim 3
+    # (4 pyramidal rows each): within the fused solver's njmax <= 64
+    assert contact_capacity(pusht[2]) == (11, 44)
+    # pusht_floor: two sphere feet on the floor (condim 3: 4 pyramidal rows each) and the
+    # sphere pusher against two boxes (condim 1), all explicit pairs
+    assert contact_capacity(registry.load("tasks", "pusht_floor").make_model(0.01)) == (4, 10)
     box = mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><geom type="plane" size="1 1 1"/><body><freejoint/>'
         '<geom type="box" size=".1 .1 .1"/></body></worldbody></mujoco>')
