@@ -88,10 +88,11 @@ print("seed 1: initial qpos", np.round(np.asarray(setup.qpos0), 3))
 for field, value in setup.theta_domains.items():
     print(f"  randomized {field}: planner domains {tuple(value.shape)}, true model "
           f"{tuple(setup.theta_true[field].shape)}")
-# Push-T's floor pairs (bar, stem): sliding friction of the true model and of each domain
-true_mu = np.asarray(setup.theta_true["pair_friction"])[:2, 0]
-domain_mu = np.asarray(setup.theta_domains["pair_friction"])[:, :2, 0]  # (R, 2)
-print("  floor friction: true", np.round(true_mu, 3).tolist(),
+# Push-T's geoms (floor, goal x2, stem, bar, pusher): sliding friction of the true model and
+# of each domain (a contact uses the larger of its two geoms'; the goal geoms touch nothing)
+true_mu = np.asarray(setup.theta_true["geom_friction"])[:, 0]
+domain_mu = np.asarray(setup.theta_domains["geom_friction"])[:, :, 0]  # (R, ngeom)
+print("  geom friction: true", np.round(true_mu, 3).tolist(),
       "| planner domains", np.round(domain_mu, 3).tolist())
 
 # %% [markdown]

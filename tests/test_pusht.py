@@ -652,10 +652,10 @@ def test_paper_initial_states_collision_free(paper_task, paper_mj):
         assert not any(pid in d.contact.geom[c] for c in range(d.ncon))
         dist = min(mujoco.mj_geomDistance(m, d, pid, b, 1.0, fromto) for b in boxes)
         assert dist == pytest.approx(gap[i], abs=2e-4)  # analytic planar distance
-    # the small T is hit by far fewer raw pusher draws than the 20 cm one, but some are
+    # raw pusher draws hit the small T (inflated by r + clearance) less often than the big one
     raw = np.random.default_rng(0).uniform(-0.1, 0.1, (4000, 2))
     raw_gap = np.asarray(geom.pusher_distance(np.zeros((4000, 2)), np.zeros(4000), raw))
-    assert 0.02 < np.mean(raw_gap <= 0.005) < 0.2
+    assert 0.1 < np.mean(raw_gap <= 0.005) < 0.25  # 17.5 %
 
 
 @pytest.fixture(scope="module")

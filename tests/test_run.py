@@ -41,8 +41,8 @@ def test_run_dir_has_every_artifact(run_dir):
 
 
 def test_a_few_frames_render_headless(tmp_path):
-    qpos = np.zeros((3, 6))
-    qpos[:, 4] = [0.1, 0.12, 0.14]
+    qpos = np.zeros((3, 5))  # pusht: block x, y, yaw, pusher x, y
+    qpos[:, 3] = [0.1, 0.12, 0.14]
     msg = render.render_video("pusht", {}, qpos, tmp_path / "v.mp4", fps=10)
     if msg is not None:
         pytest.skip(msg)  # no software GL on this machine: the one-line message is the contract
@@ -58,6 +58,6 @@ def test_a_few_frames_render_headless(tmp_path):
 
 def test_no_gl_gives_one_line_and_keeps_going(tmp_path, monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
-    msg = render.render_video("pusht", {}, np.zeros((2, 6)), tmp_path / "v.mp4")
+    msg = render.render_video("pusht", {}, np.zeros((2, 5)), tmp_path / "v.mp4")
     assert msg is not None and msg.startswith("video skipped") and "\n" not in msg
     assert not (tmp_path / "v.mp4").exists()
