@@ -718,3 +718,19 @@ def test_paper_scripted_push_moves_the_block_in_the_plane(paper_mj):
     assert touch.sum() > 50
     assert 0.05 < cq[-1, 1] < 0.3 and abs(cq[-1, 0]) < 0.05  # pushed along +y
     assert np.all(np.isfinite(cq)) and np.abs(cv[-1, 3:]).max() < 1.0
+
+
+# ---------------------------------------------------------------------------- presets
+def test_paper_presets_run_the_two_models(cli_main):
+    from riskdr_core import grid
+
+    paper, floor = grid.load_preset("paper"), grid.load_preset("paper-floor")
+    assert paper.base.task.name == "pusht" and floor.base.task.name == "pusht_floor"
+    assert grid.load_preset("quick").base.task.name == "pusht"
+    a, b = grid.expand(paper), grid.expand(floor)
+    assert len(a) == len(b) == 15
+    for x, y in zip(a, b, strict=True):  # the same study, only the task differs
+        cx, cy = x.config.model_dump(), y.config.model_dump()
+        assert cx.pop("task") != cy.pop("task") and cx == cy
+    code, _, err = cli_main(["study", "--preset", "paper", "--set", "task.name=nosuch"])
+    assert code == 2 and "nosuch" in err and len(err.strip().splitlines()) == 1
