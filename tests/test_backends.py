@@ -21,11 +21,26 @@ K, H, R = 8, 20, 3
 
 
 @pytest.fixture(scope="module")
-def rollouts(pusht):
+def converged():
+    """``pusht`` with 4 solver iterations: a converged solve, on which the backends agree.
+
+    At the paper's single iteration the solve stops unconverged and MJX's and MuJoCo C's
+    Newton steps differ: see test_one_solver_iteration_* and docs/pusht.md.
+    """
+    from riskdr_core.episode import theta_fields
+
+    task = registry.load("tasks", "pusht", solver_iterations=4)
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    return task, sampler, model, theta_fields(sampler, model)
+
+
+@pytest.fixture(scope="module")
+def rollouts(converged):
     from riskdr_backends.mjx_backend import make_mjx_rollout
     from riskdr_backends.mujoco_backend import make_mujoco_rollout
 
-    task, _, model, fields = pusht
+    task, _, model, fields = converged
     return make_mjx_rollout(task, model, fields), make_mujoco_rollout(task, model, fields)
 
 
@@ -50,20 +65,21 @@ def _compare(a, b):
 def _check_agreement(ra, ta, rb, tb):
     """MJX (float32) vs MuJoCo C (float64) through contacts.
 
-    Observed on the paper's Push-T (1 Newton iteration, 10 ms): totals within ~1.5 % and
-    the same ranking of tapes by total in every domain, which is what the planner uses.
+    Observed on the paper's Push-T with a converged solve (4 Newton iterations, 10 ms):
+    ~5e-5 per step and in totals, and the same ranking of tapes by total in every domain,
+    which is what the planner uses.
     """
-    assert _compare(ra, rb) < 6e-2
-    assert _compare(ta, tb) < 6e-2
+    assert _compare(ra, rb) < 1e-3
+    assert _compare(ta, tb) < 1e-3
     Ja = np.asarray(ra).sum(-1) + np.asarray(ta)
     Jb = np.asarray(rb).sum(-1) + np.asarray(tb)
-    assert _compare(Ja, Jb) < 2e-2
+    assert _compare(Ja, Jb) < 1e-3
     for r in range(Ja.shape[1]):
         assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
 
 
-def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
-    task, sampler, model, _ = pusht
+def test_mujoco_matches_mjx_on_randomized_domains(converged, rollouts):
+    task, sampler, model, _ = converged
     mjx_ro, mj_ro = rollouts
     qpos, qvel, u = _inputs()
     theta = sampler.sample(jax.random.PRNGKey(3), model, R)
@@ -76,10 +92,10 @@ def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
     _check_agreement(ra, ta, rb, tb)
 
 
-def test_mujoco_matches_mjx_nominal(pusht, rollouts):
+def test_mujoco_matches_mjx_nominal(converged, rollouts):
     from riskdr_core.domains import nominal_theta
 
-    task, _, model, fields = pusht
+    task, _, model, fields = converged
     mjx_ro, mj_ro = rollouts
     qpos, qvel, u = _inputs()
     theta = nominal_theta(model, fields)  # R = 0: the nominal model as one domain
@@ -89,9 +105,33 @@ def test_mujoco_matches_mjx_nominal(pusht, rollouts):
     _check_agreement(ra, ta, rb, tb)
 
 
-def test_mujoco_semantics_against_mj_step(pusht, rollouts):
+def test_one_solver_iteration_planner_tapes_rank_alike(pusht):
+    """The paper's single Newton iteration: on planner-like tapes (zero-order knots,
+    sigma 0.4 around a push towards the block, from a Table IV start) MJX and MuJoCo C
+    totals differ at the percent level, and the best tape is the same in every domain."""
+    from riskdr_backends.mjx_backend import make_mjx_rollout
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    task, sampler, model, fields = pusht
+    assert model.opt.iterations == 1
+    q, v = task.initial_state(jax.random.key(0))
+    d = (q[0:2] - q[3:5]) / jnp.linalg.norm(q[0:2] - q[3:5])
+    knots = 0.3 * d + 0.4 * jax.random.normal(jax.random.key(100), (K, 5, 2))
+    u = jnp.clip(jnp.repeat(knots, H // 5, axis=1), -1.0, 1.0)
+    theta = sampler.sample(jax.random.PRNGKey(3), model, R)
+    a, b = make_mjx_rollout(task, model, fields), make_mujoco_rollout(task, model, fields)
+    ra, ta = jax.jit(a.run)(a.prepare(theta), q, v, u, task.params)
+    rb, tb = b.run(b.prepare(theta), q, v, u, task.params)
+    Ja = np.asarray(ra, np.float64).sum(-1) + np.asarray(ta)
+    Jb = np.asarray(rb, np.float64).sum(-1) + np.asarray(tb)
+    assert _compare(Ja, Jb) < 5e-2
+    for r in range(R):
+        assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
+
+
+def test_mujoco_semantics_against_mj_step(converged, rollouts):
     """running[k, r, t] is the cost of the state *before* step t; terminal of x_H."""
-    task, sampler, model, _ = pusht
+    task, sampler, model, _ = converged
     _, mj_ro = rollouts
     qpos, qvel, u = _inputs()
     theta = sampler.sample(jax.random.PRNGKey(4), model, 2)
