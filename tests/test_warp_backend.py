@@ -22,17 +22,30 @@ K, H, R = 6, 15, 3
 
 
 @pytest.fixture(scope="module")
-def rollouts(pusht):
+def pusht4():
+    """The paper's Push-T with a converged solve (4 Newton iterations), like conftest's
+    ``pusht``: at the paper's single iteration the backends' unconverged Newton steps
+    differ after impacts (docs/pusht.md), so backend comparisons use 4."""
+    from riskdr_core.episode import theta_fields
+
+    task = registry.load("tasks", "pusht", solver_iterations=4)
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    return task, sampler, model, theta_fields(sampler, model)
+
+
+@pytest.fixture(scope="module")
+def rollouts(pusht4):
     from riskdr_backends.mjx_backend import make_mjx_rollout
     from riskdr_backends.warp_backend import make_warp_rollout
 
-    task, _, model, fields = pusht
+    task, _, model, fields = pusht4
     return make_mjx_rollout(task, model, fields), make_warp_rollout(task, model, fields)
 
 
 @pytest.fixture(scope="module")
-def inputs(pusht):
-    _, sampler, model, _ = pusht
+def inputs(pusht4):
+    _, sampler, model, _ = pusht4
     # the paper's Push-T: pusher 5 mm below the T's stem, pushing +y: contacts from the
     # first steps
     qpos = jnp.array([0.02, 0.01, 0.2, 0.031, -0.044])
@@ -53,8 +66,8 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-3)))
 
 
-def test_warp_matches_mjx_on_randomized_domains(pusht, rollouts, inputs, warp_run):
-    task = pusht[0]
+def test_warp_matches_mjx_on_randomized_domains(pusht4, rollouts, inputs, warp_run):
+    task = pusht4[0]
     mjx_ro, warp_ro = rollouts
     qpos, qvel, u, theta = inputs
     ra, ta = jax.jit(mjx_ro.run)(mjx_ro.prepare(theta), qpos, qvel, u, task.params)
@@ -71,10 +84,10 @@ def test_warp_matches_mjx_on_randomized_domains(pusht, rollouts, inputs, warp_ru
     assert np.ptp(Jb, axis=1).max() > 1e-4
 
 
-def test_warp_physics_records_states_before_each_step(pusht, rollouts, inputs):
+def test_warp_physics_records_states_before_each_step(pusht4, rollouts, inputs):
     import mujoco
 
-    model = pusht[2]
+    model = pusht4[2]
     warp_ro = rollouts[1]
     qpos, qvel, u, theta = inputs
     qs, vs = jax.jit(warp_ro.run.physics)(warp_ro.prepare(theta), qpos, qvel, u)
@@ -83,7 +96,7 @@ def test_warp_physics_records_states_before_each_step(pusht, rollouts, inputs):
     # nominal domain against MuJoCo C, step by step (float32 vs float64)
     from riskdr_core.domains import nominal_theta
 
-    nominal = warp_ro.prepare(nominal_theta(model, pusht[3]))
+    nominal = warp_ro.prepare(nominal_theta(model, pusht4[3]))
     q1, _ = jax.jit(warp_ro.run.physics)(nominal, qpos, qvel, u[:1])
     d = mujoco.MjData(model)
     d.qpos[:] = np.asarray(qpos)
@@ -93,8 +106,8 @@ def test_warp_physics_records_states_before_each_step(pusht, rollouts, inputs):
     np.testing.assert_allclose(np.asarray(q1[0, 0, H]), d.qpos, atol=2e-3)
 
 
-def test_warp_vmap_over_seeds_is_a_reshape(pusht, rollouts, inputs, warp_run):
-    task = pusht[0]
+def test_warp_vmap_over_seeds_is_a_reshape(pusht4, rollouts, inputs, warp_run):
+    task = pusht4[0]
     warp_ro = rollouts[1]
     qpos, qvel, u, theta = inputs
     models = warp_ro.prepare(theta)
@@ -107,7 +120,7 @@ def test_warp_vmap_over_seeds_is_a_reshape(pusht, rollouts, inputs, warp_run):
     np.testing.assert_allclose(r2[1], r1[::-1, ::-1], rtol=1e-5, atol=1e-6)
 
 
-def test_warp_config_and_missing_fields(pusht, rollouts):
+def test_warp_config_and_missing_fields(pusht4, rollouts):
     from riskdr_core.errors import ConfigError
 
     backend = registry.load("backends", "warp", nconmax=4, graph=False)
@@ -115,15 +128,15 @@ def test_warp_config_and_missing_fields(pusht, rollouts):
     with pytest.raises(ConfigError, match="nconmax"):
         registry.load("backends", "warp", nconmax=0)
     with pytest.raises(ValueError, match="lacks the randomized fields"):
-        rollouts[1].prepare({"body_mass": jnp.ones((2, pusht[2].nbody))})
+        rollouts[1].prepare({"body_mass": jnp.ones((2, pusht4[2].nbody))})
 
 
-def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
+def test_warp_opt_overrides_reach_the_rollout_model(pusht4, rollouts, inputs):
     from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
 
     from riskdr_core.errors import ConfigError
 
-    task, _, model, fields = pusht
+    task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
     fixed = make_warp_rollout(task, model, fields, WarpConfig(
         opt={"graph_conditional": False, "ls_iterations": 5}))
@@ -155,11 +168,11 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht, rollouts, inputs):
         registry.load("backends", "warp", opt={"iterations": 0.5})
 
 
-def test_warp_streams_split_worlds_without_changing_physics(pusht, rollouts, inputs):
+def test_warp_streams_split_worlds_without_changing_physics(pusht4, rollouts, inputs):
     from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
     from riskdr_backends.warp_engine import split_worlds
 
-    task, _, model, fields = pusht
+    task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
     split = make_warp_rollout(task, model, fields, WarpConfig(streams=4))
     q1, v1 = jax.jit(split.run.physics)(split.prepare(theta), qpos, qvel, u)
@@ -181,11 +194,11 @@ def test_warp_streams_split_worlds_without_changing_physics(pusht, rollouts, inp
         registry.load("backends", "warp", streams=0)
 
 
-def test_warp_pruned_kernels_do_nothing_for_the_model(pusht, rollouts, inputs):
+def test_warp_pruned_kernels_do_nothing_for_the_model(pusht4, rollouts, inputs):
     from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
     from riskdr_backends.warp_engine import _LaunchFilter, prunable_kernels, prunable_zeroes
 
-    task, _, model, fields = pusht
+    task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
     full = make_warp_rollout(task, model, fields, WarpConfig(prune=False))
     assert not full.run.engine.pruned
@@ -239,11 +252,12 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht, rollouts, inputs):
         g.model.opt.enableflags = int(g.model.opt.enableflags) & ~int(mjw.EnableBit.ENERGY)
 
 
-def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht, rollouts, inputs):
+def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht4, rollouts, inputs,
+                                                            pusht):
     from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
     from riskdr_backends.warp_engine import _LaunchFilter
 
-    task, _, model, fields = pusht
+    task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
     engine = rollouts[1].run.engine  # the default: fused where the model allows it
     upstream = make_warp_rollout(task, model, fields, WarpConfig(fused_solver=False))
@@ -255,6 +269,15 @@ def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht, rollouts, inp
     # planner's noise (observed ~1e-6 over 15 steps of pushing)
     assert float(jnp.max(jnp.abs(q0 - q1))) < 1e-4
     assert float(jnp.max(jnp.abs(v0 - v1))) < 1e-3
+    # the paper's single iteration: the fused solver applies and takes the same step
+    one = {f: make_warp_rollout(pusht[0], pusht[2], pusht[3], WarpConfig(fused_solver=f))
+           for f in (True, False)}
+    assert one[True].run.engine.fused_solver_reason is None
+    th1 = pusht[1].sample(jax.random.PRNGKey(3), pusht[2], R)
+    (qa, va), (qb, vb) = (jax.jit(r.run.physics)(r.prepare(th1), qpos, qvel, u)
+                          for r in one.values())
+    assert float(jnp.max(jnp.abs(qa - qb))) < 1e-4
+    assert float(jnp.max(jnp.abs(va - vb))) < 1e-3
     # it really runs in place of MuJoCo Warp's solver: once per step, and none of
     # MuJoCo Warp's solver kernels is launched
     b = engine.buffers(K * R, H, "cpu")
@@ -294,7 +317,8 @@ def test_warp_episode_runs_like_mjx():
 
     def episode(backend):
         cfg = RunConfig.model_validate({
-            "task": {"name": "pusht"}, "backend": {"name": backend},
+            "task": {"name": "pusht", "config": {"solver_iterations": 4}},
+            "backend": {"name": backend},
             "planner": {"samples": 8, "horizon": 0.1},
             "episode": {"seconds": 0.06, "domains": 2}})
         ep = build.build_episode(cfg)
@@ -307,14 +331,14 @@ def test_warp_episode_runs_like_mjx():
     np.testing.assert_allclose(res_w.final_qpos, res_m.final_qpos, atol=5e-3)
 
 
-def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht):
+def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht4):
     import mujoco
     from riskdr_backends.warp_backend import contact_capacity
 
     # the paper's Push-T, contacts by contype/conaffinity: two boxes on the floor plane
     # (4 corners each), the sphere pusher against both boxes and the floor, all condim 3
     # (4 pyramidal rows each): within the fused solver's njmax <= 64
-    assert contact_capacity(pusht[2]) == (11, 44)
+    assert contact_capacity(pusht4[2]) == (11, 44)
     # pusht_floor: two sphere feet on the floor (condim 3: 4 pyramidal rows each) and the
     # sphere pusher against two boxes (condim 1), all explicit pairs
     assert contact_capacity(registry.load("tasks", "pusht_floor").make_model(0.01)) == (4, 10)
