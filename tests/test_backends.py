@@ -211,10 +211,11 @@ def test_plugin_loads_and_config_is_checked():
 
 
 # ------------------------------------------------------------------------ host episode
-def _cfg(backend: str, seconds: float = 0.1, domains: int = 2):
+def _cfg(backend: str, seconds: float = 0.1, domains: int = 2, iterations: int = 1):
     from riskdr_core.config import validate_run
 
     return validate_run({"backend": {"name": backend}, "planner": {"samples": 16},
+                         "task": {"config": {"solver_iterations": iterations}},
                          "episode": {"domains": domains, "seconds": seconds}, "seed": 1})
 
 
@@ -278,8 +279,9 @@ def test_host_episode_close_to_mjx_episode():
     from riskdr_core import build
     from riskdr_core.host_episode import build_host_episode
 
-    host = build_host_episode(_cfg("mujoco", seconds=0.2))
-    mjx_ep = build.build_episode(_cfg("mjx", seconds=0.2))
+    # a converged solve: at one iteration the backends' Newton steps differ (docs/pusht.md)
+    host = build_host_episode(_cfg("mujoco", seconds=0.2, iterations=4))
+    mjx_ep = build.build_episode(_cfg("mjx", seconds=0.2, iterations=4))
     params = host.planner.default_params()
     keys = seed_keys([1])
     a = host.run(keys, params)
