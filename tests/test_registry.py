@@ -21,8 +21,8 @@ BUILTIN = {
     "risk": {"mean", "max", "min", "var", "cvar", "entropic"},
     "weights": {"best", "softmax", "elite"},
     "spc": {"predictive_sampling", "mppi", "cem", "weighted"},
-    "tasks": {"pusht"},
-    "samplers": {"pusht", "uniform"},
+    "tasks": {"pusht", "pusht_floor"},
+    "samplers": {"pusht", "pusht_floor", "uniform"},
     "backends": {"mjx", "mujoco"},
 }
 
