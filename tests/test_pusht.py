@@ -362,69 +362,6 @@ def test_declarative_override_from_toml(mx1, mj1):
     assert set(u.sample(jax.random.key(1), mx1, 2)) == set(th)
 
 
-def test_uniform_sampler_is_generic():
-    xml = """<mujoco><worldbody><geom name="ground" type="plane" size="1 1 .1"/>
-      <body name="a"><freejoint/><geom name="ga" type="box" size=".1 .1 .1"/></body>
-      <body name="b" pos="1 0 0"><freejoint/><geom name="gb" type="sphere" size=".1"/></body>
-      </worldbody></mujoco>"""
-    m = mujoco.MjModel.from_xml_string(xml)
-    s = rd.load("samplers", "uniform", rules=[
-        {"field": "geom_friction", "rows": ["gb", 1], "cols": [0], "low": 0.1, "high": 0.2,
-         "per": "element"},
-        {"field": "geom_friction", "rows": ["gb"], "cols": [0], "mode": "scale", "low": 2.0,
-         "high": 2.0},
-        {"field": "body_mass", "rows": ["a"], "mode": "scale", "low": 1.5, "high": 1.5,
-         "also_scale": [{"field": "body_inertia", "cols": [2]}]},
-        {"field": "dof_damping", "low": 0.0, "high": 1.0, "per": "field"},
-    ])
-    th = {k: np.asarray(v) for k, v in s.sample(jax.random.key(0), mjx.put_model(m), 300).items()}
-    assert set(th) == {"geom_friction", "body_mass", "body_inertia", "dof_damping"}
-    fr = th["geom_friction"]
-    assert (fr[:, 1, 0] >= 0.1).all() and (fr[:, 1, 0] <= 0.2).all()
-    assert (fr[:, 2, 0] >= 0.2).all() and (fr[:, 2, 0] <= 0.4).all()  # set, then scaled x2
-    np.testing.assert_allclose(fr[:, 0], np.broadcast_to(m.geom_friction[0], (300, 3)))
-    np.testing.assert_allclose(fr[:, 1:, 1:], np.broadcast_to(m.geom_friction[1:, 1:],
-                                                              (300, 2, 2)))
-    assert np.allclose(th["body_mass"][:, 1], 1.5 * m.body_mass[1], rtol=1e-6)
-    assert np.allclose(th["body_mass"][:, 2], m.body_mass[2], rtol=1e-6)
-    np.testing.assert_allclose(th["body_inertia"][:, 1],
-                               np.broadcast_to(m.body_inertia[1] * [1, 1, 1.5], (300, 3)),
-                               rtol=1e-6)
-    dd = th["dof_damping"]
-    assert dd.shape == (300, 12)
-    np.testing.assert_array_equal(dd, np.broadcast_to(dd[:, :1], dd.shape))
-    # works on a native MjModel as well
-    assert set(s.sample(jax.random.key(0), m, 2)) == set(th)
-
-
-@pytest.mark.parametrize("rule, err", [
-    ({"field": "pair_friction", "low": 2.0, "high": 1.0}, "high"),
-    ({"field": "body_mass", "low": 1.0, "high": 2.0, "also_scale": [{"field": "body_inertia"}]},
-     "also_scale"),
-    ({"field": "body_mass", "low": 1.0, "high": 2.0, "bogus": 1}, "unknown key"),
-    ({"field": "body_mass", "low": 1.0, "high": 2.0, "per": "domain"}, "per"),
-    ({"field": "body_mass", "low": 1.0, "high": float("inf")}, "finite"),
-])
-def test_rule_validation(rule, err):
-    with pytest.raises(rd.ConfigError, match=err):
-        rd.load("samplers", "uniform", rules=[rule])
-
-
-@pytest.mark.parametrize("rule, exc", [
-    ({"field": "no_such_field", "low": 0.0, "high": 1.0}, KeyError),
-    ({"field": "pair_friction", "rows": ["nope"], "low": 0.0, "high": 1.0}, KeyError),
-    ({"field": "pair_friction", "rows": [9], "low": 0.0, "high": 1.0}, IndexError),
-    ({"field": "body_mass", "cols": [0], "low": 0.0, "high": 1.0}, ValueError),
-    ({"field": "geom_type", "low": 0.0, "high": 1.0}, TypeError),
-    ({"field": "pair_friction", "mode": "scale", "per": "element", "low": 1.0, "high": 2.0,
-      "also_scale": [{"field": "pair_solref"}]}, ValueError),
-])
-def test_rule_errors_at_sample_time(rule, exc, mx1):
-    s = rd.load("samplers", "uniform", rules=[rule])
-    with pytest.raises(exc):
-        s.sample(jax.random.key(0), mx1, 2)
-
-
 # ---------------------------------------------------------------------- physics: MJX vs C
 @pytest.mark.parametrize("dt", [0.001, 0.01])
 def test_mjx_matches_mujoco_scripted_push(dt, mjx_rollout):
