@@ -57,6 +57,7 @@ nav:
       - Algorithm 1, R = 0 and the seed tree: concepts.md
       - Risk operators: risk.md
       - SPC algorithms and weights: algorithms.md
+      - Domain randomization rules: dr.md
   - The Push-T study:
       - Task and domain randomization: pusht.md
       - Running a study and reading its figures: study.md

@@ -383,3 +383,15 @@ def test_traced_model_values(mx):
     out = jax.jit(lambda m: s.sample(jax.random.key(0), m, 2)["body_mass"])(mx)
     np.testing.assert_allclose(np.asarray(out[:, 1]), 2 * np.asarray(mx.body_mass[1]))
     assert jnp.issubdtype(out.dtype, jnp.floating)
+
+
+def test_docs_examples_load():
+    from pathlib import Path
+
+    page = (Path(__file__).parents[1] / "docs" / "dr.md").read_text()
+    blocks = [b.split("```")[0] for b in page.split("```toml\n")[1:]]
+    assert len(blocks) >= 4
+    for block in blocks:
+        data = tomllib.loads(block)
+        rules = data["sampler"]["config"]["rules"] if "sampler" in data else data["rules"]
+        assert rd.load("samplers", "uniform", rules=rules).describe().count("\n") == len(rules)
