@@ -515,9 +515,9 @@ origin. ``qpos = qvel = [x, y]``, ``ctrl = [vx, vy]``. Costs::
 
 Errors: ``position = |p|``, ``orientation = 0`` (none). The sampler (``riskdr.samplers:
 $name``, the task's default) randomizes, per domain: the mass (×U(0.5, 2), inertia along),
-each joint's damping (U(0, 1)) and each servo's gain kv (×U(0.8, 1.2), bias along). It is the
-generic ``uniform`` sampler's schema with these rules as defaults, so a config can replace
-them (``[sampler] config = { rules = [...] }``).
+each joint's damping (U(0, 1)) and each servo's gain kv (×U(0.8, 1.2), bias along). It is a
+generic ``uniform`` sampler (loaded by name) with these rules as defaults, so a config can
+replace them (``[sampler] config = { rules = [...] }``).
 """
 
 from __future__ import annotations
@@ -527,9 +527,9 @@ from importlib import resources
 import jax
 import jax.numpy as jnp
 import mujoco
+import riskdr_core as rd
 from pydantic import Field
 from riskdr_core import DomainSampler, PluginConfig, Task, plugin
-from riskdr_pusht.sampler import Coupled, Rule, UniformConfig, make_sampler
 
 
 def make_model(timestep: float = 0.01) -> mujoco.MjModel:
@@ -585,25 +585,29 @@ def task(config: ${Camel}Config) -> Task:
                 summary="point mass to the origin", render_camera="top")
 
 
+# rules of riskdr's generic `uniform` sampler (its schema: riskdr's docs, dr.md)
 RULES = (
-    Rule(field="body_mass", rows=("mass",), mode="scale", low=0.5, high=2.0,
-         also_scale=(Coupled(field="body_inertia"),)),
-    Rule(field="dof_damping", mode="set", low=0.0, high=1.0, per="row"),
-    Rule(field="actuator_gainprm", cols=(0,), mode="scale", low=0.8, high=1.2,
-         also_scale=(Coupled(field="actuator_biasprm", cols=(2,)),)),
+    {"field": "body_mass", "rows": ["mass"], "mode": "scale", "low": 0.5, "high": 2.0,
+     "also_scale": [{"field": "body_inertia"}]},
+    {"field": "dof_damping", "mode": "set", "low": 0.0, "high": 1.0, "per": "row"},
+    {"field": "actuator_gainprm", "cols": [0], "mode": "scale", "low": 0.8, "high": 1.2,
+     "also_scale": [{"field": "actuator_biasprm", "cols": [2]}]},
 )
 
 
-class ${Camel}SamplerConfig(UniformConfig):
-    """The uniform sampler's schema with this task's rules as defaults."""
+class ${Camel}SamplerConfig(PluginConfig):
+    """The uniform sampler's rules, with this task's as defaults."""
 
-    rules: tuple[Rule, ...] = Field(RULES, description="randomization rules")
+    rules: tuple[dict, ...] = Field(RULES, description="randomization rules")
 
 
 @plugin(${Camel}SamplerConfig, summary="$name DR: mass, damping, servo gain")
 def sampler(config: ${Camel}SamplerConfig) -> DomainSampler:
     """$name DR: mass, damping, servo gain."""
-    return make_sampler("$name", config, "mass, damping, servo gain")
+    inner = rd.load("samplers", "uniform", rules=list(config.rules))
+    return DomainSampler(name="$name", sample=inner.sample,
+                         summary="mass, damping, servo gain",
+                         describe=lambda: "$name:" + inner.describe().removeprefix("uniform:"))
 '''
 
 _TASK_XML = """\
