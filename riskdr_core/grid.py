@@ -452,13 +452,32 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
 
 
 # ------------------------------------------------------------------------------ presets
+PRESET_GROUP = "riskdr.presets"
+"""Entry-point group: each entry point names a package whose ``*.toml`` files are presets."""
+
+
 def _preset_files() -> dict[str, Any]:
-    root = resources.files("riskdr_core.presets")
-    return {p.name[:-5]: p for p in root.iterdir() if p.name.endswith(".toml")}
+    """Preset name -> file: ``riskdr_core/presets`` first, then every package registered in
+    the ``riskdr.presets`` entry-point group (a name already taken keeps its first file; a
+    package that fails to import is skipped, so it cannot hide the others)."""
+    import importlib.metadata as md
+
+    roots = [resources.files("riskdr_core.presets")]
+    for ep in sorted(md.entry_points(group=PRESET_GROUP), key=lambda e: e.name):
+        try:
+            roots.append(resources.files(ep.value))
+        except (ImportError, TypeError, ValueError):
+            continue
+    files: dict[str, Any] = {}
+    for root in roots:
+        for p in sorted(root.iterdir(), key=lambda p: p.name):
+            if p.name.endswith(".toml"):
+                files.setdefault(p.name[:-5], p)
+    return files
 
 
 def preset_names() -> list[str]:
-    """Names of the presets shipped in ``riskdr_core/presets``."""
+    """Names of the shipped presets (``riskdr_core/presets`` and ``riskdr.presets`` packages)."""
     return sorted(_preset_files())
 
 
