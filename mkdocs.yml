@@ -60,6 +60,9 @@ nav:
   - The Push-T study:
       - Task and domain randomization: pusht.md
       - Running a study and reading its figures: study.md
+  - More tasks:
+      - "Pivot: tip a box over a step": tasks/pivot.md
+      - "Cube rotation in a three-fingered hand": tasks/cube_rotate.md
   - Tutorials:
       - Write a risk operator plugin: tutorials/risk-plugin.md
       - Write an SPC algorithm plugin: tutorials/spc-plugin.md

@@ -6,7 +6,7 @@
     qpos 3-6   cube quaternion (w, x, y, z)                qvel 3-5   cube angular velocity
     qpos 7-12  finger joints f0_a f0_b f1_a f1_b f2_a f2_b  qvel 6-11  [rad], [rad/s]
     qpos 13-16 target quaternion (ball joint)               qvel 12-14 (always zero)
-  ctrl (nu = 6): position-servo targets of the six finger joints [rad] (kp = 0.5 N m/rad).
+  ctrl (nu = 6): position-servo targets of the six finger joints [rad] (kp = 1 N m/rad).
 
   The palm is the plane z = 0 around the origin; the 5 cm cube rests on it. Each finger's
   base sits 0.12 m from the palm centre at cube mid-height; its two hinges have vertical
@@ -37,7 +37,7 @@
 
   <default>
     <default class="finger">
-      <joint type="hinge" axis="0 0 1" damping="0.02" armature="0.001"/>
+      <joint type="hinge" axis="0 0 1" damping="0.05" armature="0.005"/>
     </default>
     <default class="link">
       <geom type="capsule" size="0.006" density="1000" rgba="0.55 0.55 0.6 1"
@@ -137,11 +137,11 @@
   </contact>
 
   <actuator>
-    <position name="f0_a" joint="f0_a" kp="0.5" ctrlrange="-1.2 1.2"/>
-    <position name="f0_b" joint="f0_b" kp="0.5" ctrlrange="-0.3 2.2"/>
-    <position name="f1_a" joint="f1_a" kp="0.5" ctrlrange="-1.2 1.2"/>
-    <position name="f1_b" joint="f1_b" kp="0.5" ctrlrange="-0.3 2.2"/>
-    <position name="f2_a" joint="f2_a" kp="0.5" ctrlrange="-1.2 1.2"/>
-    <position name="f2_b" joint="f2_b" kp="0.5" ctrlrange="-0.3 2.2"/>
+    <position name="f0_a" joint="f0_a" kp="1" ctrlrange="-1.2 1.2"/>
+    <position name="f0_b" joint="f0_b" kp="1" ctrlrange="-0.3 2.2"/>
+    <position name="f1_a" joint="f1_a" kp="1" ctrlrange="-1.2 1.2"/>
+    <position name="f1_b" joint="f1_b" kp="1" ctrlrange="-0.3 2.2"/>
+    <position name="f2_a" joint="f2_a" kp="1" ctrlrange="-1.2 1.2"/>
+    <position name="f2_b" joint="f2_b" kp="1" ctrlrange="-0.3 2.2"/>
   </actuator>
 </mujoco>

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from riskdr_core import PluginConfig, Task, plugin
 
@@ -149,15 +149,21 @@ class CubeRotateConfig(PluginConfig):
                                 description="initial finger angles: open pose + U(-r, r) "
                                             "[rad] (never touching the cube)")
 
-    @model_validator(mode="after")
-    def _ranges(self) -> CubeRotateConfig:
-        if self.target_high < self.target_low:
-            raise ValueError(f"target_high ({self.target_high}) < target_low "
-                             f"({self.target_low})")
-        if self.drop_radius <= self.position_tolerance:
-            raise ValueError(f"drop_radius ({self.drop_radius}) must exceed "
-                             f"position_tolerance ({self.position_tolerance})")
-        return self
+    @field_validator("target_high")
+    @classmethod
+    def _not_below_low(cls, v: float, info: ValidationInfo) -> float:
+        low = info.data.get("target_low")
+        if low is not None and v < low:
+            raise ValueError(f"must be >= target_low ({low})")
+        return v
+
+    @field_validator("drop_radius")
+    @classmethod
+    def _beyond_goal(cls, v: float, info: ValidationInfo) -> float:
+        tol = info.data.get("position_tolerance")
+        if tol is not None and v <= tol:
+            raise ValueError(f"must exceed position_tolerance ({tol})")
+        return v
 
 
 def _goal_terms(qpos: Array, params: dict) -> Array:

@@ -29,7 +29,7 @@ from importlib import resources
 import jax
 import jax.numpy as jnp
 import mujoco
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from riskdr_core import PluginConfig, Task, plugin
 
@@ -103,15 +103,14 @@ class PivotConfig(PluginConfig):
     pusher_height_high: float = Field(0.09, ge=PUSHER_RADIUS, le=0.2,
                                       description="initial pusher height: upper bound [m]")
 
-    @model_validator(mode="after")
-    def _ranges(self) -> PivotConfig:
-        if self.pusher_gap_high < self.pusher_gap_low:
-            raise ValueError(f"pusher_gap_high ({self.pusher_gap_high}) < pusher_gap_low "
-                             f"({self.pusher_gap_low})")
-        if self.pusher_height_high < self.pusher_height_low:
-            raise ValueError(f"pusher_height_high ({self.pusher_height_high}) < "
-                             f"pusher_height_low ({self.pusher_height_low})")
-        return self
+    @field_validator("pusher_gap_high", "pusher_height_high")
+    @classmethod
+    def _not_below_low(cls, v: float, info: ValidationInfo) -> float:
+        low_name = info.field_name.replace("_high", "_low")
+        low = info.data.get(low_name)
+        if low is not None and v < low:
+            raise ValueError(f"must be >= {low_name} ({low})")
+        return v
 
 
 def box_center(qpos: Array) -> Array:
