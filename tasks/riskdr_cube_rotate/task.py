@@ -60,7 +60,7 @@ BASE_ANGLES = (math.pi / 2, 7 * math.pi / 6, 11 * math.pi / 6)  # [rad]
 LINKS = (0.05, 0.05)  # proximal, distal link lengths [m]
 TIP_RADIUS = 0.008
 REACH = HALF * math.sqrt(2.0) + TIP_RADIUS + 0.001  # touching distance from any yaw [m]
-OPEN_POSE = (-0.8, 1.6)  # initial (a, b) of each finger: tip 5 cm from the centre
+OPEN_POSE = (-0.9, 1.8)  # initial (a, b) of each finger: tip 5.5 cm from the centre
 
 # the six rotations that put each face of the cube up (w, x, y, z)
 _S = math.sqrt(0.5)
