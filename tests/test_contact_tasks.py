@@ -48,7 +48,8 @@ def test_pivot_sampler_draws_floor_and_step_friction_separately(pivot):
     from riskdr_pivot.sampler import FLOOR_PAIRS, STEP_PAIRS
 
     m = pivot.make_model(0.01)
-    theta = load("samplers", "pivot").sample(jax.random.PRNGKey(0), m, 64)
+    sampler = load("samplers", "pivot")
+    theta = jax.jit(lambda k: sampler.sample(k, m, 64))(jax.random.PRNGKey(0))
     f = np.asarray(theta["pair_friction"])
     rows = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_PAIR, n) for n in
             (*FLOOR_PAIRS, *STEP_PAIRS)}
@@ -86,15 +87,16 @@ def test_cube_initial_states_draw_targets_in_range(cube):
     from riskdr_cube_rotate.task import HALF, fingertips, quat_angle
 
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(64))
-    q, _ = jax.vmap(cube.initial_state)(keys)
-    ang = np.asarray(quat_angle(q[:, 3:7], q[:, 13:17]))
+    q, _ = jax.jit(jax.vmap(cube.initial_state))(keys)
+    ang = np.asarray(jax.jit(quat_angle)(q[:, 3:7], q[:, 13:17]))
     assert np.all((ang >= math.pi / 4 - 1e-4) & (ang <= math.pi / 2 + 1e-4))
-    tips = np.asarray(jax.vmap(fingertips)(q))
+    tips = np.asarray(jax.jit(jax.vmap(fingertips))(q))
     clear = np.linalg.norm(tips - np.asarray(q)[:, None, :2], axis=-1)
     assert np.all(clear > HALF * math.sqrt(2) + 0.008)  # no fingertip touches in any yaw
-    # six faces up: the cube's local z axis points along each of the six directions
-    w, x, y, z = (np.asarray(q)[:, 3 + i] for i in range(4))
-    up = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
+    # six faces up: world up, in the cube's frame (R^T e_z), is each of the six face normals
+    q = np.asarray(q, np.float64)
+    w, x, y, z = (q[:, 3 + i] for i in range(4))
+    up = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1)
     faces = {tuple(np.round(u).astype(int)) for u in up}
     assert len(faces) == 6
 
