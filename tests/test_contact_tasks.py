@@ -128,3 +128,19 @@ def test_quat_angle_is_a_rotation_metric(a, b, yaw):
     # a yaw turn applied to a rotation moves it by |yaw|
     turned = quat_mul(yaw_quat(yaw), a)
     assert abs(float(quat_angle(a, turned)) - abs(yaw)) < 2e-3
+
+
+@pytest.mark.parametrize("task", ["pivot", "cube_rotate"])
+def test_task_presets_ship_through_the_entry_point_group(task):
+    """Each package's *.toml files are presets (entry-point group riskdr.presets)."""
+    from riskdr_core import grid
+
+    assert {task, f"{task}-quick"} <= set(grid.preset_names())
+    quick = grid.expand(grid.load_preset(f"{task}-quick"))
+    assert {c.config.task.name for c in quick} == {task}
+    assert {c.config.backend.name for c in quick} == {"mujoco"}
+    cells = grid.expand(grid.load_preset(task))
+    assert sorted({c.config.episode.domains for c in cells}) == [0, 4, 16, 64]
+    risks = {(c.config.risk.name, c.config.risk.config.get("alpha")) for c in cells}
+    assert risks == {("mean", None), ("max", None), ("min", None), ("cvar", 0.1),
+                     ("cvar", 0.5)}
