@@ -56,4 +56,4 @@ def cube_rotate(config: CubeRotateSamplerConfig) -> DomainSampler:
     base = load("samplers", "uniform", rules=[dict(r) for r in config.rules])
     return DomainSampler(name="cube_rotate", sample=base.sample,
                          summary="cube_rotate: friction, tau, cube mass and size, kp",
-                         describe=base.describe)
+                         describe=lambda: base.describe().replace("uniform:", "cube_rotate:", 1))

@@ -53,4 +53,4 @@ def pivot(config: PivotSamplerConfig) -> DomainSampler:
     base = load("samplers", "uniform", rules=[dict(r) for r in config.rules])
     return DomainSampler(name="pivot", sample=base.sample,
                          summary="pivot: box-floor / box-step friction, tau, box mass, kv",
-                         describe=base.describe)
+                         describe=lambda: base.describe().replace("uniform:", "pivot:", 1))
