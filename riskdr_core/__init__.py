@@ -5,6 +5,13 @@ Public API::
     import riskdr_core as rd
     op = rd.load("risk", "cvar", alpha=0.2)   # op(costs (K, R)) -> (K,)
     rd.available("risk")                      # names, distributions, versions
+
+Everything a plugin needs is exported here (heavier parts are imported on first use):
+the plugin records and protocols, ``Params`` / ``PRNGKey`` / :func:`as_params`, the rollout
+contract (:class:`Rollout`, :func:`costs_from_states`, :func:`full_state`), randomized
+domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
+(:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`) and episodes
+(:func:`build_episode`). Plugins import nothing else of ``riskdr_core``.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -14,12 +21,15 @@ from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, plugin
 from riskdr_core.protocols import (
     Backend,
     DomainSampler,
+    Params,
+    PRNGKey,
     RiskOperator,
     SPCAlgorithm,
     SPCInfo,
     SPCState,
     Task,
     UpdateWeight,
+    as_params,
 )
 from riskdr_core.registry import available, inspect_plugins, load, names
 
@@ -28,8 +38,22 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
+# Imported on first use (these pull in optax, mujoco or the study machinery).
 _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
-         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape"}
+         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape",
+         # rollout records (the backend contract)
+         "Rollout": "riskdr_core.rollout", "costs_from_states": "riskdr_core.rollout",
+         "full_state": "riskdr_core.rollout",
+         # randomized domains
+         "batch_model": "riskdr_core.domains", "apply_theta": "riskdr_core.domains",
+         "apply_to_mjmodel": "riskdr_core.domains", "select": "riskdr_core.domains",
+         "INERTIA_FIELDS": "riskdr_core.domains",
+         # SPC building blocks
+         "make_weighted": "riskdr_core.spc", "default_tx": "riskdr_core.spc",
+         "masked_scores": "riskdr_core.spc", "ranks": "riskdr_core.spc",
+         # episodes
+         "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
+         "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config"}
 
 
 def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
@@ -41,16 +65,21 @@ def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) lig
 
 
 __all__ = [
+    "INERTIA_FIELDS",
     "Backend",
     "ConfigError",
     "DomainSampler",
     "EmptyConfig",
+    "Episode",
+    "PRNGKey",
+    "Params",
     "Plugin",
     "PluginConfig",
     "PluginLoadError",
     "PluginNotFoundError",
     "RiskOperator",
     "RiskdrError",
+    "Rollout",
     "SPCAlgorithm",
     "SPCInfo",
     "SPCState",
@@ -58,12 +87,26 @@ __all__ = [
     "Task",
     "UpdateWeight",
     "__version__",
+    "apply_theta",
+    "apply_to_mjmodel",
+    "as_params",
     "available",
+    "batch_model",
+    "build_episode",
+    "costs_from_states",
+    "default_tx",
+    "full_state",
     "inspect_plugins",
     "landscape",
     "load",
     "load_results",
+    "make_weighted",
+    "masked_scores",
     "names",
     "plugin",
+    "ranks",
     "run_study",
+    "seed_keys",
+    "select",
+    "validate_run",
 ]

@@ -250,7 +250,7 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
         def floor(i: int) -> Any:
             return jax.block_until_ready(run(models, qpos, qvel, tapes[i], params.task))
     else:
-        from riskdr_backends.mujoco_backend import full_state
+        from riskdr_core.rollout import full_state
 
         init = full_state(w["mj_model"], qpos, qvel)[None]
         ctrls = [np.asarray(u, np.float64)[None] for u in tapes]

@@ -76,13 +76,49 @@ def select(theta: Theta, index: int | jax.Array) -> dict[str, jax.Array]:
     return {k: v[index] for k, v in theta.items()}
 
 
-def apply_theta(model: Any, theta_one: Theta) -> Any:
-    """Apply one domain's parameters (no domain axis) to an ``mjx.Model``."""
-    return model.replace(**{k: _placed(model, v) for k, v in theta_one.items()})
+# Fields whose change alters MuJoCo C's "simple body" diagonal inertia ``dof_M0``.
+INERTIA_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_iquat", "dof_armature")
+
+
+def _is_mjmodel(model: Any) -> bool:
+    import mujoco
+
+    return isinstance(model, mujoco.MjModel)
+
+
+def apply_theta(model: Any, theta_one: Mapping[str, Any]) -> Any:
+    """Apply one domain's parameters (no domain axis) to a model, as MJX sees them.
+
+    * an ``mjx.Model`` (or any pytree model with ``replace``): returns a new model with the
+      fields replaced (jittable);
+    * a native ``mujoco.MjModel``: sets the fields **in place** and returns it, with one
+      fix: MuJoCo C takes the mass-matrix diagonal of "simple" bodies (e.g. a body on two
+      slides) from the constant ``dof_M0`` computed at compile time, so a changed
+      ``body_mass`` would be ignored for them, while MJX always uses ``body_mass``. After a
+      change of :data:`INERTIA_FIELDS` ``dof_M0`` is recomputed (``mj_setConst`` on a
+      scratch copy; nothing else of it is kept, so derived constants such as
+      ``body_invweight0`` stay nominal exactly as in MJX). Copy the model first
+      (``copy.copy``) to keep the nominal one.
+    """
+    if not _is_mjmodel(model):
+        return model.replace(**{k: _placed(model, v) for k, v in theta_one.items()})
+    import copy
+
+    import mujoco
+
+    apply_to_mjmodel(model, theta_one)
+    if any(k in INERTIA_FIELDS for k in theta_one):
+        scratch = copy.copy(model)
+        mujoco.mj_setConst(scratch, mujoco.MjData(scratch))
+        model.dof_M0[:] = scratch.dof_M0
+    return model
 
 
 def apply_to_mjmodel(mj_model: Any, theta_one: Mapping[str, Any]) -> Any:
-    """Set one domain's parameters on a native ``mujoco.MjModel`` in place; returns it."""
+    """Set one domain's parameters on a native ``mujoco.MjModel`` in place; returns it.
+
+    The raw assignment, without :func:`apply_theta`'s ``dof_M0`` refresh.
+    """
     for k, v in theta_one.items():
         getattr(mj_model, k)[...] = np.asarray(v, dtype=np.float64)
     return mj_model

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from riskdr_core import domains
 from riskdr_core.episode import (
     Carry,
     Episode,
@@ -251,10 +252,8 @@ class HostEpisode:
 
     def true_model(self, setup: SeedSetup) -> Any:
         """The exec-timestep ``MjModel`` with θ* applied (built once, then reused)."""
-        from riskdr_backends.mujoco_backend import apply_theta
-
         def build(theta: dict[str, Any]) -> Any:
-            return apply_theta(copy.copy(self.exec_model),
+            return domains.apply_theta(copy.copy(self.exec_model),
                                {k: np.asarray(v) for k, v in theta.items()})
 
         return self._memo("true", setup.theta_true, build)

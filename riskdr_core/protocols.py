@@ -28,7 +28,7 @@ Params = Any  # a pytree of (mostly scalar float) arrays
 PRNGKey = jax.Array
 
 
-def _as_params(params: Params) -> Params:
+def as_params(params: Params) -> Params:
     """Turn Python floats of a params pytree into float32 arrays (so they trace, not bake)."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(float)), params)
 

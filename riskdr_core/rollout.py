@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import jax
+import numpy as np
 
 
 def costs_from_states(task: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
@@ -33,6 +34,23 @@ def costs_from_states(task: Any, qpos: jax.Array, qvel: jax.Array, controls: jax
     terminal = jax.vmap(task.terminal_cost, in_axes=(0, 0, None))(
         qpos[:, H], qvel[:, H], task_params)
     return running, terminal
+
+
+def full_state(mj_model: Any, qpos: Any, qvel: Any) -> np.ndarray:
+    """The ``mjSTATE_FULLPHYSICS`` vector of ``(qpos, qvel)`` at time 0 (``(nstate,)``).
+
+    The contract's ``x_0`` for a native ``MjModel``: everything else (actuator activation,
+    mocap, user data, plugin state) takes the model's defaults, as in a fresh ``mjx.Data``.
+    """
+    import mujoco
+
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+    data = mujoco.MjData(mj_model)
+    data.qpos[:] = np.asarray(qpos, np.float64)
+    data.qvel[:] = np.asarray(qvel, np.float64)
+    out = np.empty(mujoco.mj_stateSize(mj_model, spec))
+    mujoco.mj_getState(mj_model, data, out, spec)
+    return out
 
 
 @dataclass(frozen=True, eq=False)

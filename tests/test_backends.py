@@ -97,7 +97,7 @@ def test_mujoco_semantics_against_mj_step(pusht, rollouts):
     qpos, qvel, u = _inputs()
     theta = sampler.sample(jax.random.PRNGKey(4), model, 2)
     running, terminal = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
-    from riskdr_backends.mujoco_backend import apply_theta
+    from riskdr_core import apply_theta
 
     for r in range(2):
         m = apply_theta(copy.copy(model), {k: np.asarray(v[r]) for k, v in theta.items()})
@@ -117,7 +117,7 @@ def test_mujoco_semantics_against_mj_step(pusht, rollouts):
 
 def test_mass_randomization_reaches_simple_bodies(pusht):
     """MuJoCo C takes simple bodies' inertia from dof_M0: apply_theta refreshes it."""
-    from riskdr_backends.mujoco_backend import apply_theta
+    from riskdr_core import apply_theta
 
     _, _, model, _ = pusht
     mass = np.array(model.body_mass)

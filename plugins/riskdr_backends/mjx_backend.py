@@ -11,10 +11,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from riskdr_core.domains import batch_model
-from riskdr_core.plugin import PluginConfig, plugin
-from riskdr_core.protocols import Backend
-from riskdr_core.rollout import Rollout
+from riskdr_core import Backend, PluginConfig, Rollout, batch_model, plugin
 
 
 def _put_model(mj_model: Any) -> Any:

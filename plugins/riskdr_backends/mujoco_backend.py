@@ -2,7 +2,7 @@
 
 Each planner rollout runs all ``K × R`` (tape, domain) pairs in one ``mujoco.rollout`` call
 on a persistent thread pool, with one ``MjModel`` per domain (θ applied by
-:func:`riskdr_core.domains.apply_to_mjmodel`) and one reusable ``MjData`` per thread. The
+:func:`riskdr_core.apply_theta`) and one reusable ``MjData`` per thread. The
 costs are evaluated afterwards from the returned states by the task's (jnp) cost functions,
 ``vmap``-ed and jitted once per batch size, with exactly the semantics of
 :mod:`riskdr_core.rollout` (running cost on ``x_0 .. x_{H-1}``, terminal on ``x_H``).
@@ -31,10 +31,14 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
-from riskdr_core.domains import apply_to_mjmodel
-from riskdr_core.plugin import PluginConfig, plugin
-from riskdr_core.protocols import Backend
-from riskdr_core.rollout import Rollout, costs_from_states
+from riskdr_core import (
+    Backend,
+    PluginConfig,
+    Rollout,
+    apply_theta,
+    costs_from_states,
+    plugin,
+)
 
 DEFAULT_CHUNK = 2  # rollouts per thread-pool task
 
@@ -55,30 +59,6 @@ class HostModels:
         return len(self.models)
 
 
-# Fields whose change alters the "simple body" diagonal inertia dof_M0 (see apply_theta).
-_INERTIA_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_iquat", "dof_armature")
-
-
-def apply_theta(mj_model: Any, theta_one: Mapping[str, Any]) -> Any:
-    """Apply one domain (no domain axis) to a native ``MjModel`` in place, as MJX sees it.
-
-    :func:`riskdr_core.domains.apply_to_mjmodel` plus one fix: MuJoCo C takes the mass-matrix
-    diagonal of "simple" bodies (e.g. the Push-T pusher on two slides) from the constant
-    ``dof_M0`` computed at compile time, so a changed ``body_mass`` would be ignored for
-    them; MJX always uses ``body_mass``. After changing inertial fields ``dof_M0`` is
-    recomputed (``mj_setConst`` on a scratch copy; nothing else of it is kept, so derived
-    constants such as ``body_invweight0`` stay nominal exactly as in MJX).
-    """
-    import mujoco
-
-    apply_to_mjmodel(mj_model, theta_one)
-    if any(k in _INERTIA_FIELDS for k in theta_one):
-        scratch = copy.copy(mj_model)
-        mujoco.mj_setConst(scratch, mujoco.MjData(scratch))
-        mj_model.dof_M0[:] = scratch.dof_M0
-    return mj_model
-
-
 def make_mjmodels(mj_model: Any, theta: Mapping[str, Any]) -> HostModels:
     """``R`` copies of ``mj_model`` with each domain of ``theta`` (``(R, ...)``) applied."""
     arrays = {k: np.asarray(v, dtype=np.float64) for k, v in theta.items()}
@@ -92,23 +72,6 @@ def make_mjmodels(mj_model: Any, theta: Mapping[str, Any]) -> HostModels:
         apply_theta(m, {k: a[r] for k, a in arrays.items()})
         models.append(m)
     return HostModels(tuple(models))
-
-
-def full_state(mj_model: Any, qpos: Any, qvel: Any) -> np.ndarray:
-    """The ``mjSTATE_FULLPHYSICS`` vector of ``(qpos, qvel)`` at time 0 (``(nstate,)``).
-
-    Everything else (actuator activation, mocap, user data, plugin state) takes the model's
-    defaults, as in a freshly made ``mjx.Data``.
-    """
-    import mujoco
-
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
-    data = mujoco.MjData(mj_model)
-    data.qpos[:] = np.asarray(qpos, np.float64)
-    data.qvel[:] = np.asarray(qvel, np.float64)
-    out = np.empty(mujoco.mj_stateSize(mj_model, spec))
-    mujoco.mj_getState(mj_model, data, out, spec)
-    return out
 
 
 class HostRun:
@@ -313,5 +276,5 @@ def mujoco(config: MujocoConfig) -> Backend:
                    summary="native MuJoCo via mujoco.rollout (host)")
 
 
-__all__ = ["HostModels", "HostRun", "MujocoConfig", "apply_theta", "full_state", "make_mjmodels",
-           "make_mujoco_rollout", "mujoco"]
+__all__ = ["HostModels", "HostRun", "MujocoConfig", "make_mjmodels", "make_mujoco_rollout",
+           "mujoco"]

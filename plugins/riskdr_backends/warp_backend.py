@@ -24,10 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
-from riskdr_core.errors import ConfigError
-from riskdr_core.plugin import PluginConfig, plugin
-from riskdr_core.protocols import Backend
-from riskdr_core.rollout import Rollout, costs_from_states
+from riskdr_core import Backend, ConfigError, PluginConfig, Rollout, costs_from_states, plugin
 
 INSTALL_HINT = 'pip install "riskdr[warp]"  (warp-lang and mujoco-warp)'
 

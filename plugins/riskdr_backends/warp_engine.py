@@ -69,7 +69,7 @@ def opt_fields() -> tuple[str, ...]:
 def check_opt(opt: dict[str, Any]) -> dict[str, int | bool]:
     """``opt`` if every key names an overridable field (:func:`opt_fields`), else a
     :class:`~riskdr_core.errors.ConfigError` that names the bad key and the allowed ones."""
-    from riskdr_core.errors import ConfigError
+    from riskdr_core import ConfigError
 
     allowed = opt_fields()
     for key, value in opt.items():

@@ -19,8 +19,7 @@ import jax
 import jax.numpy as jnp
 from pydantic import Field
 
-from riskdr_core import PluginConfig, UpdateWeight, plugin
-from riskdr_core.protocols import Params, _as_params
+from riskdr_core import Params, PluginConfig, UpdateWeight, as_params, masked_scores, plugin, ranks
 
 Array = jax.Array
 
@@ -34,36 +33,10 @@ __all__ = [
     "make_best",
     "make_elite",
     "make_softmax",
-    "masked_scores",
     "num_elites",
-    "ranks",
     "softmax",
     "softmax_weights",
 ]
-
-
-# ------------------------------------------------------------------------------ helpers
-def masked_scores(scores: Array) -> tuple[Array, Array]:
-    """Float scores ``(K,)`` with non-finite entries replaced by ``+inf``, and the finite mask.
-
-    Returns:
-      ``(key, finite)``: ``key`` ``(K,)`` float, ``finite`` ``(K,)`` bool.
-    """
-    scores = jnp.asarray(scores)
-    if not jnp.issubdtype(scores.dtype, jnp.floating):
-        scores = scores.astype(jnp.result_type(float))
-    finite = jnp.isfinite(scores)
-    return jnp.where(finite, scores, jnp.inf), finite
-
-
-def ranks(scores: Array) -> Array:
-    """Rank of each score ``(K,) -> (K,)`` int: 0 is the lowest; ties keep index order.
-
-    Non-finite scores rank after every finite one.
-    """
-    key, _ = masked_scores(scores)
-    order = jnp.argsort(key, stable=True)
-    return jnp.argsort(order, stable=True)
 
 
 # ------------------------------------------------------------------------------ weights
@@ -127,14 +100,14 @@ def make_best() -> UpdateWeight:
 def make_softmax(temperature: float = 0.1) -> UpdateWeight:
     """The MPPI weight ``exp(-(s - min s)/λ)``. ``params = {"temperature": λ}``."""
     return UpdateWeight(name="softmax", weights=softmax_weights,
-                        params=_as_params({"temperature": temperature}),
+                        params=as_params({"temperature": temperature}),
                         summary="exp(-(s - min s)/λ) (MPPI)")
 
 
 def make_elite(elite_fraction: float = 0.1) -> UpdateWeight:
     """The CEM weight: indicator of the ``ceil(ρK)`` best. ``params = {"elite_fraction": ρ}``."""
     return UpdateWeight(name="elite", weights=elite_weights,
-                        params=_as_params({"elite_fraction": elite_fraction}),
+                        params=as_params({"elite_fraction": elite_fraction}),
                         summary="1 for the ceil(ρK) lowest scores (CEM)")
 
 

@@ -6,33 +6,40 @@ Per domain, independently:
 2. the cart's rail damping (``dof_damping`` of dof 0) ``= U(0, 0.5)``;
 3. the motor gear ``*= U(0.8, 1.2)``.
 
-The sampler's config *is* the uniform sampler's schema, with these rules as defaults, so a
-run config can replace or extend them (``[sampler] name = "cartpole"`` with
-``config = { rules = [...] }``).
+The generic sampler is obtained by name through the registry
+(``riskdr_core.load("samplers", "uniform", rules=...)``), never imported, so this package
+depends only on riskdr's public API. A run config can replace or extend the rules
+(``[sampler] name = "cartpole"`` with ``config = { rules = [...] }``); they are validated by
+the ``uniform`` sampler's schema.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from pydantic import Field
-from riskdr_pusht.sampler import Coupled, Rule, UniformConfig, make_sampler
 
-from riskdr_core import DomainSampler, plugin
+from riskdr_core import DomainSampler, PluginConfig, load, plugin
 
-CARTPOLE_RULES: tuple[Rule, ...] = (
-    Rule(field="body_mass", rows=("pole",), mode="scale", low=0.5, high=1.5,
-         also_scale=(Coupled(field="body_inertia"),)),
-    Rule(field="dof_damping", rows=(0,), mode="set", low=0.0, high=0.5),
-    Rule(field="actuator_gear", rows=("push",), cols=(0,), mode="scale", low=0.8, high=1.2),
+CARTPOLE_RULES: tuple[dict[str, Any], ...] = (
+    {"field": "body_mass", "rows": ["pole"], "mode": "scale", "low": 0.5, "high": 1.5,
+     "also_scale": [{"field": "body_inertia"}]},
+    {"field": "dof_damping", "rows": [0], "mode": "set", "low": 0.0, "high": 0.5},
+    {"field": "actuator_gear", "rows": ["push"], "cols": [0], "mode": "scale", "low": 0.8,
+     "high": 1.2},
 )
 
 
-class CartPoleSamplerConfig(UniformConfig):
-    """The uniform sampler's rules, with the cart-pole's as defaults."""
+class CartPoleSamplerConfig(PluginConfig):
+    """The ``uniform`` sampler's rules, with the cart-pole's as defaults."""
 
-    rules: tuple[Rule, ...] = Field(CARTPOLE_RULES, description="randomization rules")
+    rules: tuple[dict[str, Any], ...] = Field(CARTPOLE_RULES,
+                                              description="randomization rules of `uniform`")
 
 
 @plugin(CartPoleSamplerConfig, summary="Cart-pole DR: pole mass, rail damping, motor gear")
 def cartpole(config: CartPoleSamplerConfig) -> DomainSampler:
     """Cart-pole DR: pole mass, rail damping, motor gear."""
-    return make_sampler("cartpole", config, "pole mass, rail damping, motor gear")
+    base = load("samplers", "uniform", rules=[dict(r) for r in config.rules])
+    return DomainSampler(name="cartpole", sample=base.sample,
+                         summary="pole mass, rail damping, motor gear", describe=base.describe)

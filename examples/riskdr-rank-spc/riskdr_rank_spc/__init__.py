@@ -22,10 +22,16 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from pydantic import Field
-from riskdr_spc import make_weighted
-from riskdr_spc.weights import masked_scores, ranks
 
-from riskdr_core import PluginConfig, SPCAlgorithm, UpdateWeight, plugin
+from riskdr_core import (
+    PluginConfig,
+    SPCAlgorithm,
+    UpdateWeight,
+    make_weighted,
+    masked_scores,
+    plugin,
+    ranks,
+)
 
 __all__ = ["LogRankConfig", "RankWeightedConfig", "log_rank", "log_rank_weights",
            "make_log_rank", "rank_weighted"]
