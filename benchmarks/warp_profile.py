@@ -253,14 +253,15 @@ def main() -> None:
     import warp as wp
 
     K, R = args.samples, max(args.domains, 1)
-    w = bench._workload("warp", K, args.domains, args.horizon, 6,
+    w = bench.workload("warp", K, args.domains, args.horizon, 6,
                         {"opt": opt, "streams": args.streams, "prune": not args.no_prune,
                          "fused_solver": not args.no_fused_solver}, 1)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
     state = planner.init(w["params"])
-    u = np.asarray(bench._tapes(planner, state, w["params"], bench._keys(w["key"], 1))[0],
+    keys = bench.call_keys(w["key"], 1)
+    u = np.asarray(bench.replan_tapes(planner, state, w["params"], keys)[0],
                    np.float32)  # (K, H, nu)
     H = u.shape[1]
     W = K * R  # world k·R + r: tape k in domain r

@@ -120,8 +120,9 @@ def _percentiles(times_s: Sequence[float]) -> tuple[float, float, float]:
     return float(np.median(t)), float(np.percentile(t, 10)), float(np.percentile(t, 90))
 
 
-def _workload(backend: str, samples: int, domains: int, horizon: float, knots: int,
-              backend_config: dict[str, Any] | None, iterations: int) -> dict[str, Any]:
+def workload(backend: str, samples: int, domains: int, horizon: float, knots: int,
+             backend_config: dict[str, Any] | None, iterations: int) -> dict[str, Any]:
+    """The benchmark's planner, seed 1's state and domains, params and plan key (a dict)."""
     from riskdr_core import build
     from riskdr_core import domains as dom
     from riskdr_core.config import validate_run
@@ -148,12 +149,13 @@ def _workload(backend: str, samples: int, domains: int, horizon: float, knots: i
             "qvel": qvel, "theta": theta, "params": params, "key": k_plan}
 
 
-def _keys(key: jax.Array, n: int) -> list[jax.Array]:
+def call_keys(key: jax.Array, n: int) -> list[jax.Array]:
     """One sampling key per call, made before timing (fresh samples, no key op timed)."""
     return list(jax.random.split(key, n))
 
 
-def _tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]) -> list[jax.Array]:
+def replan_tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]
+                 ) -> list[jax.Array]:
     """The controls ``(K, H, nu)`` that the first iteration of replan ``i`` rolls out
     (``Planner.step``'s first key): the floor of call ``i`` steps exactly these tapes, so
     both see the same contacts."""
@@ -180,7 +182,7 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     def replan(i: int) -> Any:
         return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))
 
-    tapes = _tapes(planner, state, params, keys)
+    tapes = replan_tapes(planner, state, params, keys)
     dev = jax.devices()[0]
     device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
         f"{dev.platform}: {dev.device_kind}"
@@ -243,7 +245,7 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
         return jax.block_until_ready(host_plan_step(planner, state, params, models, qpos,
                                                     qvel, keys[i]))
 
-    tapes = _tapes(planner, state, params, keys)
+    tapes = replan_tapes(planner, state, params, keys)
     run = rollout.run
     physics = getattr(run, "physics", None)
     if physics is None:  # a third-party host backend: its run is the floor
@@ -269,8 +271,8 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     """One measurement (see the module docstring); returns a JSON-ready dict."""
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
-    w = _workload(backend, samples, domains, horizon, knots, backend_config, iterations)
-    w["keys"] = _keys(w["key"], repeats + 2)
+    w = workload(backend, samples, domains, horizon, knots, backend_config, iterations)
+    w["keys"] = call_keys(w["key"], repeats + 2)
     planner = w["planner"]
     jittable = planner.rollout.jittable
     replan, floor, device = (_mjx_calls if jittable else _host_calls)(w)
