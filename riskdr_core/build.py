@@ -120,14 +120,25 @@ def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Componen
 
 def build_episode(cfg: RunConfig, risks: Sequence[RiskOperator] | None = None,
                   comps: Components | None = None) -> Episode:
-    """A jitted-ready :class:`Episode` for ``cfg`` (risk bank defaults to ``cfg.risk``)."""
-    from mujoco import mjx
+    """The :class:`~riskdr_core.episode.Episode` of ``cfg``, for any backend.
 
+    The backend picks the path: a jittable one (``mjx``, ``warp``) gives a
+    :class:`~riskdr_core.episode.JaxEpisode` (``compiled_run()`` is ``jax.jit(run)``), a host
+    one (``mujoco``) a :class:`~riskdr_core.host_episode.HostEpisode`. The risk bank
+    defaults to ``(cfg.risk,)``; ``comps`` reuses already loaded plugins.
+    """
     comps = comps or load_components(cfg)
     risks = tuple(risks) if risks else (load_risk(cfg.risk),)
-    planner, _ = build_planner(cfg, risks, comps)
+    planner, mj_model = build_planner(cfg, risks, comps)
     espec = episode_spec(cfg)
-    exec_model = mjx.put_model(_model(comps.task, espec.exec_dt), impl="jax")
+    exec_mj = _model(comps.task, espec.exec_dt)
+    if not planner.rollout.jittable:
+        from riskdr_core.host_episode import make_host_episode
+
+        return make_host_episode(planner, comps.sampler, espec, mj_model, exec_mj)
+    from mujoco import mjx
+
+    exec_model = mjx.put_model(exec_mj, impl="jax")
     return make_episode(planner, comps.sampler, espec, planner.rollout.model, exec_model)
 
 

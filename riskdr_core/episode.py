@@ -15,15 +15,32 @@ Each trial seed fixes, through one key tree (``docs/concepts.md#seed-tree``)::
 The true model runs at the execution timestep (default 1 ms), the planner's models at the
 planner's (default 10 ms). Every ``replan_period`` (default 20 ms, 50 Hz) the planner
 replans from the executed state, warm-started from the time-shifted previous tape, and the
-new tape is executed for one period. The whole episode is a ``lax.scan`` over replans, and
-:meth:`Episode.run` ``vmap``-s it over seeds.
+new tape is executed for one period.
+
+:class:`Episode` is the protocol every episode follows, whatever the backend; build one with
+:func:`riskdr_core.build_episode`, which picks the path from the backend:
+
+* :class:`JaxEpisode` (jittable backends: ``mjx``, ``warp``): the whole episode is a
+  ``lax.scan`` over replans, and :meth:`JaxEpisode.run` ``vmap``-s it over seeds;
+* :class:`riskdr_core.host_episode.HostEpisode` (host backends: ``mujoco``): the same seed
+  tree, replan schedule and per-replan step, with the physics on the host.
+
+Both share :func:`seed_setup` (the seed tree), :attr:`EpisodeSpec.num_replans` /
+:attr:`EpisodeSpec.exec_steps` (the replan-period rule), :func:`after_plan` (what a replan
+does after the planner iterations: errors, the period's controls, the time shift) and
+:func:`step_record`.
+
+**Divergence.** A trial whose true-model physics diverges is never a success: a non-finite
+executed state (every backend) or MuJoCo's instability warnings and automatic resets (host
+backends, ``mjWARN_BADQACC`` and friends) set :attr:`StepRecord.diverged`; the trial's
+metrics are then NaN (:mod:`riskdr_core.metrics`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -98,6 +115,7 @@ class StepRecord(NamedTuple):
     best_score: jax.Array
     nonfinite: jax.Array
     all_nonfinite: jax.Array
+    diverged: Any = False  # the true model diverged during this period () bool
 
 
 class EpisodeResult(NamedTuple):
@@ -114,9 +132,82 @@ def seed_keys(seeds: Any) -> jax.Array:
     return jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
 
 
+def seed_setup(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
+               planner_model: Any, fields: tuple[str, ...], key: jax.Array) -> SeedSetup:
+    """Derive everything a seed fixes from its key (see the module docstring). Jittable."""
+    k_init, k_true, k_dom, k_plan = jax.random.split(key, 4)
+    qpos0, qvel0 = planner.task.initial_state(k_init)
+    theta_true = domains.select(sampler.sample(k_true, planner_model, 1), 0)
+    if spec.num_domains == 0:
+        theta_dom = domains.nominal_theta(planner_model, fields)
+    else:
+        theta_dom = dict(sampler.sample(k_dom, planner_model, spec.num_domains))
+    return SeedSetup(qpos0, qvel0, dict(theta_true), theta_dom, k_plan)
+
+
+def after_plan(planner: Planner, exec_grid: Any, period: float, state: SPCState, info: Any,
+               qpos: jax.Array, qvel: jax.Array
+               ) -> tuple[SPCState, jax.Array, dict[str, jax.Array], jax.Array]:
+    """The rest of a replan once the planner iterations are done (both paths). Jittable.
+
+    Returns the state shifted by one ``period`` (the next warm start), the controls of the
+    period on the execution grid ``(E, nu)`` (clipped to the control limits), the task's
+    errors at the executed state ``(qpos, qvel)`` and the best sample's score ``()``.
+    """
+    errors = planner.task.errors(qpos, qvel)
+    u = jnp.clip(jnp.asarray(exec_grid) @ state.mean, planner.ctrl_low, planner.ctrl_high)
+    return planner.shift(state, period), u, errors, info.scores[info.best_index]
+
+
+def step_record(cost: Any, errors: dict[str, Any], qpos: Any, u: Any, best: Any, info: Any,
+                diverged: Any) -> StepRecord:
+    """The record of one replan (``u``: the period's controls, ``(..., E, nu)``)."""
+    return StepRecord(cost=cost, position_error=errors["position"],
+                      orientation_error=errors["orientation"], qpos=qpos, ctrl=u[..., 0, :],
+                      best_score=best, nonfinite=info.nonfinite,
+                      all_nonfinite=info.all_nonfinite, diverged=diverged)
+
+
+def state_diverged(qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+    """Whether an executed state is non-finite: ``()`` bool (any leading axes reduced)."""
+    return ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
+
+
+@runtime_checkable
+class Episode(Protocol):
+    """A closed-loop episode, for any backend (:func:`riskdr_core.build_episode` builds one).
+
+    ``setup(key) -> SeedSetup``; ``init_carry(setup, params) -> Carry``;
+    ``chunk(carry, params, setup) -> (Carry, StepRecord)`` (one replan period);
+    ``final_qpos(carry) -> (nq,)``; ``run(keys (S, 2), params) -> EpisodeResult``;
+    ``run_cells(keys, params stacked (C, ...)) -> EpisodeResult (C, S, ...)``;
+    ``compiled_run() -> run`` (jitted where the backend is jittable).
+    """
+
+    planner: Planner
+    sampler: DomainSampler
+    spec: EpisodeSpec
+    jittable: bool
+
+    def setup(self, key: jax.Array) -> SeedSetup: ...
+
+    def init_carry(self, setup: SeedSetup, params: PlannerParams) -> Carry: ...
+
+    def chunk(self, carry: Carry, params: PlannerParams, setup: SeedSetup
+              ) -> tuple[Carry, StepRecord]: ...
+
+    def final_qpos(self, carry: Carry) -> jax.Array: ...
+
+    def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult: ...
+
+    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult: ...
+
+    def compiled_run(self) -> Callable[[jax.Array, PlannerParams], EpisodeResult]: ...
+
+
 @dataclass(frozen=True, eq=False)
-class Episode:
-    """A closed-loop episode for a jittable backend. Build with :func:`make_episode`."""
+class JaxEpisode:
+    """The :class:`Episode` of a jittable backend. Build with :func:`make_episode`."""
 
     planner: Planner
     sampler: DomainSampler
@@ -125,19 +216,13 @@ class Episode:
     exec_model: Any  # mjx.Model (exec dt)
     fields: tuple[str, ...]
     exec_grid: np.ndarray  # (E, n)
+    jittable: bool = True
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
-        """Derive everything a seed fixes from its key (see the module docstring)."""
-        k_init, k_true, k_dom, k_plan = jax.random.split(key, 4)
-        qpos0, qvel0 = self.planner.task.initial_state(k_init)
-        theta_true = domains.select(self.sampler.sample(k_true, self.planner_model, 1), 0)
-        if self.spec.num_domains == 0:
-            theta_dom = domains.nominal_theta(self.planner_model, self.fields)
-        else:
-            theta_dom = dict(self.sampler.sample(k_dom, self.planner_model,
-                                                 self.spec.num_domains))
-        return SeedSetup(qpos0, qvel0, dict(theta_true), theta_dom, k_plan)
+        """Derive everything a seed fixes from its key (:func:`seed_setup`)."""
+        return seed_setup(self.planner, self.sampler, self.spec, self.planner_model,
+                          self.fields, key)
 
     # ------------------------------------------------------------------ one period
     def init_carry(self, setup: SeedSetup, params: PlannerParams) -> Carry:
@@ -158,20 +243,17 @@ class Episode:
         data = carry.data
         state, info = self.planner.step(carry.state, params, models, data.qpos, data.qvel,
                                         k_step)
-        errors = task.errors(data.qpos, data.qvel)
-        u = jnp.clip(jnp.asarray(self.exec_grid) @ state.mean, self.planner.ctrl_low,
-                     self.planner.ctrl_high)  # (E, nu)
+        state, u, errors, best = after_plan(self.planner, self.exec_grid,
+                                            self.spec.replan_period, state, info, data.qpos,
+                                            data.qvel)
 
-        def exec_step(d: Any, u_t: jax.Array) -> tuple[Any, jax.Array]:
+        def exec_step(d: Any, u_t: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array]]:
             c = task.running_cost(d.qpos, d.qvel, u_t, params.task)
-            return mjx.step(true_model, d.replace(ctrl=u_t)), c
+            new = mjx.step(true_model, d.replace(ctrl=u_t))
+            return new, (c, state_diverged(new.qpos, new.qvel))
 
-        new_data, costs = jax.lax.scan(exec_step, data, u)
-        record = StepRecord(cost=costs.mean(), position_error=errors["position"],
-                            orientation_error=errors["orientation"], qpos=data.qpos,
-                            ctrl=u[0], best_score=info.scores[info.best_index],
-                            nonfinite=info.nonfinite, all_nonfinite=info.all_nonfinite)
-        state = self.planner.shift(state, self.spec.replan_period)
+        new_data, (costs, bad) = jax.lax.scan(exec_step, data, u)
+        record = step_record(costs.mean(), errors, data.qpos, u, best, info, jnp.any(bad))
         return Carry(new_data, state, key), record
 
     def final_qpos(self, carry: Carry) -> jax.Array:
@@ -225,13 +307,16 @@ def execution_grid(planner: Planner, spec: EpisodeSpec) -> np.ndarray:
 
 
 def make_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
-                 planner_model: Any, exec_model: Any) -> Episode:
-    """Build an :class:`Episode`; ``*_model`` are ``mjx.Model``s at the two timesteps."""
+                 planner_model: Any, exec_model: Any) -> JaxEpisode:
+    """Build a :class:`JaxEpisode`; ``*_model`` are ``mjx.Model``s at the two timesteps.
+
+    For any backend, use :func:`riskdr_core.build_episode` (it picks the path).
+    """
     spec.validate()
     if not planner.rollout.jittable:
-        raise ValueError("make_episode needs a jittable backend; use "
-                         "riskdr_core.host_episode for host backends")
+        raise ValueError("make_episode needs a jittable backend; riskdr_core.build_episode "
+                         "builds the host episode for host backends")
     fields = theta_fields(sampler, planner_model)
     grid = execution_grid(planner, spec)
-    return Episode(planner=planner, sampler=sampler, spec=spec, planner_model=planner_model,
+    return JaxEpisode(planner=planner, sampler=sampler, spec=spec, planner_model=planner_model,
                    exec_model=exec_model, fields=fields, exec_grid=grid)

@@ -1,16 +1,18 @@
 """Closed-loop episodes for host backends (native MuJoCo on CPU threads).
 
-:class:`HostEpisode` has the interface of :class:`riskdr_core.episode.Episode`
-(``planner``, ``spec``, ``sampler``, ``setup``, ``init_carry``, ``chunk``, ``final_qpos``,
-``run``), so :func:`riskdr_core.runner.simulate` and the study use it unchanged. It follows
-the same seed tree (``Episode.setup`` itself: same initial states, true model and domains
-for a seed) and the same replan schedule, but runs the physics on the host:
+:class:`HostEpisode` is an :class:`riskdr_core.episode.Episode` (the protocol every episode
+follows); :func:`riskdr_core.build_episode` builds it for host backends. It shares the
+jitted path's seed tree (:func:`~riskdr_core.episode.seed_setup`: same initial states, true
+model and domains for a seed), replan schedule and per-replan step
+(:func:`~riskdr_core.episode.after_plan`), but runs the physics on the host:
 
 * each planner iteration is jitted ``planner.propose`` → one ``mujoco.rollout`` call for all
   ``K × R`` rollouts → jitted ``planner.update`` (:func:`host_plan_step`, which mirrors
   ``Planner.step``, keys included);
 * one replan period runs on the true model (the exec-timestep ``MjModel`` with θ* applied)
-  with ``mujoco.mj_step``, controls from the tape on the exec grid as in ``Episode.chunk``;
+  with ``mujoco.mj_step``, controls from the tape on the exec grid as in the jitted path;
+  MuJoCo's instability warnings (it resets the data on a bad acceleration, position or
+  velocity) and non-finite states mark the period ``diverged``;
 * :meth:`HostEpisode.run` advances all seeds together and rolls out every seed's
   ``K × R`` tapes in one ``mujoco.rollout`` call per replan.
 
@@ -34,12 +36,14 @@ import numpy as np
 from riskdr_core import domains
 from riskdr_core.episode import (
     Carry,
-    Episode,
     EpisodeResult,
     EpisodeSpec,
     SeedSetup,
     StepRecord,
+    after_plan,
     execution_grid,
+    seed_setup,
+    step_record,
     theta_fields,
 )
 from riskdr_core.planner import Planner, PlannerInfo, PlannerParams
@@ -175,9 +179,7 @@ def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict
 
     def post(state: SPCState, info: PlannerInfo, qpos: jax.Array, qvel: jax.Array
              ) -> tuple[SPCState, jax.Array, dict[str, jax.Array], jax.Array]:
-        errors = planner.task.errors(qpos, qvel)
-        u = jnp.clip(grid @ state.mean, planner.ctrl_low, planner.ctrl_high)  # (E, nu)
-        return planner.shift(state, period), u, errors, info.scores[info.best_index]
+        return after_plan(planner, grid, period, state, info, qpos, qvel)
 
     def exec_cost(qpos: jax.Array, qvel: jax.Array, u: jax.Array, task_params: Any
                   ) -> jax.Array:
@@ -201,6 +203,21 @@ def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, mod
                            np.asarray(qvel, np.float64), key, batched=False, split=True)
 
 
+# ----------------------------------------------------------------------------- divergence
+_UNSTABLE = ("mjWARN_BADQACC", "mjWARN_BADQPOS", "mjWARN_BADQVEL")
+
+
+def diverged_data(d: Any) -> bool:
+    """Whether MuJoCo flagged ``MjData`` ``d`` unstable since its last reset.
+
+    MuJoCo resets the data (and warns) on a non-finite or huge acceleration, position or
+    velocity; the reset state looks healthy, so the warning counters are the record.
+    """
+    import mujoco
+
+    return any(d.warning[int(getattr(mujoco.mjtWarning, w))].number > 0 for w in _UNSTABLE)
+
+
 # ----------------------------------------------------------------------------- the episode
 @dataclass(frozen=True, eq=False)
 class HostEpisode:
@@ -214,6 +231,7 @@ class HostEpisode:
     fields: tuple[str, ...]
     exec_grid: np.ndarray  # (E, n)
     _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+    jittable: bool = False
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -224,15 +242,6 @@ class HostEpisode:
                    **_episode_fns(self.planner, self.exec_grid, self.spec.replan_period)}
             self._cache["fns"] = fns
         return fns
-
-    def _seed_tree(self) -> Episode:
-        ep = self._cache.get("seed_tree")
-        if ep is None:
-            ep = Episode(planner=self.planner, sampler=self.sampler, spec=self.spec,
-                         planner_model=self.planner_model, exec_model=None,
-                         fields=self.fields, exec_grid=self.exec_grid)
-            self._cache["seed_tree"] = ep
-        return ep
 
     def _memo(self, kind: str, theta: dict[str, Any], build: Any) -> Any:
         """Models built from ``theta``, memoized on the identity of its arrays."""
@@ -268,9 +277,10 @@ class HostEpisode:
         return data[1:1 + nq], data[1 + nq:1 + nq + nv]
 
     def _execute(self, setup: SeedSetup, data: np.ndarray, u: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         """Step the true model from ``data`` with controls ``u (E, nu)``; returns the new
-        state vector and the states *before* each step ``(E, nq)``, ``(E, nv)``."""
+        state vector, the states *before* each step ``(E, nq)``, ``(E, nv)`` and whether the
+        physics diverged (MuJoCo's instability warnings or a non-finite state)."""
         import mujoco
 
         m = self.true_model(setup)
@@ -290,12 +300,13 @@ class HostEpisode:
             mujoco.mj_step(m, d)
         out = np.empty_like(data)
         mujoco.mj_getState(m, d, out, spec)
-        return out, qs, vs
+        return out, qs, vs, diverged_data(d) or not np.all(np.isfinite(out))
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
-        """Exactly :meth:`Episode.setup` (same seed tree, same draws)."""
-        return self._seed_tree().setup(key)
+        """The seed tree of every episode (:func:`~riskdr_core.episode.seed_setup`)."""
+        return seed_setup(self.planner, self.sampler, self.spec, self.planner_model,
+                          self.fields, key)
 
     # ------------------------------------------------------------------ one period
     def init_carry(self, setup: SeedSetup, params: PlannerParams) -> Carry:
@@ -322,13 +333,10 @@ class HostEpisode:
                                       batched=False)
         new_state, u, errors, best = fns["post"](state, info, qpos, qvel)
         u64 = np.asarray(u, np.float64)
-        data, qs, vs = self._execute(setup, carry.data, u64)
+        data, qs, vs, bad = self._execute(setup, carry.data, u64)
         cost = fns["exec_cost"](jnp.asarray(qs, jnp.float32), jnp.asarray(vs, jnp.float32),
                                 u, params.task)
-        record = StepRecord(cost=cost, position_error=errors["position"],
-                            orientation_error=errors["orientation"], qpos=qpos, ctrl=u[0],
-                            best_score=best, nonfinite=info.nonfinite,
-                            all_nonfinite=info.all_nonfinite)
+        record = step_record(cost, errors, qpos, u, best, info, np.bool_(bad))
         return Carry(data, new_state, key), record
 
     def final_qpos(self, carry: Carry) -> jax.Array:
@@ -368,16 +376,21 @@ class HostEpisode:
             qs = jnp.asarray(np.stack([e[1] for e in ex]), jnp.float32)
             vs = jnp.asarray(np.stack([e[2] for e in ex]), jnp.float32)
             cost = fns["exec_cost_s"](qs, vs, u, params.task)
-            records.append(StepRecord(
-                cost=cost, position_error=errors["position"],
-                orientation_error=errors["orientation"], qpos=qpos, ctrl=u[:, 0],
-                best_score=best, nonfinite=info.nonfinite, all_nonfinite=info.all_nonfinite))
+            bad = np.array([e[3] for e in ex], bool)
+            records.append(step_record(cost, errors, qpos, u, best, info, bad))
         recs = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)  # (S, N, ...)
         final_qpos = jnp.stack([jnp.asarray(self._qpos_qvel(d)[0], jnp.float32)
                                 for d in data])
         nv = self.exec_model.nv
         err = jax.vmap(lambda q: self.planner.task.errors(q, jnp.zeros(nv)))(final_qpos)
         return EpisodeResult(recs, final_qpos, err["position"], err["orientation"])
+
+    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
+        """Several cells, ``params`` stacked with a leading cell axis ``C``: results
+        ``(C, S, ...)`` (one :meth:`run` per cell; the host has no cell batching)."""
+        C = int(jax.tree.leaves(params)[0].shape[0])
+        outs = [self.run(keys, jax.tree.map(lambda x, c=c: x[c], params)) for c in range(C)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
 
     def compiled_run(self) -> Any:
         """``self.run`` (host episodes are not jitted as a whole; the parts are)."""
@@ -400,18 +413,15 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
 
 def build_host_episode(cfg: Any, risks: Sequence[RiskOperator] | None = None,
                        comps: Any = None) -> HostEpisode:
-    """A :class:`HostEpisode` for a :class:`~riskdr_core.config.RunConfig` whose backend is
-    a host backend (e.g. ``mujoco``); same arguments as :func:`riskdr_core.build.build_episode`.
-    """
+    """:func:`riskdr_core.build_episode` for a config whose backend is a host backend."""
     from riskdr_core import build
 
-    comps = comps or build.load_components(cfg)
-    risks = tuple(risks) if risks else (build.load_risk(cfg.risk),)
-    planner, mj_model = build.build_planner(cfg, risks, comps)
-    espec = build.episode_spec(cfg)
-    exec_model = build._model(comps.task, espec.exec_dt)
-    return make_host_episode(planner, comps.sampler, espec, mj_model, exec_model)
+    episode = build.build_episode(cfg, risks=risks, comps=comps)
+    if not isinstance(episode, HostEpisode):
+        raise ValueError("build_host_episode needs a host backend (e.g. mujoco); "
+                         "riskdr_core.build_episode builds any episode")
+    return episode
 
 
-__all__ = ["HostEpisode", "build_host_episode", "host_plan_step", "make_host_episode",
-           "plan_iterations", "planner_fns"]
+__all__ = ["HostEpisode", "build_host_episode", "diverged_data", "host_plan_step",
+           "make_host_episode", "plan_iterations", "planner_fns"]

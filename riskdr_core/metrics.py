@@ -9,6 +9,9 @@ Per trial:
   (``task.goal_reached``; Push-T: block within 2 cm and 0.1 rad of the goal), ``NaN`` if never;
 * ``success``: whether the goal region was reached at all;
 * ``nonfinite_rollouts``: non-finite planner rollouts over the episode (diagnostics);
+* ``diverged``: whether the true model's physics diverged (a non-finite executed state, or
+  MuJoCo's instability warnings and resets). A diverged trial is never a success, and its
+  ``time_avg_cost``, final errors and ``time_to_goal`` are NaN;
 * ``planning_ms``: wall time per replan (amortized over seeds when seeds run batched).
 """
 
@@ -42,17 +45,21 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
     final_p = np.asarray(result.final_position_error)
     final_o = np.asarray(result.final_orientation_error)
     nonfinite = np.asarray(r.nonfinite).sum(axis=1)
+    diverged = np.broadcast_to(np.asarray(r.diverged, bool), cost.shape).any(axis=1)
     planning = np.broadcast_to(np.asarray(planning_ms, float), (cost.shape[0],))
     out = []
     for s in range(cost.shape[0]):
         hit = np.flatnonzero(reached[s])
+        nan = float("nan")
+        bad = bool(diverged[s])
         out.append({
-            "time_avg_cost": float(cost[s].mean()),
-            "final_position_error": float(final_p[s]),
-            "final_orientation_error": float(final_o[s]),
-            "time_to_goal": float(hit[0] * replan_period) if hit.size else float("nan"),
-            "success": bool(hit.size),
+            "time_avg_cost": nan if bad else float(cost[s].mean()),
+            "final_position_error": nan if bad else float(final_p[s]),
+            "final_orientation_error": nan if bad else float(final_o[s]),
+            "time_to_goal": float(hit[0] * replan_period) if hit.size and not bad else nan,
+            "success": bool(hit.size) and not bad,
             "nonfinite_rollouts": int(nonfinite[s]),
+            "diverged": bad,
             "planning_ms": float(planning[s]),
         })
     return out

@@ -63,17 +63,12 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     each replan can be timed; this gives the same trajectory as the fully scanned episode.
     """
     comps = comps or check_config(cfg)
-    if comps.backend.jittable:
-        episode = build.build_episode(cfg, comps=comps)
-    else:
-        from riskdr_core.host_episode import build_host_episode
-
-        episode = build_host_episode(cfg, comps=comps)
+    episode = build.build_episode(cfg, comps=comps)
     params = episode.planner.default_params()
     key = jax.random.PRNGKey(cfg.seed)
     setup = episode.setup(key)
     carry = episode.init_carry(setup, params)
-    chunk = jax.jit(episode.chunk) if comps.backend.jittable else episode.chunk
+    chunk = jax.jit(episode.chunk) if episode.jittable else episode.chunk
     n = episode.spec.num_replans
     t0 = time.perf_counter()
     carry, rec = chunk(carry, params, setup)

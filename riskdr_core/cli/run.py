@@ -57,6 +57,9 @@ def run(
     typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
                f"{m['final_position_error']:.3f} m | orientation {m['final_orientation_error']:.3f}"
                f" rad | {m['planning_ms']:.1f} ms/replan | compile {m['compile_s']:.1f} s")
+    if m.get("diverged"):
+        typer.echo("diverged: the true model's physics became unstable; the trial is a "
+                   "failure and its metrics are NaN")
     typer.echo(f"wrote {out}")
 
 
