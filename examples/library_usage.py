@@ -3,9 +3,10 @@
 #
 # Tutorial "Use riskdr from Python" (docs/tutorials/library.md), notebook-style: run it as a
 # script (`python examples/library_usage.py --out results/library`) or open it as cells
-# (`# %%`) in VS Code / Jupyter. It loads plugins, builds one compiled closed-loop episode
-# from a RunConfig, runs several seeds for three risk operators *without recompiling*,
-# computes the paper's metrics and plots the block position error over time (± SE).
+# (`# %%`) in VS Code / Jupyter. It loads plugins, builds one closed-loop episode from a
+# RunConfig (on any backend: `--backend mjx`, `mujoco` or `warp`), runs several seeds for
+# three risk operators *without recompiling*, computes the paper's metrics and plots the
+# block position error over time (± SE).
 
 # %%
 import argparse
@@ -17,9 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import riskdr_core as rd
-from riskdr_core import build, metrics
-from riskdr_core.config import PluginRef, validate_run
-from riskdr_core.episode import seed_keys
+from riskdr_core import metrics
 
 ap = argparse.ArgumentParser(description="riskdr as a library")
 ap.add_argument("--out", type=Path, default=Path("results/library_usage"))
@@ -28,6 +27,7 @@ ap.add_argument("--horizon", type=float, default=0.5, help="planning horizon T [
 ap.add_argument("--domains", type=int, default=8, help="R randomized domains")
 ap.add_argument("--seconds", type=float, default=3.0, help="simulated seconds")
 ap.add_argument("--seeds", type=int, default=4, help="trial seeds 1..S")
+ap.add_argument("--backend", default="mjx", help="rollout backend: mjx, mujoco or warp")
 args, _ = ap.parse_known_args()  # "known": Jupyter passes its own flags
 
 # %% [markdown]
@@ -49,8 +49,9 @@ print("CVaR_0.5 of each tape:", cvar(costs))  # mean of the 2 worst domains: [6.
 # out-of-range values raise `riskdr_core.ConfigError`.
 
 # %%
-cfg = validate_run({
+cfg = rd.validate_run({
     "task": {"name": "pusht"},
+    "backend": {"name": args.backend},
     "algorithm": {"name": "predictive_sampling", "config": {"sigma": 0.4}},
     "planner": {"samples": args.samples, "horizon": args.horizon},
     "episode": {"domains": args.domains, "seconds": args.seconds},
@@ -60,14 +61,16 @@ print(cfg.model_dump_json(indent=1, include={"planner", "episode"}))
 # %% [markdown]
 # ## 3. One compiled episode, three risk operators
 # `build_episode` takes a *bank* of risk operators; `PlannerParams.risk_index` picks one at
-# run time (`lax.switch`), so every operator of the bank shares one compilation.
+# run time (`lax.switch`), so every operator of the bank shares one compilation. The backend
+# picks the episode: one jitted program (`mjx`, `warp`) or jitted planner parts around
+# native MuJoCo on the host (`mujoco`); both run all seeds at once.
 
 # %%
 names = ["mean", "max", "min"]
-risks = [build.load_risk(PluginRef(name=n)) for n in names]
-episode = build.build_episode(cfg, risks=risks)
-run = episode.compiled_run()  # jax.jit(episode.run): all seeds at once (vmap)
-keys = seed_keys(range(1, args.seeds + 1))
+risks = [rd.load("risk", n) for n in names]
+episode = rd.build_episode(cfg, risks=risks)
+run = episode.compiled_run()  # all seeds at once (jax.jit(episode.run) where jittable)
+keys = rd.seed_keys(range(1, args.seeds + 1))
 
 results = {}
 for i, name in enumerate(names):

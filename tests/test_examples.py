@@ -35,6 +35,10 @@ def _jobs(out: Path) -> dict[str, list[str]]:
         "library": [sys.executable, str(EXAMPLES / "library_usage.py"), "--out",
                     str(out / "library"), "--samples", "4", "--horizon", "0.1", "--domains",
                     "2", "--seconds", "0.04", "--seeds", "2"],
+        "library_mujoco": [sys.executable, str(EXAMPLES / "library_usage.py"), "--out",
+                           str(out / "library_mujoco"), "--samples", "4", "--horizon", "0.1",
+                           "--domains", "2", "--seconds", "0.04", "--seeds", "2",
+                           "--backend", "mujoco"],
         "cartpole": [*CLI, "run", "--task", "cartpole", "--domains", "2", "--samples", "8",
                      "--seconds", "0.2", "--set", "planner.horizon=0.2", "--no-video",
                      "--out", str(out / "cartpole")],
@@ -123,8 +127,10 @@ def test_new_task(runs):
     assert m["replans"] == 10 and 0 <= m["final_orientation_error"] < 1.0
 
 
-def test_library_usage(runs):
-    out, stdout = _done(runs, "library")
-    assert (out / "library" / "position_error.png").is_file()
+@pytest.mark.parametrize("job", ["library", "library_mujoco"])
+def test_library_usage(runs, job):
+    """The library tutorial on a jittable (mjx) and on a host (mujoco) backend."""
+    out, stdout = _done(runs, job)
+    assert (out / job / "position_error.png").is_file()
     assert "CVaR_0.5 of each tape: [6.5 4. ]" in stdout
     assert "no recompile" in stdout

@@ -318,3 +318,32 @@ def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht):
         '<geom type="box" size=".1 .1 .1"/></body></worldbody></mujoco>')
     ncon, njmax = contact_capacity(box)
     assert ncon >= 4 and njmax >= 4 * ncon
+
+
+def test_warp_patches_guard_falls_back_on_untested_versions(pusht, rollouts, inputs,
+                                                           monkeypatch):
+    """On a mujoco-warp version the patches were not tested on, the engine runs MuJoCo
+    Warp's own launches and solver (one warning) and the physics equals that path's."""
+    from riskdr_backends import warp_engine
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+
+    task, _, model, fields = pusht
+    qpos, qvel, u, theta = inputs
+    assert warp_engine.installed_version() in warp_engine.TESTED_MUJOCO_WARP
+    assert warp_engine.patches_unsupported() is None
+    assert rollouts[1].run.engine.pruned  # the tested version: patches on
+    monkeypatch.setattr(warp_engine, "installed_version", lambda: "99.0.0")
+    monkeypatch.setattr(warp_engine, "_WARNED", set())
+    with pytest.warns(RuntimeWarning, match=r"mujoco-warp 99\.0\.0 is not a version"):
+        guarded = make_warp_rollout(task, model, fields)
+    engine = guarded.run.engine
+    assert not engine.pruned and not engine.prune and not engine.fused_solver
+    assert "99.0.0" in engine.fused_solver_reason
+    b = engine.buffers(K * R, H, "cpu")
+    assert all(g.solve is None and not g.zeroed for g in b.groups)
+    plain = make_warp_rollout(task, model, fields, WarpConfig(prune=False, fused_solver=False))
+    q0, v0 = jax.jit(guarded.run.physics)(guarded.prepare(theta), qpos, qvel, u)
+    q1, v1 = jax.jit(plain.run.physics)(plain.prepare(theta), qpos, qvel, u)
+    np.testing.assert_array_equal(np.asarray(q0), np.asarray(q1))
+    np.testing.assert_array_equal(np.asarray(v0), np.asarray(v1))
+    assert bool(jnp.isfinite(q0).all())

@@ -44,11 +44,56 @@ from typing import Any
 import mujoco_warp as mjw
 import numpy as np
 import warp as wp
-from mujoco_warp._src import solver as _mjw_solver
-
-from riskdr_backends import warp_solver
 
 wp.config.quiet = True
+
+# ---------------------------------------------------------------------- the patches' guard
+#: ``mujoco-warp`` versions the patches of its internals (the launch filter that prunes
+#: kernels and memsets, the fused-solver swap) were tested on. On any other version the
+#: engine runs MuJoCo Warp's own path and solver, with a one-line warning.
+TESTED_MUJOCO_WARP: tuple[str, ...] = ("4.0.0",)
+
+try:  # MuJoCo Warp internals: a future layout must not break the plain path
+    from mujoco_warp._src import solver as _mjw_solver
+
+    from riskdr_backends import warp_solver
+except Exception as _exc:
+    _mjw_solver = warp_solver = None
+    _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
+else:
+    _INTERNALS_ERROR = ""
+
+
+def installed_version() -> str:
+    """The installed ``mujoco-warp`` distribution's version (``"unknown"`` if not found)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mujoco-warp")
+    except PackageNotFoundError:
+        return str(getattr(mjw, "__version__", "unknown"))
+
+
+def patches_unsupported() -> str | None:
+    """Why the patches of MuJoCo Warp internals are off here (``None``: they are on)."""
+    v = installed_version()
+    if v not in TESTED_MUJOCO_WARP:
+        return (f"mujoco-warp {v} is not a version riskdr's warp patches were tested on "
+                f"({', '.join(TESTED_MUJOCO_WARP)})")
+    if _mjw_solver is None or warp_solver is None:
+        return f"mujoco-warp {v}'s internals did not import ({_INTERNALS_ERROR})"
+    return None
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(reason: str) -> None:
+    if reason not in _WARNED:
+        _WARNED.add(reason)
+        warnings.warn_explicit(f"{reason}; using MuJoCo Warp's own solver and launches "
+                               "(no pruning, no fused solver)", RuntimeWarning,
+                               "riskdr_backends.warp", 0)
 
 _OPT_SKIP = frozenset({"warn_overflow", "cone"})  # warnings: the engine's; cone: sizes rows
 
@@ -235,7 +280,7 @@ class _LaunchFilter:
         wp.launch = filtered
         if zeroed:
             wp.array.zero_ = zero_
-        self._solve = upstream = _mjw_solver.solve
+        self._solve = upstream = getattr(_mjw_solver, "solve", None)
         if self.solve is not None:
             fused = self.solve
 
@@ -251,7 +296,8 @@ class _LaunchFilter:
     def __exit__(self, *exc: Any) -> None:
         wp.launch = self._launch
         wp.array.zero_ = self._zero
-        _mjw_solver.solve = self._solve
+        if _mjw_solver is not None:
+            _mjw_solver.solve = self._solve
         self._lock.release()
 
 
@@ -349,11 +395,18 @@ class WarpEngine:
         self.fields = tuple(fields)
         self._no_frictionloss = _absent(mj_model, self.fields, "dof_frictionloss",
                                         "tendon_frictionloss")
+        #: why the patches of MuJoCo Warp internals are off (None: allowed on this version)
+        self.patches_reason = patches_unsupported()
+        if self.patches_reason is not None:
+            if prune or fused_solver:
+                _warn_once(self.patches_reason)
+            prune = fused_solver = False
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
         #: why the fused solver is not used (None: it is; set once a model is built)
-        self.fused_solver_reason: str | None = None if fused_solver else "turned off"
+        self.fused_solver_reason: str | None = (
+            None if fused_solver else self.patches_reason or "turned off")
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
