@@ -207,15 +207,15 @@ def test_host_episode_runs_and_is_deterministic(host_episode):
 
 
 def test_host_episode_seed_tree_and_chunk(host_episode):
-    """setup() is Episode.setup; chunk() by chunk gives run()'s records."""
-    from riskdr_core.episode import Episode
+    """setup() is the jitted episode's seed tree; chunk() by chunk gives run()'s records."""
+    from riskdr_core.episode import JaxEpisode
 
     ep = host_episode
     params = ep.planner.default_params()
     key = seed_keys([3])[0]
-    ref = Episode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
-                  planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
-                  exec_grid=ep.exec_grid).setup(key)
+    ref = JaxEpisode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
+                     planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
+                     exec_grid=ep.exec_grid).setup(key)
     setup = ep.setup(key)
     for x, y in zip(jax.tree.leaves(setup), jax.tree.leaves(ref), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
