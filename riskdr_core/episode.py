@@ -168,9 +168,15 @@ def step_record(cost: Any, errors: dict[str, Any], qpos: Any, u: Any, best: Any,
                       all_nonfinite=info.all_nonfinite, diverged=diverged)
 
 
-def state_diverged(qpos: jax.Array, qvel: jax.Array) -> jax.Array:
-    """Whether an executed state is non-finite: ``()`` bool (any leading axes reduced)."""
-    return ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
+MAX_STATE = 1e10
+"""MuJoCo's ``mjMAXVAL``: a position or velocity beyond it counts as diverged (as in C)."""
+
+
+def state_diverged(qpos: Any, qvel: Any) -> jax.Array:
+    """Whether an executed state is non-finite or beyond :data:`MAX_STATE` (MuJoCo's own
+    instability rule): ``()`` bool, any leading axes reduced."""
+    ok = [jnp.all(jnp.isfinite(x) & (jnp.abs(x) < MAX_STATE)) for x in (qpos, qvel)]
+    return ~(ok[0] & ok[1])
 
 
 @runtime_checkable

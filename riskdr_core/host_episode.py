@@ -35,6 +35,7 @@ import numpy as np
 
 from riskdr_core import domains
 from riskdr_core.episode import (
+    MAX_STATE,
     Carry,
     EpisodeResult,
     EpisodeSpec,
@@ -300,7 +301,9 @@ class HostEpisode:
             mujoco.mj_step(m, d)
         out = np.empty_like(data)
         mujoco.mj_getState(m, d, out, spec)
-        return out, qs, vs, diverged_data(d) or not np.all(np.isfinite(out))
+        bad = diverged_data(d) or not np.all(np.isfinite(out)) or (
+            np.max(np.abs(out[1:1 + m.nq + m.nv]), initial=0.0) >= MAX_STATE)
+        return out, qs, vs, bool(bad)
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
