@@ -29,7 +29,7 @@ def _cfg(backend: str, **episode) -> object:
     return rd.validate_run({
         "backend": {"name": backend},
         "planner": {"samples": 4, "horizon": 0.1, "knots": 2},
-        "episode": {"domains": 2, "seconds": 0.04, **episode},
+        "episode": {"domains": 2, "seconds": 0.02, **episode},
         "sampler": {"name": "uniform", "config": {"rules": [
             {"field": "jnt_stiffness", "mode": "set", "low": 1.0e12, "high": 1.0e12}]}},
         "seed": 1})
