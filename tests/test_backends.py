@@ -136,7 +136,7 @@ def test_mujoco_semantics_against_mj_step(converged, rollouts):
     qpos, qvel, u = _inputs()
     theta = sampler.sample(jax.random.PRNGKey(4), model, 2)
     running, terminal = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
-    from riskdr_backends.mujoco_backend import apply_theta
+    from riskdr_core import apply_theta
 
     for r in range(2):
         m = apply_theta(copy.copy(model), {k: np.asarray(v[r]) for k, v in theta.items()})
@@ -156,7 +156,7 @@ def test_mujoco_semantics_against_mj_step(converged, rollouts):
 
 def test_mass_randomization_reaches_simple_bodies(pusht):
     """MuJoCo C takes simple bodies' inertia from dof_M0: apply_theta refreshes it."""
-    from riskdr_backends.mujoco_backend import apply_theta
+    from riskdr_core import apply_theta
 
     _, _, model, _ = pusht
     mass = np.array(model.body_mass)
@@ -249,15 +249,15 @@ def test_host_episode_runs_and_is_deterministic(host_episode):
 
 
 def test_host_episode_seed_tree_and_chunk(host_episode):
-    """setup() is Episode.setup; chunk() by chunk gives run()'s records."""
-    from riskdr_core.episode import Episode
+    """setup() is the jitted episode's seed tree; chunk() by chunk gives run()'s records."""
+    from riskdr_core.episode import JaxEpisode
 
     ep = host_episode
     params = ep.planner.default_params()
     key = seed_keys([3])[0]
-    ref = Episode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
-                  planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
-                  exec_grid=ep.exec_grid).setup(key)
+    ref = JaxEpisode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
+                     planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
+                     exec_grid=ep.exec_grid).setup(key)
     setup = ep.setup(key)
     for x, y in zip(jax.tree.leaves(setup), jax.tree.leaves(ref), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
