@@ -74,6 +74,10 @@ class StudySpec(_Model):
     figure_domains: list[int] | None = Field(
         None, description="R values (episode.domains) shown as panels of fig2b_position_error "
                           "(default: up to three of the grid's R values)")
+    reference: dict[str, Any] | None = Field(
+        None, description="grid axis -> value naming each cell's reference for paired.csv: "
+                          "the cell with these values and the same values on the other axes "
+                          "(default: the first value of the risk axis, if any; {} for none)")
     seed_batch: int | None = Field(
         None, ge=1, description="run at most this many seeds per call (bounds memory; "
                                 "default: all seeds of a cell in one vmapped call)")

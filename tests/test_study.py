@@ -280,6 +280,42 @@ def test_outputs_and_figures_from_synthetic_results(tmp_path):
     assert (out / "fig2a_cost.pdf").exists() and (out / "summary.md").exists()
 
 
+def test_paired_differences_against_the_reference(tmp_path):
+    """cost = cell index + seed / 10: every cell is exactly its index ahead of the first."""
+    grid = {"episode.domains": [0, 4], "risk.name": ["mean", "max", "min"]}
+    out, _, cells = synthetic(tmp_path, grid)
+    S.write_outputs(S.load_results(out), figures=False)
+    import csv
+
+    rows = list(csv.DictReader((out / "paired.csv").open()))
+    # the reference of each operator is `mean` at the same R
+    assert [(r["cell"], r["reference"]) for r in rows] == [
+        (cells[i].id, cells[j].id) for i, j in ((1, 0), (2, 0), (4, 3), (5, 3))]
+    r = rows[0]
+    assert (r["episode.domains"], r["risk.name"]) == ("0", "max")
+    assert float(r["time_avg_cost_mean_diff"]) == pytest.approx(1.0)
+    assert float(r["time_avg_cost_ci_low"]) == pytest.approx(1.0)
+    assert float(r["time_avg_cost_ci_high"]) == pytest.approx(1.0)
+    assert float(r["time_avg_cost_median_diff"]) == pytest.approx(1.0)
+    assert float(r["final_position_error_mean_diff"]) == 0.0
+    assert int(r["time_avg_cost_n"]) == 3 == int(r["n_trials"])
+    assert float(r["success_rate"]) == pytest.approx(1 / 3) and float(r["success_diff"]) == 0
+    assert (r["time_to_goal_reached"], r["time_to_goal_median"], r["time_to_goal_n_both"]) == (
+        "1", "1.0", "1")
+    assert float(rows[3]["time_avg_cost_mean_diff"]) == pytest.approx(2.0)
+    summary = (out / "summary.md").read_text()
+    assert "## Paired differences against the reference" in summary
+    assert "`risk.name` = mean" in summary and "+1 [+1, +1]" in summary
+
+
+def test_reference_is_validated_before_running(tmp_path, capsys, cli_main):
+    code, _, err = cli_main(["study", "--preset", "quick", "--out", str(tmp_path / "r"),
+                             "--set", "study.reference.risk.name=meen"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "study.reference.risk.name='meen'" in err and "'mean', 'max', 'min'" in err
+    assert not (tmp_path / "r" / "cells").exists()
+
+
 def test_figures_without_domain_axis(tmp_path):
     out, _, _ = synthetic(tmp_path, {"algorithm.config.sigma": [0.2, 0.4, 0.8]})
     S.write_outputs(S.load_results(out))

@@ -17,6 +17,7 @@ from typing import Any
 from riskdr_core.grid import Cell, StudyConfig, expand, load_preset, load_study
 from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.study.groups import Group, GroupRunner, group_cells
+from riskdr_core.study.paired import reference_map
 from riskdr_core.study.store import (
     STUDY_FORMAT,
     StudyResults,
@@ -101,6 +102,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
     """
     study = _resolve(config)
     cells = expand(study)
+    reference_map(study, cells)  # validate study.reference before anything runs
     groups = group_cells(cells)
     seeds = study.seed_list()
     out = prepare_out_dir(out_dir)

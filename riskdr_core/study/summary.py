@@ -51,8 +51,12 @@ def _fmt(ms: tuple[float, float], digits: int = 4) -> str:
     return f"{m:.{digits}g} ± {se:.2g}"
 
 
-def summary_markdown(results: StudyResults) -> str:
-    """The ``summary.md`` table: mean ± SE per cell."""
+def summary_markdown(results: StudyResults,
+                     paired_rows: list[dict[str, Any]] | None = None) -> str:
+    """``summary.md``: mean ± SE per cell, then the paired differences of each cell against
+    its reference (:mod:`riskdr_core.study.paired`; ``paired_rows`` as
+    :func:`~riskdr_core.study.paired.paired_rows` gives them, computed when None)."""
+    from riskdr_core.study import paired
     st = results.config.study
     seeds = results.config.seed_list()
     axes = [p for p, _ in results.axes]
@@ -78,6 +82,7 @@ def summary_markdown(results: StudyResults) -> str:
     if results.missing:
         lines += ["", f"Not finished: {len(results.missing)} cell(s): "
                   + ", ".join(f"`{m}`" for m in results.missing)]
+    lines += paired.paired_markdown(results, paired_rows)
     return "\n".join(lines) + "\n"
 
 
@@ -98,10 +103,15 @@ def trials_csv(results: StudyResults) -> str:
 
 
 def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
-    """Write trials.csv (+ .parquet with pyarrow), curves.npz, summary.md and figures."""
+    """Write trials.csv (+ .parquet with pyarrow), paired.csv, curves.npz, summary.md and
+    figures."""
+    from riskdr_core.study import paired
+
     out = results.out_dir
-    written = [out / "trials.csv", out / "curves.npz", out / "summary.md"]
+    rows = paired.paired_rows(results)
+    written = [out / "trials.csv", out / "paired.csv", out / "curves.npz", out / "summary.md"]
     atomic_write_text(out / "trials.csv", trials_csv(results))
+    atomic_write_text(out / "paired.csv", paired.paired_csv(results, rows))
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -119,7 +129,7 @@ def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
         for k, v in cv.items():
             arrays[f"{cid}/{k}"] = v
     atomic_write_npz(out / "curves.npz", arrays)
-    atomic_write_text(out / "summary.md", summary_markdown(results))
+    atomic_write_text(out / "summary.md", summary_markdown(results, rows))
     if figures:
         from riskdr_core.study.figures import make_figures
 
