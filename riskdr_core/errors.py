@@ -20,3 +20,7 @@ class PluginLoadError(RiskdrError):
 
 class ConfigError(RiskdrError, ValueError):
     """Invalid configuration: names the field, the value and what is allowed."""
+
+
+class OutputError(RiskdrError, OSError):
+    """An output file or folder that cannot be written: names the path and the reason."""

@@ -17,14 +17,27 @@ def _plt():
 
 
 def save(fig, stem: Path) -> list[Path]:
-    """Save ``stem.png`` and ``stem.pdf``; returns both paths."""
+    """Save ``stem.png`` and ``stem.pdf`` (each rendered in memory, then written with
+    write-then-rename: a failed write keeps the previous file); returns both paths.
+
+    Raises:
+      OutputError: a file cannot be written (one line).
+    """
+    import io
+
+    from riskdr_core.results import atomic_write_bytes
+
     stem = Path(stem)
     out = []
-    for ext in ("png", "pdf"):
-        path = stem.with_suffix(f".{ext}")
-        fig.savefig(path, dpi=150, bbox_inches="tight")
-        out.append(path)
-    _plt().close(fig)
+    try:
+        for ext in ("png", "pdf"):
+            path = stem.with_suffix(f".{ext}")
+            buf = io.BytesIO()
+            fig.savefig(buf, format=ext, dpi=150, bbox_inches="tight")
+            atomic_write_bytes(path, buf.getvalue())
+            out.append(path)
+    finally:
+        _plt().close(fig)
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import subprocess
@@ -12,7 +13,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from riskdr_core.errors import ConfigError
+from riskdr_core.errors import ConfigError, OutputError
 
 
 def prepare_out_dir(path: str | Path) -> Path:
@@ -27,38 +28,73 @@ def prepare_out_dir(path: str | Path) -> Path:
     return p
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write-then-rename: a reader never sees a half-written file."""
+def output_error(path: str | Path, exc: OSError) -> OutputError:
+    """An :class:`OSError` while writing ``path`` as a one-line user error."""
+    why = exc.strerror or type(exc).__name__
+    return OutputError(f"cannot write {str(path)!r}: {why}")
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write-then-rename: a reader never sees a half-written file, and a failed write
+    (a full disk) leaves the previous file as it was.
+
+    Raises:
+      OutputError: the OS refused the write (one line: the path and the reason).
+    """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise output_error(path, exc) from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, 0o644)  # mkstemp creates 0600 files
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise output_error(path, exc) from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def _json_default(o: Any) -> Any:
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """:func:`atomic_write_bytes` of UTF-8 text."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def json_safe(data: Any) -> Any:
+    """``data`` with every non-finite float (NaN, ±inf) replaced by ``None``, so that strict
+    JSON parsers read it (NumPy scalars and arrays become Python values)."""
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [json_safe(v) for v in data]
     try:
         import numpy as np
 
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
+        if isinstance(data, np.ndarray):
+            return json_safe(data.tolist())
+        if isinstance(data, np.generic):
+            data = data.item()
     except ImportError:  # pragma: no cover
         pass
+    if isinstance(data, float) and not math.isfinite(data):
+        return None
+    return data
+
+
+def _json_default(o: Any) -> Any:
     return str(o)
 
 
 def atomic_write_json(path: str | Path, data: Any) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default,
-                                       allow_nan=True) + "\n")
+    """Write strict JSON (non-finite numbers as ``null``) with :func:`atomic_write_text`."""
+    atomic_write_text(path, json.dumps(json_safe(data), indent=2, default=_json_default,
+                                       allow_nan=False) + "\n")
 
 
 def _git_revision() -> str | None:

@@ -27,6 +27,7 @@ from riskdr_core import study as S  # noqa: N812
 from riskdr_core.cli.main import app
 from riskdr_core.study import groups as study_groups
 from riskdr_core.study import stats as study_stats
+from riskdr_core.study import store
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -521,7 +522,8 @@ def test_resume_skips_finished_cells(tiny, tmp_path):
 
     # cells made by other code are kept, with a note
     js = out / "cells" / f"{res0.cells[0].id}.json"
-    js.write_text(json.dumps(dict(json.loads(js.read_text()), code={"git_revision": "x"})))
+    rec = dict(json.loads(js.read_text()), code={"git_revision": "x"})
+    js.write_text(json.dumps(dict(rec, record_sha256=store.record_digest(rec))))
     notes = []
     res = S.run_study(study_dict(TINY_GRID), out, log=notes.append)
     assert res.computed == [] and any("computed by other code" in n for n in notes)
@@ -535,11 +537,14 @@ def test_resume_skips_finished_cells(tiny, tmp_path):
     assert res.computed == [victim]
     assert any(victim in n and "hash mismatch" in n for n in notes)
 
-    # a changed config gets new cells (the old files are ignored, never mixed in)
-    notes = []
+    # a changed config is another study: refused, or with --force it gets new cells (the
+    # old files are ignored, never mixed in)
     changed = study_dict(TINY_GRID, algorithm={"name": "predictive_sampling",
                                                "config": {"sigma": 0.3}})
-    res = S.run_study(changed, out, log=notes.append)
+    with pytest.raises(ConfigError, match="--force"):
+        S.run_study(changed, out, log=lambda m: None)
+    notes = []
+    res = S.run_study(changed, out, log=notes.append, force=True)
     assert len(res.computed) == 4 and not set(res.computed) & {c.id for c in res0.cells}
     assert any("ignoring 4 cell file(s)" in n for n in notes)
     assert {t["cell"] for t in res.trials} == set(res.computed)

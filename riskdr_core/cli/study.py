@@ -22,7 +22,8 @@ def study(
     out: Annotated[Path | None, typer.Option(
         help="Results directory (default: results/<preset or file name>).")] = None,
     force: Annotated[bool, typer.Option(
-        "--force", help="Recompute every cell, even finished ones.")] = False,
+        "--force", help="Recompute every cell, even finished ones; replace another study "
+                        "found in OUT.")] = False,
     list_presets: Annotated[bool, typer.Option(
         "--list-presets", help="List the shipped presets and exit.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures at the end.")] = True,
@@ -35,8 +36,10 @@ def study(
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
 
-    Writes study.json, environment.json, cells/, trials.csv, curves.npz, summary.md and
-    figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
+    Writes study.json, environment.json, cells/, trials.csv, paired.csv, curves.npz,
+    summary.md and figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
+    OUT belongs to one study: another study there is refused without --force, and a study
+    that is running holds a lock on it.
     """
     from riskdr_core import grid
 
@@ -67,7 +70,8 @@ def study(
                     figures=figures)
     typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
                f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
-    typer.echo(f"wrote {out_dir} (summary.md, trials.csv, figures)")
+    typer.echo(f"wrote {out_dir} (summary.md, trials.csv, paired.csv"
+               + (", figures)" if figures else ")"))
 
 
 def _set_cpu_devices(n: int) -> None:
@@ -89,7 +93,8 @@ def _set_cpu_devices(n: int) -> None:
 def plot(
     results: Annotated[Path, typer.Argument(help="A study results directory.")],
 ) -> None:
-    """Regenerate a study's figures, summary.md, trials.csv and curves.npz from its cells."""
+    """Regenerate a study's figures, summary.md, trials.csv, paired.csv and curves.npz from
+    its cells."""
     from riskdr_core.study import load_results, write_outputs
 
     res = load_results(results)

@@ -16,7 +16,8 @@ committed at once, atomically::
                           only when this file exists and matches its .npz (sha256)
       trials.csv          one row per cell × seed (plus trials.parquet if pyarrow is present)
       curves.npz          per-step curves of every cell: "<id>/time", "<id>/position_error"...
-      summary.md          mean ± SE per cell
+      paired.csv          each cell against its reference cell (paired per-seed differences)
+      summary.md          mean ± SE per cell, then the paired differences
       fig2a_cost.png/pdf, fig2b_position_error.png/pdf, cost_vs_<param>.png/pdf
 
 Re-running the same command resumes: finished cells whose config hash and seeds match are
@@ -26,7 +27,16 @@ SIGKILL) loses at most the cell in progress.
 
 Timing: ``planning_ms`` is the wall time of a cell's run divided by its number of replans,
 with the ``S`` seeds batched in one call (it includes the execution steps on the true model
-and excludes compilation); ``planning_ms_per_seed`` divides it by ``S`` further.
+and excludes compilation); ``planning_ms_per_seed`` divides it by ``S`` further. Jittable
+backends compile ahead of time; a host backend (``mujoco``) JIT-compiles its planner
+functions during the first call of a compile group, so that cell's time includes it: its
+``timing`` says ``includes_jit: true`` and ``summary.md`` marks it with †.
+
+Ownership: a results directory belongs to one study (``study.json``); another study there
+is refused unless ``force=True``, and a running study holds an exclusive lock on it
+(:mod:`riskdr_core.study.owner`). Every output is written with write-then-rename; output
+paths are checked before anything runs. JSON files are strict: non-finite numbers are
+``null``.
 
 Devices: with several local devices (GPUs, or CPU devices from
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, about 2x faster on a 2-core CPU) the
@@ -40,7 +50,9 @@ The package holds one concept per module:
 * :mod:`riskdr_core.study.run`: :func:`run_study`, the resumable loop over the groups;
 * :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks,
   :func:`load_results` and :class:`StudyResults`;
+* :mod:`riskdr_core.study.owner`: the results directory's owner and lock;
 * :mod:`riskdr_core.study.stats`: statistics as pure NumPy functions;
+* :mod:`riskdr_core.study.paired`: the reference rule and paired comparisons;
 * :mod:`riskdr_core.study.summary`: ``summary.md``, ``trials.csv`` and the other tables;
 * :mod:`riskdr_core.study.figures`: the figures.
 """

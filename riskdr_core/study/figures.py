@@ -49,14 +49,28 @@ def _axis_title(path: str) -> str:
             "planner.samples": "samples K"}.get(path, path)
 
 
-def _numeric_axes(results: StudyResults) -> list[str]:
+def _numeric_axes(axes: list[tuple[str, list]]) -> list[str]:
     out = []
-    for path, values in results.axes:
+    for path, values in axes:
         if path == DOMAINS_AXIS or len(values) < 2 or plugin_field(path):
             continue
         if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
             out.append(path)
     return out
+
+
+def _sweep_stems(axes: list[tuple[str, list]]) -> dict[str, str]:
+    """Numeric axis path -> the stem of its ``cost_vs_<param>`` figure."""
+    paths = _numeric_axes(axes)
+    names = [p.rsplit(".", 1)[-1] for p in paths]
+    return {p: f"cost_vs_{n}" if names.count(n) == 1 else f"cost_vs_{p}".replace(".", "_")
+            for p, n in zip(paths, names, strict=True)}
+
+
+def figure_files(axes: list[tuple[str, list]]) -> list[str]:
+    """The file names :func:`make_figures` writes for a study with these grid axes."""
+    stems = ["fig2a_cost", "fig2b_position_error", *_sweep_stems(axes).values()]
+    return [f"{s}.{ext}" for s in stems for ext in ("png", "pdf")]
 
 
 def default_figure_domains(values: list[int]) -> list[int]:
@@ -120,11 +134,8 @@ def make_figures(results: StudyResults) -> list[Path]:
                                ylabel="block position error [m]")
 
     # cost vs each swept numeric parameter, one line per value of the other axes
-    names = [p.rsplit(".", 1)[-1] for p in _numeric_axes(results)]
-    for path in _numeric_axes(results):
+    for path, stem in _sweep_stems(results.axes).items():
         name = path.rsplit(".", 1)[-1]
-        stem = f"cost_vs_{name}" if names.count(name) == 1 else f"cost_vs_{path}".replace(
-            ".", "_")
         rest = [p for p, _ in results.axes if p != path]
         xs = [v for p, vals in results.axes if p == path for v in vals]
         by_line: dict[str, list[float]] = {}

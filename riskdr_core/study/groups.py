@@ -127,6 +127,7 @@ class GroupRunner:
         self.episode: Any = None
         self.fn: Callable[..., Any] | None = None
         self.compile_s = 0.0
+        self._aot = True
         self.task: Any = None
         if self.cache_key in _COMPILED:
             _COMPILED.move_to_end(self.cache_key)
@@ -172,6 +173,7 @@ class GroupRunner:
         comps = build.load_components(cfg)
         risks = tuple(build.load_risk(r) for r in self.group.bank)
         t0 = time.perf_counter()
+        self._aot = bool(comps.backend.jittable)
         if comps.backend.jittable:
             self.episode = build.build_episode(cfg, risks=risks, comps=comps)
             self.sharded = len(self.devices) > 1
@@ -217,9 +219,13 @@ class GroupRunner:
         from riskdr_core import metrics
 
         compile_s = 0.0
-        if self.fn is None:
+        first = self.fn is None
+        if first:
             self._build(cells)
             compile_s = self.compile_s
+        # jittable backends compile ahead of time (in compile_s); a host episode compiles
+        # its jitted planner functions during its first call, inside the timed wall time
+        jit_in_wall = first and not self._aot
         if not self.stacked:
             cells = cells[:1]
         params = self._params(self.episode.planner, cells)
@@ -248,6 +254,7 @@ class GroupRunner:
             curves = {k: np.asarray(v, np.float64) for k, v in metrics.curves(res_i).items()}
             curves["time"] = np.arange(n) * period
             timing = {"wall_s": wall, "compile_s": compile_s if i == 0 else 0.0,
+                      "includes_jit": jit_in_wall,
                       "num_replans": n, "num_seeds": S, "seed_batch": b,
                       "seeds_per_call": self.call_size,
                       "cells_per_call": self.cpc if self.stacked else 1,

@@ -17,6 +17,7 @@ from typing import Any
 from riskdr_core.grid import Cell, StudyConfig, expand, load_preset, load_study
 from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.study.groups import Group, GroupRunner, group_cells
+from riskdr_core.study.owner import check_owner, exclusive_lock
 from riskdr_core.study.paired import reference_map
 from riskdr_core.study.store import (
     STUDY_FORMAT,
@@ -27,7 +28,7 @@ from riskdr_core.study.store import (
     read_cell,
     write_cell,
 )
-from riskdr_core.study.summary import write_outputs
+from riskdr_core.study.summary import check_output_paths, write_outputs
 
 
 @contextlib.contextmanager
@@ -80,40 +81,10 @@ def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
                            risk_index=groups[gid[c.id]].risk_index[c.id]) for c in cells]}
 
 
-def run_study(config: StudyConfig | str | Path | dict[str, Any],
-              out_dir: str | Path = "results/study", *, force: bool = False,
-              progress: bool = False, log: Callable[[str], None] = print,
-              on_cell: Callable[[Cell, dict[str, Any]], None] | None = None,
-              figures: bool = True) -> StudyResults:
-    """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
-
-    Args:
-      config: a :class:`~riskdr_core.grid.StudyConfig`, a study file path, a dict, or a
-        preset name.
-      out_dir: the results directory (created; an existing file there is an error).
-      force: recompute every cell, even finished ones.
-      progress: show a rich progress bar (with ETA) over cells.
-      log: where notes go (skipped / recomputed cells, compile times).
-      on_cell: called as ``on_cell(cell, timing)`` after each *computed* cell is committed.
-      figures: write figures (trials.csv, curves.npz and summary.md are always written).
-
-    Raises:
-      ConfigError: invalid study config or results directory (nothing runs).
-    """
-    study = _resolve(config)
-    cells = expand(study)
-    reference_map(study, cells)  # validate study.reference before anything runs
-    groups = group_cells(cells)
-    seeds = study.seed_list()
-    out = prepare_out_dir(out_dir)
+def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], *,
+          force: bool, log: Callable[[str], None]) -> tuple[dict[str, bool], list[str]]:
+    """Which cells to run (cell id -> True) and which are finished (skipped), with notes."""
     cells_dir = out / "cells"
-    cells_dir.mkdir(exist_ok=True)
-    clean_temp_files(cells_dir)
-    atomic_write_json(out / "study.json", study_record(study, cells, groups))
-    env = environment()
-    code = code_version(env)
-    atomic_write_json(out / "environment.json", env)
-
     ids = {c.id for c in cells}
     stale = sorted(p.stem for p in cells_dir.glob("*.json") if p.stem not in ids)
     if stale:
@@ -143,39 +114,85 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
             "recompute them")
     if skipped:
         log(f"resuming: {len(skipped)} of {len(cells)} cells already finished in {out}")
-    computed: list[str] = []
-    try:
-        with _progress(progress, len(cells), log) as (update, say):
-            update(completed=len(skipped), description="study")
-            for gi, g in enumerate(groups):
-                pending = [c for c in g.cells if todo[c.id]]
-                if not pending:
-                    continue
-                runner = GroupRunner(g, seeds, study.study.seed_batch,
-                                      study.study.cells_per_call)
-                while pending:
-                    call_cells = pending[:runner.cells_per_call]
-                    update(description=(f"compiling group {gi + 1}/{len(groups)}"
-                                        if runner.fn is None else call_cells[0].name))
-                    done = runner.run_many(call_cells)  # the first len(done) of call_cells
-                    pending = pending[len(done):]
-                    for c, (trials, curves, timing) in zip(call_cells, done, strict=False):
-                        if timing["compile_s"]:
-                            say(f"group {gi + 1}/{len(groups)} ({len(g.cells)} cells, risk "
-                                f"bank {[r.name for r in g.bank]}): compiled in "
-                                f"{timing['compile_s']:.1f} s")
-                        write_cell(out, c, seeds, trials, curves, timing, code)
-                        computed.append(c.id)
-                        update(advance=1, description=c.name)
-                        say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
-                            f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
-                        if on_cell is not None:
-                            on_cell(c, timing)
-    except KeyboardInterrupt:
-        log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
-            f"{out}; run the same command again to resume")
-        raise
-    results = collect(out, study, cells, seeds)
-    results.computed, results.skipped = computed, skipped
-    write_outputs(results, figures=figures)
-    return results
+    return todo, skipped
+
+
+def run_study(config: StudyConfig | str | Path | dict[str, Any],
+              out_dir: str | Path = "results/study", *, force: bool = False,
+              progress: bool = False, log: Callable[[str], None] = print,
+              on_cell: Callable[[Cell, dict[str, Any]], None] | None = None,
+              figures: bool = True) -> StudyResults:
+    """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
+
+    Args:
+      config: a :class:`~riskdr_core.grid.StudyConfig`, a study file path, a dict, or a
+        preset name.
+      out_dir: the results directory (created; an existing file there is an error).
+      force: recompute every cell, even finished ones, and replace another study found in
+        ``out_dir`` (without it, a directory holding another study is refused).
+      progress: show a rich progress bar (with ETA) over cells.
+      log: where notes go (skipped / recomputed cells, compile times).
+      on_cell: called as ``on_cell(cell, timing)`` after each *computed* cell is committed.
+      figures: write figures (trials.csv, curves.npz and summary.md are always written).
+
+    Raises:
+      ConfigError: invalid study config, or ``out_dir`` holds another study or is in use by
+        another process (nothing runs).
+      OutputError: an output path cannot be written (checked before anything runs; a
+        write that fails at the end loses no committed cell).
+    """
+    study = _resolve(config)
+    cells = expand(study)
+    reference_map(study, cells)  # validate study.reference before anything runs
+    groups = group_cells(cells)
+    seeds = study.seed_list()
+    out = prepare_out_dir(out_dir)
+    check_output_paths(out, study.axes(), figures=figures)
+    with exclusive_lock(out):
+        if check_owner(out, study, force=force):
+            log(f"note: {out} held another study; replacing it (--force)")
+        cells_dir = out / "cells"
+        cells_dir.mkdir(exist_ok=True)
+        clean_temp_files(cells_dir)
+        atomic_write_json(out / "study.json", study_record(study, cells, groups))
+        env = environment()
+        code = code_version(env)
+        atomic_write_json(out / "environment.json", env)
+
+        todo, skipped = _plan(out, cells, seeds, code, force=force, log=log)
+        computed: list[str] = []
+        try:
+            with _progress(progress, len(cells), log) as (update, say):
+                update(completed=len(skipped), description="study")
+                for gi, g in enumerate(groups):
+                    pending = [c for c in g.cells if todo[c.id]]
+                    if not pending:
+                        continue
+                    runner = GroupRunner(g, seeds, study.study.seed_batch,
+                                          study.study.cells_per_call)
+                    while pending:
+                        call_cells = pending[:runner.cells_per_call]
+                        update(description=(f"compiling group {gi + 1}/{len(groups)}"
+                                            if runner.fn is None else call_cells[0].name))
+                        done = runner.run_many(call_cells)  # the first len(done) of call_cells
+                        pending = pending[len(done):]
+                        for c, (trials, curves, timing) in zip(call_cells, done, strict=False):
+                            if timing["compile_s"]:
+                                say(f"group {gi + 1}/{len(groups)} ({len(g.cells)} cells, risk "
+                                    f"bank {[r.name for r in g.bank]}): compiled in "
+                                    f"{timing['compile_s']:.1f} s")
+                            write_cell(out, c, seeds, trials, curves, timing, code)
+                            computed.append(c.id)
+                            update(advance=1, description=c.name)
+                            say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
+                                f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
+                            if on_cell is not None:
+                                on_cell(c, timing)
+        except KeyboardInterrupt:
+            log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
+                f"{out}; run the same command again to resume")
+            raise
+        results = collect(out, study, cells, seeds)
+        results.computed, results.skipped = computed, skipped
+        write_outputs(results, figures=figures)
+        return results

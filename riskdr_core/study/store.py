@@ -17,24 +17,29 @@ import contextlib
 import hashlib
 import io
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
 from riskdr_core.config import RunConfig
 from riskdr_core.errors import ConfigError
 from riskdr_core.grid import Cell, StudyConfig, load_study, plugin_field
-from riskdr_core.results import atomic_write_json
+from riskdr_core.results import atomic_write_bytes, atomic_write_json, json_safe
 
 CELL_FORMAT = "riskdr-study-cell/1"
 STUDY_FORMAT = "riskdr-study/1"
 CURVES = ("cost", "position_error", "orientation_error")
 METRICS = ("time_avg_cost", "final_position_error", "final_orientation_error",
-           "time_to_goal", "success", "planning_ms", "planning_ms_per_seed", "nonfinite")
+           "time_to_goal", "success", "planning_ms", "planning_ms_per_seed", "nonfinite",
+           "diverged")
+"""The metric columns of ``trials.csv``, after ``cell``, the grid axes and ``seed``."""
+_TRIAL_KEYS = {"nonfinite": "nonfinite_rollouts"}  # trials.csv column -> cell record key
+_NAN = float("nan")  # one object, as json's NaN: rows with a missing value compare equal
+_FLAGS = ("success", "diverged")  # booleans; a record without ``diverged`` did not diverge
 
 
 # ------------------------------------------------------------------------------ results
@@ -49,7 +54,8 @@ class StudyResults:
       trials: one row per finished cell × seed, as in ``trials.csv``: ``cell``, one column
         per grid axis (its path), ``seed`` and the metrics (``time_avg_cost``,
         ``final_position_error``, ``final_orientation_error``, ``time_to_goal``, ``success``,
-        ``planning_ms``, ``planning_ms_per_seed``, ``nonfinite``).
+        ``planning_ms``, ``planning_ms_per_seed``, ``nonfinite``: non-finite planner
+        rollouts, ``diverged``: the true-model simulation diverged).
       curves: cell id -> ``{"time": (N,), "cost" | "position_error" | "orientation_error":
         (S, N)}``.
       timing: cell id -> ``{wall_s, compile_s, num_replans, planning_ms, ...}``.
@@ -100,6 +106,55 @@ def _match(cell: Cell, key: str, value: Any) -> bool:
 
 
 # ------------------------------------------------------------------------------ cell files
+class _Trial(BaseModel):
+    """One trial of a cell record (more keys are allowed)."""
+
+    model_config = ConfigDict(extra="allow")
+    seed: StrictInt
+    time_avg_cost: float | None
+    final_position_error: float | None
+    final_orientation_error: float | None
+    time_to_goal: float | None
+    success: StrictBool
+    diverged: StrictBool = False
+
+
+class CellRecord(BaseModel):
+    """The schema of ``cells/<id>.json`` (more keys are allowed).
+
+    ``record_sha256`` is the sha256 of the record's other keys (canonical JSON), so an edited
+    or damaged record is recomputed; ``curves_sha256`` that of the .npz.
+    """
+
+    model_config = ConfigDict(extra="allow")
+    format: str
+    id: str
+    config_hash: str
+    seeds: list[StrictInt]
+    values: dict[str, Any]
+    labels: dict[str, str]
+    config: dict[str, Any]
+    trials: list[_Trial]
+    timing: dict[str, Any]
+    curves_file: str
+    curves_sha256: str
+    record_sha256: str | None = None
+
+
+def record_digest(rec: dict[str, Any]) -> str:
+    """sha256 of a cell record without its ``record_sha256`` (canonical, strict JSON)."""
+    payload = {k: v for k, v in rec.items() if k != "record_sha256"}
+    text = json.dumps(json_safe(payload), sort_keys=True, allow_nan=False,
+                      separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _schema_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    where = ".".join(str(x) for x in err["loc"]) or "record"
+    return f"it does not follow the cell file schema ({where}: {err['msg']})"
+
+
 def cell_json(out: Path, cell_id: str) -> Path:
     return out / "cells" / f"{cell_id}.json"
 
@@ -117,20 +172,15 @@ def _sha256(path: Path) -> str:
 
 
 def atomic_write_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
-    """Write-then-rename an .npz; returns its sha256."""
+    """Write-then-rename an .npz; returns its sha256.
+
+    Raises:
+      OutputError: the OS refused the write.
+    """
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     data = buf.getvalue()
-    tmp = path.parent / f".{path.name}.{os.getpid()}.tmp"
-    try:
-        with tmp.open("wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, data)
     return hashlib.sha256(data).hexdigest()
 
 
@@ -144,16 +194,19 @@ def write_cell(out: Path, cell: Cell, seeds: list[int], trials: list[dict[str, A
                code: dict[str, Any] | None = None) -> None:
     """Commit one finished cell: its .npz first, then its .json (the commit marker).
 
-    ``code`` (:func:`code_version`) records which code computed the cell.
+    ``code`` (:func:`code_version`) records which code computed the cell. Non-finite
+    numbers are stored as ``null`` (strict JSON) and read back as NaN.
     """
     npz = cell_npz(out, cell.id)
     digest = atomic_write_npz(npz, curves)
-    atomic_write_json(cell_json(out, cell.id), {
+    rec = json_safe({
         "format": CELL_FORMAT, "id": cell.id, "config_hash": cell.hash, "seeds": seeds,
         "values": cell.values, "labels": cell.labels,
         "config": cell.config.model_dump(mode="json"), "trials": trials, "timing": timing,
         "curves_file": npz.name, "curves_sha256": digest, "code": code or {},
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    rec["record_sha256"] = record_digest(rec)
+    atomic_write_json(cell_json(out, cell.id), rec)
 
 
 def read_cell(out: Path, cell: Cell, seeds: list[int]
@@ -171,10 +224,18 @@ def read_cell(out: Path, cell: Cell, seeds: list[int]
         return None, f"unreadable cell file ({type(exc).__name__})"
     if not isinstance(rec, dict) or rec.get("format") != CELL_FORMAT:
         return None, "unknown cell file format"
-    if rec.get("config_hash") != cell.hash or rec.get("id") != cell.id:
+    try:
+        CellRecord.model_validate(rec)
+    except ValidationError as exc:
+        return None, _schema_error(exc)
+    if rec["config_hash"] != cell.hash or rec["id"] != cell.id:
         return None, "it was made with another config (hash mismatch)"
-    if rec.get("seeds") != seeds:
-        return None, f"it was made with seeds {rec.get('seeds')} (now {seeds})"
+    if rec["seeds"] != seeds:
+        return None, f"it was made with seeds {rec['seeds']} (now {seeds})"
+    if rec.get("record_sha256") is not None and rec["record_sha256"] != record_digest(rec):
+        return None, "its record does not match its sha256 (edited or damaged)"
+    if [t["seed"] for t in rec["trials"]] != seeds:
+        return None, "it lacks trials for every seed"
     npz = cell_npz(out, cell.id)
     if not npz.is_file() or _sha256(npz) != rec.get("curves_sha256"):
         return None, "its curves file is missing or does not match"
@@ -183,10 +244,9 @@ def read_cell(out: Path, cell: Cell, seeds: list[int]
             curves = {k: np.asarray(z[k]) for k in z.files}
     except (OSError, ValueError) as exc:
         return None, f"unreadable curves file ({type(exc).__name__})"
-    if any(k not in curves or curves[k].shape[0] != len(seeds) for k in CURVES):
+    if any(k not in curves or curves[k].ndim != 2 or curves[k].shape[0] != len(seeds)
+           for k in CURVES) or "time" not in curves:
         return None, "its curves file lacks curves for every seed"
-    if len(rec.get("trials", [])) != len(seeds):
-        return None, "it lacks trials for every seed"
     rec["curves"] = curves
     return rec, None
 
@@ -229,8 +289,11 @@ def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
                 row[path] = row_value(path, v, c.labels[path])
             row["seed"] = t["seed"]
             for m in METRICS:
-                key = "nonfinite_rollouts" if m == "nonfinite" else m
-                row[m] = t.get(key, float("nan"))
+                v = t.get(_TRIAL_KEYS.get(m, m))
+                if m in _FLAGS:
+                    row[m] = bool(v)
+                else:
+                    row[m] = _NAN if v is None else v
             trials.append(row)
     return StudyResults(out, study, cells, trials, curves, timing, missing=missing)
 

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from riskdr_core.results import atomic_write_text
+from riskdr_core.errors import OutputError
+from riskdr_core.results import atomic_write_bytes, atomic_write_text
 from riskdr_core.study.stats import mean_se
 from riskdr_core.study.store import METRICS, StudyResults, atomic_write_npz, row_value
 
@@ -25,7 +26,10 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
     """Per finished cell: grid labels, ``n`` and ``(mean, se)`` of each metric.
 
     ``success`` is the success rate (mean of 0/1 over seeds, SE with ddof = 1);
-    ``time_to_goal`` averages the trials that reached the goal only.
+    ``time_to_goal`` averages the trials that reached the goal only. Counts: ``successes``,
+    ``diverged`` (trials whose true-model simulation diverged; never successes),
+    ``nonfinite_total`` (non-finite planner rollouts over all trials); ``includes_jit``:
+    the cell's ``planning_ms`` includes JIT compilation (see :mod:`riskdr_core.study`).
     """
     out = []
     for c in results.cells:
@@ -40,6 +44,11 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
             d[m] = mean_se([r[m] for r in rows])
         d["success"] = mean_se([1.0 if r["success"] else 0.0 for r in rows])
         d["successes"] = sum(bool(r["success"]) for r in rows)
+        d["diverged"] = sum(bool(r.get("diverged", False)) for r in rows)
+        d["nonfinite_total"] = int(sum(r["nonfinite"] for r in rows
+                                       if isinstance(r["nonfinite"], int | float)
+                                       and math.isfinite(r["nonfinite"])))
+        d["includes_jit"] = bool(results.timing.get(c.id, {}).get("includes_jit", False))
         out.append(d)
     return out
 
@@ -67,17 +76,24 @@ def summary_markdown(results: StudyResults,
               f"finished), seeds per cell: S = {len(seeds)}",
               f"- grid: {', '.join(f'`{p}` ({len(v)})' for p, v in results.axes) or 'none'}",
               "- mean ± standard error over seeds; time to goal over successful trials only; "
-              "ms/replan: wall time per replan with all S seeds batched (excl. compile)", ""]
+              "diverged: trials whose true-model simulation diverged (never a success, "
+              "metrics NaN); non-finite: planner rollouts with a non-finite cost, summed "
+              "over trials",
+              "- ms/replan: wall time per replan with all S seeds batched, excluding "
+              "compilation; † marks a cell whose time includes JIT compilation (the first "
+              "cell of a compile group on a host backend)", ""]
     head = ["cell", *axes, "time-avg cost", "final pos. err [m]", "final ori. err [rad]",
-            "success", "time to goal [s]", "ms/replan"]
+            "success", "time to goal [s]", "diverged", "non-finite", "ms/replan"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join("---" for _ in head) + "|")
     for d in summarize(results):
         rate = d["success"][0]
+        ms = d["planning_ms"][0]
         row = [f"`{d['cell']}`", *[str(d["values"][p]) for p in axes], _fmt(d["time_avg_cost"]),
                _fmt(d["final_position_error"], 3), _fmt(d["final_orientation_error"], 3),
                f"{rate:.0%} ({d['successes']}/{d['n']})", _fmt(d["time_to_goal"], 3),
-               f"{d['planning_ms'][0]:.1f}"]
+               f"{d['diverged']}/{d['n']}", str(d["nonfinite_total"]),
+               (f"{ms:.1f}" if math.isfinite(ms) else "—") + (" †" if d["includes_jit"] else "")]
         lines.append("| " + " | ".join(row) + " |")
     if results.missing:
         lines += ["", f"Not finished: {len(results.missing)} cell(s): "
@@ -102,9 +118,58 @@ def trials_csv(results: StudyResults) -> str:
     return buf.getvalue()
 
 
+def output_files(results_axes: list[tuple[str, list[Any]]], *, figures: bool = True
+                 ) -> list[str]:
+    """The file names :func:`write_outputs` writes in a results directory."""
+    names = ["trials.csv", "trials.parquet", "paired.csv", "curves.npz", "summary.md"]
+    if figures:
+        from riskdr_core.study.figures import figure_files
+
+        names += figure_files(results_axes)
+    return names
+
+
+def check_output_paths(out: Path, axes: list[tuple[str, list[Any]]], *,
+                       figures: bool = True) -> None:
+    """Refuse, before anything is computed, output paths that cannot be written: ``cells``
+    or ``study.json`` in the way, an output file name taken by a folder, a read-only folder.
+
+    Raises:
+      OutputError: one line naming the path.
+    """
+    cells = out / "cells"
+    if cells.exists() and not cells.is_dir():
+        raise OutputError(f"cannot write cells to {str(cells)!r}: a file is in the way "
+                          "(remove it or give a new --out directory)")
+    for name in ["study.json", "environment.json", *output_files(axes, figures=figures)]:
+        p = out / name
+        if p.is_dir():
+            raise OutputError(f"cannot write {str(p)!r}: it is a directory (remove it or "
+                              "give a new --out directory)")
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write to {str(out)!r}: permission denied")
+
+
+def _parquet_bytes(results: StudyResults) -> bytes | None:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return None
+    cols = ["cell", *[p for p, _ in results.axes], "seed", *METRICS]
+    table = pa.table({c: [r.get(c) for r in results.trials] for c in cols})
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
 def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
     """Write trials.csv (+ .parquet with pyarrow), paired.csv, curves.npz, summary.md and
-    figures."""
+    figures, each with write-then-rename (a failed write keeps the previous file).
+
+    Raises:
+      OutputError: a file cannot be written (one line; the cells are not touched).
+    """
     from riskdr_core.study import paired
 
     out = results.out_dir
@@ -112,17 +177,9 @@ def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
     written = [out / "trials.csv", out / "paired.csv", out / "curves.npz", out / "summary.md"]
     atomic_write_text(out / "trials.csv", trials_csv(results))
     atomic_write_text(out / "paired.csv", paired.paired_csv(results, rows))
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError:
-        pass
-    else:
-        cols = ["cell", *[p for p, _ in results.axes], "seed", *METRICS]
-        table = pa.table({c: [r.get(c) for r in results.trials] for c in cols})
-        tmp = out / f".trials.parquet.{os.getpid()}.tmp"
-        pq.write_table(table, tmp)
-        os.replace(tmp, out / "trials.parquet")
+    parquet = _parquet_bytes(results)
+    if parquet is not None:
+        atomic_write_bytes(out / "trials.parquet", parquet)
         written.append(out / "trials.parquet")
     arrays: dict[str, np.ndarray] = {"cell_ids": np.array(list(results.curves), dtype=str)}
     for cid, cv in results.curves.items():

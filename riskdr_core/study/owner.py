@@ -1,0 +1,109 @@
+"""Who owns a results directory: one study (its identity in ``study.json``) and, while it
+runs, one process (an exclusive lock).
+
+* :func:`check_owner` refuses to run a study into a directory that holds another study
+  (another base config, grid or seeds), unless ``force``: its ``study.json``, tables and
+  figures would be replaced.
+* :func:`exclusive_lock` takes ``fcntl.flock`` on ``RESULTS/.riskdr-study.lock`` for the
+  whole run and writes the holder's PID into it; a second process gets a one-line error
+  naming that PID. The OS releases the lock when the holder exits, however it exits.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from riskdr_core.errors import ConfigError, OutputError, RiskdrError
+from riskdr_core.grid import StudyConfig, load_study
+from riskdr_core.results import json_safe
+
+LOCK_FILE = ".riskdr-study.lock"
+OUTPUT_ONLY = ("description", "figure_domains", "reference")
+"""``[study]`` keys that change only how results are shown, not the study's identity."""
+
+
+def study_identity(study: StudyConfig) -> str:
+    """sha256 of the study config without its output-only keys (:data:`OUTPUT_ONLY`)."""
+    d: dict[str, Any] = study.file_dict()
+    d["study"] = {k: v for k, v in d.get("study", {}).items() if k not in OUTPUT_ONLY}
+    text = json.dumps(json_safe(d), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _recorded_identity(path: Path) -> str | None:
+    try:
+        rec = json.loads(path.read_text())
+        return study_identity(load_study(rec["config"]))
+    except (OSError, ValueError, KeyError, TypeError, RiskdrError):
+        return None
+
+
+def check_owner(out: Path, study: StudyConfig, *, force: bool = False) -> bool:
+    """Whether ``out`` already belongs to another study that ``force`` lets this one
+    replace (False: new or same study).
+
+    Raises:
+      ConfigError: ``out/study.json`` records another study (or is unreadable) and
+        ``force`` is False.
+    """
+    sj = out / "study.json"
+    if not sj.exists():
+        return False
+    if _recorded_identity(sj) == study_identity(study):
+        return False
+    if force:
+        return True
+    raise ConfigError(f"results directory {str(out)!r} holds another study (its study.json "
+                      "has another config, grid or seeds); use --force to replace it, or "
+                      "give a new --out directory")
+
+
+def _holder(path: Path) -> str:
+    try:
+        pid = path.read_text().strip()
+    except OSError:
+        return "unknown"
+    return pid if pid.isdigit() else "unknown"
+
+
+@contextlib.contextmanager
+def exclusive_lock(out: Path) -> Iterator[None]:
+    """Hold the results directory's lock for the duration of the block.
+
+    Raises:
+      ConfigError: another process holds it (the message names its PID).
+      OutputError: the lock file cannot be created.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        yield
+        return
+    path = out / LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise OutputError(f"cannot create the lock file {str(path)!r}: "
+                          f"{exc.strerror or type(exc).__name__}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"results directory {str(out)!r} is in use by another riskdr "
+                              f"study (PID {_holder(path)}); wait for it to finish or give a "
+                              "new --out directory") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)

@@ -1,0 +1,213 @@
+"""The study result store's reliability: one owner and one process per results directory,
+write-then-rename outputs with one-line OS errors, schema-checked and hashed cell files,
+strict JSON, diverged-trial counts and the JIT marker of timings. No physics: cells are
+synthetic or come from the fake runner of tests/test_study.py."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from test_study import fake_physics, study_dict, synthetic  # noqa: F401
+
+from riskdr_core import ConfigError
+from riskdr_core import grid as G  # noqa: N812
+from riskdr_core import study as S  # noqa: N812
+from riskdr_core.errors import OutputError
+from riskdr_core.results import atomic_write_json, atomic_write_text
+from riskdr_core.study import owner, store
+
+FAKE = study_dict({"risk.name": ["mean", "max"]}, seeds=2, planner={"samples": 3})
+
+
+def _quiet(_msg):
+    pass
+
+
+# ------------------------------------------------------------------------------ owner, lock
+def test_another_study_is_refused_unless_forced(fake_physics, tmp_path):  # noqa: F811
+    out = tmp_path / "res"
+    S.run_study(FAKE, out, log=_quiet, figures=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    other = study_dict({"risk.name": ["mean", "min"]}, seeds=2, planner={"samples": 3})
+    with pytest.raises(ConfigError, match=r"holds another study.*--force.*new --out"):
+        S.run_study(other, out, log=_quiet, figures=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    # more seeds is another study too; an output-only change (description) is not
+    with pytest.raises(ConfigError, match="another study"):
+        S.run_study(dict(FAKE, study=dict(FAKE["study"], seeds=3)), out, log=_quiet)
+    same = dict(FAKE, study=dict(FAKE["study"], description="same study, new words"))
+    assert S.run_study(same, out, log=_quiet, figures=False).computed == []
+    notes = []
+    res = S.run_study(other, out, log=notes.append, figures=False, force=True)
+    assert len(res.computed) == 2 and any("replacing it" in n for n in notes)
+    assert json.loads((out / "study.json").read_text())["config"]["study"]["grid"] == {
+        "risk.name": ["mean", "min"]}
+
+
+def test_a_second_process_is_refused_naming_the_holder(tmp_path, capsys, cli_main):
+    out = tmp_path / "res"
+    out.mkdir()
+    ready = tmp_path / "ready"
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from pathlib import Path; from riskdr_core.study import owner\n"
+        "with owner.exclusive_lock(Path(sys.argv[1])):\n"
+        "    Path(sys.argv[2]).write_text('1'); time.sleep(60)\n"), str(out), str(ready)])
+    try:
+        deadline = time.monotonic() + 60
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ready.exists()
+        spec = tmp_path / "s.toml"
+        spec.write_text("[study]\nseeds = 1\n")
+        code, _, err = cli_main(["study", str(spec), "--out", str(out)], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"PID {holder.pid}" in err and "in use" in err
+        assert not (out / "study.json").exists() and not (out / "cells").exists()
+    finally:
+        holder.kill()
+        holder.wait(30)
+    # the OS released the lock with the process: it can be taken again
+    with owner.exclusive_lock(out):
+        assert (out / owner.LOCK_FILE).read_text().strip() == str(os.getpid())
+
+
+# ------------------------------------------------------------------------------ outputs
+@pytest.mark.parametrize("blocker", ["trials.csv", "paired.csv", "fig2a_cost.png", "cells"])
+def test_output_paths_are_checked_before_computing(fake_physics, tmp_path, blocker):  # noqa: F811
+    out = tmp_path / "res"
+    out.mkdir()
+    if blocker == "cells":
+        (out / "cells").write_text("not a folder")
+    else:
+        (out / blocker).mkdir()
+    with pytest.raises(OutputError, match=blocker) as err:
+        S.run_study(FAKE, out, log=_quiet)
+    assert len(str(err.value).splitlines()) == 1
+    assert fake_physics == [] and not (out / "study.json").exists()
+    if blocker == "fig2a_cost.png":  # not a figure when figures are off
+        assert S.run_study(FAKE, out, log=_quiet, figures=False).complete
+
+
+def test_a_failed_write_keeps_the_previous_file_and_is_one_line(tmp_path):
+    out, _, _ = synthetic(tmp_path, {"risk.name": ["mean", "max"]})
+    res = S.load_results(out)
+    S.write_outputs(res)
+    old = {n: (out / n).read_bytes() for n in ("fig2a_cost.png", "trials.csv")}
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    try:  # a full disk, as `ulimit -f 8` gives it: writes over 8 KiB fail with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (8192, hard))
+        with pytest.raises(OutputError) as err:
+            S.write_outputs(res)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, handler)
+    msg = str(err.value)
+    assert len(msg.splitlines()) == 1 and "cannot write" in msg and "too large" in msg
+    assert {n: (out / n).read_bytes() for n in old} == old
+    assert not list(out.glob(".*.tmp"))
+    with pytest.raises(OutputError, match="Is a directory"):
+        atomic_write_text(out / "cells", "x")
+
+
+def test_json_is_strict_and_nan_reads_back(tmp_path):
+    p = tmp_path / "x.json"
+    atomic_write_json(p, {"a": math.nan, "b": [1.0, math.inf], "c": np.float32(2.5),
+                          "d": np.array([np.nan, 1.0])})
+    strict = json.loads(p.read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert strict == {"a": None, "b": [1.0, None], "c": 2.5, "d": [None, 1.0]}
+    out, _, cells = synthetic(tmp_path, {"risk.name": ["mean", "max"]})
+    text = (out / "cells" / f"{cells[0].id}.json").read_text()
+    assert "NaN" not in text and '"time_to_goal": null' in text
+    res = S.load_results(out)
+    assert math.isnan(res.cell_trials(cells[0].id)[1]["time_to_goal"])
+    assert ",nan," in (S.trials_csv(res))
+
+
+# ------------------------------------------------------------------------------ cell files
+def test_cell_schema_and_record_hash(tmp_path):
+    out, st, cells = synthetic(tmp_path, {"risk.name": ["mean", "max"]})
+    seeds = st.seed_list()
+    js = out / "cells" / f"{cells[0].id}.json"
+    good = json.loads(js.read_text())
+    assert good["record_sha256"] == store.record_digest(good)
+    cases = [
+        (dict(good, trials="oops"), "schema (trials"),
+        (dict(good, trials=[{"seed": 1}] * 3), "schema (trials.0.time_avg_cost"),
+        (dict(good, seeds="123"), "schema (seeds"),
+        ({k: v for k, v in good.items() if k != "curves_sha256"}, "schema (curves_sha256"),
+        (dict(good, trials=[dict(t, time_avg_cost=99.0) for t in good["trials"]]),
+         "does not match its sha256"),
+        (dict(good, trials=good["trials"][::-1]), "does not match its sha256"),
+    ]
+    for rec, needle in cases:
+        js.write_text(json.dumps(rec))
+        rec2, why = S.read_cell(out, cells[0], seeds)
+        assert rec2 is None and needle in why, (needle, why)
+    # a record without its hash (an older file) is still read
+    js.write_text(json.dumps({k: v for k, v in good.items() if k != "record_sha256"}))
+    assert S.read_cell(out, cells[0], seeds)[0] is not None
+    # plot on a directory with a broken cell: the cell is missing, not a traceback
+    js.write_text(json.dumps(dict(good, trials="oops")))
+    res = S.load_results(out)
+    assert res.missing == [cells[0].id]
+    S.write_outputs(res, figures=False)
+
+
+def test_invalid_cells_are_recomputed_with_a_note(fake_physics, tmp_path):  # noqa: F811
+    out = tmp_path / "res"
+    res = S.run_study(FAKE, out, log=_quiet, figures=False)
+    victim = res.cells[0].id
+    js = out / "cells" / f"{victim}.json"
+    js.write_text(json.dumps(dict(json.loads(js.read_text()), trials={"a": 1})))
+    notes = []
+    again = S.run_study(FAKE, out, log=notes.append, figures=False)
+    assert again.computed == [victim]
+    assert any(victim in n and "schema" in n for n in notes)
+
+
+# ------------------------------------------------------------------------------ summary
+def test_diverged_trials_are_counted_and_jit_is_marked(tmp_path):
+    out, _, cells = synthetic(tmp_path, {"risk.name": ["mean", "max"]})
+    js = out / "cells" / f"{cells[1].id}.json"
+    rec = json.loads(js.read_text())
+    rec["trials"][2].update(diverged=True, success=False, time_avg_cost=None)
+    rec["timing"]["includes_jit"] = True
+    rec["record_sha256"] = store.record_digest(rec)
+    js.write_text(json.dumps(rec))
+    res = S.load_results(out)
+    assert res.complete
+    assert [t["diverged"] for t in res.trials] == [False] * 5 + [True]  # missing -> False
+    rows = S.trials_csv(res).splitlines()
+    assert rows[0].endswith(",nonfinite,diverged") and rows[-1].endswith(",True")
+    d = {x["cell"]: x for x in S.summarize(res)}
+    assert (d[cells[0].id]["diverged"], d[cells[1].id]["diverged"]) == (0, 1)
+    assert not d[cells[0].id]["includes_jit"] and d[cells[1].id]["includes_jit"]
+    md = S.summary_markdown(res)
+    assert "| 1/3 |" in md and "5.0 †" in md and "excluding compilation" in md
+    # the diverged trial's NaN cost is left out of the paired difference
+    S.write_outputs(res, figures=False)
+    (row,) = (out / "paired.csv").read_text().splitlines()[1:]
+    assert row.split(",")[5] == "2"  # time_avg_cost_n: 2 of 3 pairs
+
+
+def test_cli_no_figures_says_no_figures(fake_physics, tmp_path, capsys, cli_main):  # noqa: F811
+    spec = tmp_path / "s.toml"
+    spec.write_text('[planner]\nsamples = 3\nhorizon = 0.1\n[episode]\nseconds = 1.0\n'
+                    '[study]\nseeds = 2\n[study.grid]\n"risk.name" = ["mean", "max"]\n')
+    code, out, err = cli_main(["study", str(spec), "--out", str(tmp_path / "r"),
+                               "--no-figures", "--no-progress"], capsys)
+    assert code == 0, err
+    last = out.strip().splitlines()[-1].replace(str(tmp_path), "TMP")
+    assert last == "wrote TMP/r (summary.md, trials.csv, paired.csv)"
+    assert not list((tmp_path / "r").glob("fig*"))
+    assert G.load_study(spec).seed_list() == [1, 2]
