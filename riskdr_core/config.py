@@ -25,20 +25,42 @@ Overrides use dotted paths: ``--set risk.config.alpha=0.1 --set episode.domains=
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    model_validator,
+)
 
 from riskdr_core.errors import ConfigError
 
+SEED_MAX = 2**32 - 1
+"""Largest trial seed: ``PRNGKey(seed)`` takes the seed as a uint32 (``episode.seed_keys``)."""
+
+MAX_FILE_BYTES = 1 << 20
+"""Largest config / study file read (1 MiB): config files are small; bigger is a mistake."""
+
+MAX_YAML_ALIASES = 100
+"""Most YAML aliases (``*name``) one file may use: bounds "billion laughs" expansion."""
+
 
 class _Model(BaseModel):
-    """Unknown keys are errors; NaN / inf are rejected ("Input should be a finite number")."""
+    """Unknown keys are errors; NaN / inf are rejected ("Input should be a finite number").
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
+    Numbers are strict: ``true`` / ``false`` are not numbers and strings are not parsed
+    (``samples = "8"`` is refused); an integer is accepted where a float is expected.
+    """
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False,
+                              strict=True)
 
 
 class PluginRef(_Model):
@@ -72,6 +94,14 @@ class EpisodeConfig(_Model):
     exec_dt: float = Field(0.001, gt=0, description="true model timestep in seconds")
     replan_period: float = Field(0.02, gt=0, description="seconds between replans")
 
+    @model_validator(mode="after")
+    def _at_least_one_replan(self) -> EpisodeConfig:
+        if self.seconds < self.replan_period * (1 - 1e-9):
+            raise ValueError(f"episode.seconds={self.seconds!r} is shorter than one replan "
+                             f"(episode.replan_period={self.replan_period!r}); give at least "
+                             "one replan period")
+        return self
+
 
 class RunConfig(_Model):
     """One experiment: task, domains, risk, algorithm, backend, sizes and seed."""
@@ -85,43 +115,202 @@ class RunConfig(_Model):
     algorithm: PluginRef = Field(
         default_factory=lambda: PluginRef(name="predictive_sampling"),
         description="riskdr.spc plugin (predictive sampling's default σ is 0.4, Table I)")
-    backend: PluginRef = Field(default_factory=lambda: PluginRef(name="mjx"),
-                               description="riskdr.backends plugin")
+    backend: PluginRef = Field(default_factory=lambda: PluginRef(name="auto"),
+                               description="riskdr.backends plugin; `auto` (default) picks "
+                                           "the fastest installed one: `mujoco` on a CPU, "
+                                           "`warp` on a GPU with MuJoCo Warp, else `mjx`")
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     episode: EpisodeConfig = Field(default_factory=EpisodeConfig)
-    seed: int = Field(1, ge=1, description="trial seed (fixes initial state and true model)")
+    seed: int = Field(1, ge=1, le=SEED_MAX,
+                      description="trial seed in 1..2**32-1 (fixes initial state and true "
+                                  "model)")
+
+    _backend_auto: str | None = PrivateAttr(None)
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _resolve_auto_backend(cls, data: Any, handler: Any) -> Any:
+        """Replace ``backend = "auto"`` (or no backend) by the fastest installed backend."""
+        why = None
+        if isinstance(data, dict):
+            ref = data.get("backend")
+            if ref is None or (isinstance(ref, dict) and ref.get("name", "auto") == "auto"):
+                name, why = auto_backend()
+                data = {**data, "backend": {**(ref or {}), "name": name}}
+        model = handler(data)
+        if why is not None and isinstance(model, RunConfig):
+            model._backend_auto = why
+        return model
+
+    def backend_note(self) -> str | None:
+        """``"backend: mujoco (auto: CPU)"`` when the backend was picked automatically."""
+        if self._backend_auto is None:
+            return None
+        return f"backend: {self.backend.name} (auto: {self._backend_auto})"
+
+
+_AUTO: tuple[str, str] | None = None
+
+
+def _gpu_present() -> bool:
+    """An NVIDIA GPU JAX can use, judged without starting JAX (so XLA flags can still change).
+
+    True when ``JAX_PLATFORMS`` allows a GPU, a CUDA plugin of jaxlib is installed and the
+    driver exposes a device.
+    """
+    import importlib.util
+    import os
+
+    platforms = os.environ.get("JAX_PLATFORMS", "").lower()
+    if platforms and not any(p in platforms for p in ("cuda", "gpu")):
+        return False
+    has_plugin = any(importlib.util.find_spec(m) is not None
+                     for m in ("jax_cuda12_plugin", "jax_cuda13_plugin"))
+    return has_plugin and (Path("/dev/nvidia0").exists()
+                           or Path("/proc/driver/nvidia/gpus").is_dir())
+
+
+def auto_backend() -> tuple[str, str]:
+    """``(backend name, reason)`` of ``backend = "auto"``; computed once per process.
+
+    ``mujoco`` (native MuJoCo, multi-threaded) on a CPU; on a GPU ``warp`` where MuJoCo Warp
+    is installed, else ``mjx``.
+    """
+    global _AUTO
+    if _AUTO is None:
+        import importlib.util
+
+        if not _gpu_present():
+            _AUTO = ("mujoco", "CPU")
+        elif importlib.util.find_spec("mujoco_warp") is not None:
+            _AUTO = ("warp", "GPU with MuJoCo Warp")
+        else:
+            _AUTO = ("mjx", "GPU without MuJoCo Warp")
+    return _AUTO
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with a cap on aliases (``*a``): no exponential expansion."""
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(stream)
+        self._aliases = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            self._aliases += 1
+            if self._aliases > MAX_YAML_ALIASES:
+                raise yaml.YAMLError(f"more than {MAX_YAML_ALIASES} aliases (*name): "
+                                     "refusing to expand (a YAML alias bomb?)")
+        return super().compose_node(parent, index)
+
+
+def _yaml_load(text: str) -> Any:
+    return yaml.load(text, Loader=_BoundedLoader)  # a SafeLoader subclass
 
 
 def read_file(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML or YAML file into a dict; errors name the file and the problem."""
+    """Parse a TOML, YAML or JSON file into a dict; errors name the file and the problem.
+
+    The file must be UTF-8 (a leading byte-order mark is ignored) and at most
+    :data:`MAX_FILE_BYTES`; YAML files may use at most :data:`MAX_YAML_ALIASES` aliases.
+    """
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist or is not a file")
-    text = p.read_text()
     try:
-        if p.suffix.lower() == ".toml":
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(f"config file {str(p)!r} is {size} bytes; config files are "
+                              f"limited to {MAX_FILE_BYTES} bytes")
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"config file {str(p)!r} cannot be read: "
+                          f"{exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {str(p)!r} is not UTF-8 text (byte {exc.start}: "
+                          f"{raw[exc.start:exc.start + 1]!r}); save it as UTF-8") from None
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".toml":
             data = tomllib.loads(text)
-        elif p.suffix.lower() in (".yaml", ".yml"):
-            data = yaml.safe_load(text) or {}
-        elif p.suffix.lower() == ".json":
+        elif suffix in (".yaml", ".yml"):
+            data = _yaml_load(text)
+            data = {} if data is None else data
+        elif suffix == ".json":
             data = json.loads(text)
         else:
             raise ConfigError(f"config file {str(p)!r}: unknown format {p.suffix!r} "
                               "(use .toml, .yaml, .yml or .json)")
-    except (tomllib.TOMLDecodeError, yaml.YAMLError, json.JSONDecodeError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    except (tomllib.TOMLDecodeError, yaml.YAMLError, json.JSONDecodeError,
+            RecursionError) as exc:
+        msg = " ".join(str(exc).split()) if str(exc) else type(exc).__name__
         raise ConfigError(f"config file {str(p)!r} is malformed: {msg}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file {str(p)!r} must hold a table/mapping at top level")
+    try:  # dates, sets, ... are no config values: fail here, not deep in a JSON dump
+        json.dumps(data)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"config file {str(p)!r} holds a value that is not a number, "
+                          f"string, bool, list or table: {exc}") from None
     return data
 
 
+_INLINE_KEY = re.compile(r"([{,]\s*)([A-Za-z_][\w.-]*)\s*=\s*")
+_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
 def parse_value(text: str) -> Any:
-    """An override value: JSON/TOML-like literals (numbers, bools, lists), else a string."""
+    """An override value: a number, bool, list, inline table or else a string.
+
+    Lists and tables use YAML flow syntax (``[mean, max]``, ``{alpha: 0.2}``) or TOML inline
+    tables (``{alpha = 0.2, tail = "lower"}``); ``1e12`` is a float; ``null`` is None.
+    """
+    text = text.strip()
+    if text.lower().lstrip("+-") in ("nan", "inf", "infinity"):
+        return float(text)  # refused later as "not a finite number", naming the field
+    if _FLOAT.fullmatch(text) and any(c in text for c in ".eE"):
+        return float(text)
+    if "{" in text and "=" in text:  # TOML inline table: {key = value, ...}
+        text = _INLINE_KEY.sub(lambda m: f"{m.group(1)}{m.group(2)}: ", text)
     try:
-        return yaml.safe_load(text)
+        value = yaml.load(text, Loader=_BoundedLoader)
     except yaml.YAMLError:
         return text
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError):  # a YAML date or the like: keep the text
+        return text
+    return value
+
+
+def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
+    """``"cvar"``, ``"cvar:alpha=0.2,tail=lower"`` or ``{name, config}`` -> ``{name, config}``.
+
+    The one plugin syntax of every command: ``run --risk``, ``--set risk=...``, grid axes
+    and ``landscape --risk``.
+    """
+    if isinstance(value, dict):
+        try:
+            ref = PluginRef.model_validate(value)
+        except ValidationError as exc:
+            raise ConfigError(format_errors(exc, where)) from None
+        return ref.model_dump()
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"{where}: {value!r} is not a plugin spec (use a name, "
+                          "'name:key=value,...' or a table {name = ..., config = {...}})")
+    name, _, rest = value.partition(":")
+    config: dict[str, Any] = {}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        if "=" not in item:
+            raise ConfigError(f"{where}: option {item!r} of {value!r} must look like key=value")
+        k, v = item.split("=", 1)
+        config[k.strip()] = parse_value(v.strip())
+    if not name.strip():
+        raise ConfigError(f"{where}: {value!r} has no plugin name before ':'")
+    return {"name": name.strip(), "config": config}
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -153,13 +342,15 @@ def format_errors(exc: ValidationError, where: str = "config") -> str:
         loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
         if err["type"] == "extra_forbidden":
             parts.append(f"{loc}: unknown key")
+        elif err["type"] == "value_error":  # a model check: its message names the fields
+            parts.append(str(err["msg"]).removeprefix("Value error, "))
         else:
             parts.append(f"{loc}={err.get('input')!r}: {err['msg']}")
     return f"invalid {where}: " + "; ".join(parts)
 
 
 DEFAULT_PLUGINS = {"task": "pusht", "risk": "mean", "algorithm": "predictive_sampling",
-                   "backend": "mjx"}
+                   "backend": "auto"}
 
 
 def fill_plugin_names(data: dict[str, Any]) -> dict[str, Any]:

@@ -57,6 +57,8 @@ PLUGIN_GROUPS: dict[str, str] = {"task": "tasks", "sampler": "samplers", "risk":
 """RunConfig fields that are plugin refs -> their registry group."""
 
 DOMAINS_AXIS = "episode.domains"
+MAX_SEEDS = 1_000_000
+"""Most seeds ``study.seeds = S`` may ask for (an explicit list may hold any valid seeds)."""
 
 
 # ------------------------------------------------------------------------------ schema
@@ -202,25 +204,7 @@ def plugin_field(path: str) -> str | None:
     return path if path in PLUGIN_GROUPS else None
 
 
-def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
-    """``"cvar"``, ``"cvar:alpha=0.2,tail=lower"`` or ``{name, config}`` -> ``{name, config}``."""
-    if isinstance(value, dict):
-        try:
-            ref = PluginRef.model_validate(value)
-        except ValidationError as exc:
-            raise ConfigError(cfgmod.format_errors(exc, where)) from None
-        return ref.model_dump()
-    if not isinstance(value, str) or not value.strip():
-        raise ConfigError(f"{where}: {value!r} is not a plugin spec (use a name, "
-                          "'name:key=value,...' or a table {name = ..., config = {...}})")
-    name, _, rest = value.partition(":")
-    config: dict[str, Any] = {}
-    for item in filter(None, (s.strip() for s in rest.split(","))):
-        if "=" not in item:
-            raise ConfigError(f"{where}: option {item!r} of {value!r} must look like key=value")
-        k, v = item.split("=", 1)
-        config[k.strip()] = cfgmod.parse_value(v.strip())
-    return {"name": name.strip(), "config": config}
+parse_plugin_spec = cfgmod.parse_plugin_spec
 
 
 def format_plugin_spec(spec: dict[str, Any]) -> str:
@@ -326,6 +310,23 @@ def validate_plugins(cfg: RunConfig) -> None:
     build.episode_spec(cfg)
 
 
+def overlaps(a: str, b: str) -> bool:
+    """Whether two dotted paths touch the same field (equal, or one inside the other)."""
+    return a == b or a.startswith(b + ".") or b.startswith(a + ".")
+
+
+def check_axes(paths: list[str]) -> None:
+    """Refuse grid axes that set the same field twice (``risk`` and ``risk.name``)."""
+    for i, a in enumerate(paths):
+        for b in paths[i + 1:]:
+            if overlaps(a, b):
+                outer, inner = sorted((a, b), key=len)
+                raise ConfigError(
+                    f"study.grid: axes {a!r} and {b!r} overlap (both set {inner!r}); keep "
+                    f"one, e.g. put the options into the {outer!r} values "
+                    "('cvar:alpha=0.2' for a plugin axis)")
+
+
 def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
     """The grid's cells (cartesian product in axis order), each validated.
 
@@ -333,8 +334,10 @@ def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
       ConfigError: naming the cell (its grid values) and the bad field.
     """
     axes = study.axes()
-    for path, values in axes:
+    for path, _ in axes:
         check_path(path)
+    check_axes([p for p, _ in axes])
+    for path, values in axes:
         if not values:
             raise ConfigError(f"study.grid.{path!r}: empty list of values (give at least one)")
         labels = [json.dumps(v, sort_keys=True) for v in values]
@@ -389,15 +392,16 @@ def _check_seeds(study: StudyConfig) -> None:
     if s is None:
         return
     if isinstance(s, int):
-        if s < 1:
-            raise ConfigError(f"study.seeds={s}: must be >= 1 (the number of seeds S) or a "
-                              "list of seeds")
+        if not 1 <= s <= MAX_SEEDS:
+            raise ConfigError(f"study.seeds={s}: the number of seeds S must be in "
+                              f"1..{MAX_SEEDS} (or give a list of seeds)")
         return
     if not s:
         raise ConfigError("study.seeds=[]: give at least one seed")
-    bad = [x for x in s if x < 1]
+    bad = [x for x in s if not 1 <= x <= cfgmod.SEED_MAX]
     if bad:
-        raise ConfigError(f"study.seeds: seeds must be >= 1, got {bad}")
+        raise ConfigError(f"study.seeds: seeds must be in 1..{cfgmod.SEED_MAX} "
+                          f"(2**32-1), got {bad[:5]}")
     if len(set(s)) != len(s):
         raise ConfigError(f"study.seeds: duplicate seeds in {s}")
 
@@ -416,6 +420,25 @@ def _split_overrides(overrides: list[str]) -> tuple[list[str], list[tuple[str, A
     return plain, grid
 
 
+def _check_set_vs_axes(data: dict[str, Any], plain: list[str],
+                       grid: list[tuple[str, Any]]) -> None:
+    """Refuse a ``--set`` of a field that a grid axis sets in every cell (it would be lost)."""
+    st = data.get("study")
+    axes = list(st.get("grid", {})) if isinstance(st, dict) and isinstance(
+        st.get("grid"), dict) else []
+    axes += [p for p, _ in grid]
+    for item in plain:
+        key = item.split("=", 1)[0].strip()
+        for axis in axes:
+            if overlaps(key, axis):
+                inner = max(key, axis, key=len)
+                raise ConfigError(
+                    f"--set {item!r}: the grid axis {axis!r} sets {inner!r} in every cell, "
+                    "so this override would be lost; change the axis "
+                    f"instead (--set 'study.grid.{axis}=[...]', plugin options as "
+                    "'cvar:alpha=0.2')")
+
+
 def load_study(source: str | Path | dict[str, Any] | StudyConfig,
                overrides: list[str] | tuple[str, ...] = ()) -> StudyConfig:
     """A validated :class:`StudyConfig` from a file, a dict or a config (plus overrides).
@@ -431,6 +454,7 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
     else:
         data = cfgmod.read_file(source)
     plain, grid = _split_overrides(list(overrides))
+    _check_set_vs_axes(data, plain, grid)
     data = cfgmod.apply_overrides(data, plain)
     if grid:
         st = data.setdefault("study", {})
