@@ -8,41 +8,54 @@ from typing import Annotated
 import typer
 
 Set = Annotated[list[str] | None, typer.Option(
-    "--set", help="Override any config field: --set risk.config.alpha=0.1 (repeatable).")]
+    "--set", help="Override any config field: --set risk.config.alpha=0.1, --set "
+                  "risk=cvar:alpha=0.2, --set 'algorithm.config={temperature = 0.5}' "
+                  "(repeatable).")]
+Plugin = "NAME or NAME:KEY=VALUE,... (e.g. cvar:alpha=0.2,tail=lower)"
 
 
 def run(
     config: Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")] = None,
     out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
-    task: Annotated[str | None, typer.Option(help="Task plugin (riskdr.tasks).")] = None,
-    sampler: Annotated[str | None, typer.Option(help="Domain sampler (riskdr.samplers).")] = None,
-    risk: Annotated[str | None, typer.Option(help="Risk operator (riskdr.risk).")] = None,
+    task: Annotated[str | None, typer.Option(help="Task plugin (riskdr.tasks): " + Plugin)] = None,
+    sampler: Annotated[str | None, typer.Option(help="Domain sampler (riskdr.samplers): " + Plugin)] = None,
+    risk: Annotated[str | None, typer.Option(help="Risk operator (riskdr.risk): " + Plugin)] = None,
     alpha: Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")] = None,
     tail: Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")] = None,
-    algorithm: Annotated[str | None, typer.Option(help="SPC algorithm (riskdr.spc).")] = None,
+    algorithm: Annotated[str | None, typer.Option(help="SPC algorithm (riskdr.spc): " + Plugin)] = None,
     sigma: Annotated[float | None, typer.Option(help="Sampling noise σ.")] = None,
-    backend: Annotated[str | None, typer.Option(help="Rollout backend (riskdr.backends).")] = None,
+    backend: Annotated[str | None, typer.Option(help="Rollout backend (riskdr.backends); default auto: mujoco on a CPU, warp on a GPU with MuJoCo Warp, else mjx: " + Plugin)] = None,
     domains: Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")] = None,
     samples: Annotated[int | None, typer.Option(help="K sampled tapes.")] = None,
     seconds: Annotated[float | None, typer.Option(help="Simulated seconds.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Trial seed (>= 1).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1).")] = None,
     video: Annotated[bool, typer.Option(help="Render episode.mp4 headless.")] = True,
+    force_memory: Annotated[bool, typer.Option(
+        "--force-memory", help="Run even if the memory estimate exceeds the available "
+                               "memory.")] = False,
     overrides: Set = None,
 ) -> None:
     """Run one episode from flags or a config file; writes config, trajectory, metrics,
     an error plot and a video to OUT."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from riskdr_core import memory
     from riskdr_core.results import prepare_out_dir
     from riskdr_core.runner import check_config, load_config, run_episode
 
-    flags = {"task.name": task, "sampler.name": sampler, "risk.name": risk,
-             "risk.config.alpha": alpha, "risk.config.tail": tail,
-             "algorithm.name": algorithm, "algorithm.config.sigma": sigma,
-             "backend.name": backend, "episode.domains": domains,
-             "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
+    flags: dict[str, object] = {}
+    for field, spec in (("task", task), ("sampler", sampler), ("risk", risk),
+                        ("algorithm", algorithm), ("backend", backend)):
+        flags.update(plugin_flags(field, spec))
+    flags.update({"risk.config.alpha": alpha, "risk.config.tail": tail,
+                  "algorithm.config.sigma": sigma, "episode.domains": domains,
+                  "planner.samples": samples, "episode.seconds": seconds, "seed": seed})
     cfg = load_config(str(config) if config else None, overrides or [], flags)
     check_config(cfg)  # bad names / configs fail here, before any output is written
+    memory.check_run(cfg, force=force_memory)
+    note = cfg.backend_note()
+    if note:
+        typer.echo(note, err=True)
     prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
@@ -58,6 +71,18 @@ def run(
                f"{m['final_position_error']:.3f} m | orientation {m['final_orientation_error']:.3f}"
                f" rad | {m['planning_ms']:.1f} ms/replan | compile {m['compile_s']:.1f} s")
     typer.echo(f"wrote {out}")
+
+
+def plugin_flags(field: str, spec: str | None) -> dict[str, object]:
+    """``--risk cvar:alpha=0.2`` -> ``{"risk.name": "cvar", "risk.config.alpha": 0.2}``."""
+    if spec is None:
+        return {}
+    from riskdr_core.config import parse_plugin_spec
+
+    ref = parse_plugin_spec(spec, f"--{field}")
+    out: dict[str, object] = {f"{field}.name": ref["name"]}
+    out.update({f"{field}.config.{k}": v for k, v in ref["config"].items()})
+    return out
 
 
 def register(app: typer.Typer) -> None:
