@@ -140,6 +140,28 @@ def check(est: Estimate, *, force: bool = False, what: str = "this run",
                       f" (or study.seed_batch), or pass {hint} to run anyway")
 
 
+def check_study(study: Any, *, force: bool = False) -> Estimate | None:
+    """The largest cell estimate of a study (seeds per call = ``study.seed_batch`` or all
+    seeds, times ``cells_per_call``); refused like :func:`check`."""
+    from riskdr_core import grid
+
+    spec = study.study
+    per_call = (spec.seed_batch or len(study.seed_list())) * spec.cells_per_call
+    dims: dict[str, tuple[int, int, int]] = {}
+    worst: Estimate | None = None
+    for cell in grid.expand(study):
+        key = cell.config.task.model_dump_json() + str(cell.config.planner.dt)
+        if key not in dims:
+            dims[key] = _dims(cell.config)
+        est = estimate(cell.config, min(per_call, len(study.seed_list())
+                                        * spec.cells_per_call), dims[key])
+        if worst is None or est.bytes > worst.bytes:
+            worst = est
+    if worst is not None:
+        check(worst, force=force, what="the study's largest cell")
+    return worst
+
+
 def check_run(cfg: Any, *, force: bool = False, seeds_per_call: int = 1,
               what: str = "this run") -> Estimate:
     """Estimate ``cfg`` and refuse it if it cannot fit (see :func:`check`)."""

@@ -32,6 +32,9 @@ def bench(
         help="Run each measurement in its own process (survives a hung runtime).")] = True,
     timeout: Annotated[float, typer.Option(
         min=1.0, help="Seconds per isolated measurement before it is killed.")] = 900.0,
+    force_memory: Annotated[bool, typer.Option(
+        "--force-memory", help="Measure even sizes whose memory estimate exceeds the "
+                               "available memory.")] = False,
     horizon: Annotated[float, typer.Option(hidden=True, min=0.0)] = 0.5,
     knots: Annotated[int, typer.Option(hidden=True, min=1)] = 6,
     iterations: Annotated[int, typer.Option(hidden=True, min=1)] = 1,
@@ -56,6 +59,7 @@ def bench(
     rs = list(domains or lib.DEFAULT_DOMAINS)
     if any(r < 0 for r in rs):
         raise typer.BadParameter("--domains must be >= 0")
+    _check_memory(backends, samples, rs, horizon, force_memory)
     configs: dict[str, dict] = {"mujoco": {"nthread": nthread}} if nthread is not None else {}
     for opt in option or []:
         name, key, value = _option(opt)
@@ -77,6 +81,20 @@ def bench(
         _table(rows)
     if any(m.get("error") for m in rows):
         raise typer.Exit(1)
+
+
+def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,
+                  force: bool) -> None:
+    """Refuse sizes whose memory estimate exceeds the available memory (before any run)."""
+    from riskdr_core import memory
+    from riskdr_core.config import validate_run
+
+    for name in backends:
+        for r in rs:
+            cfg = validate_run({"backend": {"name": name}, "episode": {"domains": r},
+                                "planner": {"samples": samples, "horizon": horizon}})
+            memory.check(memory.estimate(cfg), force=force,
+                         what=f"bench {name} K={samples} R={r}")
 
 
 def _option(text: str) -> tuple[str, str, object]:

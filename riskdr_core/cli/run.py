@@ -11,20 +11,29 @@ Set = Annotated[list[str] | None, typer.Option(
     "--set", help="Override any config field: --set risk.config.alpha=0.1, --set "
                   "risk=cvar:alpha=0.2, --set 'algorithm.config={temperature = 0.5}' "
                   "(repeatable).")]
-Plugin = "NAME or NAME:KEY=VALUE,... (e.g. cvar:alpha=0.2,tail=lower)"
+AUTO = " Default auto: mujoco on a CPU, warp on a GPU with MuJoCo Warp, else mjx."
+
+
+def _plugin_help(what: str, group: str, extra: str = "") -> str:
+    return (f"{what} (riskdr.{group}): NAME or NAME:KEY=VALUE,... "
+            f"(e.g. cvar:alpha=0.2,tail=lower).{extra}")
+
 
 
 def run(
     config: Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")] = None,
     out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
-    task: Annotated[str | None, typer.Option(help="Task plugin (riskdr.tasks): " + Plugin)] = None,
-    sampler: Annotated[str | None, typer.Option(help="Domain sampler (riskdr.samplers): " + Plugin)] = None,
-    risk: Annotated[str | None, typer.Option(help="Risk operator (riskdr.risk): " + Plugin)] = None,
+    task: Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks"))] = None,
+    sampler: Annotated[str | None, typer.Option(
+        help=_plugin_help("Domain sampler", "samplers"))] = None,
+    risk: Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk"))] = None,
     alpha: Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")] = None,
     tail: Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")] = None,
-    algorithm: Annotated[str | None, typer.Option(help="SPC algorithm (riskdr.spc): " + Plugin)] = None,
+    algorithm: Annotated[str | None, typer.Option(
+        help=_plugin_help("SPC algorithm", "spc"))] = None,
     sigma: Annotated[float | None, typer.Option(help="Sampling noise σ.")] = None,
-    backend: Annotated[str | None, typer.Option(help="Rollout backend (riskdr.backends); default auto: mujoco on a CPU, warp on a GPU with MuJoCo Warp, else mjx: " + Plugin)] = None,
+    backend: Annotated[str | None, typer.Option(
+        help=_plugin_help("Rollout backend", "backends", AUTO))] = None,
     domains: Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")] = None,
     samples: Annotated[int | None, typer.Option(help="K sampled tapes.")] = None,
     seconds: Annotated[float | None, typer.Option(help="Simulated seconds.")] = None,

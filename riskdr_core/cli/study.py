@@ -31,6 +31,9 @@ def study(
         min=1, help="Split each cell's seeds over N CPU devices (XLA host devices; about 2x "
                     "faster on a 2-core CPU; results then match one device only to float "
                     "round-off). Default: XLA_FLAGS as set.")] = None,
+    force_memory: Annotated[bool, typer.Option(
+        "--force-memory", help="Run even if the memory estimate of a cell exceeds the "
+                               "available memory.")] = False,
     overrides: Set = None,
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
@@ -55,6 +58,12 @@ def study(
         cfg = grid.load_study(config, overrides or [])
         name = config.stem
     out_dir = out or Path("results") / name
+    from riskdr_core import memory
+
+    memory.check_study(cfg, force=force_memory)
+    note = cfg.backend_note()
+    if note:
+        typer.echo(note, err=True)
     if cpu_devices is not None:
         _set_cpu_devices(cpu_devices)
 
