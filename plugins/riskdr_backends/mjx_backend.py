@@ -12,13 +12,14 @@ import jax
 import jax.numpy as jnp
 
 from riskdr_core.domains import batch_model
+from riskdr_core.mjx_import import import_mjx
 from riskdr_core.plugin import PluginConfig, plugin
 from riskdr_core.protocols import Backend
 from riskdr_core.rollout import Rollout
 
 
 def _put_model(mj_model: Any) -> Any:
-    from mujoco import mjx
+    mjx = import_mjx()
 
     return mjx.put_model(mj_model, impl="jax")
 
@@ -30,8 +31,7 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...]) -> Rollo
     ``(K, R, H)`` and terminal costs ``(K, R)``; ``models`` is the batched model made by
     ``prepare(theta)`` with ``R`` domains, where ``theta`` randomizes exactly ``fields``.
     """
-    from mujoco import mjx
-
+    mjx = import_mjx()
     model = _put_model(mj_model)
     data0 = mjx.make_data(model)
 

@@ -47,8 +47,10 @@ def bench(
     from riskdr_core import bench as lib
 
     if as_json and not isolate:  # keep stdout JSON: MJX prints import notes on stdout
+        from riskdr_core.mjx_import import import_mjx
+
         with contextlib.redirect_stdout(sys.stderr), contextlib.suppress(ImportError):
-            from mujoco import mjx  # noqa: F401
+            import_mjx()
     if persistent_cache is not None:
         import jax
 
