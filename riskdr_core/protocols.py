@@ -52,9 +52,10 @@ class RiskOperator:
 
     def __call__(self, costs: Array, params: Params | None = None) -> Array:
         costs = jnp.asarray(costs)
-        if costs.ndim != 2:
-            raise ValueError(f"risk operator {self.name!r} expects costs of shape (K, R), "
-                             f"got shape {costs.shape}")
+        if costs.ndim != 2 or costs.shape[1] == 0:
+            raise ValueError(f"risk operator {self.name!r} expects costs of shape (K, R) "
+                             f"with R >= 1, got shape {costs.shape} (R = 0, the nominal "
+                             "model, is passed as one domain)")
         return self.aggregate(costs, self.params if params is None else params)
 
 

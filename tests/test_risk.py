@@ -445,3 +445,39 @@ def test_config_defaults_and_params():
     assert lower.aggregate is cvar.aggregate  # both tails share one compiled function
     assert float(rd.load("risk", "entropic").params["gamma"]) == 1.0
     assert rd.load("risk", "mean").params == {}
+
+
+# --------------------------------------------------- extreme float32 costs and R = 0
+F32_MAX = float(np.finfo(np.float32).max)
+TINY = float(np.float32(1e-30))
+huge_costs_st = hnp.arrays(
+    np.float32,
+    st.tuples(st.integers(1, 2), st.integers(1, 8)),
+    elements=st.floats(-F32_MAX, F32_MAX, width=32, allow_nan=False, allow_infinity=False),
+)
+
+
+@PROPS
+@given(huge_costs_st, alpha_st, gamma_st | st.floats(-TINY, TINY, width=32), sign_st)
+def test_prop_between_min_and_max_over_all_finite_float32(costs, alpha, gamma, sign):
+    """min <= rho <= max exactly, for any finite float32 costs (no overflow to inf)."""
+    lo, hi = costs.min(axis=1), costs.max(axis=1)
+    for name in BUILTINS:
+        out = np.asarray(agg(name, costs, alpha=alpha, gamma=gamma, sign=sign))
+        assert np.all(np.isfinite(out)), (name, costs, out)
+        assert np.all(out >= lo) and np.all(out <= hi), (name, costs, out)
+
+
+def test_mean_and_entropic_do_not_overflow_at_1e38():
+    costs = jnp.full((2, 4), 1e38, jnp.float32).at[1].set(jnp.float32(3e38))
+    for name in ("mean", "entropic"):
+        np.testing.assert_allclose(np.asarray(_op(name)(costs)), [1e38, 3e38], rtol=1e-6)
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_no_domains_is_refused_consistently(name):
+    """R = 0 (the nominal model) reaches an operator as one domain; (K, 0) is an error."""
+    with pytest.raises(ValueError, match="at least one domain|R >= 1"):
+        _op(name)(jnp.zeros((3, 0)))
+    with pytest.raises(ValueError, match="at least one domain"):
+        jax.jit(lambda c: _op(name).aggregate(c, _op(name).params))(jnp.zeros((3, 0)))

@@ -2,8 +2,11 @@
 
 All operators map per-domain total costs ``c`` of shape ``(K, R)`` to ``(K,)``, reducing
 over the domain axis (the last one). A tape with a NaN domain cost scores ``+inf``.
+Costs with ``R = 0`` domains raise ``ValueError`` (the planner passes the nominal model as
+one domain).
 
-* ``mean``: ``(1/R) Σ_r c_r``, the risk-neutral expectation (plain domain randomization).
+* ``mean``: ``(1/R) Σ_r c_r``, the risk-neutral expectation (plain domain randomization),
+  summed as ``Σ_r c_r / R`` so that float32 costs near the largest float cannot overflow.
 * ``max``: ``max_r c_r``, the pessimistic / risk-averse worst case (robust control).
 * ``min``: ``min_r c_r``, the optimistic / risk-seeking best case.
 """
@@ -15,14 +18,14 @@ from typing import Any
 import jax.numpy as jnp
 
 from riskdr_core import EmptyConfig, RiskOperator, plugin
-from riskdr_risk._common import Array, as_costs, nan_to_inf
+from riskdr_risk._common import Array, as_costs, nan_to_inf, safe_mean
 
 
 def mean_aggregate(costs: Array, params: Any = None) -> Array:
     """``(1/R) Σ_r c_r`` over the last axis; NaN anywhere gives ``+inf``."""
     del params
     c = as_costs(costs)
-    return nan_to_inf(c, jnp.mean(c, axis=-1))
+    return nan_to_inf(c, safe_mean(c))
 
 
 def max_aggregate(costs: Array, params: Any = None) -> Array:

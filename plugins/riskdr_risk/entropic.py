@@ -16,7 +16,9 @@ as ``log1p(mean(expm1(u)))`` while that mean is above −1/2 (exact for small ``
 ``logsumexp(u) − log R`` would cancel catastrophically) and as ``logsumexp(u) − log R``
 otherwise. When ``|γ| (max − min) < 1e-4`` (including ``γ == 0`` exactly) the second-order
 expansion ``mean + (γ/2) var`` is used instead (error below ``1e-8`` times the spread),
-with a safe denominator in the unused branch, so values and gradients stay finite.
+with a safe denominator in the unused branch, so values and gradients stay finite. The
+mean is summed as ``Σ_r c_r / R`` and the result is clipped to ``[min, max]``, so float32
+costs up to the largest float never overflow.
 
 A tape with a NaN domain cost scores ``+inf``.
 """
@@ -31,7 +33,7 @@ import jax.numpy as jnp
 from pydantic import Field
 
 from riskdr_core import PluginConfig, RiskOperator, plugin
-from riskdr_risk._common import Array, as_costs, float_param, nan_to_inf, param
+from riskdr_risk._common import Array, as_costs, float_param, nan_to_inf, param, safe_mean
 
 _SMALL = 1e-4  # |γ| · spread below which the second-order expansion is used
 
@@ -48,7 +50,7 @@ def entropic_aggregate(costs: Array, params: Any) -> Array:
     c = as_costs(costs)
     gamma = param(params, "gamma", c)
     R = c.shape[-1]
-    mean = jnp.mean(c, axis=-1)
+    mean = safe_mean(c)
     cmax, cmin = jnp.max(c, axis=-1), jnp.min(c, axis=-1)
     spread = cmax - cmin
 
@@ -67,7 +69,10 @@ def entropic_aggregate(costs: Array, params: Any) -> Array:
                     jax.nn.logsumexp(u, axis=-1) - math.log(R))
     large_value = ref + lme / g
 
-    return nan_to_inf(c, jnp.where(small, small_value, large_value))
+    value = jnp.where(small, small_value, large_value)
+    # float round-off (or overflow of the spread at costs near the float limit) can leave
+    # the exact bounds by an ulp or more; ρ lies in [min, max] by definition
+    return nan_to_inf(c, jnp.clip(value, cmin, cmax))
 
 
 @plugin(EntropicConfig, summary="Entropic risk (exponential utility) over domains")

@@ -92,8 +92,9 @@ def cvar_aggregate(costs: Array, params: Any) -> Array:
     w = tail_weights(param(params, "alpha", c), c.shape[-1], c.dtype)
     used = w > 0
     x_used = jnp.where(used, x, 0.0)  # 0 · inf must not become NaN (values nor gradients)
-    out = s * jnp.sum(w * x_used, axis=-1) / jnp.sum(w)
-    return nan_to_inf(c, out)
+    out = s * jnp.sum((w / jnp.sum(w)) * x_used, axis=-1)  # normalized first: no overflow
+    # a weighted mean lies in [min, max]; clip the round-off of w·x / Σw (an ulp or so)
+    return nan_to_inf(c, jnp.clip(out, jnp.min(c, axis=-1), jnp.max(c, axis=-1)))
 
 
 def var_aggregate(costs: Array, params: Any) -> Array:
