@@ -4,13 +4,21 @@ One entry-point group per protocol (``riskdr.risk``, ``riskdr.weights``, ``riskd
 ``riskdr.samplers``, ``riskdr.tasks``, ``riskdr.backends``). The built-ins register through
 exactly these groups. :func:`available` reads metadata only (nothing is imported);
 :func:`load` imports only the named plugin, checks it against its protocol and validates its
-pydantic config; :func:`inspect_plugins` imports every plugin to report broken ones.
+pydantic config, and probes the built object (:mod:`riskdr_core.probe`);
+:func:`inspect_plugins` imports every plugin to report broken ones.
+
+Names. A name registered by riskdr itself (the built-ins) always means the built-in: a
+third-party plugin of the same group and name is listed as ``shadowed`` and never loaded.
+Two third-party distributions registering one name are refused (riskdr picks none).
+Optional dependencies: an entry point that names extras (``warp = "mod:warp [warp]"``) is
+``not installed``, with its ``pip install`` hint, while those extras' packages are missing.
 """
 
 from __future__ import annotations
 
 import difflib
 import importlib.metadata as md
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,7 +41,7 @@ class PluginInfo:
     value: str
     distribution: str
     version: str
-    status: str = "unchecked"  # "ok", "broken" or "unchecked"
+    status: str = "unchecked"  # "ok", "broken", "not installed", "shadowed" or "unchecked"
     summary: str = ""
     error: str = ""
 
@@ -89,8 +97,15 @@ def names(group: str) -> list[str]:
     return sorted({i.name for i in available(group)})
 
 
+BUILTIN_DIST = "riskdr"
+"""The distribution of the built-in plugins: its names take precedence over a third party's."""
+
+
 def _find(group: str, name: str) -> tuple[md.EntryPoint, str, str]:
     matches = [(ep, d, v) for ep, d, v in _entry_points(group) if ep.name == name]
+    builtin = [m for m in matches if m[1] == BUILTIN_DIST]
+    if builtin:  # a built-in name always means the built-in (see shadowed())
+        matches = builtin[:1]
     if not matches:
         known = names(group)
         raise PluginNotFoundError(
@@ -104,10 +119,39 @@ def _find(group: str, name: str) -> tuple[md.EntryPoint, str, str]:
     return matches[0]
 
 
+def missing_extra(ep: md.EntryPoint) -> str | None:
+    """The install hint of an entry point whose optional dependencies are missing, else None.
+
+    An entry point may name extras of its distribution (``warp = "pkg.mod:warp [warp]"`` in
+    ``pyproject.toml``); when a requirement of such an extra is not installed the plugin is
+    "not installed", not broken.
+    """
+    if not ep.extras or ep.dist is None:
+        return None
+    dist = ep.dist.metadata["Name"]
+    for req in ep.dist.requires or []:
+        spec, _, marker = req.partition(";")
+        extra = re.search(r"""extra\s*==\s*["']([^"']+)["']""", marker)
+        if extra is None or extra.group(1) not in ep.extras:
+            continue
+        pkg = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", spec)
+        if pkg is None:
+            continue
+        try:
+            md.distribution(pkg.group(1))
+        except md.PackageNotFoundError:
+            return f'pip install "{dist}[{",".join(ep.extras)}]"'
+    return None
+
+
 def load_plugin(group: str, name: str) -> Plugin:
     """Import the named plugin's :class:`Plugin` declaration (no config applied)."""
     group = _group(group)
     ep, dist, _ = _find(group, name)
+    hint = missing_extra(ep)
+    if hint is not None:
+        raise PluginLoadError(f"{group} plugin {name!r} is not installed: it needs optional "
+                              f"dependencies; install them with: {hint}")
     try:
         obj = ep.load()
     except Exception as exc:  # a plugin that fails to import must not crash riskdr
@@ -152,6 +196,12 @@ def load(group: str, name: str, **config: Any) -> Any:
         raise PluginLoadError(
             f"{group} plugin {name!r} built a {type(obj).__name__}, expected a "
             f"riskdr_core.{protocol.__name__}")
+    from riskdr_core.probe import probe
+
+    problem = probe(group, obj)
+    if problem:
+        raise PluginLoadError(f"{group} plugin {name!r} breaks the "
+                              f"riskdr_core.{protocol.__name__} contract: {problem}")
     return obj
 
 
@@ -164,16 +214,35 @@ def inspect_plugins(group: str | None = None) -> list[PluginInfo]:
     """Like :func:`available`, but imports each plugin and reports broken ones.
 
     A plugin whose import fails, whose object is not a ``Plugin``, whose default config does
-    not build a protocol object, or whose name is registered twice is returned with
-    ``status="broken"`` and the reason in ``error``; nothing raises.
+    not build a protocol object that passes its probe (:mod:`riskdr_core.probe`), or whose
+    name two third-party distributions register is returned with ``status="broken"`` and the
+    reason in ``error``; nothing raises. A plugin whose optional dependencies (the extras
+    its entry point names) are missing is ``"not installed"`` with the install hint in
+    ``error``; a third-party plugin named like a built-in is ``"shadowed"`` (the built-in
+    wins).
     """
     out = []
     infos = available(group)
     counts: dict[tuple[str, str], int] = {}
     for info in infos:
         counts[(info.group, info.name)] = counts.get((info.group, info.name), 0) + 1
+    builtins = {(i.group, i.name) for i in infos if i.distribution == BUILTIN_DIST}
     for info in infos:
         status, summary, error = "ok", "", ""
+        if (info.group, info.name) in builtins and info.distribution != BUILTIN_DIST:
+            out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
+                                  info.version, "shadowed", "", (
+                                      f"riskdr's built-in {info.name!r} takes precedence; "
+                                      f"register it under another name")))
+            continue
+        ep = next((ep for ep, d, _ in _entry_points(info.group)
+                   if ep.name == info.name and d == info.distribution), None)
+        hint = missing_extra(ep) if ep is not None else None
+        if hint is not None:
+            out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
+                                  info.version, "not installed", "",
+                                  f"optional: {hint}"))
+            continue
         try:
             if counts[(info.group, info.name)] > 1:
                 _find(info.group, info.name)  # raises with both distributions named

@@ -81,10 +81,12 @@ def test_invalid_config_names_field_value_and_rule():
 
 
 # ----------------------------------------------------------------- fake distributions
-def _fake_dist(root: Path, dist: str, entry_points: str, modules: dict[str, str]) -> None:
+def _fake_dist(root: Path, dist: str, entry_points: str, modules: dict[str, str],
+               requires: str = "") -> None:
     info = root / f"{dist.replace('-', '_')}-1.0.dist-info"
     info.mkdir(parents=True)
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n")
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n"
+                                   + requires)
     (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
     for name, src in modules.items():
         (root / f"{name}.py").write_text(textwrap.dedent(src))
@@ -98,6 +100,12 @@ def fake_plugins(tmp_path, monkeypatch):
         notaplugin = bad_object:thing
         wrongtype = bad_object:builds_wrong
         mean = bad_object:dup_mean
+        badshape = bad_object:bad_shape
+        nonfinite = bad_object:non_finite
+        needsextra = bad_object:dup_mean [fast]
+        twice = bad_object:dup_mean
+        [riskdr.weights]
+        negative = bad_object:negative_weights
         """, {
         "bad_import": "raise RuntimeError('boom at import')\n",
         "bad_object": """
@@ -107,12 +115,26 @@ def fake_plugins(tmp_path, monkeypatch):
             def builds_wrong(config):
                 return "not an operator"
             from riskdr_risk.basic import mean as dup_mean
+            from riskdr_core import RiskOperator, UpdateWeight
+            @plugin(summary="returns (K, R)")
+            def bad_shape(config):
+                return RiskOperator("badshape", lambda c, p: c * 2.0)
+            @plugin(summary="returns NaN")
+            def non_finite(config):
+                return RiskOperator("nonfinite", lambda c, p: c[:, 0] * float("nan"))
+            @plugin(summary="negative weights")
+            def negative_weights(config):
+                return UpdateWeight("negative", lambda s, p: -s)
             """,
-    })
+    }, requires="Requires-Dist: not-a-real-package-riskdr; extra == 'fast'\n")
+    _fake_dist(tmp_path, "other-plugins", """
+        [riskdr.risk]
+        twice = other_mod:twice
+        """, {"other_mod": "from riskdr_risk.basic import max_ as twice\n"})
     monkeypatch.syspath_prepend(str(tmp_path))
     importlib.invalidate_caches()
     yield
-    for mod in ("bad_import", "bad_object"):
+    for mod in ("bad_import", "bad_object", "other_mod"):
         sys.modules.pop(mod, None)
 
 
@@ -122,17 +144,57 @@ def test_broken_plugins_are_reported_not_raised(fake_plugins):
     assert "boom at import" in infos[("explodes", "bad-plugins")].error
     assert "not a riskdr_core.Plugin" in infos[("notaplugin", "bad-plugins")].error
     assert "expected a riskdr_core.RiskOperator" in infos[("wrongtype", "bad-plugins")].error
-    # the duplicated name is broken for both distributions, naming both
-    for dist in ("riskdr", "bad-plugins"):
-        err = infos[("mean", dist)].error
-        assert "more than one distribution" in err and "riskdr" in err and "bad-plugins" in err
+    # a name two third-party distributions register is broken for both, naming both
+    for dist in ("other-plugins", "bad-plugins"):
+        err = infos[("twice", dist)].error
+        assert "more than one distribution" in err and "other-plugins" in err
+        assert "bad-plugins" in err
+    # a third party named like a built-in is shadowed; the built-in stays ok
+    assert infos[("mean", "riskdr")].status == "ok"
+    assert infos[("mean", "bad-plugins")].status == "shadowed"
+    assert "built-in 'mean' takes precedence" in infos[("mean", "bad-plugins")].error
     # the rest still load
     assert infos[("cvar", "riskdr")].status == "ok"
 
 
-def test_duplicate_name_refuses_to_pick(fake_plugins):
+def test_duplicate_third_party_name_refuses_to_pick(fake_plugins):
     with pytest.raises(riskdr_core.PluginLoadError, match="more than one distribution"):
-        riskdr_core.load("risk", "mean")
+        riskdr_core.load("risk", "twice")
+
+
+def test_builtin_name_takes_precedence(fake_plugins):
+    op = riskdr_core.load("risk", "mean")
+    assert op(jnp.asarray([[1.0, 3.0]])).tolist() == [2.0]
+    from riskdr_risk.basic import mean_aggregate
+
+    assert op.aggregate is mean_aggregate
+
+
+@pytest.mark.parametrize(("group", "name", "expected"), [
+    ("risk", "badshape", "costs of shape (3, 4) gave shape (3, 4), expected (3,)"),
+    ("risk", "nonfinite", "non-finite scores"),
+    ("weights", "negative", "must be finite, >= 0"),
+])
+def test_contract_probe_fails_in_one_line(fake_plugins, group, name, expected):
+    with pytest.raises(riskdr_core.PluginLoadError) as e:
+        riskdr_core.load(group, name)
+    msg = str(e.value)
+    assert expected in msg and repr(name) in msg and "contract" in msg
+    assert "\n" not in msg
+    info = {i.name: i for i in riskdr_core.inspect_plugins(group)}[name]
+    assert info.status == "broken" and expected in info.error
+
+
+def test_missing_optional_dependency_is_not_installed_not_broken(fake_plugins):
+    info = {i.name: i for i in riskdr_core.inspect_plugins("risk")}["needsextra"]
+    assert info.status == "not installed"
+    assert info.error == 'optional: pip install "bad-plugins[fast]"'
+    with pytest.raises(riskdr_core.PluginLoadError, match=r'pip install "bad-plugins\[fast\]"'):
+        riskdr_core.load("risk", "needsextra")
+    res = CliRunner().invoke(app, ["list-plugins", "--group", "risk"])
+    assert res.exit_code == 0
+    assert 'pip install "bad-plugins[fast]"' in res.output  # the [extra] is not markup
+    assert "not installed" in res.output
 
 
 def test_import_failure_is_a_plugin_load_error(fake_plugins):

@@ -477,7 +477,7 @@ def test_mean_and_entropic_do_not_overflow_at_1e38():
 @pytest.mark.parametrize("name", BUILTINS)
 def test_no_domains_is_refused_consistently(name):
     """R = 0 (the nominal model) reaches an operator as one domain; (K, 0) is an error."""
-    with pytest.raises(ValueError, match="at least one domain|R >= 1"):
+    with pytest.raises(ValueError, match=r"at least one domain|R >= 1"):
         _op(name)(jnp.zeros((3, 0)))
     with pytest.raises(ValueError, match="at least one domain"):
         jax.jit(lambda c: _op(name).aggregate(c, _op(name).params))(jnp.zeros((3, 0)))

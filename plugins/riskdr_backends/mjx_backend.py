@@ -67,7 +67,7 @@ class MJXConfig(PluginConfig):
     """The MJX backend has no options yet."""
 
 
-@plugin(MJXConfig, summary="MuJoCo MJX (JAX): jittable rollouts on CPU or GPU (default)")
+@plugin(MJXConfig, summary="MuJoCo MJX (JAX): jittable rollouts on CPU or GPU")
 def mjx(config: MJXConfig) -> Backend:
     """MuJoCo MJX rollouts: ``vmap`` over domains × tapes, ``lax.scan`` over time."""
     return Backend(name="mjx", make_rollout=make_mjx_rollout, jittable=True,

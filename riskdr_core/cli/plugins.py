@@ -23,15 +23,19 @@ def list_plugins(
         typer.echo(json.dumps([i.as_dict() for i in infos], indent=2))
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title="riskdr plugins")
     for col in ("group", "name", "distribution", "version", "status", "summary"):
         table.add_column(col, overflow="fold")
+    styles = {"broken": "red", "not installed": "yellow", "shadowed": "yellow"}
     for i in infos:
-        status = i.status if i.status != "broken" else "[red]broken[/red]"
-        summary = i.summary if i.status != "broken" else i.error
-        table.add_row(i.group, i.name, i.distribution, i.version, status, summary)
+        style = styles.get(i.status)
+        status = f"[{style}]{i.status}[/{style}]" if style else escape(i.status)
+        summary = i.summary if style is None else i.error  # the reason / the install hint
+        table.add_row(*(escape(x) for x in (i.group, i.name, i.distribution, i.version)),
+                      status, escape(summary))
     Console(width=160).print(table)
 
 
