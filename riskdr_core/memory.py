@@ -4,7 +4,7 @@ The planner rolls out ``B = S · max(R, 1) · K`` (seed, domain, tape) worlds of
 ceil(horizon / dt)`` steps per replan, where ``S`` is the number of seeds run in one call
 (1 for ``riskdr run``; a study cell's seeds, or ``study.seed_batch``). The estimate is::
 
-    bytes = BASE + B · (H · STEP[backend] · (nstate + nu) + WORLD[backend] · world)
+    bytes = BASE[backend] + B · (H · STEP[backend] · (nstate + nu) + WORLD[backend] · world)
 
 * ``nstate`` is the size of MuJoCo's full physics state (``mj_stateSize``), ``nu`` the
   number of controls, ``world`` the bytes of one native ``MjData`` of the task's model
@@ -12,7 +12,13 @@ ceil(horizon / dt)`` steps per replan, where ``S`` is the number of seeds run in
 * ``STEP`` (bytes per state number per step) and ``WORLD`` (multiples of ``world``) are
   per-backend constants fitted to the peak resident memory of real Push-T runs on a CPU
   (``/usr/bin/time -f %M riskdr run --no-video --seconds 0.04 --samples K --domains R``) at
-  K·R from 16 to 131072, rounded up; ``BASE`` is the process with JAX and MuJoCo loaded.
+  K·R from 16 to 131072, rounded up; ``BASE`` is the process with JAX and MuJoCo loaded
+  (and, for the jitted backends, the compiler's peak).
+
+Measured (Push-T, nstate + nu = 15, H = 50, one seed, 2-core CPU): ``mujoco`` 551 MiB at
+K·R = 16, 809 MiB at 16384 and 2234 MiB at 131072 (18-22 bytes per world, step and state
+number); ``mjx`` 1378 MiB at 16 and 1515 MiB at 16384 (8.6 kB per world). ``warp`` uses
+``mjx``'s constants (its device buffers were not measured here).
 
 The limit is the memory available now: ``MemAvailable`` of ``/proc/meminfo`` (else
 ``os.sysconf``), and for a GPU backend also the accelerator's free memory where JAX reports
@@ -30,15 +36,15 @@ from typing import Any
 from riskdr_core.errors import ConfigError
 
 MiB = 1 << 20
-BASE = 600 * MiB
-"""Resident memory of a ``riskdr run`` process before the planner allocates its batch."""
+BASE: dict[str, int] = {"mujoco": 600 * MiB, "mjx": 1500 * MiB, "warp": 1500 * MiB}
+"""Resident memory of a ``riskdr run`` process apart from the planner's batch."""
 
 STEP: dict[str, float] = {"mujoco": 24.0, "mjx": 12.0, "warp": 12.0}
 """Bytes per (world, step, state number): the rollout's states and controls, float64 on the
 host for ``mujoco`` plus the float32 copies its costs are evaluated on; the scanned costs and
 controls of ``mjx`` / ``warp``."""
 
-WORLD: dict[str, float] = {"mujoco": 0.0, "mjx": 6.0, "warp": 6.0}
+WORLD: dict[str, float] = {"mujoco": 0.0, "mjx": 0.5, "warp": 0.5}
 """Multiples of one ``MjData`` each world keeps alive (``mujoco`` reuses one per thread)."""
 
 GPU_BACKENDS = ("mjx", "warp")
@@ -80,7 +86,8 @@ def estimate(cfg: Any, seeds_per_call: int = 1, dims: tuple[int, int, int] | Non
     B = max(1, seeds_per_call) * R * K
     name = cfg.backend.name
     step, per_world = STEP.get(name, max(STEP.values())), WORLD.get(name, max(WORLD.values()))
-    total = BASE + B * (H * step * (nstate + nu) + per_world * world)
+    base = BASE.get(name, max(BASE.values()))
+    total = base + B * (H * step * (nstate + nu) + per_world * world)
     return Estimate(int(total), B, H, name)
 
 

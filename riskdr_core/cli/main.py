@@ -6,6 +6,7 @@ Each command group lives in its own module and is registered here. User errors
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Annotated
 
@@ -13,12 +14,16 @@ import typer
 
 from riskdr_core.errors import RiskdrError
 
+HELP_WIDTH = 120
+"""Columns of ``--help`` when stdout is not a terminal (piped, captured): not 80."""
+
 app = typer.Typer(
     name="riskdr",
     help="Risk-aware domain randomization for sampling-based predictive control.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings={"max_content_width": HELP_WIDTH},
 )
 
 
@@ -56,6 +61,9 @@ def fail(message: str) -> None:
 
 def main() -> None:
     """Console-script entry point."""
+    if "COLUMNS" not in os.environ and not sys.stdout.isatty():
+        # rich would fall back to 80 columns and cut long option help mid-word
+        os.environ["COLUMNS"] = str(HELP_WIDTH)
     try:
         app()
     except RiskdrError as exc:
