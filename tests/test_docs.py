@@ -66,3 +66,14 @@ def test_mkdocs_build_strict(tmp_path):
     assert out.returncode == 0, out.stderr[-4000:]
     assert (tmp_path / "site" / "reference" / "configuration" / "index.html").is_file()
     assert (tmp_path / "site" / "reference" / "cli" / "index.html").is_file()
+
+
+@pytest.mark.parametrize("page", ["cli", "configuration"])
+def test_committed_reference_pages_are_current(hooks, page):
+    """docs/reference/{cli,configuration}.md are committed so that links work in a checkout;
+    regenerate with `python docs/hooks.py PAGE > docs/reference/PAGE.md`."""
+    make = {"cli": hooks.cli_md, "configuration": hooks.configuration_md}[page]
+    committed = (ROOT / "docs" / "reference" / f"{page}.md").read_text()
+    assert committed.strip() == make().strip(), (
+        f"docs/reference/{page}.md is stale: python docs/hooks.py {page} > "
+        f"docs/reference/{page}.md")

@@ -1,6 +1,6 @@
-"""Every bad input gets a one-line error naming the field or plugin, exit status 2, no traceback.
+"""Bad input that needs a real console script or broken task plugins: exit status 2, one line.
 
-These run the real CLI; each fails during validation, before any physics is compiled.
+The bulk of the bad-input cases is tests/test_bad_input.py; these run the real CLI too.
 """
 
 from __future__ import annotations
@@ -28,58 +28,7 @@ def _cli(args, tmp_path):
     return res.exit_code, res.output
 
 
-RUN_CASES = [
-    (["--samples", "0"], "planner.samples=0"),
-    (["--domains", "-1"], "episode.domains=-1"),
-    (["--risk", "cvar", "--alpha", "0"], "alpha=0.0"),
-    (["--risk", "cvar", "--alpha", "1.5"], "alpha=1.5"),
-    (["--risk", "var", "--tail", "middle"], "tail='middle'"),
-    (["--sigma", "-0.1"], "sigma=-0.1"),
-    (["--algorithm", "mppi", "--set", "algorithm.config.temperature=-1"], "temperature=-1"),
-    (["--set", "planner.horizon=0.001"], "shorter than one planner step"),
-    (["--set", "planner.knots=0"], "planner.knots=0"),
-    (["--set", "planner.knots=1", "--set", "planner.interpolation=linear"], "at least 2 knots"),
-    (["--seed", "0"], "seed=0"),
-    (["--set", "episode.seconds=nan"], "finite"),
-    (["--set", "episode.secnds=2"], "episode.secnds: unknown key"),
-    (["--set", "planner.samples=many"], "planner.samples='many'"),
-    (["--risk", "maxx"], "did you mean 'max'"),
-    (["--task", "pushtt"], "did you mean 'pusht'"),
-    (["--algorithm", "ppi"], "no spc plugin named 'ppi'"),
-    (["--backend", "warpp"], "no backends plugin named 'warpp'"),
-    (["--set", "risk.config.alhpa=0.1", "--risk", "cvar"], "alhpa: unknown key"),
-    (["--set", "episode.replan_period=0.0015"], "multiple of exec_dt"),
-]
-
-
-@pytest.mark.parametrize(("args", "expected"), RUN_CASES, ids=[c[1] for c in RUN_CASES])
-def test_run_rejects_bad_input(args, expected, tmp_path):
-    code, out = _cli(["run", *args, "--seconds", "0.1", "--out", str(tmp_path / "o")]
-                     if "--seconds" not in args else ["run", *args], tmp_path)
-    assert code == 2, out
-    assert expected in out
-    assert "Traceback" not in out
-    assert not (tmp_path / "o").exists()  # nothing written for a config that never ran
-
-
-@pytest.mark.parametrize(("name", "text", "expected"), [
-    ("bad.toml", "[planner\nsamples = 3\n", "is malformed"),
-    ("bad.yaml", "planner: [1, 2\n", "is malformed"),
-    ("list.yaml", "- 1\n- 2\n", "mapping at top level"),
-    ("conf.ini", "[a]\n", "unknown format"),
-    ("typo.toml", "[planer]\nsamples = 3\n", "planer: unknown key"),
-    ("type.toml", "[episode]\ndomains = 'four'\n", "episode.domains='four'"),
-])
-def test_run_rejects_bad_config_files(name, text, expected, tmp_path):
-    path = tmp_path / name
-    path.write_text(text)
-    code, out = _cli(["run", str(path), "--out", str(tmp_path / "o")], tmp_path)
-    assert code == 2 and expected in out, out
-
-
-def test_missing_config_file(tmp_path):
-    code, out = _cli(["run", str(tmp_path / "nope.toml")], tmp_path)
-    assert code == 2 and "does not exist" in out
+# The run / config-file / study bad-input cases live in tests/test_bad_input.py.
 
 
 def test_results_path_that_is_a_file(tmp_path):
