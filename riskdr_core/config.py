@@ -49,7 +49,10 @@ MAX_FILE_BYTES = 1 << 20
 """Largest config / study file read (1 MiB): config files are small; bigger is a mistake."""
 
 MAX_YAML_ALIASES = 100
-"""Most YAML aliases (``*name``) one file may use: bounds "billion laughs" expansion."""
+"""Most YAML aliases (``*name``) one file may use."""
+
+MAX_YAML_NODES = 100_000
+"""Most values a YAML document may expand to through its aliases ("billion laughs")."""
 
 
 class _Model(BaseModel):
@@ -204,6 +207,23 @@ class _BoundedLoader(yaml.SafeLoader):
                                      "refusing to expand (a YAML alias bomb?)")
         return super().compose_node(parent, index)
 
+    def construct_document(self, node: Any) -> Any:
+        size: dict[int, int] = {}
+
+        def expanded(n: Any) -> int:  # nodes after alias expansion, memoized: linear time
+            if id(n) not in size:
+                size[id(n)] = 1  # a cycle counts once
+                kids = n.value if isinstance(n, yaml.SequenceNode) else (
+                    [x for kv in n.value for x in kv] if isinstance(n, yaml.MappingNode)
+                    else [])
+                size[id(n)] = 1 + sum(expanded(k) for k in kids)
+            return size[id(n)]
+
+        if expanded(node) > MAX_YAML_NODES:
+            raise yaml.YAMLError(f"the document expands to more than {MAX_YAML_NODES} values "
+                                 "through its aliases (*name): refusing (a YAML alias bomb?)")
+        return super().construct_document(node)
+
 
 def _yaml_load(text: str) -> Any:
     return yaml.load(text, Loader=_BoundedLoader)  # a SafeLoader subclass
@@ -213,7 +233,8 @@ def read_file(path: str | Path) -> dict[str, Any]:
     """Parse a TOML, YAML or JSON file into a dict; errors name the file and the problem.
 
     The file must be UTF-8 (a leading byte-order mark is ignored) and at most
-    :data:`MAX_FILE_BYTES`; YAML files may use at most :data:`MAX_YAML_ALIASES` aliases.
+    :data:`MAX_FILE_BYTES`; YAML files may use at most :data:`MAX_YAML_ALIASES` aliases and
+    expand to at most :data:`MAX_YAML_NODES` values.
     """
     p = Path(path)
     if not p.is_file():

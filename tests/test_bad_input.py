@@ -142,13 +142,16 @@ def test_non_utf8_config(suffix, tmp_path, out):
     assert "is not UTF-8" in line and path.name in line
 
 
-def test_yaml_alias_bomb(tmp_path, out):
-    rows = ['a0: &a0 ["x", "x", "x", "x", "x", "x", "x", "x", "x"]']
-    rows += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 12)]
+@pytest.mark.parametrize(("levels", "width"), [(11, 9), (30, 9)])
+def test_yaml_alias_bomb(levels, width, tmp_path, out):
+    """9**11 values from 99 aliases (expansion bound), or 270 aliases (alias bound)."""
+    rows = ["a0: &a0 [" + ", ".join(['"x"'] * width) + "]"]
+    rows += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]"
+             for i in range(1, levels + 1)]
     path = tmp_path / "bomb.yaml"
     path.write_text("\n".join(rows) + "\n")
     line = bad(["run", str(path), "--out", str(out)])
-    assert "aliases" in line and "bomb.yaml" in line
+    assert "alias bomb" in line and "bomb.yaml" in line
 
 
 def test_oversized_config(tmp_path, out):

@@ -56,9 +56,10 @@ def run(
     for field, spec in (("task", task), ("sampler", sampler), ("risk", risk),
                         ("algorithm", algorithm), ("backend", backend)):
         flags.update(plugin_flags(field, spec))
-    flags.update({"risk.config.alpha": alpha, "risk.config.tail": tail,
-                  "algorithm.config.sigma": sigma, "episode.domains": domains,
-                  "planner.samples": samples, "episode.seconds": seconds, "seed": seed})
+    explicit = {"risk.config.alpha": alpha, "risk.config.tail": tail,
+                "algorithm.config.sigma": sigma, "episode.domains": domains,
+                "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
+    flags.update({k: v for k, v in explicit.items() if v is not None})
     cfg = load_config(str(config) if config else None, overrides or [], flags)
     check_config(cfg)  # bad names / configs fail here, before any output is written
     memory.check_run(cfg, force=force_memory)
