@@ -242,3 +242,40 @@ def test_bench_memory_estimate():
 ])
 def test_landscape(args, expected, out):
     assert expected in bad(["landscape", *args, "--out", str(out)])
+
+
+# ------------------------------------------------------------- the same syntax, accepted
+def test_run_plugin_spec_and_inline_tables_are_accepted():
+    from riskdr_core.cli.run import plugin_flags
+    from riskdr_core.runner import load_config
+
+    cfg = load_config(None, ["algorithm.config={temperature=0.5}", "algorithm.name=mppi"],
+                      plugin_flags("risk", "cvar:alpha=0.2,tail=lower"))
+    assert cfg.risk.name == "cvar" and cfg.risk.config == {"alpha": 0.2, "tail": "lower"}
+    assert cfg.algorithm.config == {"temperature": 0.5}
+
+
+@pytest.mark.parametrize(("text", "value"), [
+    ("1e12", 1e12), ("0.5", 0.5), ("3", 3), ("true", True), ("[mean, max]", ["mean", "max"]),
+    ("{temperature=0.5}", {"temperature": 0.5}), ("{alpha: 0.2}", {"alpha": 0.2}),
+    ('{name = "cvar", config = {alpha = 0.2}}', {"name": "cvar", "config": {"alpha": 0.2}}),
+    ("cvar:alpha=0.2", "cvar:alpha=0.2"), ("2024-01-01", "2024-01-01")])
+def test_parse_value(text, value):
+    from riskdr_core.config import parse_value
+
+    assert parse_value(text) == value
+
+
+def test_auto_backend_is_printed_and_explicit_names_kept(monkeypatch):
+    from riskdr_core import config
+
+    monkeypatch.setattr(config, "_AUTO", None)
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    cfg = config.validate_run({})
+    assert cfg.backend.name == "mujoco"
+    assert cfg.backend_note() == "backend: mujoco (auto: CPU)"
+    auto = config.validate_run({"backend": {"name": "auto"}})
+    assert auto.backend.name == "mujoco" and auto.backend_note()
+    explicit = config.validate_run({"backend": {"name": "mjx"}})
+    assert explicit.backend.name == "mjx" and explicit.backend_note() is None
+    monkeypatch.setattr(config, "_AUTO", None)
