@@ -178,7 +178,7 @@ STUDY = [
     (["--set", "study.seeds=0"], "study.seeds=0"),
     (["--set", "study.seeds=[]"], "at least one seed"),
     (["--set", "study.seeds=[1, 1]"], "duplicate seeds"),
-    (["--set", "study.seeds=true"], "study.seeds=True"),
+    (["--set", "study.seeds=true"], "study.seeds.int=True"),
     (["--set", "study.grid.seed=[1, 2]"], "'seed' cannot be a grid axis"),
     (["--set", "study.grid.episode.domainz=[1]"], "did you mean 'episode.domains'"),
     (["--set", "study.grid.planner.knots=[]"], "empty list"),
