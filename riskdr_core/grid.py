@@ -400,7 +400,7 @@ def _check_seeds(study: StudyConfig) -> None:
         raise ConfigError("study.seeds=[]: give at least one seed")
     bad = [x for x in s if not 1 <= x <= cfgmod.SEED_MAX]
     if bad:
-        raise ConfigError(f"study.seeds: seeds must be in 1..{cfgmod.SEED_MAX} "
+        raise ConfigError(f"study.seeds: seeds must be >= 1 and <= {cfgmod.SEED_MAX} "
                           f"(2**32-1), got {bad[:5]}")
     if len(set(s)) != len(s):
         raise ConfigError(f"study.seeds: duplicate seeds in {s}")

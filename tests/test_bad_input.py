@@ -173,7 +173,7 @@ def test_directory_as_config_file(tmp_path, out):
 QUICK_RISK_AXIS = 'study.grid.risk=["cvar:alpha=0.5"]'
 STUDY = [
     (["--set", 'study.grid.risk=["cvar:alpha=1.5"]'], "axes 'risk.name' and 'risk' overlap"),
-    (["--set", "study.seeds=[4294967297]"], "seeds must be in 1..4294967295"),
+    (["--set", "study.seeds=[4294967297]"], "seeds must be >= 1 and <= 4294967295"),
     (["--set", "study.seeds=99999999999999999999"], "study.seeds=99999999999999999999"),
     (["--set", "study.seeds=0"], "study.seeds=0"),
     (["--set", "study.seeds=[]"], "at least one seed"),
