@@ -53,7 +53,8 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          "masked_scores": "riskdr_core.spc", "ranks": "riskdr_core.spc",
          # episodes
          "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
-         "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config"}
+         "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config",
+         "import_mjx": "riskdr_core.mjx_import"}
 
 
 def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
@@ -96,6 +97,7 @@ __all__ = [
     "costs_from_states",
     "default_tx",
     "full_state",
+    "import_mjx",
     "inspect_plugins",
     "landscape",
     "load",

@@ -29,11 +29,13 @@ def list_plugins(
     table = Table(title="riskdr plugins")
     for col in ("group", "name", "distribution", "version", "status", "summary"):
         table.add_column(col, overflow="fold")
+    styles = {"broken": "red", "not installed": "yellow", "shadowed": "yellow"}
     for i in infos:
-        status = i.status if i.status != "broken" else "[red]broken[/red]"
-        summary = i.summary if i.status != "broken" else i.error
-        # escape: an install hint such as 'pip install "riskdr[evosax]"' is not rich markup
-        table.add_row(i.group, i.name, i.distribution, i.version, status, escape(summary))
+        style = styles.get(i.status)
+        status = f"[{style}]{i.status}[/{style}]" if style else escape(i.status)
+        summary = i.summary if style is None else i.error  # the reason / the install hint
+        table.add_row(*(escape(x) for x in (i.group, i.name, i.distribution, i.version)),
+                      status, escape(summary))
     Console(width=160).print(table)
 
 
