@@ -152,6 +152,8 @@ class Task:
     * ``errors(qpos, qvel) -> dict[str, ()]``: task-space errors (e.g. ``position``,
       ``orientation``), used for metrics and plots,
     * ``goal_reached(errors: dict) -> bool ()``: the goal region (see the task's docs).
+    * ``trace_sites``: names of bodies or sites whose paths ``riskdr view`` draws for every
+      sampled tape in every domain; empty (the default) means every body but the world.
 
     Costs read positions/velocities only, so every simulation backend can evaluate them.
     """
@@ -167,6 +169,7 @@ class Task:
     default_sampler: str = "uniform"
     summary: str = ""
     render_camera: str | None = None
+    trace_sites: tuple[str, ...] = ()
 
 
 # ---------------------------------------------------------------------------- backends

@@ -55,12 +55,15 @@ def check_config(cfg: RunConfig) -> build.Components:
 
 
 def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
-             comps: build.Components | None = None
+             comps: build.Components | None = None,
+             on_replan: Callable[..., None] | None = None
              ) -> tuple[EpisodeResult, np.ndarray, float, Any]:
     """Run one seed replan by replan; returns (result, planning ms per replan, compile s, task).
 
     Jittable backends jit one replan period (planner step + execution) and loop in Python, so
     each replan can be timed; this gives the same trajectory as the fully scanned episode.
+    ``on_replan(i, episode, carry, params, setup)``, if given, is called before replan ``i``
+    (outside the timed calls; ``riskdr view`` records the planner's candidate tapes there).
     """
     comps = comps or check_config(cfg)
     if comps.backend.jittable:
@@ -75,6 +78,8 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     carry = episode.init_carry(setup, params)
     chunk = jax.jit(episode.chunk) if comps.backend.jittable else episode.chunk
     n = episode.spec.num_replans
+    if on_replan:
+        on_replan(0, episode, carry, params, setup)
     t0 = time.perf_counter()
     carry, rec = chunk(carry, params, setup)
     jax.block_until_ready(rec)
@@ -84,6 +89,8 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     if progress:
         progress(1, n)
     for i in range(1, n):
+        if on_replan:
+            on_replan(i, episode, carry, params, setup)
         t = time.perf_counter()
         carry, rec = chunk(carry, params, setup)
         jax.block_until_ready(rec)
@@ -101,11 +108,13 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
 
 def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: bool = True,
                 progress: Callable[[int, int], None] | None = None,
-                log: Callable[[str], None] = print) -> EpisodeRun:
-    """Run one episode and (if ``out_dir``) write the run directory."""
+                log: Callable[[str], None] = print,
+                on_replan: Callable[..., None] | None = None) -> EpisodeRun:
+    """Run one episode and (if ``out_dir``) write the run directory (``on_replan``: see
+    :func:`simulate`)."""
     comps = check_config(cfg)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
-    result, planning_ms, compile_s, task = simulate(cfg, progress, comps)
+    result, planning_ms, compile_s, task = simulate(cfg, progress, comps, on_replan)
     period = cfg.episode.replan_period
     per_replan = float(np.nanmedian(planning_ms)) if len(planning_ms) > 1 else float("nan")
     m = metrics.trial_metrics(result, task, period, per_replan)[0]

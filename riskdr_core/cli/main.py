@@ -39,9 +39,9 @@ def _root(
 
 
 def _register() -> None:
-    from riskdr_core.cli import bench, plugins, run, scaffold, study
+    from riskdr_core.cli import bench, plugins, report, run, scaffold, study, view
 
-    for module in (plugins, run, study, bench, scaffold):
+    for module in (plugins, run, study, report, view, bench, scaffold):
         module.register(app)
 
 

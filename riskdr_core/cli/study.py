@@ -26,6 +26,8 @@ def study(
     list_presets: Annotated[bool, typer.Option(
         "--list-presets", help="List the shipped presets and exit.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures at the end.")] = True,
+    report: Annotated[bool, typer.Option(
+        help="Write report.html at the end (riskdr report).")] = True,
     progress: Annotated[bool, typer.Option(help="Show a progress bar with ETA.")] = True,
     cpu_devices: Annotated[int | None, typer.Option(
         min=1, help="Split each cell's seeds over N CPU devices (XLA host devices; about 2x "
@@ -68,6 +70,10 @@ def study(
     typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
                f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, figures)")
+    if report:
+        from riskdr_core.report import write_report
+
+        typer.echo(f"wrote {write_report(out_dir, log=typer.echo)}")
 
 
 def _set_cpu_devices(n: int) -> None:

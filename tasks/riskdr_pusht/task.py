@@ -188,6 +188,7 @@ def pusht(config: PushTConfig) -> Task:
         summary=("Push-T (qpos = [block x, y, yaw, z, pusher x, y]); goal |p_b| < "
                  f"{pos_tol} m, |yaw| < {ori_tol} rad"),
         render_camera="top",
+        trace_sites=("pusher", "block"),
     )
 
 

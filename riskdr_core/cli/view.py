@@ -1,0 +1,96 @@
+"""``riskdr view``: a local browser viewer of a closed-loop episode (live or replayed)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from riskdr_core.cli.run import (
+    Algorithm,
+    Alpha,
+    BackendOpt,
+    ConfigArg,
+    Domains,
+    Risk,
+    Sampler,
+    Samples,
+    Seconds,
+    Seed,
+    Set,
+    Sigma,
+    Tail,
+    Task,
+    Video,
+    run_config,
+)
+
+
+def view(
+    config: ConfigArg = None,
+    out: Annotated[Path, typer.Option(
+        help="Run directory to write (as riskdr run, plus traces.npz).")] = Path("runs/view"),
+    task: Task = None,
+    sampler: Sampler = None,
+    risk: Risk = None,
+    alpha: Alpha = None,
+    tail: Tail = None,
+    algorithm: Algorithm = None,
+    sigma: Sigma = None,
+    backend: BackendOpt = None,
+    domains: Domains = None,
+    samples: Samples = None,
+    seconds: Seconds = None,
+    seed: Seed = None,
+    video: Video = False,
+    overrides: Set = None,
+    replay: Annotated[Path | None, typer.Option(
+        help="Replay a finished run directory instead of running an episode.")] = None,
+    port: Annotated[int, typer.Option(help="Port on 127.0.0.1 (0: any free port).")] = 8765,
+    hold: Annotated[bool, typer.Option(
+        help="Keep serving after the episode ends, until Ctrl-C.")] = True,
+) -> None:
+    """Serve a browser viewer on 127.0.0.1 of an episode while it runs (riskdr run's options)
+    or of a finished run directory (--replay): the true model's scene, the K tapes' rollouts
+    in each of the R domains coloured by cost, the chosen tape and its per-domain costs."""
+    from riskdr_core import viewer
+
+    if replay is not None:
+        rec = viewer.replay(replay)
+        server = viewer.ViewerServer(rec, port=port).start()
+        typer.echo(f"viewer: {server.url} (replay of {replay}; Ctrl-C to stop)")
+        _wait(server, True)
+        return
+    cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
+                     domains, samples, seconds, seed, overrides)
+    from riskdr_core.results import prepare_out_dir
+
+    prepare_out_dir(out)
+    live = viewer.LiveEpisode(cfg)
+    server = viewer.ViewerServer(live.recording, port=port).start()
+    typer.echo(f"viewer: {server.url} (live; Ctrl-C to stop)")
+    try:
+        run = live.run(out, video=video, log=typer.echo)
+    except KeyboardInterrupt:
+        server.stop()
+        raise
+    m = run.metrics
+    typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
+               f"{m['final_position_error']:.3f} m | wrote {out}")
+    _wait(server, hold)
+
+
+def _wait(server: object, hold: bool) -> None:
+    try:
+        while hold:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()  # type: ignore[attr-defined]
+
+
+def register(app: typer.Typer) -> None:
+    app.command("view")(view)

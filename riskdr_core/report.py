@@ -1,0 +1,247 @@
+"""A study's results as one self-contained HTML page (``riskdr report RESULTS_DIR``).
+
+:func:`write_report` reads a results directory through :func:`riskdr_core.load_results` and
+the files next to it (``study.json``, ``environment.json``, the figures, ``paired.csv`` when
+the study wrote one) and writes ``report.html``: the environment, every figure (PNG embedded
+as a ``data:`` URI), the summary table, paired differences, per-cell outcomes, every trial,
+the study config and, with ``videos=True``, an animated strip of each cell's best and worst
+seed (re-simulated, rendered headless). Nothing in the page is fetched from the network; its
+tables sort by a click on a column (a few lines of inline JavaScript).
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import math
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from riskdr_core.errors import ConfigError
+
+FIGURE_ORDER = ("fig2a", "fig2b", "cost_vs_")
+
+
+def data_uri(path: Path, mime: str) -> str:
+    """The file's bytes as a ``data:`` URI."""
+    return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
+
+
+def figure_files(out: Path) -> list[Path]:
+    """The PNG figures of a results directory (its root and ``figures/``): Fig. 2a, 2b, then
+    every ``cost_vs_*``, then the rest, each group sorted by name."""
+    files = sorted({*out.glob("*.png"), *(out / "figures").glob("*.png")},
+                   key=lambda p: p.name)
+
+    def rank(p: Path) -> int:
+        return next((i for i, k in enumerate(FIGURE_ORDER) if p.name.startswith(k)),
+                    len(FIGURE_ORDER))
+
+    return sorted(files, key=rank)
+
+
+def _num(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _fmt(x: Any, digits: int = 4) -> str:
+    v = _num(x)
+    if v is None:
+        return "—" if x is None or isinstance(x, float) else str(x)
+    return f"{v:.{digits}g}"
+
+
+def _ms(ms: tuple[float, float], digits: int = 4) -> tuple[str, float | None]:
+    m, se = ms
+    if not math.isfinite(m):
+        return "—", None
+    return f"{m:.{digits}g} ± {se:.2g}", m
+
+
+def html_table(head: Sequence[str], rows: Sequence[Sequence[Any]], table_id: str) -> str:
+    """A sortable table. A cell is a value or ``(text, sort_key)``; strings align left."""
+    out = [f'<table class="sortable" id="{html.escape(table_id)}"><thead><tr>']
+    first = rows[0] if rows else [None] * len(head)
+    for h, c in zip(head, first, strict=True):
+        text = isinstance(c, str) or (isinstance(c, tuple) and c[1] is None
+                                      and _num(c[0]) is None)
+        out.append(f'<th class="{"text" if text else ""}">{html.escape(h)}</th>')
+    out.append("</tr></thead><tbody>")
+    for r in rows:
+        out.append("<tr>")
+        for c in r:
+            text, key = c if isinstance(c, tuple) else (c, c)
+            cls = ' class="text"' if isinstance(key, str) or key is None and _num(text) is None \
+                else ""
+            sort = "" if key is None else f' data-sort="{html.escape(str(key))}"'
+            shown = text if isinstance(text, str) else _fmt(text)
+            out.append(f"<td{cls}{sort}>{html.escape(shown)}</td>")
+        out.append("</tr>")
+    out.append("</tbody></table>")
+    return "".join(out)
+
+
+def _summary_table(results: Any) -> str:
+    axes = [p for p, _ in results.axes]
+    head = ["cell", *axes, "n", "time-avg cost", "final pos. err [m]", "final ori. err [rad]",
+            "success", "time to goal [s]", "ms/replan"]
+    rows = []
+    for d in results.summary():
+        rate = d["success"][0]
+        rows.append([d["cell"], *[str(d["values"][p]) for p in axes], d["n"],
+                     _ms(d["time_avg_cost"]), _ms(d["final_position_error"], 3),
+                     _ms(d["final_orientation_error"], 3),
+                     (f"{rate:.0%} ({d['successes']}/{d['n']})", rate),
+                     _ms(d["time_to_goal"], 3), _ms(d["planning_ms"], 4)])
+    return html_table(head, rows, "summary")
+
+
+def _outcomes_table(results: Any) -> str:
+    """Per cell: successes, time to goal (successful trials), diverged / non-finite counts."""
+    has_div = any("diverged" in t for t in results.trials)
+    head = ["cell", "seeds", "successes", "time to goal [s] (mean)", "time to goal [s] (min)",
+            "time to goal [s] (max)"]
+    head += ["diverged"] if has_div else []
+    head += ["trials with non-finite rollouts", "non-finite rollouts"]
+    rows = []
+    for c in results.cells:
+        ts = results.cell_trials(c.id)
+        if not ts:
+            continue
+        ttg = [v for v in (_num(t.get("time_to_goal")) for t in ts) if v is not None]
+        nonf = [_num(t.get("nonfinite")) or 0.0 for t in ts]
+        row: list[Any] = [c.id, len(ts), sum(bool(t.get("success")) for t in ts),
+                          sum(ttg) / len(ttg) if ttg else None, min(ttg) if ttg else None,
+                          max(ttg) if ttg else None]
+        if has_div:
+            row.append(sum(bool(t.get("diverged")) for t in ts))
+        row += [sum(v > 0 for v in nonf), int(sum(nonf))]
+        rows.append(row)
+    return html_table(head, rows, "outcomes")
+
+
+def _trials_table(results: Any) -> str:
+    if not results.trials:
+        return '<p class="note">No finished trials.</p>'
+    cols = list(results.trials[0])
+    rows = [[("yes" if v else "no", int(v)) if isinstance(v, bool) else
+             (v if isinstance(v, str) else (_fmt(v), _num(v))) for v in
+             (t.get(c) for c in cols)] for t in results.trials]
+    return html_table(cols, rows, "trials")
+
+
+def _paired_table(out: Path) -> tuple[str | None, str]:
+    path = out / "paired.csv"
+    if not path.is_file():
+        return None, ""
+    with path.open(newline="") as f:
+        reader = csv.reader(f)
+        rows = [r for r in reader if r]
+    if not rows:
+        return None, ""
+    head, body = rows[0], rows[1:]
+    table = [[(v, _num(v)) if _num(v) is not None else v for v in r] for r in body]
+    note = ""
+    if "reference" in head:
+        refs = sorted({r[head.index("reference")] for r in body})
+        note = "reference " + ", ".join(refs)
+    return html_table(head, table, "paired"), note
+
+
+def _videos(results: Any, log: Callable[[str], None]) -> tuple[list[dict[str, Any]], str]:
+    """Best and worst seed (by time-averaged cost) of each cell, re-simulated and rendered
+    headless to an animated GIF; ``([], note)`` when no GL is available."""
+    from riskdr_core import render
+    from riskdr_core.runner import run_episode
+
+    strips: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for c in results.cells:
+            ts = [t for t in results.cell_trials(c.id) if _num(t.get("time_avg_cost"))
+                  is not None]
+            if not ts:
+                continue
+            ts.sort(key=lambda t: float(t["time_avg_cost"]))
+            picks = [("best", ts[0])] + ([("worst", ts[-1])] if len(ts) > 1 else [])
+            seeds = []
+            for which, t in picks:
+                cfg = c.config.model_copy(update={"seed": int(t["seed"])})
+                log(f"report: simulating {c.id} seed {t['seed']} ({which}) for its strip")
+                run = run_episode(cfg, None, video=False, log=log)
+                qpos = run.result.records.qpos[0]
+                period = cfg.episode.replan_period
+                step = max(1, round(0.04 / period))  # 25 frames per second of episode
+                gif = Path(tmp) / f"{c.id}-{which}.gif"
+                msg = render.render_video(cfg.task.name, cfg.task.config, qpos[::step], gif,
+                                          fps=max(1, round(1.0 / (period * step))))
+                if msg:
+                    return [], msg
+                seeds.append({"which": which, "seed": t["seed"],
+                              "cost": _fmt(t["time_avg_cost"]),
+                              "uri": data_uri(gif, "image/gif")})
+            strips.append({"cell": c.id, "seeds": seeds})
+    return strips, ""
+
+
+def render_report(results_dir: str | Path, *, videos: bool = False,
+                  log: Callable[[str], None] = print) -> str:
+    """The report page of a results directory, as HTML text."""
+    import jinja2
+
+    from riskdr_core import load_results
+
+    out = Path(results_dir)
+    results = load_results(out)
+    rec = json.loads((out / "study.json").read_text())
+    env_path = out / "environment.json"
+    env = json.loads(env_path.read_text()) if env_path.is_file() else None
+    paired, paired_note = _paired_table(out)
+    strips, note = (_videos(results, log) if videos else (None, ""))
+    if videos and note:
+        log(note)
+    st = results.config.study
+    loader = jinja2.PackageLoader("riskdr_core", "templates")
+    jenv = jinja2.Environment(loader=loader, autoescape=True, undefined=jinja2.StrictUndefined)
+    page = jenv.get_template("report.html.j2")
+    safe = jinja2.utils.markupsafe.Markup
+    return page.render(
+        title=f"riskdr study: {out.resolve().name}", description=st.description,
+        n_cells=len(results.cells), n_finished=len(results.cells) - len(results.missing),
+        n_seeds=len(rec.get("seeds", [])), axes=rec.get("axes", []),
+        results_dir=str(out), missing=results.missing, env=env,
+        riskdr_version=rec.get("riskdr_version", "unknown"),
+        figures=[{"name": p.stem, "uri": data_uri(p, "image/png")} for p in figure_files(out)],
+        summary_table=safe(_summary_table(results)),
+        paired_table=safe(paired) if paired else None, paired_note=paired_note,
+        outcomes_table=safe(_outcomes_table(results)), n_trials=len(results.trials),
+        trials_table=safe(_trials_table(results)), videos=strips, videos_note=note,
+        config_json=json.dumps(rec.get("config", {}), indent=2, sort_keys=True))
+
+
+def write_report(results_dir: str | Path, out: str | Path | None = None, *,
+                 videos: bool = False, log: Callable[[str], None] = print) -> Path:
+    """Write ``report.html`` (default: into the results directory); returns its path.
+
+    Raises:
+      ConfigError: not a study results directory, or ``out`` is a directory.
+    """
+    from riskdr_core.results import atomic_write_text
+
+    path = Path(out) if out is not None else Path(results_dir) / "report.html"
+    if path.is_dir():
+        raise ConfigError(f"--out {str(path)!r} is a directory; give a file name")
+    text = render_report(results_dir, videos=videos, log=log)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, text)
+    return path
+
+
+__all__ = ["figure_files", "html_table", "render_report", "write_report"]
