@@ -79,8 +79,8 @@ def html_table(head: Sequence[str], rows: Sequence[Sequence[Any]], table_id: str
         out.append("<tr>")
         for c in r:
             text, key = c if isinstance(c, tuple) else (c, c)
-            cls = ' class="text"' if isinstance(key, str) or key is None and _num(text) is None \
-                else ""
+            left = isinstance(key, str) or (key is None and _num(text) is None)
+            cls = ' class="text"' if left else ""
             sort = "" if key is None else f' data-sort="{html.escape(str(key))}"'
             shown = text if isinstance(text, str) else _fmt(text)
             out.append(f"<td{cls}{sort}>{html.escape(shown)}</td>")

@@ -56,7 +56,8 @@ def geom_local_points(gtype: int, size: np.ndarray, rbound: float) -> np.ndarray
     if gtype in (_GEOM_CYLINDER, _GEOM_CAPSULE):
         r, h = size[0], size[1]
         ring = np.concatenate([c * r, np.zeros((len(c), 1))], axis=1)
-        pts = [ring + [0, 0, h], ring - [0, 0, h]]
+        lift = np.array([0.0, 0.0, h])
+        pts = [ring + lift, ring - lift]
         if gtype == _GEOM_CAPSULE:
             pts.append(np.array([[0, 0, h + r], [0, 0, -h - r]]))
         return np.concatenate(pts)
@@ -198,7 +199,7 @@ class ViewerServer:
                 self.end_headers()
                 self.wfile.write(body)
 
-            def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+            def do_GET(self) -> None:
                 path = self.path.split("?")[0]
                 js = "application/json"
                 if path in ("/", "/index.html"):
