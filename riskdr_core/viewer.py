@@ -184,7 +184,6 @@ class ViewerServer:
     """Serves a :class:`Recording` on ``host:port`` (port 0: any free port) in a thread."""
 
     def __init__(self, recording: Recording, host: str = "127.0.0.1", port: int = 0) -> None:
-        page = _page()
         rec = recording
 
         class Handler(BaseHTTPRequestHandler):
@@ -203,7 +202,7 @@ class ViewerServer:
                 path = self.path.split("?")[0]
                 js = "application/json"
                 if path in ("/", "/index.html"):
-                    self._send(page, "text/html; charset=utf-8")
+                    self._send(_page(), "text/html; charset=utf-8")
                 elif path == "/api/meta":
                     self._send(json.dumps(rec.meta).encode(), js)
                 elif path == "/api/status":
