@@ -186,3 +186,18 @@ def test_viewer_in_chromium(live_run, tmp_path):
     assert attrs["traces"] == str(4 * 2)  # K x R rollouts drawn
     assert int(attrs["painted"]) > 100
     assert pixel_std(shot, (0, 0, 740, 740)) > 10  # the scene canvas is not blank
+
+
+@pytest.mark.slow
+def test_report_videos(tiny_results, tmp_path):
+    """--videos: each cell's best and worst seed, re-simulated and rendered headless (or one
+    line saying why not)."""
+    from riskdr_core.report import write_report
+
+    notes = []
+    text = write_report(tiny_results, tmp_path / "v.html", videos=True,
+                        log=notes.append).read_text()
+    if "no headless OpenGL" in " ".join(notes):
+        assert 'id="videos"' in text and "no headless OpenGL" in text
+    else:
+        assert text.count('src="data:image/gif;base64,') == 4  # 2 cells x (best, worst)
