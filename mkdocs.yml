@@ -61,6 +61,7 @@ nav:
   - The Push-T study:
       - Task and domain randomization: pusht.md
       - Running a study and reading its figures: study.md
+      - The study report and the live viewer: report.md
   - More tasks:
       - "Pivot: tip a box over a step": tasks/pivot.md
       - "Cube rotation in a three-fingered hand": tasks/cube_rotate.md

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -19,38 +19,38 @@ def _plugin_help(what: str, group: str, extra: str = "") -> str:
             f"(e.g. cvar:alpha=0.2,tail=lower).{extra}")
 
 
+# Option aliases shared by `riskdr run` and `riskdr view`.
+ConfigArg = Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")]
+Task = Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks"))]
+Sampler = Annotated[str | None, typer.Option(help=_plugin_help("Domain sampler", "samplers"))]
+Risk = Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk"))]
+Alpha = Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")]
+Tail = Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")]
+Algorithm = Annotated[str | None, typer.Option(help=_plugin_help("SPC algorithm", "spc"))]
+Sigma = Annotated[float | None, typer.Option(help="Sampling noise σ.")]
+BackendOpt = Annotated[str | None, typer.Option(
+    help=_plugin_help("Rollout backend", "backends", AUTO))]
+Domains = Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")]
+Samples = Annotated[int | None, typer.Option(help="K sampled tapes.")]
+Seconds = Annotated[float | None, typer.Option(help="Simulated seconds.")]
+Seed = Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1).")]
+Video = Annotated[bool, typer.Option(help="Render episode.mp4 headless.")]
+ForceMemory = Annotated[bool, typer.Option(
+    "--force-memory", help="Run even if the memory estimate exceeds the available memory.")]
 
-def run(
-    config: Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")] = None,
-    out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
-    task: Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks"))] = None,
-    sampler: Annotated[str | None, typer.Option(
-        help=_plugin_help("Domain sampler", "samplers"))] = None,
-    risk: Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk"))] = None,
-    alpha: Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")] = None,
-    tail: Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")] = None,
-    algorithm: Annotated[str | None, typer.Option(
-        help=_plugin_help("SPC algorithm", "spc"))] = None,
-    sigma: Annotated[float | None, typer.Option(help="Sampling noise σ.")] = None,
-    backend: Annotated[str | None, typer.Option(
-        help=_plugin_help("Rollout backend", "backends", AUTO))] = None,
-    domains: Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")] = None,
-    samples: Annotated[int | None, typer.Option(help="K sampled tapes.")] = None,
-    seconds: Annotated[float | None, typer.Option(help="Simulated seconds.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1).")] = None,
-    video: Annotated[bool, typer.Option(help="Render episode.mp4 headless.")] = True,
-    force_memory: Annotated[bool, typer.Option(
-        "--force-memory", help="Run even if the memory estimate exceeds the available "
-                               "memory.")] = False,
-    overrides: Set = None,
-) -> None:
-    """Run one episode from flags or a config file; writes config, trajectory, metrics,
-    an error plot and a video to OUT."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+def run_config(config: Path | None, task: str | None, sampler: str | None, risk: str | None,
+               alpha: float | None, tail: str | None, algorithm: str | None,
+               sigma: float | None, backend: str | None, domains: int | None,
+               samples: int | None, seconds: float | None, seed: int | None,
+               overrides: list[str] | None, force_memory: bool = False) -> Any:
+    """The checked :class:`~riskdr_core.config.RunConfig` of ``riskdr run``'s options.
+
+    Refuses (one line, exit 2) bad names and configs and a run whose memory estimate exceeds
+    the available memory (unless ``force_memory``); prints the backend choice of ``auto``.
+    """
     from riskdr_core import memory
-    from riskdr_core.results import prepare_out_dir
-    from riskdr_core.runner import check_config, load_config, run_episode
+    from riskdr_core.runner import check_config, load_config
 
     flags: dict[str, object] = {}
     for field, spec in (("task", task), ("sampler", sampler), ("risk", risk),
@@ -66,6 +66,37 @@ def run(
     note = cfg.backend_note()
     if note:
         typer.echo(note, err=True)
+    return cfg
+
+
+def run(
+    config: ConfigArg = None,
+    out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
+    task: Task = None,
+    sampler: Sampler = None,
+    risk: Risk = None,
+    alpha: Alpha = None,
+    tail: Tail = None,
+    algorithm: Algorithm = None,
+    sigma: Sigma = None,
+    backend: BackendOpt = None,
+    domains: Domains = None,
+    samples: Samples = None,
+    seconds: Seconds = None,
+    seed: Seed = None,
+    video: Video = True,
+    force_memory: ForceMemory = False,
+    overrides: Set = None,
+) -> None:
+    """Run one episode from flags or a config file; writes config, trajectory, metrics,
+    an error plot and a video to OUT."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from riskdr_core.results import prepare_out_dir
+    from riskdr_core.runner import run_episode
+
+    cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
+                     domains, samples, seconds, seed, overrides, force_memory)
     prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),

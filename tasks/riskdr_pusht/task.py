@@ -283,6 +283,7 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
         summary=(f"{summary} (qpos = [{', '.join(layout.joints)}]); goal |p_b| < "
                  f"{pos_tol} m, |yaw| < {ori_tol} rad; {iterations} solver iteration(s)"),
         render_camera="top",
+        trace_sites=("pusher", "block"),
     )
 
 
