@@ -555,6 +555,7 @@ def test_paper_solver_iterations_option():
 
 
 def test_paper_costs_read_the_five_dof_layout(paper_task):
+    assert pt.W_TERMINAL_PUSHT == 100.0  # 1 / dt: the paper's dt-weighted running costs
     p = paper_task.params
     assert {k: float(v) for k, v in p.items()} == pytest.approx(
         {"w_p": 2.0, "w_q": 1.0, "w_c": 0.01, "w_v": 0.01, "w_terminal": pt.W_TERMINAL_PUSHT})

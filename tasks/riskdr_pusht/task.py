@@ -46,8 +46,12 @@ from riskdr_pusht.geometry import TGeometry, wrap_angle
 
 Array = jax.Array
 
-# terminal weight of ``pusht`` (Table II has running terms only; see docs/pusht.md)
-W_TERMINAL_PUSHT = 1.0
+# Terminal weight of ``pusht``. Table II lists running terms only; the paper's implementation
+# scores a tape as dt * sum_t l(x_t) + l(x_H) (running costs weighted by the planner step dt,
+# the terminal state by one), which ranks tapes like sum_t l(x_t) + l(x_H) / dt. With
+# dt = 0.01 s that is a terminal weight of 100 (docs/pusht.md: with 1 the controller stalls
+# 2-18 cm from the goal).
+W_TERMINAL_PUSHT = 100.0
 
 
 @dataclass(frozen=True)
@@ -129,8 +133,9 @@ class PushTConfig(PluginConfig):
     w_v: float = Field(0.01, ge=0.0, description="pusher velocity weight (Table II)")
     w_terminal: float = Field(
         W_TERMINAL_PUSHT, ge=0.0,
-        description="terminal cost = w_terminal * (position + orientation terms); "
-                    "0 gives Table II exactly (no terminal term)")
+        description="terminal cost = w_terminal * (position + orientation terms); the "
+                    "default 100 = 1/dt weighs the final state as the paper's implementation "
+                    "does; 0 gives the running terms of Table II alone")
     solver_iterations: int = Field(
         1, ge=1, le=1000,
         description="Newton solver iterations of the model (opt.iterations), planner and "
