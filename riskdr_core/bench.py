@@ -121,13 +121,18 @@ def _percentiles(times_s: Sequence[float]) -> tuple[float, float, float]:
 
 
 def workload(backend: str, samples: int, domains: int, horizon: float, knots: int,
-             backend_config: dict[str, Any] | None, iterations: int) -> dict[str, Any]:
-    """The benchmark's planner, seed 1's state and domains, params and plan key (a dict)."""
+             backend_config: dict[str, Any] | None, iterations: int,
+             task: str = "pusht") -> dict[str, Any]:
+    """The benchmark's planner, seed 1's state and domains, params and plan key (a dict).
+
+    ``task`` is a registered task name; its default sampler draws the domains.
+    """
     from riskdr_core import build
     from riskdr_core import domains as dom
     from riskdr_core.config import validate_run
 
     cfg = validate_run({
+        "task": {"name": task},
         "backend": {"name": backend, "config": dict(backend_config or {})},
         "algorithm": {"name": "predictive_sampling", "config": {"sigma": 0.4}},
         "planner": {"samples": samples, "horizon": horizon, "knots": knots,
@@ -268,11 +273,12 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
 
 def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 10, *,
             horizon: float = 0.5, knots: int = 6, iterations: int = 1,
-            backend_config: dict[str, Any] | None = None) -> dict[str, Any]:
+            backend_config: dict[str, Any] | None = None, task: str = "pusht"
+            ) -> dict[str, Any]:
     """One measurement (see the module docstring); returns a JSON-ready dict."""
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
-    w = workload(backend, samples, domains, horizon, knots, backend_config, iterations)
+    w = workload(backend, samples, domains, horizon, knots, backend_config, iterations, task)
     w["keys"] = call_keys(w["key"], repeats + 2)
     planner = w["planner"]
     jittable = planner.rollout.jittable
@@ -299,7 +305,8 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     H = planner.spec.num_steps
     steps = samples * R * H * planner.spec.iterations
     return {
-        "backend": backend, "samples": samples, "domains": domains, "horizon_steps": H,
+        "task": task, "backend": backend, "samples": samples, "domains": domains,
+        "horizon_steps": H,
         "knots": knots, "iterations": planner.spec.iterations, "repeats": repeats,
         "replan_ms_median": med, "replan_ms_p10": p10, "replan_ms_p90": p90,
         "compile_s": compile_s, "steps_per_s": steps / (med * 1e-3),
@@ -366,7 +373,7 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
               domains: Sequence[int] = DEFAULT_DOMAINS, repeats: int = 10, *,
               horizon: float = 0.5, knots: int = 6, iterations: int = 1,
               backend_configs: dict[str, dict[str, Any]] | None = None,
-              isolate: bool = False, timeout: float | None = None
+              isolate: bool = False, timeout: float | None = None, task: str = "pusht"
               ) -> Iterator[dict[str, Any]]:
     """Measure every (backend, R) pair; yields one dict per measurement as it completes.
 
@@ -377,7 +384,7 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
         for r in domains:
             kw = dict(backend=b, samples=samples, domains=r, repeats=repeats,
                       horizon=horizon, knots=knots, iterations=iterations,
-                      backend_config=(backend_configs or {}).get(b))
+                      backend_config=(backend_configs or {}).get(b), task=task)
             yield measure_isolated(timeout, **kw) if isolate else measure(**kw)
 
 

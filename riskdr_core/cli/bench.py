@@ -15,6 +15,9 @@ def bench(
         "a GPU with MuJoCo Warp installed).")] = None,
     domains: Annotated[list[int] | None, typer.Option(
         "--domains", "-R", help="R domains (repeatable; default: 1 4 16 32).")] = None,
+    task: Annotated[str, typer.Option(
+        help="Task to benchmark (riskdr.tasks); its default sampler draws the domains.")
+    ] = "pusht",
     samples: Annotated[int, typer.Option("--samples", "-K", min=1,
                                          help="K sampled tapes.")] = 128,
     repeats: Annotated[int, typer.Option(min=1, help="Timed replans per measurement.")] = 10,
@@ -39,8 +42,9 @@ def bench(
     knots: Annotated[int, typer.Option(hidden=True, min=1)] = 6,
     iterations: Annotated[int, typer.Option(hidden=True, min=1)] = 1,
 ) -> None:
-    """Time one planner step (Push-T, predictive sampling, 0.5 s horizon, 6 zero-order knots)
-    against the raw batched physics of the same size (the physics floor)."""
+    """Time one planner step (a task, default Push-T; predictive sampling, 0.5 s horizon,
+    6 zero-order knots) against the raw batched physics of the same size (the physics
+    floor)."""
     import contextlib
     import sys
 
@@ -61,6 +65,13 @@ def bench(
     rs = list(domains or lib.DEFAULT_DOMAINS)
     if any(r < 0 for r in rs):
         raise typer.BadParameter("--domains must be >= 0")
+    from riskdr_core.registry import names
+
+    if task not in names("tasks"):
+        from riskdr_core.errors import PluginNotFoundError
+
+        raise PluginNotFoundError(f"--task {task!r}: no such task; registered: "
+                                  f"{', '.join(names('tasks'))}")
     _check_memory(backends, samples, rs, horizon, force_memory)
     configs: dict[str, dict] = {"mujoco": {"nthread": nthread}} if nthread is not None else {}
     for opt in option or []:
@@ -69,7 +80,7 @@ def bench(
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
                            iterations=iterations, backend_configs=configs or None,
-                           isolate=isolate, timeout=timeout):
+                           isolate=isolate, timeout=timeout, task=task):
         if as_json:
             typer.echo(json.dumps(m))
         elif m.get("error"):
