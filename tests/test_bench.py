@@ -97,12 +97,12 @@ def test_peak_memory_is_measured_where_the_platform_reports_it():
         assert mem["jax_peak_mb"] is None
 
 
-def test_bench_task_option_times_another_task():
+def test_bench_task_option_times_another_task(cli_main):
     result = CliRunner().invoke(app, [
         "bench", "--json", "--task", "pivot", "--backend", "mujoco", "-K", "4", "-R", "1",
         "--repeats", "1", "--horizon", "0.03", "--in-process"])
     assert result.exit_code == 0, result.output
     (row,) = _lines(result.stdout)
     assert row["task"] == "pivot" and row["domains"] == 1
-    bad = CliRunner().invoke(app, ["bench", "--task", "nosuch", "-R", "1"])
-    assert bad.exit_code == 2 and "no such task" in bad.output
+    code, _, err = cli_main(["bench", "--task", "nosuch", "-R", "1"])
+    assert code == 2 and "no such task" in err and len(err.strip().splitlines()) == 1
