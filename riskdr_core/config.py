@@ -364,7 +364,8 @@ def format_errors(exc: ValidationError, where: str = "config") -> str:
         if err["type"] == "extra_forbidden":
             parts.append(f"{loc}: unknown key")
         elif err["type"] == "value_error":  # a model check: its message names the fields
-            parts.append(str(err["msg"]).removeprefix("Value error, "))
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            parts.append(f"{loc}: {msg}" if err["loc"] else msg)
         else:
             parts.append(f"{loc}={err.get('input')!r}: {err['msg']}")
     return f"invalid {where}: " + "; ".join(parts)

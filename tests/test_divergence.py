@@ -39,7 +39,8 @@ def _assert_diverged(m: dict) -> None:
     assert m["diverged"] is True and m["success"] is False
     for key in ("time_avg_cost", "final_position_error", "final_orientation_error",
                 "time_to_goal"):
-        assert math.isnan(m[key]), key
+        # NaN in memory; null in strict JSON files (riskdr writes no bare NaN)
+        assert m[key] is None or math.isnan(m[key]), key
 
 
 def test_mujoco_flags_its_reset_as_divergence():

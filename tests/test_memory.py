@@ -8,17 +8,22 @@ from riskdr_core import memory
 from riskdr_core.config import validate_run
 from riskdr_core.errors import ConfigError
 
-PUSHT = (13, 2, 8143)  # nstate, nu, MjData bytes of Push-T's planner model (dt = 0.01)
+# nstate, nu, MjData bytes of the planner model (dt = 0.01). The calibration runs below were
+# measured on the model that is now `pusht_floor`.
+PUSHT = (13, 2, 8143)
+PAPER_PUSHT = (11, 2, 7439)
 MiB = 1 << 20
 
 
-def _cfg(backend, K, R, horizon=0.5):
+def _cfg(backend, K, R, horizon=0.5, task="pusht_floor"):
     return validate_run({"backend": {"name": backend}, "episode": {"domains": R},
-                         "planner": {"samples": K, "horizon": horizon}})
+                         "planner": {"samples": K, "horizon": horizon},
+                         "task": {"name": task}})
 
 
 def test_dims_of_pusht():
     assert memory._dims(_cfg("mujoco", 4, 1)) == PUSHT
+    assert memory._dims(_cfg("mujoco", 4, 1, task="pusht")) == PAPER_PUSHT
 
 
 @pytest.mark.parametrize(("backend", "K", "R", "measured_mib"), [

@@ -15,6 +15,7 @@ from riskdr_core.planner import aggregate
 
 K, R = 8, 3
 SMALL = {
+    "backend": {"name": "mjx"},
     "planner": {"samples": K, "horizon": 0.1, "knots": 3},
     "episode": {"domains": R, "seconds": 0.06},
 }
