@@ -85,6 +85,13 @@ def probe(group: str, obj: Any) -> str:
     if group not in _PROBES:
         return ""
     check, funcs = _PROBES[group]
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(obj.params)):
+        return ""  # built from traced values inside a transformation: nothing concrete to probe
+    with jax.ensure_compile_time_eval():  # load() may run while a jit is tracing
+        return _probe(group, obj, check, funcs)
+
+
+def _probe(group: str, obj: Any, check: Any, funcs: Any) -> str:
     leaves = [np.asarray(x).tolist() for x in jax.tree.leaves(obj.params)]
     try:
         key = (group, *funcs(obj), repr(jax.tree.structure(obj.params)), repr(leaves))

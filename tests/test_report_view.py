@@ -106,13 +106,17 @@ def test_report_is_self_contained(tiny_results, tmp_path):
     res = load_results(tiny_results)
     for c in res.cells:
         assert c.id in text
-    assert "No paired.csv" in text  # absent here, and said so
-    # paired.csv, when a study wrote one, is shown as it is
+    assert (tiny_results / "paired.csv").is_file()  # every study writes its paired table
+    assert 'id="paired"' in text and "No paired.csv" not in text
+    # without paired.csv the report says so and computes nothing in its place
     (tmp_path / "res").mkdir()
     for p in tiny_results.iterdir():
-        if p.is_file():
+        if p.is_file() and p.name != "paired.csv":
             shutil.copy(p, tmp_path / "res" / p.name)
     shutil.copytree(tiny_results / "cells", tmp_path / "res" / "cells")
+    text = write_report(tmp_path / "res", log=lambda m: None).read_text()
+    assert "No paired.csv" in text and "<th>ci_low</th>" not in text
+    # paired.csv is shown as it is
     (tmp_path / "res" / "paired.csv").write_text(
         "cell,reference,metric,diff,ci_low,ci_high\n"
         f"{res.cells[1].id},{res.cells[0].id},time_avg_cost,0.5,0.25,0.75\n")
@@ -158,7 +162,7 @@ def test_tracer_agrees_with_the_episode(live_run):
     assert live.saved[0].sites == ("pusher", "block")
     # the first step of every rollout starts at the executed state
     q0 = traj["qpos"][0]
-    assert np.allclose(live.saved[0].positions[:, :, 0, 0, :2], q0[4:6], atol=1e-5)
+    assert np.allclose(live.saved[0].positions[:, :, 0, 0, :2], q0[3:5], atol=1e-5)  # pusher x, y
 
 
 def test_viewer_api_and_replay(live_run):
