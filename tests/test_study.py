@@ -359,7 +359,8 @@ def _fake_result(seeds, offset):
         cost = cost[0]
     z = jnp.zeros_like(cost)
     rec = StepRecord(cost=cost, position_error=z + 1.0, orientation_error=z, qpos=z,
-                     ctrl=z, best_score=z, nonfinite=z.astype(int), all_nonfinite=z > 0)
+                     ctrl=z, best_score=z, nonfinite=z.astype(int), all_nonfinite=z > 0,
+                     diverged=z > 0)
     return EpisodeResult(rec, z, cost[..., 0], z[..., 0])
 
 

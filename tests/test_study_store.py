@@ -207,7 +207,8 @@ def test_cli_no_figures_says_no_figures(fake_physics, tmp_path, capsys, cli_main
     code, out, err = cli_main(["study", str(spec), "--out", str(tmp_path / "r"),
                                "--no-figures", "--no-progress"], capsys)
     assert code == 0, err
-    last = out.strip().splitlines()[-1].replace(str(tmp_path), "TMP")
-    assert last == "wrote TMP/r (summary.md, trials.csv, paired.csv)"
+    lines = [x.replace(str(tmp_path), "TMP") for x in out.strip().splitlines()]
+    assert "wrote TMP/r (summary.md, trials.csv, paired.csv)" in lines
+    assert lines[-1] == "wrote TMP/r/report.html"  # the report (--no-report skips it)
     assert not list((tmp_path / "r").glob("fig*"))
     assert G.load_study(spec).seed_list() == [1, 2]

@@ -64,8 +64,8 @@ def run_config(config: Path | None, task: str | None, sampler: str | None, risk:
     check_config(cfg)  # bad names / configs fail here, before any output is written
     memory.check_run(cfg, force=force_memory)
     note = cfg.backend_note()
-    if note:
-        typer.echo(note, err=True)
+    if note:  # information, not an error: stdout (stderr holds only the one error line)
+        typer.echo(note)
     return cfg
 
 

@@ -67,8 +67,8 @@ def study(
 
     memory.check_study(cfg, force=force_memory)
     note = cfg.backend_note()
-    if note:
-        typer.echo(note, err=True)
+    if note:  # information, not an error: stdout (stderr holds only the one error line)
+        typer.echo(note)
     if cpu_devices is not None:
         _set_cpu_devices(cpu_devices)
 
