@@ -14,6 +14,7 @@ from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, plugin
 from riskdr_core.protocols import (
     Backend,
     DomainSampler,
+    Executor,
     RiskOperator,
     SPCAlgorithm,
     SPCInfo,
@@ -29,7 +30,9 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
 _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
-         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape"}
+         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape",
+         "WorkUnit": "riskdr_core.study.executor", "CellResult": "riskdr_core.study.executor",
+         "run_unit": "riskdr_core.study.executor"}
 
 
 def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
@@ -42,9 +45,11 @@ def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) lig
 
 __all__ = [
     "Backend",
+    "CellResult",
     "ConfigError",
     "DomainSampler",
     "EmptyConfig",
+    "Executor",
     "Plugin",
     "PluginConfig",
     "PluginLoadError",
@@ -57,6 +62,7 @@ __all__ = [
     "StudyResults",
     "Task",
     "UpdateWeight",
+    "WorkUnit",
     "__version__",
     "available",
     "inspect_plugins",
@@ -66,4 +72,5 @@ __all__ = [
     "names",
     "plugin",
     "run_study",
+    "run_unit",
 ]

@@ -82,6 +82,13 @@ class StudySpec(_Model):
                              "(Episode.run_cells; fewer sequential steps on a GPU, no gain "
                              "on a CPU); results then match one cell per call only to float "
                              "round-off")
+    devices: int | None = Field(
+        None, ge=1, description="split each call's seeds over the first N local devices "
+                                "(jax.sharding; default: all); results then match one "
+                                "device only to float round-off")
+    executor: str = Field(
+        "local", description="where the study runs: an executor plugin (riskdr.executors: "
+                             "local, ray); `riskdr study --executor` overrides it")
 
 
 class StudyConfig(RunConfig):

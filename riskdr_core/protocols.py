@@ -188,6 +188,27 @@ class Backend:
     summary: str = ""
 
 
+# ---------------------------------------------------------------------------- executors
+@dataclass(frozen=True, eq=False)
+class Executor:
+    """Runs a study's work units somewhere and hands the finished cells to the driver.
+
+    ``run(units, commit, log)``: ``units`` is a sequence of
+    :class:`riskdr_core.study.executor.WorkUnit` (one per compile group with unfinished
+    cells); the executor runs each unit's cells (in any order, in this process or
+    elsewhere; :func:`riskdr_core.study.executor.run_unit` runs one in a worker) and calls
+    ``commit(result)`` in the calling process with each finished
+    :class:`riskdr_core.study.executor.CellResult`. ``commit`` writes the cell atomically
+    and returns False for a cell that is already committed (a duplicate is dropped), so a
+    unit may be retried. ``log(message)`` prints a note. ``run`` returns when every unit is
+    done and raises if one cannot be done (the cells committed so far stay committed).
+    """
+
+    name: str
+    run: Callable[[Any, Callable[[Any], bool], Callable[[str], None]], None]
+    summary: str = ""
+
+
 PROTOCOLS: dict[str, type] = {
     "risk": RiskOperator,
     "weights": UpdateWeight,
@@ -195,4 +216,5 @@ PROTOCOLS: dict[str, type] = {
     "samplers": DomainSampler,
     "tasks": Task,
     "backends": Backend,
+    "executors": Executor,
 }

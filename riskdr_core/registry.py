@@ -1,10 +1,11 @@
 """Plugin discovery through ``importlib.metadata`` entry points.
 
 One entry-point group per protocol (``riskdr.risk``, ``riskdr.weights``, ``riskdr.spc``,
-``riskdr.samplers``, ``riskdr.tasks``, ``riskdr.backends``). The built-ins register through
-exactly these groups. :func:`available` reads metadata only (nothing is imported);
-:func:`load` imports only the named plugin, checks it against its protocol and validates its
-pydantic config; :func:`inspect_plugins` imports every plugin to report broken ones.
+``riskdr.samplers``, ``riskdr.tasks``, ``riskdr.backends``, ``riskdr.executors``). The
+built-ins register through exactly these groups. :func:`available` reads metadata only
+(nothing is imported); :func:`load` imports only the named plugin, checks it against its
+protocol and validates its pydantic config; :func:`inspect_plugins` imports every plugin to
+report broken ones.
 """
 
 from __future__ import annotations

@@ -31,6 +31,16 @@ def study(
         min=1, help="Split each cell's seeds over N CPU devices (XLA host devices; about 2x "
                     "faster on a 2-core CPU; results then match one device only to float "
                     "round-off). Default: XLA_FLAGS as set.")] = None,
+    executor: Annotated[str | None, typer.Option(
+        help="Where the cells run: an executor plugin (riskdr.executors): local (this "
+             "process) or ray (Ray actors, one GPU or CPU each). Default: study.executor "
+             "(local).")] = None,
+    ray_address: Annotated[str | None, typer.Option(
+        help="With --executor ray: the cluster to join (auto, HOST:6379 or "
+             "ray://HOST:10001); default: RAY_ADDRESS, else a new local cluster.")] = None,
+    workers: Annotated[int | None, typer.Option(
+        min=1, help="With --executor ray: number of worker actors (default: one per GPU, "
+                    "else one per CPU of the cluster).")] = None,
     overrides: Set = None,
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
@@ -55,6 +65,14 @@ def study(
         cfg = grid.load_study(config, overrides or [])
         name = config.stem
     out_dir = out or Path("results") / name
+    from riskdr_core import registry
+
+    exe_name = executor or cfg.study.executor
+    opts = {k: v for k, v in (("address", ray_address), ("workers", workers)) if v is not None}
+    if opts and exe_name != "ray":
+        raise ConfigError(f"--ray-address and --workers are options of --executor ray, not "
+                          f"of executor {exe_name!r}")
+    exe = registry.load("executors", exe_name, **opts)
     if cpu_devices is not None:
         _set_cpu_devices(cpu_devices)
 
@@ -64,7 +82,7 @@ def study(
 
     t0 = time.perf_counter()
     res = run_study(cfg, out_dir, force=force, progress=progress, log=typer.echo,
-                    figures=figures)
+                    figures=figures, executor=exe)
     typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
                f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, figures)")

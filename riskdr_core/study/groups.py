@@ -98,7 +98,11 @@ class GroupRunner:
 
     With several local devices (GPUs, or CPU devices made with
     ``XLA_FLAGS=--xla_force_host_platform_device_count=N``) the seeds of each call are
-    split over them (padded to a multiple of the device count). With ``cells_per_call > 1``
+    split over them (padded to a multiple of the device count) with a one-axis
+    :class:`jax.sharding.Mesh` (axis ``"seeds"``) and a
+    :class:`~jax.sharding.NamedSharding` of the keys: XLA partitions the whole episode
+    along the seed axis. ``devices`` uses the first ``devices`` local devices only
+    (``study.devices``; None: all). With ``cells_per_call > 1``
     (jittable backends) several cells of the group run in one call
     (:meth:`~riskdr_core.episode.Episode.run_cells`, the last call padded by repeating a
     cell); each cell's ``wall_s`` is then the call's wall time divided by its cells.
@@ -110,7 +114,7 @@ class GroupRunner:
     """
 
     def __init__(self, group: Group, seeds: list[int], seed_batch: int | None,
-                 cells_per_call: int = 1):
+                 cells_per_call: int = 1, devices: int | None = None):
         import jax
 
         from riskdr_core import build
@@ -119,7 +123,7 @@ class GroupRunner:
         self.seeds = seeds
         self.batch = min(seed_batch or len(seeds), len(seeds))
         self.cpc = max(1, min(cells_per_call, len(group.cells)))
-        self.devices = jax.local_devices()
+        self.devices = jax.local_devices()[:devices] if devices else jax.local_devices()
         self.cache_key = (group.key, tuple(build.risk_static_key(r) for r in group.bank),
                           self.batch, self.cpc, len(self.devices))
         self.sharded = False

@@ -1,8 +1,9 @@
 """Running a study: resolve the config, expand and group the grid, run what is not finished.
 
 :func:`run_study` writes ``study.json`` and ``environment.json``, skips the cells already
-committed with the same config hash and seeds, runs the rest compile group by compile group
-(:mod:`riskdr_core.study.groups`), commits each cell as soon as it is finished
+committed with the same config hash and seeds, hands the rest to an executor
+(:mod:`riskdr_core.study.executor`; ``local`` runs them here compile group by compile group,
+:mod:`riskdr_core.study.groups`), commits each cell as soon as it is finished
 (:mod:`riskdr_core.study.store`) and writes the tables and figures at the end
 (:mod:`riskdr_core.study.summary`).
 """
@@ -15,8 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from riskdr_core.grid import Cell, StudyConfig, expand, load_preset, load_study
+from riskdr_core.protocols import Executor
 from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
-from riskdr_core.study.groups import Group, GroupRunner, group_cells
+from riskdr_core.study.executor import CellResult, WorkUnit
+from riskdr_core.study.groups import Group, group_cells
 from riskdr_core.study.store import (
     STUDY_FORMAT,
     StudyResults,
@@ -63,6 +66,14 @@ def _resolve(config: StudyConfig | str | Path | dict[str, Any]) -> StudyConfig:
     return load_study(config)
 
 
+def _executor(executor: Executor | str) -> Executor:
+    if isinstance(executor, Executor):
+        return executor
+    from riskdr_core import registry
+
+    return registry.load("executors", executor)
+
+
 def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
                  ) -> dict[str, Any]:
     """What ``study.json`` holds."""
@@ -83,7 +94,8 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
               out_dir: str | Path = "results/study", *, force: bool = False,
               progress: bool = False, log: Callable[[str], None] = print,
               on_cell: Callable[[Cell, dict[str, Any]], None] | None = None,
-              figures: bool = True) -> StudyResults:
+              figures: bool = True, executor: Executor | str | None = None
+              ) -> StudyResults:
     """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
 
     Args:
@@ -95,11 +107,16 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
       log: where notes go (skipped / recomputed cells, compile times).
       on_cell: called as ``on_cell(cell, timing)`` after each *computed* cell is committed.
       figures: write figures (trials.csv, curves.npz and summary.md are always written).
+      executor: where the cells run: an :class:`~riskdr_core.protocols.Executor`, or the
+        name of an executor plugin (``riskdr.executors``: ``local``, ``ray``); default:
+        ``study.executor`` (``local``: this process, group after group). Whatever runs the
+        cells, this process commits each one (a duplicate result is dropped).
 
     Raises:
-      ConfigError: invalid study config or results directory (nothing runs).
+      ConfigError: invalid study config, results directory or executor (nothing runs).
     """
     study = _resolve(config)
+    exe = _executor(executor if executor is not None else study.study.executor)
     cells = expand(study)
     groups = group_cells(cells)
     seeds = study.seed_list()
@@ -141,34 +158,36 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
             "recompute them")
     if skipped:
         log(f"resuming: {len(skipped)} of {len(cells)} cells already finished in {out}")
+    units = [WorkUnit(gi, g, tuple(c for c in g.cells if todo[c.id]), tuple(seeds),
+                      study.study.seed_batch, study.study.cells_per_call, study.study.devices)
+             for gi, g in enumerate(groups) if any(todo[c.id] for c in g.cells)]
     computed: list[str] = []
     try:
         with _progress(progress, len(cells), log) as (update, say):
             update(completed=len(skipped), description="study")
-            for gi, g in enumerate(groups):
-                pending = [c for c in g.cells if todo[c.id]]
-                if not pending:
-                    continue
-                runner = GroupRunner(g, seeds, study.study.seed_batch,
-                                      study.study.cells_per_call)
-                while pending:
-                    call_cells = pending[:runner.cells_per_call]
-                    update(description=(f"compiling group {gi + 1}/{len(groups)}"
-                                        if runner.fn is None else call_cells[0].name))
-                    done = runner.run_many(call_cells)  # the first len(done) of call_cells
-                    pending = pending[len(done):]
-                    for c, (trials, curves, timing) in zip(call_cells, done, strict=False):
-                        if timing["compile_s"]:
-                            say(f"group {gi + 1}/{len(groups)} ({len(g.cells)} cells, risk "
-                                f"bank {[r.name for r in g.bank]}): compiled in "
-                                f"{timing['compile_s']:.1f} s")
-                        write_cell(out, c, seeds, trials, curves, timing, code)
-                        computed.append(c.id)
-                        update(advance=1, description=c.name)
-                        say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
-                            f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
-                        if on_cell is not None:
-                            on_cell(c, timing)
+
+            def commit(r: CellResult) -> bool:
+                c, timing = r.cell, r.timing
+                if c.id in committed or c.id not in todo or not todo[c.id]:
+                    return False  # a duplicate (a retried unit) or not asked for
+                write_cell(out, c, seeds, r.trials, r.curves, timing, code)
+                committed.add(c.id)
+                computed.append(c.id)
+                g = groups[r.group_index]
+                if timing.get("compile_s"):
+                    say(f"group {r.group_index + 1}/{len(groups)} ({len(g.cells)} cells, "
+                        f"risk bank {[b.name for b in g.bank]}): compiled in "
+                        f"{timing['compile_s']:.1f} s")
+                update(advance=1, description=c.name)
+                say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
+                    f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
+                if on_cell is not None:
+                    on_cell(c, timing)
+                return True
+
+            committed: set[str] = set()
+            if units:
+                exe.run(units, commit, say)
     except KeyboardInterrupt:
         log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
             f"{out}; run the same command again to resume")
