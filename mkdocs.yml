@@ -60,6 +60,7 @@ nav:
   - The Push-T study:
       - Task and domain randomization: pusht.md
       - Running a study and reading its figures: study.md
+      - "Scale-out: Ray and local devices": scale-out.md
   - Tutorials:
       - Write a risk operator plugin: tutorials/risk-plugin.md
       - Write an SPC algorithm plugin: tutorials/spc-plugin.md

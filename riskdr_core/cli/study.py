@@ -41,6 +41,9 @@ def study(
     workers: Annotated[int | None, typer.Option(
         min=1, help="With --executor ray: number of worker actors (default: one per GPU, "
                     "else one per CPU of the cluster).")] = None,
+    gpus_per_worker: Annotated[float | None, typer.Option(
+        min=0, help="With --executor ray: GPUs per worker (default: 1 where the cluster has "
+                    "GPUs, else 0); 0.5 runs two workers on each GPU.")] = None,
     overrides: Set = None,
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
@@ -68,10 +71,11 @@ def study(
     from riskdr_core import registry
 
     exe_name = executor or cfg.study.executor
-    opts = {k: v for k, v in (("address", ray_address), ("workers", workers)) if v is not None}
+    opts = {k: v for k, v in (("address", ray_address), ("workers", workers),
+                              ("gpus_per_worker", gpus_per_worker)) if v is not None}
     if opts and exe_name != "ray":
-        raise ConfigError(f"--ray-address and --workers are options of --executor ray, not "
-                          f"of executor {exe_name!r}")
+        raise ConfigError(f"--ray-address, --workers and --gpus-per-worker are options of "
+                          f"--executor ray, not of executor {exe_name!r}")
     exe = registry.load("executors", exe_name, **opts)
     if cpu_devices is not None:
         _set_cpu_devices(cpu_devices)
