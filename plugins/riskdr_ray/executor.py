@@ -115,41 +115,45 @@ def _make_run(cfg: RayConfig) -> Callable[..., None]:
             actors = [spawn() for _ in range(n)]
             log(f"ray: {n} worker(s) ({gpus:g} GPU, {cfg.cpus_per_worker:g} CPU each) for "
                 f"{total} call(s) in {len(queues)} group(s)")
-            affinity: dict[int, int | None] = dict.fromkeys(range(n))
-            on_group: dict[int, int] = dict.fromkeys(queues, 0)
+            affinity: dict[int, int | None] = dict.fromkeys(range(n))  # last group run
+            on_group: dict[int, int] = dict.fromkeys(queues, 0)  # calls in flight
             inflight: dict[Any, tuple[int, int, rd.WorkUnit, int]] = {}
+            busy: set[int] = set()
 
             def pick(w: int) -> int | None:
                 g = affinity[w]
                 if g is not None and queues[g]:
                     return g  # its compiled episode is warm
                 left = [h for h in queues if queues[h]]
-                if not left:
-                    return None
-                idle = [h for h in left if on_group[h] == 0]
-                if idle:
-                    return idle[0]
+                warm = {affinity[v] for v in range(n) if v != w}
+                cold = [h for h in left if on_group[h] == 0 and h not in warm]
+                if cold:
+                    return cold[0]
                 # join a group that others run only where calls wait for them (a second
-                # compile of the group pays off only then)
-                busy = [h for h in left if len(queues[h]) > on_group[h]]
-                return max(busy, key=lambda h: len(queues[h])) if busy else None
+                # compile of the group pays off only then), or where its workers are idle
+                wait = [h for h in left if len(queues[h]) > on_group[h]
+                        or not any(affinity[v] == h and v in busy for v in range(n))]
+                return max(wait, key=lambda h: len(queues[h])) if wait else None
 
-            def submit(w: int) -> None:
-                g = pick(w)
-                if g is None:
-                    return
-                unit, tries = queues[g].popleft()
-                if affinity[w] is not None:
-                    on_group[affinity[w]] -= 1
-                affinity[w] = g
-                on_group[g] += 1
-                inflight[actors[w].run.remote(unit)] = (w, g, unit, tries)
+            def submit_idle() -> None:
+                for w in range(n):
+                    if w in busy:
+                        continue
+                    g = pick(w)
+                    if g is None:
+                        continue
+                    unit, tries = queues[g].popleft()
+                    affinity[w] = g
+                    on_group[g] += 1
+                    busy.add(w)
+                    inflight[actors[w].run.remote(unit)] = (w, g, unit, tries)
 
-            for w in range(n):
-                submit(w)
+            submit_idle()
             while inflight:
                 (ref,), _ = ray.wait(list(inflight), num_returns=1)
                 w, g, unit, tries = inflight.pop(ref)
+                busy.discard(w)
+                on_group[g] -= 1
                 try:
                     results = ray.get(ref)
                 except rex.RayActorError as exc:
@@ -164,16 +168,18 @@ def _make_run(cfg: RayConfig) -> Callable[..., None]:
                     queues[g].appendleft((unit, tries + 1))
                     ray.kill(actors[w], no_restart=True)
                     actors[w] = spawn()
-                    on_group[g] -= 1
                     affinity[w] = None
-                    submit(w)
+                    submit_idle()
                     continue
                 except rex.RayTaskError as exc:  # the call raised: re-raise its own error
                     cause = exc.cause
                     raise (cause if isinstance(cause, BaseException) else exc) from None
                 for r in results:
                     commit(r)  # False (dropped) for a cell committed before
-                submit(w)
+                submit_idle()
+            left = sum(len(q) for q in queues.values())
+            if left:  # never expected: every queued call has a worker that will take it
+                raise rd.RiskdrError(f"ray: {left} call(s) were never run")
         finally:
             for a in actors:
                 ray.kill(a, no_restart=True)
