@@ -57,10 +57,15 @@ nav:
       - Algorithm 1, R = 0 and the seed tree: concepts.md
       - Risk operators: risk.md
       - SPC algorithms and weights: algorithms.md
+      - Domain randomization rules: dr.md
   - The Push-T study:
       - Task and domain randomization: pusht.md
       - Running a study and reading its figures: study.md
+      - The study report and the live viewer: report.md
       - "Scale-out: Ray and local devices": scale-out.md
+  - More tasks:
+      - "Pivot: tip a box over a step": tasks/pivot.md
+      - "Cube rotation in a three-fingered hand": tasks/cube_rotate.md
   - Tutorials:
       - Write a risk operator plugin: tutorials/risk-plugin.md
       - Write an SPC algorithm plugin: tutorials/spc-plugin.md

@@ -5,6 +5,13 @@ Public API::
     import riskdr_core as rd
     op = rd.load("risk", "cvar", alpha=0.2)   # op(costs (K, R)) -> (K,)
     rd.available("risk")                      # names, distributions, versions
+
+Everything a plugin needs is exported here (heavier parts are imported on first use):
+the plugin records and protocols, ``Params`` / ``PRNGKey`` / :func:`as_params`, the rollout
+contract (:class:`Rollout`, :func:`costs_from_states`, :func:`full_state`), randomized
+domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
+(:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`) and episodes
+(:func:`build_episode`). Plugins import nothing else of ``riskdr_core``.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -15,12 +22,15 @@ from riskdr_core.protocols import (
     Backend,
     DomainSampler,
     Executor,
+    Params,
+    PRNGKey,
     RiskOperator,
     SPCAlgorithm,
     SPCInfo,
     SPCState,
     Task,
     UpdateWeight,
+    as_params,
 )
 from riskdr_core.registry import available, inspect_plugins, load, names
 
@@ -29,8 +39,24 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
+# Imported on first use (these pull in optax, mujoco or the study machinery).
 _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape",
+         # rollout records (the backend contract)
+         "Rollout": "riskdr_core.rollout", "costs_from_states": "riskdr_core.rollout",
+         "full_state": "riskdr_core.rollout",
+         # randomized domains
+         "batch_model": "riskdr_core.domains", "apply_theta": "riskdr_core.domains",
+         "apply_to_mjmodel": "riskdr_core.domains", "select": "riskdr_core.domains",
+         "INERTIA_FIELDS": "riskdr_core.domains",
+         # SPC building blocks
+         "make_weighted": "riskdr_core.spc", "default_tx": "riskdr_core.spc",
+         "masked_scores": "riskdr_core.spc", "ranks": "riskdr_core.spc",
+         # episodes
+         "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
+         "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config",
+         "import_mjx": "riskdr_core.mjx_import",
+         # study executors
          "WorkUnit": "riskdr_core.study.executor", "CellResult": "riskdr_core.study.executor",
          "run_unit": "riskdr_core.study.executor"}
 
@@ -44,18 +70,23 @@ def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) lig
 
 
 __all__ = [
+    "INERTIA_FIELDS",
     "Backend",
     "CellResult",
     "ConfigError",
     "DomainSampler",
     "EmptyConfig",
+    "Episode",
     "Executor",
+    "PRNGKey",
+    "Params",
     "Plugin",
     "PluginConfig",
     "PluginLoadError",
     "PluginNotFoundError",
     "RiskOperator",
     "RiskdrError",
+    "Rollout",
     "SPCAlgorithm",
     "SPCInfo",
     "SPCState",
@@ -64,13 +95,28 @@ __all__ = [
     "UpdateWeight",
     "WorkUnit",
     "__version__",
+    "apply_theta",
+    "apply_to_mjmodel",
+    "as_params",
     "available",
+    "batch_model",
+    "build_episode",
+    "costs_from_states",
+    "default_tx",
+    "full_state",
+    "import_mjx",
     "inspect_plugins",
     "landscape",
     "load",
     "load_results",
+    "make_weighted",
+    "masked_scores",
     "names",
     "plugin",
+    "ranks",
     "run_study",
     "run_unit",
+    "seed_keys",
+    "select",
+    "validate_run",
 ]

@@ -57,6 +57,8 @@ PLUGIN_GROUPS: dict[str, str] = {"task": "tasks", "sampler": "samplers", "risk":
 """RunConfig fields that are plugin refs -> their registry group."""
 
 DOMAINS_AXIS = "episode.domains"
+MAX_SEEDS = 1_000_000
+"""Most seeds ``study.seeds = S`` may ask for (an explicit list may hold any valid seeds)."""
 
 
 # ------------------------------------------------------------------------------ schema
@@ -74,6 +76,10 @@ class StudySpec(_Model):
     figure_domains: list[int] | None = Field(
         None, description="R values (episode.domains) shown as panels of fig2b_position_error "
                           "(default: up to three of the grid's R values)")
+    reference: dict[str, Any] | None = Field(
+        None, description="grid axis -> value naming each cell's reference for paired.csv: "
+                          "the cell with these values and the same values on the other axes "
+                          "(default: the first value of the risk axis, if any; {} for none)")
     seed_batch: int | None = Field(
         None, ge=1, description="run at most this many seeds per call (bounds memory; "
                                 "default: all seeds of a cell in one vmapped call)")
@@ -209,25 +215,7 @@ def plugin_field(path: str) -> str | None:
     return path if path in PLUGIN_GROUPS else None
 
 
-def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
-    """``"cvar"``, ``"cvar:alpha=0.2,tail=lower"`` or ``{name, config}`` -> ``{name, config}``."""
-    if isinstance(value, dict):
-        try:
-            ref = PluginRef.model_validate(value)
-        except ValidationError as exc:
-            raise ConfigError(cfgmod.format_errors(exc, where)) from None
-        return ref.model_dump()
-    if not isinstance(value, str) or not value.strip():
-        raise ConfigError(f"{where}: {value!r} is not a plugin spec (use a name, "
-                          "'name:key=value,...' or a table {name = ..., config = {...}})")
-    name, _, rest = value.partition(":")
-    config: dict[str, Any] = {}
-    for item in filter(None, (s.strip() for s in rest.split(","))):
-        if "=" not in item:
-            raise ConfigError(f"{where}: option {item!r} of {value!r} must look like key=value")
-        k, v = item.split("=", 1)
-        config[k.strip()] = cfgmod.parse_value(v.strip())
-    return {"name": name.strip(), "config": config}
+parse_plugin_spec = cfgmod.parse_plugin_spec
 
 
 def format_plugin_spec(spec: dict[str, Any]) -> str:
@@ -333,6 +321,23 @@ def validate_plugins(cfg: RunConfig) -> None:
     build.episode_spec(cfg)
 
 
+def overlaps(a: str, b: str) -> bool:
+    """Whether two dotted paths touch the same field (equal, or one inside the other)."""
+    return a == b or a.startswith(b + ".") or b.startswith(a + ".")
+
+
+def check_axes(paths: list[str]) -> None:
+    """Refuse grid axes that set the same field twice (``risk`` and ``risk.name``)."""
+    for i, a in enumerate(paths):
+        for b in paths[i + 1:]:
+            if overlaps(a, b):
+                outer, inner = sorted((a, b), key=len)
+                raise ConfigError(
+                    f"study.grid: axes {a!r} and {b!r} overlap (both set {inner!r}); keep "
+                    f"one, e.g. put the options into the {outer!r} values "
+                    "('cvar:alpha=0.2' for a plugin axis)")
+
+
 def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
     """The grid's cells (cartesian product in axis order), each validated.
 
@@ -340,8 +345,10 @@ def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
       ConfigError: naming the cell (its grid values) and the bad field.
     """
     axes = study.axes()
-    for path, values in axes:
+    for path, _ in axes:
         check_path(path)
+    check_axes([p for p, _ in axes])
+    for path, values in axes:
         if not values:
             raise ConfigError(f"study.grid.{path!r}: empty list of values (give at least one)")
         labels = [json.dumps(v, sort_keys=True) for v in values]
@@ -396,15 +403,16 @@ def _check_seeds(study: StudyConfig) -> None:
     if s is None:
         return
     if isinstance(s, int):
-        if s < 1:
-            raise ConfigError(f"study.seeds={s}: must be >= 1 (the number of seeds S) or a "
-                              "list of seeds")
+        if not 1 <= s <= MAX_SEEDS:
+            raise ConfigError(f"study.seeds={s}: the number of seeds S must be in "
+                              f"1..{MAX_SEEDS} (or give a list of seeds)")
         return
     if not s:
         raise ConfigError("study.seeds=[]: give at least one seed")
-    bad = [x for x in s if x < 1]
+    bad = [x for x in s if not 1 <= x <= cfgmod.SEED_MAX]
     if bad:
-        raise ConfigError(f"study.seeds: seeds must be >= 1, got {bad}")
+        raise ConfigError(f"study.seeds: seeds must be >= 1 and <= {cfgmod.SEED_MAX} "
+                          f"(2**32-1), got {bad[:5]}")
     if len(set(s)) != len(s):
         raise ConfigError(f"study.seeds: duplicate seeds in {s}")
 
@@ -423,6 +431,25 @@ def _split_overrides(overrides: list[str]) -> tuple[list[str], list[tuple[str, A
     return plain, grid
 
 
+def _check_set_vs_axes(data: dict[str, Any], plain: list[str],
+                       grid: list[tuple[str, Any]]) -> None:
+    """Refuse a ``--set`` of a field that a grid axis sets in every cell (it would be lost)."""
+    st = data.get("study")
+    axes = list(st.get("grid", {})) if isinstance(st, dict) and isinstance(
+        st.get("grid"), dict) else []
+    axes += [p for p, _ in grid]
+    for item in plain:
+        key = item.split("=", 1)[0].strip()
+        for axis in axes:
+            if overlaps(key, axis):
+                inner = max(key, axis, key=len)
+                raise ConfigError(
+                    f"--set {item!r}: the grid axis {axis!r} sets {inner!r} in every cell, "
+                    "so this override would be lost; change the axis "
+                    f"instead (--set 'study.grid.{axis}=[...]', plugin options as "
+                    "'cvar:alpha=0.2')")
+
+
 def load_study(source: str | Path | dict[str, Any] | StudyConfig,
                overrides: list[str] | tuple[str, ...] = ()) -> StudyConfig:
     """A validated :class:`StudyConfig` from a file, a dict or a config (plus overrides).
@@ -438,6 +465,7 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
     else:
         data = cfgmod.read_file(source)
     plain, grid = _split_overrides(list(overrides))
+    _check_set_vs_axes(data, plain, grid)
     data = cfgmod.apply_overrides(data, plain)
     if grid:
         st = data.setdefault("study", {})
@@ -459,13 +487,32 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
 
 
 # ------------------------------------------------------------------------------ presets
+PRESET_GROUP = "riskdr.presets"
+"""Entry-point group: each entry point names a package whose ``*.toml`` files are presets."""
+
+
 def _preset_files() -> dict[str, Any]:
-    root = resources.files("riskdr_core.presets")
-    return {p.name[:-5]: p for p in root.iterdir() if p.name.endswith(".toml")}
+    """Preset name -> file: ``riskdr_core/presets`` first, then every package registered in
+    the ``riskdr.presets`` entry-point group (a name already taken keeps its first file; a
+    package that fails to import is skipped, so it cannot hide the others)."""
+    import importlib.metadata as md
+
+    roots = [resources.files("riskdr_core.presets")]
+    for ep in sorted(md.entry_points(group=PRESET_GROUP), key=lambda e: e.name):
+        try:
+            roots.append(resources.files(ep.value))
+        except (ImportError, TypeError, ValueError):
+            continue
+    files: dict[str, Any] = {}
+    for root in roots:
+        for p in sorted(root.iterdir(), key=lambda p: p.name):
+            if p.name.endswith(".toml"):
+                files.setdefault(p.name[:-5], p)
+    return files
 
 
 def preset_names() -> list[str]:
-    """Names of the presets shipped in ``riskdr_core/presets``."""
+    """Names of the shipped presets (``riskdr_core/presets`` and ``riskdr.presets`` packages)."""
     return sorted(_preset_files())
 
 

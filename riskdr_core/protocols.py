@@ -28,7 +28,7 @@ Params = Any  # a pytree of (mostly scalar float) arrays
 PRNGKey = jax.Array
 
 
-def _as_params(params: Params) -> Params:
+def as_params(params: Params) -> Params:
     """Turn Python floats of a params pytree into float32 arrays (so they trace, not bake)."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(float)), params)
 
@@ -52,9 +52,10 @@ class RiskOperator:
 
     def __call__(self, costs: Array, params: Params | None = None) -> Array:
         costs = jnp.asarray(costs)
-        if costs.ndim != 2:
-            raise ValueError(f"risk operator {self.name!r} expects costs of shape (K, R), "
-                             f"got shape {costs.shape}")
+        if costs.ndim != 2 or costs.shape[1] == 0:
+            raise ValueError(f"risk operator {self.name!r} expects costs of shape (K, R) "
+                             f"with R >= 1, got shape {costs.shape} (R = 0, the nominal "
+                             "model, is passed as one domain)")
         return self.aggregate(costs, self.params if params is None else params)
 
 
@@ -152,6 +153,8 @@ class Task:
     * ``errors(qpos, qvel) -> dict[str, ()]``: task-space errors (e.g. ``position``,
       ``orientation``), used for metrics and plots,
     * ``goal_reached(errors: dict) -> bool ()``: the goal region (see the task's docs).
+    * ``trace_sites``: names of bodies or sites whose paths ``riskdr view`` draws for every
+      sampled tape in every domain; empty (the default) means every body but the world.
 
     Costs read positions/velocities only, so every simulation backend can evaluate them.
     """
@@ -167,6 +170,7 @@ class Task:
     default_sampler: str = "uniform"
     summary: str = ""
     render_camera: str | None = None
+    trace_sites: tuple[str, ...] = ()
 
 
 # ---------------------------------------------------------------------------- backends

@@ -21,18 +21,34 @@ K, H, R = 8, 20, 3
 
 
 @pytest.fixture(scope="module")
-def rollouts(pusht):
+def converged():
+    """``pusht`` with 4 solver iterations: a converged solve, on which the backends agree.
+
+    At the paper's single iteration the solve stops unconverged and MJX's and MuJoCo C's
+    Newton steps differ: see test_one_solver_iteration_* and docs/pusht.md.
+    """
+    from riskdr_core.episode import theta_fields
+
+    task = registry.load("tasks", "pusht", solver_iterations=4)
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    return task, sampler, model, theta_fields(sampler, model)
+
+
+@pytest.fixture(scope="module")
+def rollouts(converged):
     from riskdr_backends.mjx_backend import make_mjx_rollout
     from riskdr_backends.mujoco_backend import make_mujoco_rollout
 
-    task, _, model, fields = pusht
+    task, _, model, fields = converged
     return make_mjx_rollout(task, model, fields), make_mujoco_rollout(task, model, fields)
 
 
 def _inputs():
-    # pusher 4 mm below the T's stem (stem bottom at y = -0.132, radius 0.01), pushing +y
-    qpos = jnp.array([0.02, 0.01, 0.2, 0.0, 0.01, -0.15])
-    qvel = jnp.zeros(6)
+    # the paper's Push-T (pusht): pusher 5 mm below the T's stem (stem bottom at -0.04 in
+    # the block frame, radius 0.01), the block turned by 0.2 rad, pushing +y
+    qpos = jnp.array([0.02, 0.01, 0.2, 0.031, -0.044])
+    qvel = jnp.zeros(5)
     u = jax.random.uniform(jax.random.PRNGKey(0), (K, H, 2), minval=-1.0, maxval=1.0)
     u = u.at[:, :, 1].set(jnp.abs(u[:, :, 1]))
     return qpos, qvel, u
@@ -49,22 +65,21 @@ def _compare(a, b):
 def _check_agreement(ra, ta, rb, tb):
     """MJX (float32) vs MuJoCo C (float64) through contacts.
 
-    Observed on Push-T with the two-foot floor contact: per-step running costs within ~3.5 %
-    (contact onset and the block's small hops on its feet differ slightly), totals within
-    ~1.1 %, and the same ranking of tapes by total in every domain, which is what the
-    planner uses. (With box-plane floor contacts it was ~1.2e-3 per step, at twice the cost.)
+    Observed on the paper's Push-T with a converged solve (4 Newton iterations, 10 ms):
+    ~5e-5 per step and in totals, and the same ranking of tapes by total in every domain,
+    which is what the planner uses.
     """
-    assert _compare(ra, rb) < 6e-2
-    assert _compare(ta, tb) < 6e-2
+    assert _compare(ra, rb) < 1e-3
+    assert _compare(ta, tb) < 1e-3
     Ja = np.asarray(ra).sum(-1) + np.asarray(ta)
     Jb = np.asarray(rb).sum(-1) + np.asarray(tb)
-    assert _compare(Ja, Jb) < 2e-2
+    assert _compare(Ja, Jb) < 1e-3
     for r in range(Ja.shape[1]):
         assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
 
 
-def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
-    task, sampler, model, _ = pusht
+def test_mujoco_matches_mjx_on_randomized_domains(converged, rollouts):
+    task, sampler, model, _ = converged
     mjx_ro, mj_ro = rollouts
     qpos, qvel, u = _inputs()
     theta = sampler.sample(jax.random.PRNGKey(3), model, R)
@@ -77,10 +92,10 @@ def test_mujoco_matches_mjx_on_randomized_domains(pusht, rollouts):
     _check_agreement(ra, ta, rb, tb)
 
 
-def test_mujoco_matches_mjx_nominal(pusht, rollouts):
+def test_mujoco_matches_mjx_nominal(converged, rollouts):
     from riskdr_core.domains import nominal_theta
 
-    task, _, model, fields = pusht
+    task, _, model, fields = converged
     mjx_ro, mj_ro = rollouts
     qpos, qvel, u = _inputs()
     theta = nominal_theta(model, fields)  # R = 0: the nominal model as one domain
@@ -90,14 +105,38 @@ def test_mujoco_matches_mjx_nominal(pusht, rollouts):
     _check_agreement(ra, ta, rb, tb)
 
 
-def test_mujoco_semantics_against_mj_step(pusht, rollouts):
+def test_one_solver_iteration_planner_tapes_rank_alike(pusht):
+    """The paper's single Newton iteration: on planner-like tapes (zero-order knots,
+    sigma 0.4 around a push towards the block, from a Table IV start) MJX and MuJoCo C
+    totals differ at the percent level, and the best tape is the same in every domain."""
+    from riskdr_backends.mjx_backend import make_mjx_rollout
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    task, sampler, model, fields = pusht
+    assert model.opt.iterations == 1
+    q, v = task.initial_state(jax.random.key(0))
+    d = (q[0:2] - q[3:5]) / jnp.linalg.norm(q[0:2] - q[3:5])
+    knots = 0.3 * d + 0.4 * jax.random.normal(jax.random.key(100), (K, 5, 2))
+    u = jnp.clip(jnp.repeat(knots, H // 5, axis=1), -1.0, 1.0)
+    theta = sampler.sample(jax.random.PRNGKey(3), model, R)
+    a, b = make_mjx_rollout(task, model, fields), make_mujoco_rollout(task, model, fields)
+    ra, ta = jax.jit(a.run)(a.prepare(theta), q, v, u, task.params)
+    rb, tb = b.run(b.prepare(theta), q, v, u, task.params)
+    Ja = np.asarray(ra, np.float64).sum(-1) + np.asarray(ta)
+    Jb = np.asarray(rb, np.float64).sum(-1) + np.asarray(tb)
+    assert _compare(Ja, Jb) < 5e-2
+    for r in range(R):
+        assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
+
+
+def test_mujoco_semantics_against_mj_step(converged, rollouts):
     """running[k, r, t] is the cost of the state *before* step t; terminal of x_H."""
-    task, sampler, model, _ = pusht
+    task, sampler, model, _ = converged
     _, mj_ro = rollouts
     qpos, qvel, u = _inputs()
     theta = sampler.sample(jax.random.PRNGKey(4), model, 2)
     running, terminal = mj_ro.run(mj_ro.prepare(theta), qpos, qvel, u, task.params)
-    from riskdr_backends.mujoco_backend import apply_theta
+    from riskdr_core import apply_theta
 
     for r in range(2):
         m = apply_theta(copy.copy(model), {k: np.asarray(v[r]) for k, v in theta.items()})
@@ -117,17 +156,19 @@ def test_mujoco_semantics_against_mj_step(pusht, rollouts):
 
 def test_mass_randomization_reaches_simple_bodies(pusht):
     """MuJoCo C takes simple bodies' inertia from dof_M0: apply_theta refreshes it."""
-    from riskdr_backends.mujoco_backend import apply_theta
+    from riskdr_core import apply_theta
 
     _, _, model, _ = pusht
     mass = np.array(model.body_mass)
+    pusher = mass[2]
     mass[2] *= 1.5  # the pusher (two slides: a "simple" body)
     m = apply_theta(copy.copy(model), {"body_mass": mass})
     d = mujoco.MjData(m)
+    d.qpos[:] = [0.0, 0.0, 0.0, 0.1, 0.1]  # pusher clear of the T
     d.ctrl[:] = [0.5, 0.0]
     mujoco.mj_forward(m, d)
-    assert d.qacc[4] == pytest.approx(d.qfrc_actuator[4] / (0.1 * 1.5), rel=1e-9)
-    assert model.dof_M0[4] == pytest.approx(0.1)  # the original is untouched
+    assert d.qacc[3] == pytest.approx(d.qfrc_actuator[3] / (pusher * 1.5), rel=1e-9)
+    assert model.dof_M0[3] == pytest.approx(pusher)  # the original is untouched
 
 
 def test_mujoco_deterministic_over_threads(pusht):
@@ -170,10 +211,11 @@ def test_plugin_loads_and_config_is_checked():
 
 
 # ------------------------------------------------------------------------ host episode
-def _cfg(backend: str, seconds: float = 0.1, domains: int = 2):
+def _cfg(backend: str, seconds: float = 0.1, domains: int = 2, iterations: int = 1):
     from riskdr_core.config import validate_run
 
     return validate_run({"backend": {"name": backend}, "planner": {"samples": 16},
+                         "task": {"config": {"solver_iterations": iterations}},
                          "episode": {"domains": domains, "seconds": seconds}, "seed": 1})
 
 
@@ -194,7 +236,7 @@ def test_host_episode_runs_and_is_deterministic(host_episode):
     b = ep.run(keys, params)
     N = ep.spec.num_replans
     assert np.asarray(a.records.cost).shape == (2, N)
-    assert np.asarray(a.records.qpos).shape == (2, N, 6)
+    assert np.asarray(a.records.qpos).shape == (2, N, 5)
     assert np.asarray(a.records.ctrl).shape == (2, N, 2)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -207,15 +249,15 @@ def test_host_episode_runs_and_is_deterministic(host_episode):
 
 
 def test_host_episode_seed_tree_and_chunk(host_episode):
-    """setup() is Episode.setup; chunk() by chunk gives run()'s records."""
-    from riskdr_core.episode import Episode
+    """setup() is the jitted episode's seed tree; chunk() by chunk gives run()'s records."""
+    from riskdr_core.episode import JaxEpisode
 
     ep = host_episode
     params = ep.planner.default_params()
     key = seed_keys([3])[0]
-    ref = Episode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
-                  planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
-                  exec_grid=ep.exec_grid).setup(key)
+    ref = JaxEpisode(planner=ep.planner, sampler=ep.sampler, spec=ep.spec,
+                     planner_model=ep.planner_model, exec_model=None, fields=ep.fields,
+                     exec_grid=ep.exec_grid).setup(key)
     setup = ep.setup(key)
     for x, y in zip(jax.tree.leaves(setup), jax.tree.leaves(ref), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -237,8 +279,9 @@ def test_host_episode_close_to_mjx_episode():
     from riskdr_core import build
     from riskdr_core.host_episode import build_host_episode
 
-    host = build_host_episode(_cfg("mujoco", seconds=0.2))
-    mjx_ep = build.build_episode(_cfg("mjx", seconds=0.2))
+    # a converged solve: at one iteration the backends' Newton steps differ (docs/pusht.md)
+    host = build_host_episode(_cfg("mujoco", seconds=0.2, iterations=4))
+    mjx_ep = build.build_episode(_cfg("mjx", seconds=0.2, iterations=4))
     params = host.planner.default_params()
     keys = seed_keys([1])
     a = host.run(keys, params)

@@ -27,6 +27,7 @@ from riskdr_core import study as S  # noqa: N812
 from riskdr_core.cli.main import app
 from riskdr_core.study import groups as study_groups
 from riskdr_core.study import stats as study_stats
+from riskdr_core.study import store
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -280,6 +281,42 @@ def test_outputs_and_figures_from_synthetic_results(tmp_path):
     assert (out / "fig2a_cost.pdf").exists() and (out / "summary.md").exists()
 
 
+def test_paired_differences_against_the_reference(tmp_path):
+    """cost = cell index + seed / 10: every cell is exactly its index ahead of the first."""
+    grid = {"episode.domains": [0, 4], "risk.name": ["mean", "max", "min"]}
+    out, _, cells = synthetic(tmp_path, grid)
+    S.write_outputs(S.load_results(out), figures=False)
+    import csv
+
+    rows = list(csv.DictReader((out / "paired.csv").open()))
+    # the reference of each operator is `mean` at the same R
+    assert [(r["cell"], r["reference"]) for r in rows] == [
+        (cells[i].id, cells[j].id) for i, j in ((1, 0), (2, 0), (4, 3), (5, 3))]
+    r = rows[0]
+    assert (r["episode.domains"], r["risk.name"]) == ("0", "max")
+    assert float(r["time_avg_cost_mean_diff"]) == pytest.approx(1.0)
+    assert float(r["time_avg_cost_ci_low"]) == pytest.approx(1.0)
+    assert float(r["time_avg_cost_ci_high"]) == pytest.approx(1.0)
+    assert float(r["time_avg_cost_median_diff"]) == pytest.approx(1.0)
+    assert float(r["final_position_error_mean_diff"]) == 0.0
+    assert int(r["time_avg_cost_n"]) == 3 == int(r["n_trials"])
+    assert float(r["success_rate"]) == pytest.approx(1 / 3) and float(r["success_diff"]) == 0
+    assert (r["time_to_goal_reached"], r["time_to_goal_median"], r["time_to_goal_n_both"]) == (
+        "1", "1.0", "1")
+    assert float(rows[3]["time_avg_cost_mean_diff"]) == pytest.approx(2.0)
+    summary = (out / "summary.md").read_text()
+    assert "## Paired differences against the reference" in summary
+    assert "`risk.name` = mean" in summary and "+1 [+1, +1]" in summary
+
+
+def test_reference_is_validated_before_running(tmp_path, capsys, cli_main):
+    code, _, err = cli_main(["study", "--preset", "quick", "--out", str(tmp_path / "r"),
+                             "--set", "study.reference.risk.name=meen"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "study.reference.risk.name='meen'" in err and "'mean', 'max', 'min'" in err
+    assert not (tmp_path / "r" / "cells").exists()
+
+
 def test_figures_without_domain_axis(tmp_path):
     out, _, _ = synthetic(tmp_path, {"algorithm.config.sigma": [0.2, 0.4, 0.8]})
     S.write_outputs(S.load_results(out))
@@ -485,7 +522,8 @@ def test_resume_skips_finished_cells(tiny, tmp_path):
 
     # cells made by other code are kept, with a note
     js = out / "cells" / f"{res0.cells[0].id}.json"
-    js.write_text(json.dumps(dict(json.loads(js.read_text()), code={"git_revision": "x"})))
+    rec = dict(json.loads(js.read_text()), code={"git_revision": "x"})
+    js.write_text(json.dumps(dict(rec, record_sha256=store.record_digest(rec))))
     notes = []
     res = S.run_study(study_dict(TINY_GRID), out, log=notes.append)
     assert res.computed == [] and any("computed by other code" in n for n in notes)
@@ -499,11 +537,14 @@ def test_resume_skips_finished_cells(tiny, tmp_path):
     assert res.computed == [victim]
     assert any(victim in n and "hash mismatch" in n for n in notes)
 
-    # a changed config gets new cells (the old files are ignored, never mixed in)
-    notes = []
+    # a changed config is another study: refused, or with --force it gets new cells (the
+    # old files are ignored, never mixed in)
     changed = study_dict(TINY_GRID, algorithm={"name": "predictive_sampling",
                                                "config": {"sigma": 0.3}})
-    res = S.run_study(changed, out, log=notes.append)
+    with pytest.raises(ConfigError, match="--force"):
+        S.run_study(changed, out, log=lambda m: None)
+    notes = []
+    res = S.run_study(changed, out, log=notes.append, force=True)
     assert len(res.computed) == 4 and not set(res.computed) & {c.id for c in res0.cells}
     assert any("ignoring 4 cell file(s)" in n for n in notes)
     assert {t["cell"] for t in res.trials} == set(res.computed)

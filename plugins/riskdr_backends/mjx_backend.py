@@ -11,14 +11,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from riskdr_core.domains import batch_model
-from riskdr_core.plugin import PluginConfig, plugin
-from riskdr_core.protocols import Backend
-from riskdr_core.rollout import Rollout
+from riskdr_core import Backend, PluginConfig, Rollout, batch_model, import_mjx, plugin
 
 
 def _put_model(mj_model: Any) -> Any:
-    from mujoco import mjx
+    mjx = import_mjx()
 
     return mjx.put_model(mj_model, impl="jax")
 
@@ -30,8 +27,7 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...]) -> Rollo
     ``(K, R, H)`` and terminal costs ``(K, R)``; ``models`` is the batched model made by
     ``prepare(theta)`` with ``R`` domains, where ``theta`` randomizes exactly ``fields``.
     """
-    from mujoco import mjx
-
+    mjx = import_mjx()
     model = _put_model(mj_model)
     data0 = mjx.make_data(model)
 
@@ -67,7 +63,7 @@ class MJXConfig(PluginConfig):
     """The MJX backend has no options yet."""
 
 
-@plugin(MJXConfig, summary="MuJoCo MJX (JAX): jittable rollouts on CPU or GPU (default)")
+@plugin(MJXConfig, summary="MuJoCo MJX (JAX): jittable rollouts on CPU or GPU")
 def mjx(config: MJXConfig) -> Backend:
     """MuJoCo MJX rollouts: ``vmap`` over domains × tapes, ``lax.scan`` over time."""
     return Backend(name="mjx", make_rollout=make_mjx_rollout, jittable=True,

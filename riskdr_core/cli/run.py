@@ -3,30 +3,89 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 Set = Annotated[list[str] | None, typer.Option(
-    "--set", help="Override any config field: --set risk.config.alpha=0.1 (repeatable).")]
+    "--set", help="Override any config field: --set risk.config.alpha=0.1, --set "
+                  "risk=cvar:alpha=0.2, --set 'algorithm.config={temperature = 0.5}' "
+                  "(repeatable).")]
+AUTO = " Default auto: mujoco on a CPU, warp on a GPU with MuJoCo Warp, else mjx."
+
+
+def _plugin_help(what: str, group: str, extra: str = "") -> str:
+    return (f"{what} (riskdr.{group}): NAME or NAME:KEY=VALUE,... "
+            f"(e.g. cvar:alpha=0.2,tail=lower).{extra}")
+
+
+# Option aliases shared by `riskdr run` and `riskdr view`.
+ConfigArg = Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")]
+Task = Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks"))]
+Sampler = Annotated[str | None, typer.Option(help=_plugin_help("Domain sampler", "samplers"))]
+Risk = Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk"))]
+Alpha = Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")]
+Tail = Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")]
+Algorithm = Annotated[str | None, typer.Option(help=_plugin_help("SPC algorithm", "spc"))]
+Sigma = Annotated[float | None, typer.Option(help="Sampling noise σ.")]
+BackendOpt = Annotated[str | None, typer.Option(
+    help=_plugin_help("Rollout backend", "backends", AUTO))]
+Domains = Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")]
+Samples = Annotated[int | None, typer.Option(help="K sampled tapes.")]
+Seconds = Annotated[float | None, typer.Option(help="Simulated seconds.")]
+Seed = Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1).")]
+Video = Annotated[bool, typer.Option(help="Render episode.mp4 headless.")]
+ForceMemory = Annotated[bool, typer.Option(
+    "--force-memory", help="Run even if the memory estimate exceeds the available memory.")]
+
+
+def run_config(config: Path | None, task: str | None, sampler: str | None, risk: str | None,
+               alpha: float | None, tail: str | None, algorithm: str | None,
+               sigma: float | None, backend: str | None, domains: int | None,
+               samples: int | None, seconds: float | None, seed: int | None,
+               overrides: list[str] | None, force_memory: bool = False) -> Any:
+    """The checked :class:`~riskdr_core.config.RunConfig` of ``riskdr run``'s options.
+
+    Refuses (one line, exit 2) bad names and configs and a run whose memory estimate exceeds
+    the available memory (unless ``force_memory``); prints the backend choice of ``auto``.
+    """
+    from riskdr_core import memory
+    from riskdr_core.runner import check_config, load_config
+
+    flags: dict[str, object] = {}
+    for field, spec in (("task", task), ("sampler", sampler), ("risk", risk),
+                        ("algorithm", algorithm), ("backend", backend)):
+        flags.update(plugin_flags(field, spec))
+    explicit = {"risk.config.alpha": alpha, "risk.config.tail": tail,
+                "algorithm.config.sigma": sigma, "episode.domains": domains,
+                "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
+    flags.update({k: v for k, v in explicit.items() if v is not None})
+    cfg = load_config(str(config) if config else None, overrides or [], flags)
+    check_config(cfg)  # bad names / configs fail here, before any output is written
+    memory.check_run(cfg, force=force_memory)
+    note = cfg.backend_note()
+    if note:
+        typer.echo(note, err=True)
+    return cfg
 
 
 def run(
-    config: Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")] = None,
+    config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
-    task: Annotated[str | None, typer.Option(help="Task plugin (riskdr.tasks).")] = None,
-    sampler: Annotated[str | None, typer.Option(help="Domain sampler (riskdr.samplers).")] = None,
-    risk: Annotated[str | None, typer.Option(help="Risk operator (riskdr.risk).")] = None,
-    alpha: Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")] = None,
-    tail: Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")] = None,
-    algorithm: Annotated[str | None, typer.Option(help="SPC algorithm (riskdr.spc).")] = None,
-    sigma: Annotated[float | None, typer.Option(help="Sampling noise σ.")] = None,
-    backend: Annotated[str | None, typer.Option(help="Rollout backend (riskdr.backends).")] = None,
-    domains: Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")] = None,
-    samples: Annotated[int | None, typer.Option(help="K sampled tapes.")] = None,
-    seconds: Annotated[float | None, typer.Option(help="Simulated seconds.")] = None,
-    seed: Annotated[int | None, typer.Option(help="Trial seed (>= 1).")] = None,
-    video: Annotated[bool, typer.Option(help="Render episode.mp4 headless.")] = True,
+    task: Task = None,
+    sampler: Sampler = None,
+    risk: Risk = None,
+    alpha: Alpha = None,
+    tail: Tail = None,
+    algorithm: Algorithm = None,
+    sigma: Sigma = None,
+    backend: BackendOpt = None,
+    domains: Domains = None,
+    samples: Samples = None,
+    seconds: Seconds = None,
+    seed: Seed = None,
+    video: Video = True,
+    force_memory: ForceMemory = False,
     overrides: Set = None,
 ) -> None:
     """Run one episode from flags or a config file; writes config, trajectory, metrics,
@@ -34,15 +93,10 @@ def run(
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from riskdr_core.results import prepare_out_dir
-    from riskdr_core.runner import check_config, load_config, run_episode
+    from riskdr_core.runner import run_episode
 
-    flags = {"task.name": task, "sampler.name": sampler, "risk.name": risk,
-             "risk.config.alpha": alpha, "risk.config.tail": tail,
-             "algorithm.name": algorithm, "algorithm.config.sigma": sigma,
-             "backend.name": backend, "episode.domains": domains,
-             "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
-    cfg = load_config(str(config) if config else None, overrides or [], flags)
-    check_config(cfg)  # bad names / configs fail here, before any output is written
+    cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
+                     domains, samples, seconds, seed, overrides, force_memory)
     prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
@@ -57,7 +111,22 @@ def run(
     typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
                f"{m['final_position_error']:.3f} m | orientation {m['final_orientation_error']:.3f}"
                f" rad | {m['planning_ms']:.1f} ms/replan | compile {m['compile_s']:.1f} s")
+    if m.get("diverged"):
+        typer.echo("diverged: the true model's physics became unstable; the trial is a "
+                   "failure and its metrics are NaN")
     typer.echo(f"wrote {out}")
+
+
+def plugin_flags(field: str, spec: str | None) -> dict[str, object]:
+    """``--risk cvar:alpha=0.2`` -> ``{"risk.name": "cvar", "risk.config.alpha": 0.2}``."""
+    if spec is None:
+        return {}
+    from riskdr_core.config import parse_plugin_spec
+
+    ref = parse_plugin_spec(spec, f"--{field}")
+    out: dict[str, object] = {f"{field}.name": ref["name"]}
+    out.update({f"{field}.config.{k}": v for k, v in ref["config"].items()})
+    return out
 
 
 def register(app: typer.Typer) -> None:

@@ -22,10 +22,13 @@ def study(
     out: Annotated[Path | None, typer.Option(
         help="Results directory (default: results/<preset or file name>).")] = None,
     force: Annotated[bool, typer.Option(
-        "--force", help="Recompute every cell, even finished ones.")] = False,
+        "--force", help="Recompute every cell, even finished ones; replace another study "
+                        "found in OUT.")] = False,
     list_presets: Annotated[bool, typer.Option(
         "--list-presets", help="List the shipped presets and exit.")] = False,
     figures: Annotated[bool, typer.Option(help="Write figures at the end.")] = True,
+    report: Annotated[bool, typer.Option(
+        help="Write report.html at the end (riskdr report).")] = True,
     progress: Annotated[bool, typer.Option(help="Show a progress bar with ETA.")] = True,
     cpu_devices: Annotated[int | None, typer.Option(
         min=1, help="Split each cell's seeds over N CPU devices (XLA host devices; about 2x "
@@ -44,12 +47,17 @@ def study(
     gpus_per_worker: Annotated[float | None, typer.Option(
         min=0, help="With --executor ray: GPUs per worker (default: 1 where the cluster has "
                     "GPUs, else 0); 0.5 runs two workers on each GPU.")] = None,
+    force_memory: Annotated[bool, typer.Option(
+        "--force-memory", help="Run even if the memory estimate of a cell exceeds the "
+                               "available memory.")] = False,
     overrides: Set = None,
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
 
-    Writes study.json, environment.json, cells/, trials.csv, curves.npz, summary.md and
-    figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
+    Writes study.json, environment.json, cells/, trials.csv, paired.csv, curves.npz,
+    summary.md and figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
+    OUT belongs to one study: another study there is refused without --force, and a study
+    that is running holds a lock on it.
     """
     from riskdr_core import grid
 
@@ -68,6 +76,12 @@ def study(
         cfg = grid.load_study(config, overrides or [])
         name = config.stem
     out_dir = out or Path("results") / name
+    from riskdr_core import memory
+
+    memory.check_study(cfg, force=force_memory)
+    note = cfg.backend_note()
+    if note:
+        typer.echo(note, err=True)
     from riskdr_core import registry
 
     exe_name = executor or cfg.study.executor
@@ -89,7 +103,12 @@ def study(
                     figures=figures, executor=exe)
     typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
                f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
-    typer.echo(f"wrote {out_dir} (summary.md, trials.csv, figures)")
+    typer.echo(f"wrote {out_dir} (summary.md, trials.csv, paired.csv"
+               + (", figures)" if figures else ")"))
+    if report:
+        from riskdr_core.report import write_report
+
+        typer.echo(f"wrote {write_report(out_dir, log=typer.echo)}")
 
 
 def _set_cpu_devices(n: int) -> None:
@@ -111,7 +130,8 @@ def _set_cpu_devices(n: int) -> None:
 def plot(
     results: Annotated[Path, typer.Argument(help="A study results directory.")],
 ) -> None:
-    """Regenerate a study's figures, summary.md, trials.csv and curves.npz from its cells."""
+    """Regenerate a study's figures, summary.md, trials.csv, paired.csv and curves.npz from
+    its cells."""
     from riskdr_core.study import load_results, write_outputs
 
     res = load_results(results)
