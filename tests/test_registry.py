@@ -24,6 +24,7 @@ BUILTIN = {
     "tasks": {"pusht", "pusht_floor"},
     "samplers": {"pusht", "pusht_floor", "uniform"},
     "backends": {"mjx", "mujoco"},
+    "executors": {"local", "ray"},
 }
 
 
