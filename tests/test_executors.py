@@ -11,6 +11,7 @@ session's persistent compilation cache (the driver's), so repeated runs compile 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -179,9 +180,11 @@ def test_ray_equals_local_despite_a_killed_worker(ray_cluster, local_run, tmp_pa
     assert csv_text(tmp_path / "res") == csv_text(local_run[0])
 
 
-def test_ray_killed_driver_resumes(ray_cluster, local_run, tmp_path):
-    """SIGKILL a `riskdr study --executor ray` driver after its first cell, then resume (in
-    this process, with the local executor: the committed cells are the same files)."""
+def test_ray_killed_driver_resumes(local_run, tmp_path):
+    """SIGKILL a `riskdr study --executor ray` driver (with the local Ray cluster it started:
+    its process group) after its first cell, then resume (in this process, with the local
+    executor: the committed cells are the same files)."""
+    pytest.importorskip("ray")
     spec = tmp_path / "kill.toml"
     spec.write_text(
         "[backend]\nname = \"mujoco\"\n[planner]\nsamples = 8\nhorizon = 0.1\n"
@@ -191,10 +194,9 @@ def test_ray_killed_driver_resumes(ray_cluster, local_run, tmp_path):
     cells_dir = out / "cells"
     proc = subprocess.Popen(
         [sys.executable, "-m", "riskdr_core.cli.main", "study", str(spec), "--out", str(out),
-         "--no-progress", "--no-figures", "--executor", "ray", "--ray-address", ray_cluster],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        env=dict(os.environ, PYTHONUNBUFFERED="1",
-                 JAX_COMPILATION_CACHE_DIR=str(_cache_dir())))
+         "--no-progress", "--no-figures", "--executor", "ray", "--workers", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline and proc.poll() is None:
@@ -202,23 +204,19 @@ def test_ray_killed_driver_resumes(ray_cluster, local_run, tmp_path):
                 break
             time.sleep(0.01)
         assert proc.poll() is None, proc.stdout.read().decode()
-        proc.send_signal(signal.SIGKILL)
+        seen = sorted(p.name for p in cells_dir.glob("*.json"))
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and the Ray cluster it started
         proc.wait(60)
+        text = proc.stdout.read().decode()
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.stdout.close()
     kept = {p.name: p.stat().st_mtime_ns for p in cells_dir.glob("*.json")}
-    assert 1 <= len(kept) < 8
+    assert 1 <= len(kept) < 8, (seen, text[-2000:])
     res = S.run_study(G.load_study(spec), out, log=lambda m: None, figures=False)
     assert res.complete and len(res.trials) == 16
     assert len(res.skipped) == len(kept) and len(res.computed) == 8 - len(kept)
     assert all(p.stat().st_mtime_ns == kept[p.name] for p in cells_dir.glob("*.json")
                if p.name in kept)
     assert not list(cells_dir.glob(".*"))
-
-
-def _cache_dir() -> str:
-    import jax
-
-    return jax.config.jax_compilation_cache_dir or ""
