@@ -62,6 +62,7 @@ nav:
       - Task and domain randomization: pusht.md
       - Running a study and reading its figures: study.md
       - The study report and the live viewer: report.md
+      - "Scale-out: Ray and local devices": scale-out.md
   - More tasks:
       - "Pivot: tip a box over a step": tasks/pivot.md
       - "Cube rotation in a three-fingered hand": tasks/cube_rotate.md

@@ -21,6 +21,7 @@ from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, plugin
 from riskdr_core.protocols import (
     Backend,
     DomainSampler,
+    Executor,
     Params,
     PRNGKey,
     RiskOperator,
@@ -54,7 +55,10 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          # episodes
          "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
          "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config",
-         "import_mjx": "riskdr_core.mjx_import"}
+         "import_mjx": "riskdr_core.mjx_import",
+         # study executors
+         "WorkUnit": "riskdr_core.study.executor", "CellResult": "riskdr_core.study.executor",
+         "run_unit": "riskdr_core.study.executor"}
 
 
 def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
@@ -68,10 +72,12 @@ def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) lig
 __all__ = [
     "INERTIA_FIELDS",
     "Backend",
+    "CellResult",
     "ConfigError",
     "DomainSampler",
     "EmptyConfig",
     "Episode",
+    "Executor",
     "PRNGKey",
     "Params",
     "Plugin",
@@ -87,6 +93,7 @@ __all__ = [
     "StudyResults",
     "Task",
     "UpdateWeight",
+    "WorkUnit",
     "__version__",
     "apply_theta",
     "apply_to_mjmodel",
@@ -108,6 +115,7 @@ __all__ = [
     "plugin",
     "ranks",
     "run_study",
+    "run_unit",
     "seed_keys",
     "select",
     "validate_run",
