@@ -53,6 +53,14 @@ def _jobs(out: Path) -> dict[str, list[str]]:
                            "--set", "study.grid.episode.domains=[2]",
                            "--set", "study.figure_domains=[2]",
                            "--set", "backend.name=mujoco", "--no-figures"],
+        "claims": ["bash", "-c", " && ".join([
+            " ".join([*CLI, "study", "--preset", "paper", "--out", str(out / "claims"),
+                      "--no-progress", "--no-figures", "--no-report", *TINY,
+                      "--set", "episode.seconds=0.06", "--set", "study.seeds=2",
+                      "--set", "'study.grid.episode.domains=[0,2]'",
+                      "--set", "'study.figure_domains=[0,2]'", "--set", "backend.name=mujoco"]),
+            " ".join([sys.executable, str(EXAMPLES / "paper_claims.py"), str(out / "claims")])
+        ])],
         "spc_run": [*CLI, "run", "--algorithm", "rank_weighted", "--backend", "mujoco",
                     "--domains", "2", "--samples", "4", "--seconds", "0.06", *TINY[2:],
                     "--no-video", "--out", str(out / "spc")],
@@ -96,7 +104,18 @@ def _done(runs, name: str) -> tuple[Path, str]:
 def test_every_example_is_exercised():
     have = {p.name for p in EXAMPLES.iterdir() if not p.name.startswith((".", "__"))}
     assert have == {*PACKAGES, "mean_cvar_study.toml", "spc_comparison_study.toml",
-                    "library_usage.py"}
+                    "library_usage.py", "paper_claims.py"}
+
+
+def test_paper_claims_on_a_tiny_paper_grid(runs):
+    _, stdout = _done(runs, "claims")
+    assert "## The claims" in stdout
+    verdicts = [line for line in stdout.splitlines() if line.startswith("| 1.")
+                or line.startswith(("| 2.", "| 3.", "| 4."))]
+    assert len(verdicts) == 4
+    assert all(any(v in line for v in ("**holds**", "**does not hold**", "**inconclusive**"))
+               for line in verdicts)
+    assert "| 2 | max |" in stdout and "| 0 | any (R = 0) |" in stdout
 
 
 def test_risk_plugin_study(runs):
