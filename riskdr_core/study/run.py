@@ -11,6 +11,8 @@ committed with the same config hash and seeds, hands the rest to an executor
 from __future__ import annotations
 
 import contextlib
+import signal
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -128,6 +130,30 @@ def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], 
     return todo, skipped
 
 
+@contextlib.contextmanager
+def _sigint_flag(flag: threading.Event) -> Iterator[None]:
+    """While running, a Ctrl-C also sets ``flag`` before raising ``KeyboardInterrupt``.
+
+    Python drops a ``KeyboardInterrupt`` raised while a garbage-collection callback runs
+    (JAX registers one), so the study would carry on; the flag makes the next committed cell
+    stop it. Only installed over Python's own handler, in the main thread; restored after.
+    """
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        flag.set()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def run_study(config: StudyConfig | str | Path | dict[str, Any],
               out_dir: str | Path = "results/study", *, force: bool = False,
               progress: bool = False, log: Callable[[str], None] = print,
@@ -183,6 +209,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                  for gi, g in enumerate(groups) if any(todo[c.id] for c in g.cells)]
         computed: list[str] = []
         committed: set[str] = set()
+        ctrl_c = threading.Event()
         try:
             with _progress(progress, len(cells), log) as (update, say):
                 update(completed=len(skipped), description="study")
@@ -204,10 +231,13 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                         f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
                     if on_cell is not None:
                         on_cell(c, timing)
+                    if ctrl_c.is_set():  # a Ctrl-C that Python swallowed (e.g. in a GC
+                        raise KeyboardInterrupt  # callback) still stops after this cell
                     return True
 
                 if units:
-                    exe.run(units, commit, say)
+                    with _sigint_flag(ctrl_c):
+                        exe.run(units, commit, say)
         except KeyboardInterrupt:
             log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
                 f"{out}; run the same command again to resume")
