@@ -206,8 +206,14 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht4, rollouts, inputs):
     pruned = rollouts[1].run.engine.pruned
     keys = {key for _, key in pruned}
     assert keys == {"_gravity_force__locals__kernel", "_apply_ft",
-                    "_qfrc_actuator_gravcomp_limits", "_qderiv_tendon_damping",
-                    "_next_activation", "_spring_damper_dof_passive"}
+                    "_qfrc_actuator_gravcomp_limits", "_next_activation",
+                    "_spring_damper_dof_passive"}
+    # the tendon-damping derivative exists only with the implicit integrators (pusht_floor)
+    import riskdr_core as rd
+
+    floor = rd.load("tasks", "pusht_floor").make_model(0.01)
+    assert ("mujoco_warp._src.derivative", "_qderiv_tendon_damping") in prunable_kernels(
+        floor, ())
     q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
     np.testing.assert_array_equal(q0, q1)  # skipped launches change nothing, bit for bit
     np.testing.assert_array_equal(v0, v1)

@@ -41,6 +41,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
+import mujoco
 import mujoco_warp as mjw
 import numpy as np
 import warp as wp
@@ -186,7 +187,8 @@ def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[
       same kernel with other forces;
     * ``_qfrc_actuator_gravcomp_limits``: actuator gravity compensation and joint actuator
       force limits, when no joint has either;
-    * ``_qderiv_tendon_damping``: when there are no tendons;
+    * ``_qderiv_tendon_damping``: when there are no tendons (only the implicit integrators
+      compute this derivative; with Euler it is never launched, so nothing is pruned);
     * ``_next_activation``: when there are no actuator activations (``na = 0``);
     * ``_spring_damper_dof_passive``: joint springs and dampers, when every joint stiffness,
       dof damping and actuator damping (and their polynomial terms) is 0.
@@ -203,7 +205,9 @@ def prunable_kernels(mj_model: Any, fields: tuple[str, ...]) -> frozenset[tuple[
         out.add(("mujoco_warp._src.support", "_apply_ft"))
     if zero("jnt_actfrclimited", "jnt_actgravcomp"):
         out.add(("mujoco_warp._src.forward", "_qfrc_actuator_gravcomp_limits"))
-    if int(m.ntendon) == 0:
+    implicit = int(m.opt.integrator) in (int(mujoco.mjtIntegrator.mjINT_IMPLICIT),
+                                         int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST))
+    if int(m.ntendon) == 0 and implicit:
         out.add(("mujoco_warp._src.derivative", "_qderiv_tendon_damping"))
     if int(m.na) == 0:
         out.add(("mujoco_warp._src.forward", "_next_activation"))
