@@ -149,6 +149,7 @@ def test_seed_tree(episode):
     assert not np.array_equal(a.qpos0, c.qpos0)
 
 
+@pytest.mark.slow
 def test_scanned_episode_matches_replan_loop(episode):
     params = episode.planner.default_params(risk_index=2)
     keys = seed_keys([1, 2])
