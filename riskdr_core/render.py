@@ -47,16 +47,26 @@ def render_frames(task_name: str, task_config: dict[str, Any], qpos: np.ndarray,
 
 
 def write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
-    """MP4 through imageio-ffmpeg's bundled ffmpeg, else a GIF next to it."""
+    """MP4 through imageio-ffmpeg's bundled ffmpeg, else a GIF next to it.
+
+    Written to a temporary file in the same directory, then renamed: an earlier video at
+    ``path`` stays whole until the new one is complete.
+    """
     import imageio.v2 as imageio
 
+    def atomic(target: Path, **kw: Any) -> Path:
+        tmp = target.with_name(f".{target.stem}.tmp{target.suffix}")
+        try:
+            imageio.mimwrite(tmp, frames, **kw)
+            tmp.replace(target)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return target
+
     try:
-        imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
-        return path
+        return atomic(path, fps=fps, macro_block_size=1)
     except Exception:
-        gif = path.with_suffix(".gif")
-        imageio.mimwrite(gif, frames, duration=1.0 / fps)
-        return gif
+        return atomic(path.with_suffix(".gif"), duration=1.0 / fps)
 
 
 def render_video(task_name: str, task_config: dict[str, Any], qpos: np.ndarray, out: Path,

@@ -61,3 +61,23 @@ def test_no_gl_gives_one_line_and_keeps_going(tmp_path, monkeypatch):
     msg = render.render_video("pusht", {}, np.zeros((2, 5)), tmp_path / "v.mp4")
     assert msg is not None and msg.startswith("video skipped") and "\n" not in msg
     assert not (tmp_path / "v.mp4").exists()
+
+
+def test_write_video_is_atomic(tmp_path, monkeypatch):
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from riskdr_core.render import write_video
+
+    frames = [np.full((16, 16, 3), i * 40, np.uint8) for i in range(3)]
+    path = write_video(frames, tmp_path / "v.mp4", fps=10)
+    before = path.read_bytes()
+    assert before and not list(tmp_path.glob(".*"))
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(imageio, "mimwrite", full_disk)
+    with pytest.raises(OSError):
+        write_video(frames, tmp_path / "v.mp4", fps=10)
+    assert path.read_bytes() == before and not list(tmp_path.glob(".*"))
