@@ -10,14 +10,16 @@ Everything a plugin needs is exported here (heavier parts are imported on first 
 the plugin records and protocols, ``Params`` / ``PRNGKey`` / :func:`as_params`, the rollout
 contract (:class:`Rollout`, :func:`costs_from_states`, :func:`full_state`), randomized
 domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
-(:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`) and episodes
-(:func:`build_episode`). Plugins import nothing else of ``riskdr_core``.
+(:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`), episodes
+(:func:`build_episode`) and helpers for task authors (:func:`package_model`,
+:func:`check_joints`, :func:`config_params`, :func:`wrap_angle`, :func:`goal_region`,
+:func:`rules_sampler`). Plugins import nothing else of ``riskdr_core``.
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
 from riskdr_core.errors import ConfigError, PluginLoadError, PluginNotFoundError, RiskdrError
-from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, plugin
+from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, config_params, plugin
 from riskdr_core.protocols import (
     Backend,
     DomainSampler,
@@ -52,6 +54,10 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          # SPC building blocks
          "make_weighted": "riskdr_core.spc", "default_tx": "riskdr_core.spc",
          "masked_scores": "riskdr_core.spc", "ranks": "riskdr_core.spc",
+         # task-authoring helpers
+         "wrap_angle": "riskdr_core.angles", "goal_region": "riskdr_core.goals",
+         "rules_sampler": "riskdr_core.task_sampler",
+         "package_model": "riskdr_core.task_model", "check_joints": "riskdr_core.task_model",
          # episodes
          "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
          "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config",
@@ -101,9 +107,12 @@ __all__ = [
     "available",
     "batch_model",
     "build_episode",
+    "check_joints",
+    "config_params",
     "costs_from_states",
     "default_tx",
     "full_state",
+    "goal_region",
     "import_mjx",
     "inspect_plugins",
     "landscape",
@@ -112,11 +121,14 @@ __all__ = [
     "make_weighted",
     "masked_scores",
     "names",
+    "package_model",
     "plugin",
     "ranks",
+    "rules_sampler",
     "run_study",
     "run_unit",
     "seed_keys",
     "select",
     "validate_run",
+    "wrap_angle",
 ]

@@ -17,11 +17,16 @@ and ``pyproject.toml`` registers it::
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
+import jax.numpy as jnp
 from pydantic import BaseModel, ConfigDict
+
+from riskdr_core.errors import ConfigError
+from riskdr_core.protocols import Params
 
 
 class PluginConfig(BaseModel):
@@ -59,3 +64,33 @@ def plugin(config: type[PluginConfig] = EmptyConfig, *, summary: str = ""
                       summary=text if isinstance(text, str) else (text[0] if text else ""))
 
     return wrap
+
+
+def config_params(config: PluginConfig, names: Iterable[str]) -> Params:
+    """The float options ``names`` of ``config`` as a params dict of scalar arrays.
+
+    ``{name: () array}`` in the order of ``names``, of dtype ``jnp.result_type(float)``
+    (float32 unless x64 is on) as :func:`~riskdr_core.protocols.as_params` makes them. A
+    plugin returns it as its ``params``: they are traced, so changing a value
+    (``--set task.config.w_p=5``) never recompiles::
+
+        params = rd.config_params(config, ("w_p", "w_v", "w_terminal"))
+
+    Raises:
+      ConfigError: a name that is not an option of ``config``, or whose value is not a
+        finite number (names the option).
+    """
+    fields = type(config).model_fields
+    picked: dict[str, float] = {}
+    for name in names:
+        if name not in fields:
+            raise ConfigError(f"{type(config).__name__} has no option {name!r} to make a "
+                              f"param of; options: {', '.join(fields) or 'none'}")
+        value = getattr(config, name)
+        if (isinstance(value, bool) or not isinstance(value, int | float)
+                or not math.isfinite(value)):
+            raise ConfigError(f"{type(config).__name__}.{name}={value!r} cannot be a param: "
+                              "params are finite numbers")
+        picked[name] = value
+    dtype = jnp.result_type(float)
+    return {name: jnp.asarray(value, dtype=dtype) for name, value in picked.items()}
