@@ -21,7 +21,7 @@ from typing import Any
 
 from pydantic import Field
 
-from riskdr_core import DomainSampler, PluginConfig, load, plugin
+from riskdr_core import DomainSampler, PluginConfig, plugin, rules_sampler
 
 TIP_PAIRS = ("f0_tip_cube", "f1_tip_cube", "f2_tip_cube")
 
@@ -53,7 +53,5 @@ class CubeRotateSamplerConfig(PluginConfig):
                                          "mass and size, kp")
 def cube_rotate(config: CubeRotateSamplerConfig) -> DomainSampler:
     """Cube rotation randomization: friction, tau, cube mass and size, kp."""
-    base = load("samplers", "uniform", rules=[dict(r) for r in config.rules])
-    return DomainSampler(name="cube_rotate", sample=base.sample,
-                         summary="cube_rotate: friction, tau, cube mass and size, kp",
-                         describe=lambda: base.describe().replace("uniform:", "cube_rotate:", 1))
+    return rules_sampler("cube_rotate", config.rules,
+                         summary="cube_rotate: friction, tau, cube mass and size, kp")

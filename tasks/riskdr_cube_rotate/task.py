@@ -37,7 +37,7 @@ import mujoco
 import numpy as np
 from pydantic import Field, ValidationInfo, field_validator
 
-from riskdr_core import PluginConfig, Task, plugin
+from riskdr_core import PluginConfig, Task, config_params, goal_region, package_model, plugin
 
 Array = jax.Array
 
@@ -78,12 +78,7 @@ def make_model(timestep: float = 0.01) -> mujoco.MjModel:
 
     Solver settings come from the XML: implicitfast, Newton with 6 iterations, pyramidal cones.
     """
-    timestep = float(timestep)
-    if not timestep > 0.0:
-        raise ValueError(f"timestep must be positive, got {timestep}")
-    model = mujoco.MjModel.from_xml_string(model_xml())
-    model.opt.timestep = timestep
-    return model
+    return package_model("riskdr_cube_rotate", XML_FILE, timestep)
 
 
 # ------------------------------------------------------------------ quaternions (w, x, y, z)
@@ -237,14 +232,6 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
     """Cube rotation: three two-link fingers turn a cube to a target yaw on a palm."""
     _check_model(make_model())
     ori_tol, pos_tol = config.orientation_tolerance, config.position_tolerance
-
-    def goal_reached(errs: dict[str, Array]) -> Array:
-        return (jnp.asarray(errs["orientation"]) < ori_tol) & (
-            jnp.asarray(errs["position"]) < pos_tol)
-
-    dtype = jnp.result_type(float)
-    params = {k: jnp.asarray(getattr(config, k), dtype=dtype)
-              for k in ("w_q", "w_p", "w_e", "w_c", "w_terminal")}
     return Task(
         name="cube_rotate",
         make_model=make_model,
@@ -252,8 +239,8 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=goal_reached,
-        params=params,
+        goal_reached=goal_region(orientation=ori_tol, position=pos_tol),
+        params=config_params(config, ("w_q", "w_p", "w_e", "w_c", "w_terminal")),
         default_sampler="cube_rotate",
         summary=("Cube rotation (qpos = [cube pos, quat, 6 finger joints, target quat]); goal "
                  f"angle < {ori_tol} rad with drift < {pos_tol} m; dropped beyond "

@@ -19,7 +19,7 @@ from typing import Any
 
 from pydantic import Field
 
-from riskdr_core import DomainSampler, PluginConfig, load, plugin
+from riskdr_core import DomainSampler, PluginConfig, plugin, rules_sampler
 
 FLOOR_PAIRS = tuple(f"corner_{c}_floor" for c in ("bl", "br", "tr", "tl"))
 STEP_PAIRS = (*(f"corner_{c}_step" for c in ("bl", "br", "tr", "tl")), "edge_box")
@@ -50,7 +50,5 @@ class PivotSamplerConfig(PluginConfig):
                                     "tau, box mass, kv")
 def pivot(config: PivotSamplerConfig) -> DomainSampler:
     """Pivot randomization: box-floor / box-step friction, tau, box mass, kv."""
-    base = load("samplers", "uniform", rules=[dict(r) for r in config.rules])
-    return DomainSampler(name="pivot", sample=base.sample,
-                         summary="pivot: box-floor / box-step friction, tau, box mass, kv",
-                         describe=lambda: base.describe().replace("uniform:", "pivot:", 1))
+    return rules_sampler("pivot", config.rules,
+                         summary="pivot: box-floor / box-step friction, tau, box mass, kv")

@@ -31,7 +31,16 @@ import jax.numpy as jnp
 import mujoco
 from pydantic import Field, ValidationInfo, field_validator
 
-from riskdr_core import PluginConfig, Task, plugin
+from riskdr_core import (
+    PluginConfig,
+    Task,
+    check_joints,
+    config_params,
+    goal_region,
+    package_model,
+    plugin,
+    wrap_angle,
+)
 
 Array = jax.Array
 
@@ -63,17 +72,7 @@ def make_model(timestep: float = 0.01) -> mujoco.MjModel:
     Solver settings come from the XML: implicitfast integrator, Newton with 6 iterations,
     pyramidal cones (the settings the warp backend's fused solver supports).
     """
-    timestep = float(timestep)
-    if not timestep > 0.0:
-        raise ValueError(f"timestep must be positive, got {timestep}")
-    model = mujoco.MjModel.from_xml_string(model_xml())
-    model.opt.timestep = timestep
-    return model
-
-
-def wrap_angle(angle: Array) -> Array:
-    """Wrap angles into ``(-pi, pi]``."""
-    return jnp.pi - jnp.mod(jnp.pi - jnp.asarray(angle), 2.0 * jnp.pi)
+    return package_model("riskdr_pivot", XML_FILE, timestep)
 
 
 class PivotConfig(PluginConfig):
@@ -171,14 +170,6 @@ def pivot(config: PivotConfig) -> Task:
     """Pivot: tip a box by 90 degrees over the edge of a step (contact-rich, planar)."""
     _check_model(make_model())
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
-
-    def goal_reached(errs: dict[str, Array]) -> Array:
-        return (jnp.asarray(errs["position"]) < pos_tol) & (
-            jnp.asarray(errs["orientation"]) < ori_tol)
-
-    dtype = jnp.result_type(float)
-    params = {k: jnp.asarray(getattr(config, k), dtype=dtype)
-              for k in ("w_q", "w_p", "w_c", "w_v", "w_terminal")}
     return Task(
         name="pivot",
         make_model=make_model,
@@ -186,8 +177,8 @@ def pivot(config: PivotConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=goal_reached,
-        params=params,
+        goal_reached=goal_region(position=pos_tol, orientation=ori_tol),
+        params=config_params(config, ("w_q", "w_p", "w_c", "w_v", "w_terminal")),
         default_sampler="pivot",
         summary=("Pivot (qpos = [box x, z, pitch, pusher x, z]); goal |c - c*| < "
                  f"{pos_tol} m, |pitch - pi/2| < {ori_tol} rad"),
@@ -197,10 +188,7 @@ def pivot(config: PivotConfig) -> Task:
 
 def _check_model(model: mujoco.MjModel) -> None:
     """Raise if the model's layout or geometry differs from the constants above."""
-    adr = [int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)])
-           for j in JOINTS]
-    if adr != list(range(NQ)) or model.nq != NQ or model.nv != NV or model.nu != NU:
-        raise AssertionError(f"unexpected pivot layout: qposadr {adr}, nq {model.nq}")
+    check_joints(model, JOINTS, nu=NU, what="pivot")
     box = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "box")
     step = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "step")
     size, step_size = model.geom_size[box], model.geom_size[step]
@@ -211,4 +199,4 @@ def _check_model(model: mujoco.MjModel) -> None:
 
 __all__ = ["BOX_PITCH", "BOX_X", "BOX_Z", "GOAL_CENTER", "JOINTS", "NQ", "NU", "NV", "PUSHER",
            "PivotConfig", "box_center", "errors", "make_initial_state", "make_model",
-           "model_xml", "pivot", "running_cost", "terminal_cost"]
+           "model_xml", "pivot", "running_cost", "terminal_cost", "wrap_angle"]

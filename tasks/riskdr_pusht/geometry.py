@@ -2,7 +2,8 @@
 
 The T is two rectangles (``bar`` and ``stem``) fixed in the block frame; the pusher is a disc
 of radius ``r`` in the plane (a sphere at the block's mid-height). All functions are pure,
-jittable and broadcast over leading axes where noted.
+jittable and broadcast over leading axes where noted. ``wrap_angle`` is
+:func:`riskdr_core.wrap_angle`, re-exported here.
 """
 
 from __future__ import annotations
@@ -14,16 +15,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from riskdr_core import wrap_angle
+
 Array = jax.Array
 
 BOX_GEOMS = ("bar", "stem")
 PUSHER_GEOM = "pusher"
-
-
-def wrap_angle(angle: Array) -> Array:
-    """Wrap angles into ``(-pi, pi]`` (so ``pi`` maps to ``pi`` and ``-pi`` to ``pi``)."""
-    angle = jnp.asarray(angle)
-    return jnp.pi - jnp.mod(jnp.pi - angle, 2.0 * jnp.pi)
 
 
 def rotate(yaw: Array, xy: Array) -> Array:
@@ -77,3 +74,7 @@ class TGeometry:
         halves = jnp.asarray(self.halves, dtype=local.dtype)
         dist = box_signed_distance(local[..., None, :], centers, halves)
         return jnp.min(dist, axis=-1) - self.pusher_radius
+
+
+__all__ = ["BOX_GEOMS", "PUSHER_GEOM", "TGeometry", "box_signed_distance", "rotate",
+           "wrap_angle"]

@@ -99,14 +99,9 @@ class PushTFloorSamplerConfig(PluginConfig):
 
 def _configured(name: str, rules: tuple[dict[str, Any], ...], default: tuple, note: str,
                 summary: str) -> DomainSampler:
-    inner = rd.load("samplers", "uniform", rules=list(rules))
-    note = note if tuple(rules) == default else ""
-
-    def describe() -> str:
-        text = f"{name}:" + inner.describe().removeprefix("uniform:")
-        return f"{text}\n{note}" if note and rules else text
-
-    return DomainSampler(name=name, sample=inner.sample, summary=summary, describe=describe)
+    # the note explains the default rules' effective contact parameters only
+    return rd.rules_sampler(name, rules, summary=summary,
+                            note=note if tuple(rules) == default else "")
 
 
 @plugin(PushTSamplerConfig, summary="Push-T domain randomization of Table III")

@@ -39,10 +39,18 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
-from riskdr_core.errors import ConfigError
-from riskdr_core.plugin import PluginConfig, plugin
-from riskdr_core.protocols import Task
-from riskdr_pusht.geometry import TGeometry, wrap_angle
+from riskdr_core import (
+    ConfigError,
+    PluginConfig,
+    Task,
+    check_joints,
+    config_params,
+    goal_region,
+    package_model,
+    plugin,
+    wrap_angle,
+)
+from riskdr_pusht.geometry import TGeometry
 
 Array = jax.Array
 
@@ -112,11 +120,7 @@ def make_model(timestep: float = 0.01, solver_iterations: int | None = None,
     1e-6. MuJoCo's ``refsafe`` is on: contact time constants below ``2 * timestep`` act as
     ``2 * timestep`` (at 10 ms, sampled ``tau`` < 0.02 s behave like 0.02 s).
     """
-    timestep = float(timestep)
-    if not timestep > 0.0:
-        raise ValueError(f"timestep must be positive, got {timestep}")
-    model = mujoco.MjModel.from_xml_string(model_xml(layout))
-    model.opt.timestep = timestep
+    model = package_model("riskdr_pusht", layout.xml, timestep)
     if solver_iterations is not None:
         if int(solver_iterations) < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {solver_iterations}")
@@ -262,18 +266,10 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
         return make_model(timestep, iterations, layout)
 
     model = make()
-    _check_layout(model, layout)
+    check_joints(model, layout.joints, nu=layout.nu, what="Push-T")
     geometry = TGeometry.from_model(model)
     _check_feasible(config, geometry)
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
-
-    def goal_reached(errs: dict[str, Array]) -> Array:
-        return (jnp.asarray(errs["position"]) < pos_tol) & (
-            jnp.asarray(errs["orientation"]) < ori_tol)
-
-    dtype = jnp.result_type(float)
-    params = {k: jnp.asarray(getattr(config, k), dtype=dtype)
-              for k in ("w_p", "w_q", "w_c", "w_v", "w_terminal")}
     costs = make_costs(layout)
     return Task(
         name=name,
@@ -282,8 +278,8 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
         terminal_cost=costs.terminal_cost,
         initial_state=make_initial_state(config, geometry, layout),
         errors=costs.errors,
-        goal_reached=goal_reached,
-        params=params,
+        goal_reached=goal_region(position=pos_tol, orientation=ori_tol),
+        params=config_params(config, ("w_p", "w_q", "w_c", "w_v", "w_terminal")),
         default_sampler=name,
         summary=(f"{summary} (qpos = [{', '.join(layout.joints)}]); goal |p_b| < "
                  f"{pos_tol} m, |yaw| < {ori_tol} rad; {iterations} solver iteration(s)"),
@@ -326,13 +322,3 @@ def _check_feasible(config: PushTConfig, geometry: TGeometry, draws: int = 4096)
             "Push-T initial-state ranges leave no collision-free start (pusher always "
             f"within {config.clearance} m of the T): widen pusher_position_range or "
             "block_position_range, or lower clearance")
-
-
-
-def _check_layout(model: mujoco.MjModel, layout: Layout) -> None:
-    """Raise if the model's joint layout differs from the documented one."""
-    adr = [int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)])
-           for j in layout.joints]
-    nq = layout.nq
-    if adr != list(range(nq)) or model.nq != nq or model.nv != nq or model.nu != layout.nu:
-        raise AssertionError(f"unexpected Push-T layout: qposadr {adr}, nq {model.nq}")

@@ -6,9 +6,10 @@ Per domain, independently:
 2. the cart's rail damping (``dof_damping`` of dof 0) ``= U(0, 0.5)``;
 3. the motor gear ``*= U(0.8, 1.2)``.
 
-The sampler builds a ``uniform`` sampler through the registry (never by import), with these
-rules as the default, so a run config can replace them (``[sampler] name = "cartpole"``
-with ``config = { rules = [...] }``; the rule schema is in riskdr's docs, ``dr.md``).
+The sampler is riskdr's ``uniform`` sampler with these rules, reached through the registry
+(never by import) by :func:`riskdr_core.rules_sampler`. The rules are the config's default,
+so a run config can replace them (``[sampler] name = "cartpole"`` with
+``config = { rules = [...] }``; the rule schema is in riskdr's docs, ``dr.md``).
 """
 
 from __future__ import annotations
@@ -17,8 +18,7 @@ from typing import Any
 
 from pydantic import Field
 
-import riskdr_core as rd
-from riskdr_core import DomainSampler, PluginConfig, plugin
+from riskdr_core import DomainSampler, PluginConfig, plugin, rules_sampler
 
 CARTPOLE_RULES: tuple[dict[str, Any], ...] = (
     {"field": "body_mass", "rows": ["pole"], "mode": "scale", "low": 0.5, "high": 1.5,
@@ -39,7 +39,4 @@ class CartPoleSamplerConfig(PluginConfig):
 @plugin(CartPoleSamplerConfig, summary="Cart-pole DR: pole mass, rail damping, motor gear")
 def cartpole(config: CartPoleSamplerConfig) -> DomainSampler:
     """Cart-pole DR: pole mass, rail damping, motor gear."""
-    inner = rd.load("samplers", "uniform", rules=list(config.rules))
-    return DomainSampler(
-        name="cartpole", sample=inner.sample, summary="pole mass, rail damping, motor gear",
-        describe=lambda: "cartpole:" + inner.describe().removeprefix("uniform:"))
+    return rules_sampler("cartpole", config.rules, summary="pole mass, rail damping, motor gear")

@@ -20,14 +20,21 @@ find), hence the loose position tolerance.
 from __future__ import annotations
 
 import math
-from importlib import resources
 
 import jax
 import jax.numpy as jnp
 import mujoco
 from pydantic import Field
 
-from riskdr_core import PluginConfig, Task, plugin
+from riskdr_core import (
+    PluginConfig,
+    Task,
+    config_params,
+    goal_region,
+    package_model,
+    plugin,
+    wrap_angle,
+)
 
 Array = jax.Array
 NQ = NV = 2
@@ -35,15 +42,7 @@ NQ = NV = 2
 
 def make_model(timestep: float = 0.01) -> mujoco.MjModel:
     """A fresh nominal cart-pole ``MjModel`` with ``opt.timestep = timestep``."""
-    xml = resources.files("riskdr_cartpole").joinpath("cartpole.xml").read_text()
-    model = mujoco.MjModel.from_xml_string(xml)
-    model.opt.timestep = float(timestep)
-    return model
-
-
-def wrap(angle: Array) -> Array:
-    """An angle wrapped into ``(-π, π]``."""
-    return jnp.pi - jnp.mod(jnp.pi - angle, 2 * jnp.pi)
+    return package_model("riskdr_cartpole", "cartpole.xml", timestep)
 
 
 class CartPoleConfig(PluginConfig):
@@ -77,14 +76,13 @@ def terminal_cost(qpos: Array, qvel: Array, params: dict) -> Array:
 def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
     """``position = |x|`` [m] and ``orientation = |wrap(θ)|`` [rad]."""
     del qvel
-    return {"position": jnp.abs(qpos[0]), "orientation": jnp.abs(wrap(qpos[1]))}
+    return {"position": jnp.abs(qpos[0]), "orientation": jnp.abs(wrap_angle(qpos[1]))}
 
 
 @plugin(CartPoleConfig, summary="Cart-pole: balance the pole upright at the origin")
 def cartpole(config: CartPoleConfig) -> Task:
     """Cart-pole: balance the pole upright at the origin."""
     cart, angle = config.cart_range, config.angle_range
-    pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
 
     def initial_state(key: Array) -> tuple[Array, Array]:
         kx, kt = jax.random.split(key)
@@ -92,11 +90,11 @@ def cartpole(config: CartPoleConfig) -> Task:
         theta = jax.random.uniform(kt, (), minval=-angle, maxval=angle)
         return jnp.stack([x, theta]), jnp.zeros((NV,))
 
-    def goal_reached(errs: dict[str, Array]) -> Array:
-        return (errs["position"] < pos_tol) & (errs["orientation"] < ori_tol)
-
-    params = {k: jnp.asarray(getattr(config, k), jnp.float32)
-              for k in ("w_x", "w_theta", "w_v", "w_u", "w_terminal")}
+    # "balanced on the middle of the rail": |x| and |wrap(θ)| below their tolerances
+    goal_reached = goal_region(position=config.position_tolerance,
+                               orientation=config.orientation_tolerance)
+    # the float weights as traced params: --set task.config.w_theta=10 never recompiles
+    params = config_params(config, ("w_x", "w_theta", "w_v", "w_u", "w_terminal"))
     return Task(name="cartpole", make_model=make_model, running_cost=running_cost,
                 terminal_cost=terminal_cost, initial_state=initial_state, errors=errors,
                 goal_reached=goal_reached, params=params, default_sampler="cartpole",
