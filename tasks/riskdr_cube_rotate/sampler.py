@@ -21,7 +21,8 @@ from typing import Any
 
 from pydantic import Field
 
-from riskdr_core import DomainSampler, PluginConfig, plugin, rules_sampler
+import riskdr_core as rd
+from riskdr_core import DomainSampler, PluginConfig, plugin
 
 TIP_PAIRS = ("f0_tip_cube", "f1_tip_cube", "f2_tip_cube")
 
@@ -53,5 +54,5 @@ class CubeRotateSamplerConfig(PluginConfig):
                                          "mass and size, kp")
 def cube_rotate(config: CubeRotateSamplerConfig) -> DomainSampler:
     """Cube rotation randomization: friction, tau, cube mass and size, kp."""
-    return rules_sampler("cube_rotate", config.rules,
-                         summary="cube_rotate: friction, tau, cube mass and size, kp")
+    return rd.rules_sampler("cube_rotate", config.rules,
+                            summary="cube_rotate: friction, tau, cube mass and size, kp")

@@ -37,7 +37,8 @@ import mujoco
 import numpy as np
 from pydantic import Field, ValidationInfo, field_validator
 
-from riskdr_core import PluginConfig, Task, config_params, goal_region, package_model, plugin
+import riskdr_core as rd
+from riskdr_core import PluginConfig, Task, plugin
 
 Array = jax.Array
 
@@ -78,7 +79,7 @@ def make_model(timestep: float = 0.01) -> mujoco.MjModel:
 
     Solver settings come from the XML: implicitfast, Newton with 6 iterations, pyramidal cones.
     """
-    return package_model("riskdr_cube_rotate", XML_FILE, timestep)
+    return rd.package_model("riskdr_cube_rotate", XML_FILE, timestep)
 
 
 # ------------------------------------------------------------------ quaternions (w, x, y, z)
@@ -239,8 +240,8 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=goal_region(orientation=ori_tol, position=pos_tol),
-        params=config_params(config, ("w_q", "w_p", "w_e", "w_c", "w_terminal")),
+        goal_reached=rd.goal_region(orientation=ori_tol, position=pos_tol),
+        params=rd.config_params(config, ("w_q", "w_p", "w_e", "w_c", "w_terminal")),
         default_sampler="cube_rotate",
         summary=("Cube rotation (qpos = [cube pos, quat, 6 finger joints, target quat]); goal "
                  f"angle < {ori_tol} rad with drift < {pos_tol} m; dropped beyond "

@@ -19,7 +19,8 @@ from typing import Any
 
 from pydantic import Field
 
-from riskdr_core import DomainSampler, PluginConfig, plugin, rules_sampler
+import riskdr_core as rd
+from riskdr_core import DomainSampler, PluginConfig, plugin
 
 FLOOR_PAIRS = tuple(f"corner_{c}_floor" for c in ("bl", "br", "tr", "tl"))
 STEP_PAIRS = (*(f"corner_{c}_step" for c in ("bl", "br", "tr", "tl")), "edge_box")
@@ -50,5 +51,5 @@ class PivotSamplerConfig(PluginConfig):
                                     "tau, box mass, kv")
 def pivot(config: PivotSamplerConfig) -> DomainSampler:
     """Pivot randomization: box-floor / box-step friction, tau, box mass, kv."""
-    return rules_sampler("pivot", config.rules,
-                         summary="pivot: box-floor / box-step friction, tau, box mass, kv")
+    return rd.rules_sampler("pivot", config.rules,
+                            summary="pivot: box-floor / box-step friction, tau, box mass, kv")

@@ -31,16 +31,8 @@ import jax.numpy as jnp
 import mujoco
 from pydantic import Field, ValidationInfo, field_validator
 
-from riskdr_core import (
-    PluginConfig,
-    Task,
-    check_joints,
-    config_params,
-    goal_region,
-    package_model,
-    plugin,
-    wrap_angle,
-)
+import riskdr_core as rd
+from riskdr_core import PluginConfig, Task, plugin
 
 Array = jax.Array
 
@@ -72,7 +64,7 @@ def make_model(timestep: float = 0.01) -> mujoco.MjModel:
     Solver settings come from the XML: implicitfast integrator, Newton with 6 iterations,
     pyramidal cones (the settings the warp backend's fused solver supports).
     """
-    return package_model("riskdr_pivot", XML_FILE, timestep)
+    return rd.package_model("riskdr_pivot", XML_FILE, timestep)
 
 
 class PivotConfig(PluginConfig):
@@ -118,7 +110,7 @@ def box_center(qpos: Array) -> Array:
 
 
 def _goal_terms(qpos: Array, params: dict) -> Array:
-    dq = wrap_angle(TARGET_ANGLE - qpos[BOX_PITCH])
+    dq = rd.wrap_angle(TARGET_ANGLE - qpos[BOX_PITCH])
     dc = jnp.asarray(GOAL_CENTER, qpos.dtype) - box_center(qpos)
     return params["w_q"] * jnp.square(dq) + params["w_p"] * jnp.sum(jnp.square(dc))
 
@@ -142,7 +134,7 @@ def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
     del qvel
     dc = box_center(qpos) - jnp.asarray(GOAL_CENTER, qpos.dtype)
     return {"position": jnp.linalg.norm(dc),
-            "orientation": jnp.abs(wrap_angle(qpos[BOX_PITCH] - TARGET_ANGLE))}
+            "orientation": jnp.abs(rd.wrap_angle(qpos[BOX_PITCH] - TARGET_ANGLE))}
 
 
 def make_initial_state(config: PivotConfig):
@@ -177,8 +169,8 @@ def pivot(config: PivotConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=goal_region(position=pos_tol, orientation=ori_tol),
-        params=config_params(config, ("w_q", "w_p", "w_c", "w_v", "w_terminal")),
+        goal_reached=rd.goal_region(position=pos_tol, orientation=ori_tol),
+        params=rd.config_params(config, ("w_q", "w_p", "w_c", "w_v", "w_terminal")),
         default_sampler="pivot",
         summary=("Pivot (qpos = [box x, z, pitch, pusher x, z]); goal |c - c*| < "
                  f"{pos_tol} m, |pitch - pi/2| < {ori_tol} rad"),
@@ -188,7 +180,7 @@ def pivot(config: PivotConfig) -> Task:
 
 def _check_model(model: mujoco.MjModel) -> None:
     """Raise if the model's layout or geometry differs from the constants above."""
-    check_joints(model, JOINTS, nu=NU, what="pivot")
+    rd.check_joints(model, JOINTS, nu=NU, what="pivot")
     box = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "box")
     step = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "step")
     size, step_size = model.geom_size[box], model.geom_size[step]
@@ -199,4 +191,4 @@ def _check_model(model: mujoco.MjModel) -> None:
 
 __all__ = ["BOX_PITCH", "BOX_X", "BOX_Z", "GOAL_CENTER", "JOINTS", "NQ", "NU", "NV", "PUSHER",
            "PivotConfig", "box_center", "errors", "make_initial_state", "make_model",
-           "model_xml", "pivot", "running_cost", "terminal_cost", "wrap_angle"]
+           "model_xml", "pivot", "running_cost", "terminal_cost"]

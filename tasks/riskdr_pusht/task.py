@@ -39,17 +39,8 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
-from riskdr_core import (
-    ConfigError,
-    PluginConfig,
-    Task,
-    check_joints,
-    config_params,
-    goal_region,
-    package_model,
-    plugin,
-    wrap_angle,
-)
+import riskdr_core as rd
+from riskdr_core import ConfigError, PluginConfig, Task, plugin
 from riskdr_pusht.geometry import TGeometry
 
 Array = jax.Array
@@ -120,7 +111,7 @@ def make_model(timestep: float = 0.01, solver_iterations: int | None = None,
     1e-6. MuJoCo's ``refsafe`` is on: contact time constants below ``2 * timestep`` act as
     ``2 * timestep`` (at 10 ms, sampled ``tau`` < 0.02 s behave like 0.02 s).
     """
-    model = package_model("riskdr_pusht", layout.xml, timestep)
+    model = rd.package_model("riskdr_pusht", layout.xml, timestep)
     if solver_iterations is not None:
         if int(solver_iterations) < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {solver_iterations}")
@@ -189,7 +180,7 @@ def make_costs(layout: Layout) -> Costs:
         p_b = qpos[bxy]
         p_p = qpos[pxy]
         v_p = qvel[pxy]
-        dphi = wrap_angle(0.0 - qpos[yaw_i])
+        dphi = rd.wrap_angle(0.0 - qpos[yaw_i])
         return (params["w_p"] * jnp.sum(jnp.square(0.0 - p_b))
                 + params["w_q"] * jnp.square(dphi)
                 + params["w_c"] * jnp.sum(jnp.square(p_p - p_b))
@@ -199,7 +190,7 @@ def make_costs(layout: Layout) -> Costs:
         """``w_terminal`` times the block position and orientation terms."""
         del qvel
         p_b = qpos[bxy]
-        dphi = wrap_angle(0.0 - qpos[yaw_i])
+        dphi = rd.wrap_angle(0.0 - qpos[yaw_i])
         return params["w_terminal"] * (params["w_p"] * jnp.sum(jnp.square(p_b))
                                        + params["w_q"] * jnp.square(dphi))
 
@@ -207,7 +198,7 @@ def make_costs(layout: Layout) -> Costs:
         """Block position error ``|p_b|`` [m] and orientation error ``|wrap(phi)|`` [rad]."""
         del qvel
         return {"position": jnp.linalg.norm(qpos[bxy]),
-                "orientation": jnp.abs(wrap_angle(qpos[yaw_i]))}
+                "orientation": jnp.abs(rd.wrap_angle(qpos[yaw_i]))}
 
     return Costs(running_cost, terminal_cost, errors)
 
@@ -266,7 +257,7 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
         return make_model(timestep, iterations, layout)
 
     model = make()
-    check_joints(model, layout.joints, nu=layout.nu, what="Push-T")
+    rd.check_joints(model, layout.joints, nu=layout.nu, what="Push-T")
     geometry = TGeometry.from_model(model)
     _check_feasible(config, geometry)
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
@@ -278,8 +269,8 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
         terminal_cost=costs.terminal_cost,
         initial_state=make_initial_state(config, geometry, layout),
         errors=costs.errors,
-        goal_reached=goal_region(position=pos_tol, orientation=ori_tol),
-        params=config_params(config, ("w_p", "w_q", "w_c", "w_v", "w_terminal")),
+        goal_reached=rd.goal_region(position=pos_tol, orientation=ori_tol),
+        params=rd.config_params(config, ("w_p", "w_q", "w_c", "w_v", "w_terminal")),
         default_sampler=name,
         summary=(f"{summary} (qpos = [{', '.join(layout.joints)}]); goal |p_b| < "
                  f"{pos_tol} m, |yaw| < {ori_tol} rad; {iterations} solver iteration(s)"),

@@ -18,7 +18,8 @@ from typing import Any
 
 from pydantic import Field
 
-from riskdr_core import DomainSampler, PluginConfig, plugin, rules_sampler
+import riskdr_core as rd
+from riskdr_core import DomainSampler, PluginConfig, plugin
 
 CARTPOLE_RULES: tuple[dict[str, Any], ...] = (
     {"field": "body_mass", "rows": ["pole"], "mode": "scale", "low": 0.5, "high": 1.5,
@@ -39,4 +40,4 @@ class CartPoleSamplerConfig(PluginConfig):
 @plugin(CartPoleSamplerConfig, summary="Cart-pole DR: pole mass, rail damping, motor gear")
 def cartpole(config: CartPoleSamplerConfig) -> DomainSampler:
     """Cart-pole DR: pole mass, rail damping, motor gear."""
-    return rules_sampler("cartpole", config.rules, summary="pole mass, rail damping, motor gear")
+    return rd.rules_sampler("cartpole", config.rules, summary="pole mass, rail damping, motor gear")

@@ -26,15 +26,8 @@ import jax.numpy as jnp
 import mujoco
 from pydantic import Field
 
-from riskdr_core import (
-    PluginConfig,
-    Task,
-    config_params,
-    goal_region,
-    package_model,
-    plugin,
-    wrap_angle,
-)
+import riskdr_core as rd
+from riskdr_core import PluginConfig, Task, plugin
 
 Array = jax.Array
 NQ = NV = 2
@@ -42,7 +35,7 @@ NQ = NV = 2
 
 def make_model(timestep: float = 0.01) -> mujoco.MjModel:
     """A fresh nominal cart-pole ``MjModel`` with ``opt.timestep = timestep``."""
-    return package_model("riskdr_cartpole", "cartpole.xml", timestep)
+    return rd.package_model("riskdr_cartpole", "cartpole.xml", timestep)
 
 
 class CartPoleConfig(PluginConfig):
@@ -76,7 +69,7 @@ def terminal_cost(qpos: Array, qvel: Array, params: dict) -> Array:
 def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
     """``position = |x|`` [m] and ``orientation = |wrap(θ)|`` [rad]."""
     del qvel
-    return {"position": jnp.abs(qpos[0]), "orientation": jnp.abs(wrap_angle(qpos[1]))}
+    return {"position": jnp.abs(qpos[0]), "orientation": jnp.abs(rd.wrap_angle(qpos[1]))}
 
 
 @plugin(CartPoleConfig, summary="Cart-pole: balance the pole upright at the origin")
@@ -91,10 +84,10 @@ def cartpole(config: CartPoleConfig) -> Task:
         return jnp.stack([x, theta]), jnp.zeros((NV,))
 
     # "balanced on the middle of the rail": |x| and |wrap(θ)| below their tolerances
-    goal_reached = goal_region(position=config.position_tolerance,
-                               orientation=config.orientation_tolerance)
+    goal_reached = rd.goal_region(position=config.position_tolerance,
+                                  orientation=config.orientation_tolerance)
     # the float weights as traced params: --set task.config.w_theta=10 never recompiles
-    params = config_params(config, ("w_x", "w_theta", "w_v", "w_u", "w_terminal"))
+    params = rd.config_params(config, ("w_x", "w_theta", "w_v", "w_u", "w_terminal"))
     return Task(name="cartpole", make_model=make_model, running_cost=running_cost,
                 terminal_cost=terminal_cost, initial_state=initial_state, errors=errors,
                 goal_reached=goal_reached, params=params, default_sampler="cartpole",
