@@ -11,6 +11,7 @@ A task's ``errors(qpos, qvel)`` returns named error sizes (at least ``position``
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Mapping
 
 import jax
@@ -41,7 +42,7 @@ def goal_region(**tolerances: float) -> Callable[[Mapping[str, Array]], Array]:
         raise ConfigError("goal_region needs at least one tolerance, e.g. position=0.02")
     tol: dict[str, float] = {}
     for name, value in tolerances.items():
-        ok = (isinstance(value, int | float) and not isinstance(value, bool)
+        ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)
               and math.isfinite(value) and value > 0)
         if not ok:
             raise ConfigError(f"goal tolerance {name}={value!r}: must be a positive finite "

@@ -18,6 +18,7 @@ and ``pyproject.toml`` registers it::
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -87,7 +88,7 @@ def config_params(config: PluginConfig, names: Iterable[str]) -> Params:
             raise ConfigError(f"{type(config).__name__} has no option {name!r} to make a "
                               f"param of; options: {', '.join(fields) or 'none'}")
         value = getattr(config, name)
-        if (isinstance(value, bool) or not isinstance(value, int | float)
+        if (isinstance(value, bool) or not isinstance(value, numbers.Real)
                 or not math.isfinite(value)):
             raise ConfigError(f"{type(config).__name__}.{name}={value!r} cannot be a param: "
                               "params are finite numbers")
