@@ -146,17 +146,18 @@ def seed_setup(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
 
 
 def after_plan(planner: Planner, exec_grid: Any, period: float, state: SPCState, info: Any,
-               qpos: jax.Array, qvel: jax.Array
+               qpos: jax.Array, qvel: jax.Array, params: PlannerParams
                ) -> tuple[SPCState, jax.Array, dict[str, jax.Array], jax.Array]:
     """The rest of a replan once the planner iterations are done (both paths). Jittable.
 
-    Returns the state shifted by one ``period`` (the next warm start), the controls of the
+    Returns the state shifted by one ``period`` and warm-started with the algorithm's
+    ``warm_start`` (:meth:`Planner.shift`; the next replan starts from it), the controls of the
     period on the execution grid ``(E, nu)`` (clipped to the control limits), the task's
     errors at the executed state ``(qpos, qvel)`` and the best sample's score ``()``.
     """
     errors = planner.task.errors(qpos, qvel)
     u = jnp.clip(jnp.asarray(exec_grid) @ state.mean, planner.ctrl_low, planner.ctrl_high)
-    return planner.shift(state, period), u, errors, info.scores[info.best_index]
+    return planner.shift(state, period, params), u, errors, info.scores[info.best_index]
 
 
 def step_record(cost: Any, errors: dict[str, Any], qpos: Any, u: Any, best: Any, info: Any,
@@ -251,7 +252,7 @@ class JaxEpisode:
                                         k_step)
         state, u, errors, best = after_plan(self.planner, self.exec_grid,
                                             self.spec.replan_period, state, info, data.qpos,
-                                            data.qvel)
+                                            data.qvel, params)
 
         def exec_step(d: Any, u_t: jax.Array) -> tuple[Any, tuple[jax.Array, jax.Array]]:
             c = task.running_cost(d.qpos, d.qvel, u_t, params.task)

@@ -178,9 +178,10 @@ def plan_iterations(planner: Planner, state: SPCState, params: PlannerParams,
 def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[str, Any]:
     grid = jnp.asarray(exec_grid)
 
-    def post(state: SPCState, info: PlannerInfo, qpos: jax.Array, qvel: jax.Array
+    def post(state: SPCState, info: PlannerInfo, qpos: jax.Array, qvel: jax.Array,
+             params: PlannerParams
              ) -> tuple[SPCState, jax.Array, dict[str, jax.Array], jax.Array]:
-        return after_plan(planner, grid, period, state, info, qpos, qvel)
+        return after_plan(planner, grid, period, state, info, qpos, qvel, params)
 
     def exec_cost(qpos: jax.Array, qvel: jax.Array, u: jax.Array, task_params: Any
                   ) -> jax.Array:
@@ -189,7 +190,7 @@ def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict
         return c.mean()
 
     return {"post": jax.jit(post), "exec_cost": jax.jit(exec_cost),
-            "post_s": jax.jit(jax.vmap(post)),
+            "post_s": jax.jit(jax.vmap(post, in_axes=(0, 0, 0, 0, None))),
             "exec_cost_s": jax.jit(jax.vmap(exec_cost, in_axes=(0, 0, 0, None)))}
 
 
@@ -334,7 +335,7 @@ class HostEpisode:
         state, info = plan_iterations(self.planner, carry.state, params,
                                       [self.domain_models(setup)], qpos64, qvel64, keys,
                                       batched=False)
-        new_state, u, errors, best = fns["post"](state, info, qpos, qvel)
+        new_state, u, errors, best = fns["post"](state, info, qpos, qvel, params)
         u64 = np.asarray(u, np.float64)
         data, qs, vs, bad = self._execute(setup, carry.data, u64)
         cost = fns["exec_cost"](jnp.asarray(qs, jnp.float32), jnp.asarray(vs, jnp.float32),
@@ -372,7 +373,7 @@ class HostEpisode:
             qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
             state, info = plan_iterations(self.planner, state, params, groups, qpos64,
                                           qvel64, ks, batched=True)
-            state, u, errors, best = fns["post_s"](state, info, qpos, qvel)
+            state, u, errors, best = fns["post_s"](state, info, qpos, qvel, params)
             u64 = np.asarray(u, np.float64)
             ex = [self._execute(setups[s], data[s], u64[s]) for s in range(S)]
             data = [e[0] for e in ex]

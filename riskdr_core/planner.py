@@ -180,11 +180,19 @@ class Planner:
                             self.ctrl_high)
         return self.spc.init(jnp.asarray(mean, jnp.float32), params.spc)
 
-    def shift(self, state: SPCState, delta: float) -> SPCState:
-        """Warm start: the nominal tape time-shifted by ``delta`` seconds (static)."""
+    def shift(self, state: SPCState, delta: float, params: PlannerParams | None = None
+              ) -> SPCState:
+        """Warm start: the nominal tape time-shifted by ``delta`` seconds (static).
+
+        With ``params``, the algorithm's ``warm_start`` (if it has one) then prepares the rest
+        of its state for the next replan (e.g. re-inflates an adapted std toward σ).
+        """
         S = spline.shift_matrix(self.spec.num_knots, self.spec.horizon,
                                 self.spec.interpolation, float(delta))
-        return state._replace(mean=jnp.asarray(S) @ state.mean)
+        state = state._replace(mean=jnp.asarray(S) @ state.mean)
+        if params is not None and self.spc.warm_start is not None:
+            state = self.spc.warm_start(state, params.spc)
+        return state
 
     def controls(self, knots: jax.Array) -> jax.Array:
         """Knots ``(..., n, nu)`` on the planner grid: ``(..., H, nu)``, clipped."""

@@ -111,6 +111,10 @@ class SPCAlgorithm:
       static Python int. Sample 0 should be the current nominal, so it is always a candidate.
     * ``tell(state, samples (K, n, nu), scores (K,), params) -> (SPCState, SPCInfo)``;
       scores are the risk-aggregated costs (lower is better, non-finite = invalid).
+    * ``warm_start(state, params) -> SPCState`` (optional): the receding-horizon step between
+      two replans, applied by the planner after it time-shifts ``state.mean`` (e.g. to let an
+      adapted std or covariance return toward its initial value). ``None`` carries the state
+      over unchanged.
 
     ``params`` is the algorithm's pytree of float hyper-parameters (e.g. ``sigma``).
     """
@@ -121,6 +125,7 @@ class SPCAlgorithm:
     tell: Callable[[SPCState, Array, Array, Params], tuple[SPCState, SPCInfo]]
     params: Params = field(default_factory=dict)
     summary: str = ""
+    warm_start: Callable[[SPCState, Params], SPCState] | None = None
 
 
 # ------------------------------------------------------------------- domain randomization

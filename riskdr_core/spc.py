@@ -108,6 +108,7 @@ def make_weighted(
     tx_params: Mapping[str, Any] | None = None,
     adapt_std: bool = False,
     std_min: float = 0.0,
+    replan_reset: float = 0.0,
     name: str = "weighted",
     summary: str = "",
 ) -> SPCAlgorithm:
@@ -126,6 +127,10 @@ def make_weighted(
         of the samples around the new mean), std_min)``; ``ask`` then samples with
         ``state.std`` instead of ``params["sigma"]``.
       std_min: the std floor (``params["std_min"]``, adaptive std only).
+      replan_reset: ``ρ ∈ [0, 1]`` (``params["replan_reset"]``, adaptive std only): at each
+        replan (``warm_start``) the sampling variance returns that fraction of the way to
+        σ², ``std <- max(sqrt((1 - ρ) std² + ρ σ²), std_min)``; 0 carries the adapted std
+        over, 1 restarts every replan from σ.
       name, summary: of the returned record.
 
     Returns:
@@ -136,7 +141,9 @@ def make_weighted(
         samples ``1..K-1`` are ``mean + std · ε``, ``ε ~ N(0, I)``,
       * ``tell(state, samples (K, n, nu), scores (K,), params) -> (SPCState, SPCInfo)``
         with ``SPCInfo.weights`` the normalized weights ``(K,)`` and ``best_index`` the
-        argmin over finite scores (0 if none is finite).
+        argmin over finite scores (0 if none is finite),
+      * with ``adapt_std``, ``warm_start(state, params) -> SPCState`` (the ``replan_reset``
+        rule above; the mean and optax state are kept).
     """
     if tx is None:
         tx = default_tx()
@@ -145,6 +152,7 @@ def make_weighted(
     params: dict[str, Any] = {"sigma": sigma, "weight": weight.params, "tx": tx_params}
     if adapt_std:
         params["std_min"] = std_min
+        params["replan_reset"] = replan_reset
     params = as_params(params)
 
     def init(mean: Array, params: Params) -> SPCState:
@@ -198,5 +206,14 @@ def make_weighted(
         info = SPCInfo(weights=w, best_index=jnp.argmin(key).astype(jnp.int32))
         return new, info
 
+    def warm_start(state: SPCState, params: Params) -> SPCState:
+        dtype = state.std.dtype
+        rho = jnp.asarray(params["replan_reset"], dtype)
+        sigma = jnp.asarray(params["sigma"], dtype)
+        var = (1 - rho) * jnp.square(state.std) + rho * jnp.square(sigma)
+        std = jnp.maximum(jnp.sqrt(var), jnp.asarray(params["std_min"], dtype))
+        return state._replace(std=jnp.broadcast_to(std, state.std.shape))
+
     return SPCAlgorithm(name=name, init=init, ask=ask, tell=tell, params=params,
-                        summary=summary or f"Eq. (3) with weight {weight.name!r}")
+                        summary=summary or f"Eq. (3) with weight {weight.name!r}",
+                        warm_start=warm_start if adapt_std else None)

@@ -44,7 +44,11 @@ from pydantic import Field
 from riskdr_core import PluginConfig, SPCAlgorithm, default_tx, load, make_weighted, plugin
 from riskdr_spc.weights import make_best, make_elite, make_softmax
 
+#: CEM's default ``replan_reset`` (restart the std from σ at every replan; docs/algorithms.md)
+CEM_REPLAN_RESET = 1.0
+
 __all__ = [
+    "CEM_REPLAN_RESET",
     "CEMConfig",
     "MPPIConfig",
     "PredictiveSamplingConfig",
@@ -83,16 +87,19 @@ def make_mppi(sigma: float = 0.4, temperature: float = 0.1, *, learning_rate: fl
                          summary="MPPI: softmax-weighted average of the samples")
 
 
-def make_cem(sigma: float = 0.4, elite_fraction: float = 0.1, std_min: float = 0.05, *,
-             learning_rate: float = 1.0, momentum: float = 0.0) -> SPCAlgorithm:
+def make_cem(sigma: float = 0.4, elite_fraction: float = 0.1, std_min: float = 0.05,
+             replan_reset: float = CEM_REPLAN_RESET, *, learning_rate: float = 1.0,
+             momentum: float = 0.0) -> SPCAlgorithm:
     """CEM: mean of the ``ceil(ρK)`` elites; ``std <- max(elite std, std_min)``.
 
-    ``sigma`` is the initial std (``init``); ``ask`` samples with ``state.std``.
+    ``sigma`` is the initial std (``init``); ``ask`` samples with ``state.std``; between
+    replans ``warm_start`` moves the variance ``replan_reset`` of the way back to σ².
     Params: ``{"sigma", "weight": {"elite_fraction"}, "tx": {"learning_rate", "momentum"},
-    "std_min"}``.
+    "std_min", "replan_reset"}``.
     """
     return make_weighted(make_elite(elite_fraction), sigma=sigma, learning_rate=learning_rate,
-                         momentum=momentum, adapt_std=True, std_min=std_min, name="cem",
+                         momentum=momentum, adapt_std=True, std_min=std_min,
+                         replan_reset=replan_reset, name="cem",
                          summary="CEM: elite mean with an adapted, floored diagonal std")
 
 
@@ -118,6 +125,9 @@ class CEMConfig(_TxConfig):
 
     elite_fraction: float = Field(0.1, gt=0.0, le=1.0, description="elite fraction ρ")
     std_min: float = Field(0.05, ge=0.0, description="floor of the adapted std")
+    replan_reset: float = Field(CEM_REPLAN_RESET, ge=0.0, le=1.0, description=(
+        "fraction of the way the variance returns to sigma² at each replan (0 = carry the "
+        "adapted std over, 1 = restart from sigma)"))
 
 
 class WeightedConfig(_TxConfig):
@@ -128,6 +138,9 @@ class WeightedConfig(_TxConfig):
                                           description="config of that weight plugin")
     adapt_std: bool = Field(False, description="adapt the std like CEM")
     std_min: float = Field(0.0, ge=0.0, description="std floor (adapt_std only)")
+    replan_reset: float = Field(0.0, ge=0.0, le=1.0, description=(
+        "fraction of the way the variance returns to sigma² at each replan (adapt_std "
+        "only)"))
 
 
 @plugin(PredictiveSamplingConfig, summary="predictive sampling: move to the best sample")
@@ -148,7 +161,8 @@ def mppi(config: MPPIConfig) -> SPCAlgorithm:
 def cem(config: CEMConfig) -> SPCAlgorithm:
     """CEM: elite mean, adapted diagonal std with a floor."""
     return make_cem(config.sigma, config.elite_fraction, config.std_min,
-                    learning_rate=config.learning_rate, momentum=config.momentum)
+                    config.replan_reset, learning_rate=config.learning_rate,
+                    momentum=config.momentum)
 
 
 @plugin(WeightedConfig, summary="Eq. (3) with any registered update weight")
@@ -157,4 +171,5 @@ def weighted(config: WeightedConfig) -> SPCAlgorithm:
     g = load("weights", config.weight, **config.weight_config)
     return make_weighted(g, sigma=config.sigma, learning_rate=config.learning_rate,
                          momentum=config.momentum, adapt_std=config.adapt_std,
-                         std_min=config.std_min, name=f"weighted[{config.weight}]")
+                         std_min=config.std_min, replan_reset=config.replan_reset,
+                         name=f"weighted[{config.weight}]")
