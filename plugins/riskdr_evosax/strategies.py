@@ -73,6 +73,10 @@ __all__ = [
     "snes",
 ]
 
+#: default ``replan_reset`` of CMA-ES / Sep-CMA-ES and SNES (docs/algorithms.md)
+CMA_REPLAN_RESET = 1.0
+SNES_REPLAN_RESET = 1.0
+
 _INIT_POPULATION = 4  # evosax's state shapes do not depend on the population size
 
 
@@ -110,6 +114,8 @@ class _Spec:
     sign: float  # +1: shaped fitness are the mean's weights; -1: their negation
     min_population: int = 2
     even_population: bool = False
+    # (evosax state, riskdr params) -> evosax state between two replans (None: keep it)
+    warm: Callable[[Any, Params], Any] | None = None
 
 
 @functools.lru_cache(maxsize=64)
@@ -132,7 +138,8 @@ def make_strategy(spec: _Spec, params: Mapping[str, Any], summary: str) -> SPCAl
 
     * ``init(mean (n, nu), params) -> SPCState`` (``extra`` = evosax's state),
     * ``ask(key, state, params, K) -> (K, n, nu)``, sample 0 = ``state.mean``,
-    * ``tell(state, samples (K, n, nu), scores (K,), params) -> (SPCState, SPCInfo)``.
+    * ``tell(state, samples (K, n, nu), scores (K,), params) -> (SPCState, SPCInfo)``,
+    * ``warm_start(state, params) -> SPCState`` if ``spec.warm`` is set (between replans).
     """
     params = _as_params(dict(params))
 
@@ -187,11 +194,40 @@ def make_strategy(spec: _Spec, params: Mapping[str, Any], summary: str) -> SPCAl
         best = jnp.argmin(jnp.where(finite, scores, jnp.inf)).astype(jnp.int32)
         return new, SPCInfo(weights=w, best_index=best)
 
+    def warm_start(state: SPCState, p: Params) -> SPCState:
+        est = state.extra.replace(mean=state.mean.reshape(-1))
+        return spc_state(state.mean, spec.sync(spec.warm(est, p), p))
+
     return SPCAlgorithm(name=spec.name, init=init, ask=ask, tell=tell, params=params,
-                        summary=summary)
+                        summary=summary,
+                        warm_start=None if spec.warm is None else warm_start)
 
 
 # ------------------------------------------------------------------ CMA-ES, Sep-CMA-ES
+def _toward_sigma(est: Any, p: Params) -> tuple[Any, Any, Any]:
+    """``ρ``, the blended step size ``sqrt((1 - ρ) std² + ρ σ²)`` and ``(1 - ρ) std²``."""
+    dtype = jnp.asarray(est.std).dtype
+    rho = jnp.asarray(p["replan_reset"], dtype)
+    sigma = jnp.asarray(p["sigma"], dtype)
+    kept = (1 - rho) * jnp.square(est.std)
+    return rho, jnp.sqrt(kept + rho * jnp.square(sigma)), kept
+
+
+def _cma_warm(est: Any, p: Params) -> Any:
+    """Between replans: the search covariance ``std² C`` moves ``ρ`` of the way to ``σ² I``
+    and the evolution paths decay by ``1 - ρ`` (``ρ = 1``: a restart, ``0``: carry over).
+
+    Works for the full ``C (d, d)`` and Sep-CMA-ES's diagonal ``C (d,)``.
+    """
+    rho, std, kept = _toward_sigma(est, p)
+    sigma2 = jnp.square(jnp.asarray(p["sigma"], std.dtype))
+    eye = jnp.eye(est.C.shape[0], dtype=est.C.dtype) if est.C.ndim == 2 else 1.0
+    cov = kept * est.C + rho * sigma2 * eye
+    std_c = jnp.clip(std, p["std_min"], p["std_max"]).astype(std.dtype)
+    return est.replace(std=std_c, C=(cov / jnp.square(std_c)).astype(est.C.dtype),
+                       p_std=(1 - rho) * est.p_std, p_c=(1 - rho) * est.p_c)
+
+
 def _cma_params(default: Any, p: Params) -> Any:
     return default.replace(std_init=p["sigma"], std_min=p["std_min"], std_max=p["std_max"],
                            c_mean=p["c_mean"])
@@ -215,6 +251,9 @@ class _CMAConfig(PluginConfig):
     std_min: float = Field(0.05, ge=0.0, description="floor of the adapted step size σ")
     std_max: float = Field(10.0, gt=0.0, description="ceiling of the adapted step size σ")
     c_mean: float = Field(1.0, gt=0.0, description="learning rate of the mean (1 = CMA-ES)")
+    replan_reset: float = Field(CMA_REPLAN_RESET, ge=0.0, le=1.0, description=(
+        "at each replan, fraction of the way the covariance std²·C returns to sigma²·I "
+        "(the evolution paths decay by 1 - replan_reset; 0 = carry over, 1 = restart)"))
 
 
 class CMAESConfig(_CMAConfig):
@@ -231,7 +270,7 @@ class SepCMAESConfig(_CMAConfig):
 
 def _cma_dict(config: _CMAConfig) -> dict[str, float]:
     return {"sigma": config.sigma, "std_min": config.std_min, "std_max": config.std_max,
-            "c_mean": config.c_mean}
+            "c_mean": config.c_mean, "replan_reset": config.replan_reset}
 
 
 @plugin(CMAESConfig, summary=f"CMA-ES, full covariance over all knots (evosax "
@@ -240,7 +279,8 @@ def cma_es(config: CMAESConfig) -> SPCAlgorithm:
     """CMA-ES with a full (n·nu)² covariance, through evosax."""
     spec = _Spec("cma_es", _cma_build(CMA_ES, config.active),
                  _cma_params, _keep,
-                 std=lambda est: est.std * jnp.sqrt(jnp.diagonal(est.C)), sign=1.0)
+                 std=lambda est: est.std * jnp.sqrt(jnp.diagonal(est.C)), sign=1.0,
+                 warm=_cma_warm)
     return make_strategy(spec, _cma_dict(config),
                          f"CMA-ES (evosax {EVOSAX_VERSION}), full covariance")
 
@@ -249,7 +289,8 @@ def cma_es(config: CMAESConfig) -> SPCAlgorithm:
 def sep_cma_es(config: SepCMAESConfig) -> SPCAlgorithm:
     """Separable CMA-ES (diagonal covariance), through evosax."""
     spec = _Spec("sep_cma_es", _cma_build(Sep_CMA_ES, None),
-                 _cma_params, _keep, std=lambda est: est.std * jnp.sqrt(est.C), sign=1.0)
+                 _cma_params, _keep, std=lambda est: est.std * jnp.sqrt(est.C), sign=1.0,
+                 warm=_cma_warm)
     return make_strategy(spec, _cma_dict(config),
                          f"Sep-CMA-ES (evosax {EVOSAX_VERSION}), diagonal covariance")
 
@@ -302,6 +343,9 @@ class SNESConfig(PluginConfig):
     learning_rate: float = Field(1.0, gt=0.0, description="learning rate of the mean")
     std_learning_rate: float = Field(1.0, gt=0.0, description=(
         "multiplier of SNES's std learning rate (3 + ln d) / (5 √d), d = n · nu"))
+    replan_reset: float = Field(SNES_REPLAN_RESET, ge=0.0, le=1.0, description=(
+        "at each replan, fraction of the way the variance returns to sigma² (0 = carry "
+        "the adapted std over, 1 = restart from sigma)"))
 
 
 @plugin(SNESConfig, summary=f"SNES, natural gradient on mean and diagonal std (evosax "
@@ -323,8 +367,13 @@ def snes(config: SNESConfig) -> SPCAlgorithm:
         return est.replace(lr_std=jnp.asarray(lr_std, jnp.asarray(est.lr_std).dtype),
                            opt_state=_sync_hyperparams(est.opt_state, p["tx"]))
 
-    spec = _Spec("snes", build, es_params, sync, std=lambda est: est.std, sign=1.0)
+    def warm(est: Any, p: Params) -> Any:
+        return est.replace(std=_toward_sigma(est, p)[1])
+
+    spec = _Spec("snes", build, es_params, sync, std=lambda est: est.std, sign=1.0,
+                 warm=warm)
     return make_strategy(spec, {"sigma": config.sigma,
                                 "std_learning_rate": config.std_learning_rate,
+                                "replan_reset": config.replan_reset,
                                 "tx": {"learning_rate": config.learning_rate}},
                          f"SNES (evosax {EVOSAX_VERSION})")
