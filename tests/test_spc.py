@@ -575,3 +575,77 @@ def test_generic_update_sanitizes_a_third_party_weight():
     np.testing.assert_allclose(info.weights, np.r_[0.0, 0.0, np.full(K - 2, 1 / (K - 2))],
                                rtol=1e-6)
     np.testing.assert_allclose(new.mean, samples[2:].mean(0), rtol=1e-5, atol=1e-6)
+
+
+def test_cem_replan_reset_warm_start():
+    """Between replans the variance moves ``replan_reset`` of the way back to σ²."""
+    algo = compiled("cem")
+    assert algo.algo.warm_start is not None
+    traces = collections.Counter()
+
+    def counted(state, params):
+        traces["warm"] += 1
+        return algo.algo.warm_start(state, params)
+
+    warm = jax.jit(counted)
+    base = algo.init(jnp.zeros((N, NU)), algo.params)
+    state = base._replace(std=jnp.full((N, NU), 0.06, jnp.float32).at[0, 0].set(1.0))
+    sigma, std_min = float(algo.params["sigma"]), float(algo.params["std_min"])
+    for rho in (0.0, 0.3, 1.0):
+        params = dict(algo.params, replan_reset=jnp.float32(rho), std_min=jnp.float32(0.0))
+        out = warm(state, params)
+        want = np.sqrt((1 - rho) * np.square(np.asarray(state.std)) + rho * sigma**2)
+        np.testing.assert_allclose(out.std, want, rtol=1e-6)
+        np.testing.assert_array_equal(out.mean, state.mean)
+    # the floor still applies; no retrace for new values (one trace in all)
+    floored = warm(state._replace(std=jnp.zeros((N, NU))),
+                   dict(algo.params, replan_reset=jnp.float32(0.0),
+                        std_min=jnp.float32(std_min)))
+    np.testing.assert_allclose(floored.std, std_min)
+    assert traces["warm"] == 1
+    # the default restarts from σ; non-adaptive algorithms have no warm start
+    np.testing.assert_allclose(warm(state, algo.params).std, sigma)
+    assert rd.load("spc", "predictive_sampling").warm_start is None
+
+
+def test_cem_without_replan_reset_collapses_in_closed_loop():
+    """On a flat objective (no signal, as before contact in Push-T) the carried-over elite
+    std shrinks geometrically to the floor; ``replan_reset = 1`` keeps exploring at σ."""
+    algo = compiled("cem")
+    flat = lambda U: jnp.zeros(U.shape[0])  # noqa: E731
+
+    @jax.jit
+    def replans(params, key):
+        state = algo.algo.init(jnp.zeros((N, NU)), params)
+
+        def body(state, k):
+            samples = algo.algo.ask(k, state, params, 64)
+            scores = flat(samples) + jax.random.uniform(k, (64,))  # noise only
+            state, _ = algo.algo.tell(state, samples, scores, params)
+            return algo.algo.warm_start(state, params), state.std
+
+        return jax.lax.scan(body, state, jax.random.split(key, 40))[1]
+
+    carried = np.asarray(replans(dict(algo.params, replan_reset=jnp.float32(0.0)),
+                                 jax.random.key(0)))
+    reset = np.asarray(replans(algo.params, jax.random.key(0)))
+    std_min = float(algo.params["std_min"])
+    assert np.all(carried[-1] >= np.float32(std_min)) and carried[-1].max() < 1.5 * std_min
+    assert reset[-1].mean() > 0.5 * float(algo.params["sigma"])
+
+
+def test_planner_shift_applies_the_warm_start():
+    from riskdr_core.planner import Planner, PlannerParams, PlannerSpec
+
+    algo = rd.load("spc", "cem")
+    state = algo.init(jnp.zeros((N, NU)), algo.params)._replace(std=jnp.full((N, NU), 0.05))
+
+    class _P:  # the few Planner fields that shift reads
+        spec = PlannerSpec(num_samples=K, horizon=0.3, num_knots=N, dt=0.01)
+        spc = algo
+
+    params = PlannerParams(risk=(), risk_index=jnp.int32(0), spc=algo.params, task={})
+    shifted = Planner.shift(_P(), state, 0.02, params)
+    np.testing.assert_allclose(shifted.std, float(algo.params["sigma"]))
+    kept = Planner.shift(_P(), state, 0.02)  # no params: the mean shift only
+    np.testing.assert_array_equal(kept.std, state.std)
