@@ -166,3 +166,38 @@ def test_pusht_episode_with_cma_es(backend, cli_main, tmp_path):
     assert np.isfinite(metrics["time_avg_cost"])
     config = json.loads((out / "config.json").read_text())
     assert config["config"]["algorithm"]["name"] == "cma_es"
+
+
+@needs_evosax
+@pytest.mark.parametrize("name", ["cma_es", "sep_cma_es", "snes"])
+def test_replan_reset_warm_start(name):
+    """Between replans the search distribution moves ``replan_reset`` of the way back to
+    σ² I (CMA: covariance std² C and decayed evolution paths; SNES: the per-dim variance)."""
+    algo = rd.load("spc", name)
+    assert algo.warm_start is not None
+    ask, tell, warm = jax.jit(algo.ask, static_argnums=3), jax.jit(algo.tell), \
+        jax.jit(algo.warm_start)
+    state = algo.init(jnp.zeros((N, NU)), algo.params)
+    for i in range(15):  # adapt on the quadratic: std/C move off their initial values
+        samples = ask(jax.random.key(i), state, algo.params, K)
+        state, _ = tell(state, samples, quadratic(samples), algo.params)
+    sigma = float(algo.params["sigma"])
+    cov = np.square(np.asarray(state.std)).reshape(-1)  # diagonal of the sampling covariance
+    assert not np.allclose(cov, sigma**2, rtol=0.05)
+    for rho in (0.0, 0.4, 1.0):
+        params = dict(algo.params, replan_reset=jnp.float32(rho))
+        out = warm(state, params)
+        np.testing.assert_array_equal(out.mean, state.mean)
+        want = (1 - rho) * cov + rho * sigma**2
+        np.testing.assert_allclose(np.square(np.asarray(out.std)).reshape(-1), want,
+                                   rtol=1e-4)
+        if name != "snes":
+            np.testing.assert_allclose(out.extra.p_c, (1 - rho) * state.extra.p_c, rtol=1e-5)
+            np.testing.assert_allclose(out.extra.p_std, (1 - rho) * state.extra.p_std,
+                                       rtol=1e-5)
+    assert warm._cache_size() == 1  # replan_reset is traced
+    restart = warm(state, algo.params)  # the default restarts from σ I
+    np.testing.assert_allclose(np.asarray(restart.std), sigma, rtol=1e-5)
+    if name == "cma_es":
+        np.testing.assert_allclose(restart.extra.C, np.eye(N * NU), atol=1e-6)
+    assert rd.load("spc", "open_es").warm_start is None
