@@ -7,7 +7,14 @@ the evosax state before calling evosax, so the planner's warm start (which time-
 ``SPCState.mean`` only) moves the strategy's mean too.
 
 The covariance (CMA-ES's ``C``, the diagonal of Sep-CMA-ES and SNES), the step size and the
-evolution paths persist across replans per knot index, unshifted, like CEM's adapted std.
+evolution paths stay attached to the knot indices, unshifted, like CEM's adapted std. Between
+replans the planner calls ``warm_start``, which moves them ``replan_reset`` (a traced param
+in ``[0, 1]``) of the way back to the initial search distribution: CMA's covariance
+``std² C`` to ``σ² I`` with the evolution paths scaled by ``1 - replan_reset``, SNES's
+variance to ``σ²``. With ``1`` (the default) every replan restarts the adaptation from σ
+around the warm-started mean; carried over (``0``), one generation per replan on a
+nearly flat objective (Push-T before contact) shrinks the step size and ``C`` to a
+standstill within a second of simulated time.
 Transporting ``C`` through the shift matrix ``S`` (``C <- A C Aᵀ``, ``A = S ⊗ I``) would
 shrink the variance of every interpolated knot at every replan (the rows of ``S`` have norm
 < 1 between knots) and make ``C`` singular where the held tail repeats the last knot, which

@@ -20,7 +20,8 @@ The default ``tx`` is ``optax.inject_hyperparams(optax.sgd)(learning_rate, momen
 * ``mppi``: g = ``exp(-(J̄ - min J̄)/λ)``,
 * ``cem``: g = indicator of the ``ceil(ρK)`` best; after the mean update
   ``std <- max(sqrt(Σ_k w_k (U_k - U_new)²), std_min)`` elementwise, and ``ask`` samples
-  with ``state.std``,
+  with ``state.std``; between replans (``warm_start``) the variance moves ``replan_reset``
+  of the way back to σ²,
 * ``weighted``: any registered ``riskdr.weights`` plugin (third-party included).
 
 Params layout (a dict of float32 arrays; every leaf may be changed without recompiling and
@@ -30,7 +31,8 @@ Params layout (a dict of float32 arrays; every leaf may be changed without recom
      "weight": {...},                  # params of the update weight g
      "tx": {"learning_rate": η,        # hyper-parameters written into the optax state
             "momentum": β},            #   (default tx; {} for a user tx without them)
-     "std_min": σ_min}                 # adaptive-std algorithms (cem) only
+     "std_min": σ_min,                 # adaptive-std algorithms (cem) only
+     "replan_reset": ρ_r}              #   (likewise)
 
 If every score is non-finite, all weights are zero and ``tell`` returns the state unchanged.
 """
@@ -44,10 +46,13 @@ from pydantic import Field
 from riskdr_core import PluginConfig, SPCAlgorithm, default_tx, load, make_weighted, plugin
 from riskdr_spc.weights import make_best, make_elite, make_softmax
 
-#: CEM's default ``replan_reset`` (restart the std from σ at every replan; docs/algorithms.md)
+#: CEM's closed-loop defaults (measured on Push-T; docs/algorithms.md): restart the std from
+#: σ at every replan, and take the mean of the best 2 % of the samples (3 of K = 128)
 CEM_REPLAN_RESET = 1.0
+CEM_ELITE_FRACTION = 0.02
 
 __all__ = [
+    "CEM_ELITE_FRACTION",
     "CEM_REPLAN_RESET",
     "CEMConfig",
     "MPPIConfig",
@@ -87,7 +92,8 @@ def make_mppi(sigma: float = 0.4, temperature: float = 0.1, *, learning_rate: fl
                          summary="MPPI: softmax-weighted average of the samples")
 
 
-def make_cem(sigma: float = 0.4, elite_fraction: float = 0.1, std_min: float = 0.05,
+def make_cem(sigma: float = 0.4, elite_fraction: float = CEM_ELITE_FRACTION,
+             std_min: float = 0.05,
              replan_reset: float = CEM_REPLAN_RESET, *, learning_rate: float = 1.0,
              momentum: float = 0.0) -> SPCAlgorithm:
     """CEM: mean of the ``ceil(ρK)`` elites; ``std <- max(elite std, std_min)``.
@@ -123,7 +129,8 @@ class MPPIConfig(_TxConfig):
 class CEMConfig(_TxConfig):
     """Config of ``cem`` (``sigma`` is the initial std)."""
 
-    elite_fraction: float = Field(0.1, gt=0.0, le=1.0, description="elite fraction ρ")
+    elite_fraction: float = Field(CEM_ELITE_FRACTION, gt=0.0, le=1.0,
+                                  description="elite fraction ρ")
     std_min: float = Field(0.05, ge=0.0, description="floor of the adapted std")
     replan_reset: float = Field(CEM_REPLAN_RESET, ge=0.0, le=1.0, description=(
         "fraction of the way the variance returns to sigma² at each replan (0 = carry the "
