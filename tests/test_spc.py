@@ -620,9 +620,10 @@ def test_cem_without_replan_reset_collapses_in_closed_loop():
 
         def body(state, k):
             samples = algo.algo.ask(k, state, params, 64)
+            spread = jnp.std(samples[1:] - state.mean, axis=0)  # the std asked with
             scores = flat(samples) + jax.random.uniform(k, (64,))  # noise only
             state, _ = algo.algo.tell(state, samples, scores, params)
-            return algo.algo.warm_start(state, params), state.std
+            return algo.algo.warm_start(state, params), spread
 
         return jax.lax.scan(body, state, jax.random.split(key, 40))[1]
 
@@ -630,7 +631,8 @@ def test_cem_without_replan_reset_collapses_in_closed_loop():
                                  jax.random.key(0)))
     reset = np.asarray(replans(algo.params, jax.random.key(0)))
     std_min = float(algo.params["std_min"])
-    assert np.all(carried[-1] >= np.float32(std_min)) and carried[-1].max() < 1.5 * std_min
+    assert carried[0].mean() > 0.5 * float(algo.params["sigma"])
+    assert carried[-1].max() < 2 * std_min
     assert reset[-1].mean() > 0.5 * float(algo.params["sigma"])
 
 
