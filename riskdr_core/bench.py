@@ -18,6 +18,9 @@ Per measurement (one backend, ``K``, ``R``):
   ``iterations > 1``), the median over the timed repeats of the ratio of each replan to the
   floor call right after it, which cancels most of a shared machine's load changes;
 * ``steps_per_s = K·R·H / replan``;
+* ``devices``: the devices one replan runs on; with ``shard_rollouts`` (jittable backends,
+  ``planner.shard_rollouts``) the replan's ``K`` tapes, and the floor's, are split over all
+  local devices (``devices`` limits them to the first N), otherwise one device;
 * ``jax_peak_mb`` / ``warp_peak_mb``: peak device memory of the measuring process (MiB):
   JAX's allocator's ``peak_bytes_in_use`` (not its preallocated pool) and Warp's CUDA
   memory pool (the ``warp`` backend's model, data and buffers live there, outside JAX);
@@ -122,10 +125,12 @@ def _percentiles(times_s: Sequence[float]) -> tuple[float, float, float]:
 
 def workload(backend: str, samples: int, domains: int, horizon: float, knots: int,
              backend_config: dict[str, Any] | None, iterations: int,
-             task: str = "pusht") -> dict[str, Any]:
+             task: str = "pusht", shard_rollouts: bool = False,
+             devices: int | None = None) -> dict[str, Any]:
     """The benchmark's planner, seed 1's state and domains, params and plan key (a dict).
 
-    ``task`` is a registered task name; its default sampler draws the domains.
+    ``task`` is a registered task name; its default sampler draws the domains;
+    ``shard_rollouts`` splits the tapes over the first ``devices`` local devices.
     """
     from riskdr_core import build
     from riskdr_core import domains as dom
@@ -136,10 +141,12 @@ def workload(backend: str, samples: int, domains: int, horizon: float, knots: in
         "backend": {"name": backend, "config": dict(backend_config or {})},
         "algorithm": {"name": "predictive_sampling", "config": {"sigma": 0.4}},
         "planner": {"samples": samples, "horizon": horizon, "knots": knots,
-                    "interpolation": "zero", "iterations": iterations},
+                    "interpolation": "zero", "iterations": iterations,
+                    "shard_rollouts": shard_rollouts},
         "episode": {"domains": domains}, "seed": 1})
     comps = build.load_components(cfg)
-    planner, mj_model = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps)
+    planner, mj_model = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps,
+                                            devices)
     # seed 1's initial state and domains (the seed tree of riskdr_core.episode)
     k_init, _, k_dom, k_plan = jax.random.split(jax.random.PRNGKey(1), 4)
     qpos, qvel = comps.task.initial_state(k_init)
@@ -174,15 +181,23 @@ def replan_tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]
 def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
     from mujoco import mjx
 
+    from riskdr_core.sharding import rollout_mesh, shard_tapes
+
     planner = w["planner"]
     rollout = planner.rollout
+    mesh = rollout_mesh(rollout)
     models = rollout.prepare(w["theta"])
     params = w["params"]
     state = planner.init(params)
     step = jax.jit(planner.step)
     qpos, qvel = jnp.asarray(w["qpos"]), jnp.asarray(w["qvel"])
-
     keys = w["keys"]
+    if mesh is not None:  # every input replicated over the mesh the tapes are split over
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        rep = NamedSharding(mesh, PartitionSpec())
+        models, params, state, qpos, qvel, keys = jax.device_put(
+            (models, params, state, qpos, qvel, keys), rep)
 
     def replan(i: int) -> Any:
         return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))
@@ -191,6 +206,8 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     dev = jax.devices()[0]
     device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
         f"{dev.platform}: {dev.device_kind}"
+    if mesh is not None:
+        device += f", tapes split over {mesh.size} devices"
     own = getattr(rollout.run, "physics", None)
     if own is not None:  # the backend's bare physics of the same call (e.g. warp)
         bare = jax.jit(own)
@@ -213,9 +230,11 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     over_tapes = jax.vmap(one, in_axes=(None, 0))
     K = int(tapes[0].shape[0])
     R = int(next(iter(w["theta"].values())).shape[0])
-    domain_batch = max(1, MJX_CPU_MAX_BATCH // K)
+    local_k = K if mesh is None else -(-K // mesh.size)  # tapes per device
+    domain_batch = max(1, MJX_CPU_MAX_BATCH // local_k)
     if dev.platform != "cpu" or domain_batch >= R:
-        physics = jax.jit(jax.vmap(over_tapes, in_axes=(axes, None)))
+        def batched(m: Any, u: jax.Array) -> jax.Array:  # (K, R, nq)
+            return jnp.swapaxes(jax.vmap(over_tapes, in_axes=(axes, None))(m, u), 0, 1)
     else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain batches
         fields = tuple(w["theta"])
 
@@ -223,10 +242,10 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
             def part(theta_r: dict[str, jax.Array]) -> jax.Array:
                 return over_tapes(m.replace(**theta_r), u)
 
-            return jax.lax.map(part, {f: getattr(m, f) for f in fields},
-                               batch_size=domain_batch)
+            return jnp.swapaxes(jax.lax.map(part, {f: getattr(m, f) for f in fields},
+                                            batch_size=domain_batch), 0, 1)
 
-        physics = jax.jit(batched)
+    physics = jax.jit(batched if mesh is None else shard_tapes(batched, mesh, (1,)))
 
     def floor(i: int) -> Any:
         return jax.block_until_ready(physics(models, tapes[i]))
@@ -273,15 +292,19 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
 
 def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 10, *,
             horizon: float = 0.5, knots: int = 6, iterations: int = 1,
-            backend_config: dict[str, Any] | None = None, task: str = "pusht"
-            ) -> dict[str, Any]:
+            backend_config: dict[str, Any] | None = None, task: str = "pusht",
+            shard_rollouts: bool = False, devices: int | None = None) -> dict[str, Any]:
     """One measurement (see the module docstring); returns a JSON-ready dict."""
+    from riskdr_core.sharding import rollout_mesh
+
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
-    w = workload(backend, samples, domains, horizon, knots, backend_config, iterations, task)
+    w = workload(backend, samples, domains, horizon, knots, backend_config, iterations, task,
+                 shard_rollouts, devices)
     w["keys"] = call_keys(w["key"], repeats + 2)
     planner = w["planner"]
     jittable = planner.rollout.jittable
+    mesh = rollout_mesh(planner.rollout)
     replan, floor, device = (_mjx_calls if jittable else _host_calls)(w)
     t0 = time.perf_counter()
     replan(0)
@@ -315,7 +338,10 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
         # pairs of adjacent calls see the same machine load: the median of their ratios
         "floor_ratio": float(np.median(np.asarray(rt) / np.asarray(ft)))
         / planner.spec.iterations,
-        "device": device, **peak_memory_mb(),
+        "device": device, "shard_rollouts": shard_rollouts,
+        "devices": [str(d) for d in (mesh.devices.flat if mesh is not None
+                                     else jax.devices()[:1])],
+        **peak_memory_mb(),
         "jax": jax.__version__, "backend_config": dict(backend_config or {}),
     }
 
@@ -373,18 +399,20 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
               domains: Sequence[int] = DEFAULT_DOMAINS, repeats: int = 10, *,
               horizon: float = 0.5, knots: int = 6, iterations: int = 1,
               backend_configs: dict[str, dict[str, Any]] | None = None,
-              isolate: bool = False, timeout: float | None = None, task: str = "pusht"
+              isolate: bool = False, timeout: float | None = None, task: str = "pusht",
+              shard_rollouts: bool = False, devices: int | None = None
               ) -> Iterator[dict[str, Any]]:
     """Measure every (backend, R) pair; yields one dict per measurement as it completes.
 
     ``isolate`` runs each measurement in its own process (:func:`measure_isolated`, with
-    ``timeout`` seconds each).
+    ``timeout`` seconds each); ``shard_rollouts`` / ``devices`` as in :func:`measure`.
     """
     for b in (default_backends() if backends is None else backends):
         for r in domains:
             kw = dict(backend=b, samples=samples, domains=r, repeats=repeats,
                       horizon=horizon, knots=knots, iterations=iterations,
-                      backend_config=(backend_configs or {}).get(b), task=task)
+                      backend_config=(backend_configs or {}).get(b), task=task,
+                      shard_rollouts=shard_rollouts, devices=devices)
             yield measure_isolated(timeout, **kw) if isolate else measure(**kw)
 
 

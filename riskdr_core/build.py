@@ -102,15 +102,33 @@ def check_task_model(task: Task, timestep: float) -> Any:
     return model
 
 
-def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Components
-                  ) -> tuple[Planner, Any]:
-    """The planner and its native planner ``MjModel``."""
+def check_shard_rollouts(cfg: RunConfig, backend: Backend) -> None:
+    """Refuse ``planner.shard_rollouts`` with a host backend (one line, names the backend)."""
+    if cfg.planner.shard_rollouts and not backend.jittable:
+        raise ConfigError(f"planner.shard_rollouts=true needs a jittable backend (mjx, "
+                          f"warp); backend {cfg.backend.name!r} runs its rollouts on the "
+                          "host, outside JAX: set planner.shard_rollouts=false or "
+                          "backend.name=mjx")
+
+
+def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Components,
+                  devices: int | None = None) -> tuple[Planner, Any]:
+    """The planner and its native planner ``MjModel``.
+
+    With ``planner.shard_rollouts`` the rollouts of each replan are split over the first
+    ``devices`` local devices (None: all; :func:`riskdr_core.sharding.shard_rollout`).
+    """
+    check_shard_rollouts(cfg, comps.backend)
     spec = planner_spec(cfg)
     mj_model = _model(comps.task, spec.dt)
     # Samplers read nominal values with jnp.asarray(getattr(model, field)), which works on a
     # native MjModel too, so the randomized fields are found the same way for every backend.
     fields = theta_fields(comps.sampler, mj_model)
     rollout = comps.backend.make_rollout(comps.task, mj_model, fields)
+    if cfg.planner.shard_rollouts:
+        from riskdr_core.sharding import shard_rollout, tape_mesh
+
+        rollout = shard_rollout(rollout, tape_mesh(devices))
     try:
         planner = make_planner(spec, comps.task, rollout, tuple(risks), comps.spc, mj_model)
     except ValueError as exc:
@@ -119,17 +137,18 @@ def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Componen
 
 
 def build_episode(cfg: RunConfig, risks: Sequence[RiskOperator] | None = None,
-                  comps: Components | None = None) -> Episode:
+                  comps: Components | None = None, devices: int | None = None) -> Episode:
     """The :class:`~riskdr_core.episode.Episode` of ``cfg``, for any backend.
 
     The backend picks the path: a jittable one (``mjx``, ``warp``) gives a
     :class:`~riskdr_core.episode.JaxEpisode` (``compiled_run()`` is ``jax.jit(run)``), a host
     one (``mujoco``) a :class:`~riskdr_core.host_episode.HostEpisode`. The risk bank
-    defaults to ``(cfg.risk,)``; ``comps`` reuses already loaded plugins.
+    defaults to ``(cfg.risk,)``; ``comps`` reuses already loaded plugins; ``devices``: how
+    many local devices ``planner.shard_rollouts`` splits the rollouts over (None: all).
     """
     comps = comps or load_components(cfg)
     risks = tuple(risks) if risks else (load_risk(cfg.risk),)
-    planner, mj_model = build_planner(cfg, risks, comps)
+    planner, mj_model = build_planner(cfg, risks, comps, devices)
     espec = episode_spec(cfg)
     exec_mj = _model(comps.task, espec.exec_dt)
     if not planner.rollout.jittable:

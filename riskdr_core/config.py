@@ -87,6 +87,13 @@ class PlannerConfig(_Model):
     risk_mode: Literal["total", "per_step"] = Field(
         "total", description="apply the risk operator to per-domain totals (paper) or to "
                              "each time step's costs and sum (some implementations)")
+    shard_rollouts: bool = Field(
+        False, description="split each replan's K x R rollouts over the local devices "
+                           "along the K tapes (jax.shard_map; K padded to a multiple of "
+                           "the devices; the tape update stays replicated); jittable "
+                           "backends only (mjx, warp). In a study it uses the first "
+                           "study.devices devices and replaces the seed split; results "
+                           "match one device to float round-off")
 
 
 class EpisodeConfig(_Model):

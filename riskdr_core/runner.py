@@ -51,6 +51,7 @@ def check_config(cfg: RunConfig) -> build.Components:
     build.planner_spec(cfg)
     build.episode_spec(cfg)
     build.check_task_model(comps.task, cfg.planner.dt)
+    build.check_shard_rollouts(cfg, comps.backend)
     return comps
 
 

@@ -38,6 +38,10 @@ def bench(
     force_memory: Annotated[bool, typer.Option(
         "--force-memory", help="Measure even sizes whose memory estimate exceeds the "
                                "available memory.")] = False,
+    shard_rollouts: Annotated[bool, typer.Option(
+        "--shard-rollouts", help="Split each replan's K tapes (and the floor's) over all "
+                                 "local devices (planner.shard_rollouts; jittable backends "
+                                 "only).")] = False,
     horizon: Annotated[float, typer.Option(hidden=True, min=0.0)] = 0.5,
     knots: Annotated[int, typer.Option(hidden=True, min=1)] = 6,
     iterations: Annotated[int, typer.Option(hidden=True, min=1)] = 1,
@@ -72,6 +76,8 @@ def bench(
 
         raise PluginNotFoundError(f"--task {task!r}: no such task; registered: "
                                   f"{', '.join(names('tasks'))}")
+    if shard_rollouts:
+        _check_jittable(backends)
     _check_memory(backends, samples, rs, horizon, force_memory)
     configs: dict[str, dict] = {"mujoco": {"nthread": nthread}} if nthread is not None else {}
     for opt in option or []:
@@ -80,7 +86,8 @@ def bench(
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
                            iterations=iterations, backend_configs=configs or None,
-                           isolate=isolate, timeout=timeout, task=task):
+                           isolate=isolate, timeout=timeout, task=task,
+                           shard_rollouts=shard_rollouts):
         if as_json:
             typer.echo(json.dumps(m))
         elif m.get("error"):
@@ -108,6 +115,18 @@ def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: flo
                                 "planner": {"samples": samples, "horizon": horizon}})
             memory.check(memory.estimate(cfg), force=force,
                          what=f"bench {name} K={samples} R={r}")
+
+
+def _check_jittable(backends: list[str]) -> None:
+    """Refuse ``--shard-rollouts`` with a host backend (before any run)."""
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.registry import load
+
+    for name in backends:
+        if not load("backends", name).jittable:
+            raise ConfigError(f"--shard-rollouts needs jittable backends (mjx, warp); "
+                              f"backend {name!r} runs its rollouts on the host: drop "
+                              f"--backend {name} or --shard-rollouts")
 
 
 def _option(text: str) -> tuple[str, str, object]:

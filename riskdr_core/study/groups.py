@@ -102,7 +102,9 @@ class GroupRunner:
     :class:`jax.sharding.Mesh` (axis ``"seeds"``) and a
     :class:`~jax.sharding.NamedSharding` of the keys: XLA partitions the whole episode
     along the seed axis. ``devices`` uses the first ``devices`` local devices only
-    (``study.devices``; None: all). With ``cells_per_call > 1``
+    (``study.devices``; None: all). With ``planner.shard_rollouts`` the devices split
+    each replan's tapes instead (:mod:`riskdr_core.sharding`) and the seeds are not split:
+    one axis of parallelism per call, the rollouts'. With ``cells_per_call > 1``
     (jittable backends) several cells of the group run in one call
     (:meth:`~riskdr_core.episode.Episode.run_cells`, the last call padded by repeating a
     cell); each cell's ``wall_s`` is then the call's wall time divided by its cells.
@@ -179,8 +181,10 @@ class GroupRunner:
         t0 = time.perf_counter()
         self._aot = bool(comps.backend.jittable)
         if comps.backend.jittable:
-            self.episode = build.build_episode(cfg, risks=risks, comps=comps)
-            self.sharded = len(self.devices) > 1
+            self.episode = build.build_episode(cfg, risks=risks, comps=comps,
+                                               devices=len(self.devices))
+            # shard_rollouts splits each replan's tapes over the devices: no seed split
+            self.sharded = len(self.devices) > 1 and not cfg.planner.shard_rollouts
             self.stacked = self.cpc > 1
             params = self._params(self.episode.planner, cells)
             keys = self._keys(self.seeds[:self.batch])
@@ -202,6 +206,21 @@ class GroupRunner:
                                      self.stacked)
         while len(_COMPILED) > _COMPILED_MAX:
             _COMPILED.popitem(last=False)
+
+    def _split(self) -> str | None:
+        """What the devices split: ``"seeds"``, ``"rollouts"`` (planner.shard_rollouts)
+        or None (one device)."""
+        from riskdr_core.sharding import rollout_mesh
+
+        if self.sharded:
+            return "seeds"
+        planner = getattr(self.episode, "planner", None)
+        if planner is not None and rollout_mesh(planner.rollout) is not None:
+            return "rollouts"
+        return None
+
+    def _used_devices(self) -> list[Any]:
+        return list(self.devices) if self._split() else list(self.devices[:1])
 
     @property
     def cells_per_call(self) -> int:
@@ -263,7 +282,7 @@ class GroupRunner:
                       "seeds_per_call": self.call_size,
                       "cells_per_call": self.cpc if self.stacked else 1,
                       "planning_ms": planning_ms, "planning_ms_per_seed": planning_ms / S,
-                      "devices": [str(d) for d in (self.devices if self.sharded
-                                                   else self.devices[:1])]}
+                      "devices": [str(d) for d in self._used_devices()],
+                      "split": self._split()}
             out.append((trials, curves, timing))
         return out
