@@ -181,7 +181,7 @@ def replan_tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]
 def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
     from mujoco import mjx
 
-    from riskdr_core.sharding import rollout_mesh, shard_tapes
+    from riskdr_core.sharding import replicate, rollout_mesh, shard_tapes
 
     planner = w["planner"]
     rollout = planner.rollout
@@ -192,12 +192,9 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     step = jax.jit(planner.step)
     qpos, qvel = jnp.asarray(w["qpos"]), jnp.asarray(w["qvel"])
     keys = w["keys"]
-    if mesh is not None:  # every input replicated over the mesh the tapes are split over
-        from jax.sharding import NamedSharding, PartitionSpec
-
-        rep = NamedSharding(mesh, PartitionSpec())
-        models, params, state, qpos, qvel, keys = jax.device_put(
-            (models, params, state, qpos, qvel, keys), rep)
+    # every input replicated over the mesh the tapes are split over (if sharded)
+    models, params, state, qpos, qvel, keys = replicate(
+        (models, params, state, qpos, qvel, keys), mesh)
 
     def replan(i: int) -> Any:
         return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))

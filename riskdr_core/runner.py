@@ -72,6 +72,11 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     key = jax.random.PRNGKey(cfg.seed)
     setup = episode.setup(key)
     carry = episode.init_carry(setup, params)
+    if episode.jittable:  # planner.shard_rollouts: inputs on every device of its mesh
+        from riskdr_core.sharding import replicate, rollout_mesh
+
+        mesh = rollout_mesh(episode.planner.rollout)
+        params, setup, carry = replicate((params, setup, carry), mesh)
     chunk = jax.jit(episode.chunk) if episode.jittable else episode.chunk
     n = episode.spec.num_replans
     if on_replan:

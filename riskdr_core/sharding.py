@@ -122,5 +122,19 @@ def rollout_mesh(rollout: Rollout) -> Mesh | None:
     return getattr(rollout.run, "mesh", None)
 
 
-__all__ = ["CONTROLS_ARG", "TAPE_AXIS", "local_devices", "padded_size", "rollout_mesh",
-           "shard_rollout", "shard_tapes", "tape_mesh"]
+def replicate(tree: Any, mesh: Mesh | None) -> Any:
+    """``tree``'s arrays replicated over ``mesh`` (unchanged for None).
+
+    A jitted call that contains the sharded rollout runs on all of ``mesh``'s devices, and
+    JAX refuses arguments *committed* to one device (``jax.device_put`` to a device, or
+    results of computations on such arrays, e.g. a batched ``mjx.Model``'s fields): place
+    such arguments with this first. Fresh uncommitted arrays (``seed_keys``,
+    ``default_params``) need nothing.
+    """
+    if mesh is None:
+        return tree
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))
+
+
+__all__ = ["CONTROLS_ARG", "TAPE_AXIS", "local_devices", "padded_size", "replicate",
+           "rollout_mesh", "shard_rollout", "shard_tapes", "tape_mesh"]

@@ -77,6 +77,8 @@ def bench(
         raise PluginNotFoundError(f"--task {task!r}: no such task; registered: "
                                   f"{', '.join(names('tasks'))}")
     if shard_rollouts:
+        if backend is None:  # the default list: its jittable backends
+            backends = [b for b in backends if _jittable(b)]
         _check_jittable(backends)
     _check_memory(backends, samples, rs, horizon, force_memory)
     configs: dict[str, dict] = {"mujoco": {"nthread": nthread}} if nthread is not None else {}
@@ -117,13 +119,18 @@ def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: flo
                          what=f"bench {name} K={samples} R={r}")
 
 
+def _jittable(name: str) -> bool:
+    from riskdr_core.registry import load
+
+    return bool(load("backends", name).jittable)
+
+
 def _check_jittable(backends: list[str]) -> None:
     """Refuse ``--shard-rollouts`` with a host backend (before any run)."""
     from riskdr_core.errors import ConfigError
-    from riskdr_core.registry import load
 
     for name in backends:
-        if not load("backends", name).jittable:
+        if not _jittable(name):
             raise ConfigError(f"--shard-rollouts needs jittable backends (mjx, warp); "
                               f"backend {name!r} runs its rollouts on the host: drop "
                               f"--backend {name} or --shard-rollouts")

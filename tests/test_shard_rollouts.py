@@ -1,0 +1,131 @@
+"""``planner.shard_rollouts``: one replan's ``K·R`` rollouts split over local devices.
+
+The device test runs in a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
+(XLA reads it when JAX starts its backends, so never in this process): one MJX Push-T replan,
+``K = 7`` tapes (padded to 8 over 2 devices) × ``R = 2`` domains, ``vmap``-ed over two
+start states, sharded vs not. The physics must really run on 4 tapes per device, the costs
+come back replicated over both devices, and every output agrees with one device (measured:
+bit-identical on this CPU; asserted to float round-off).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from riskdr_core.sharding import padded_size
+
+CHILD = r"""
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
+from riskdr_core import build
+from riskdr_core.config import validate_run
+from riskdr_core.sharding import replicate, rollout_mesh
+assert len(jax.local_devices()) == 2, jax.local_devices()
+K, R = 7, 2
+out = {}
+for shard in (False, True):
+    cfg = validate_run({"backend": {"name": "mjx"}, "episode": {"domains": R},
+                        "planner": {"samples": K, "horizon": 0.2, "shard_rollouts": shard}})
+    comps = build.load_components(cfg)
+    planner, mj = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps)
+    params = planner.default_params()
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    starts = [comps.task.initial_state(k) for k in jax.random.split(jax.random.PRNGKey(4), 2)]
+    qpos = jnp.stack([s[0] for s in starts]); qvel = jnp.stack([s[1] for s in starts])
+    theta = comps.sampler.sample(jax.random.PRNGKey(5), mj, R)
+    models = planner.rollout.prepare(theta)
+    state = planner.init(params)
+    mesh = rollout_mesh(planner.rollout)
+    state, models = replicate((state, models), mesh)  # committed to device 0 otherwise
+    step = jax.vmap(planner.step, in_axes=(None, None, None, 0, 0, 0))
+    if shard:
+        # the shard_map of the rollout: its body sees 4 of the 8 padded tapes per device
+        jaxpr = jax.make_jaxpr(step)(state, params, models, qpos, qvel, keys)
+        def find(jx):
+            for e in jx.eqns:
+                if e.primitive.name == "shard_map":
+                    return e
+                for p in e.params.values():
+                    sub = getattr(p, "jaxpr", None)
+                    if sub is not None and hasattr(sub, "eqns"):
+                        f = find(sub)
+                        if f is not None:
+                            return f
+        eqn = find(jaxpr.jaxpr)
+        body = eqn.params["jaxpr"]
+        out["mesh"] = int(mesh.size)
+        out["body_shapes"] = [list(v.aval.shape) for v in body.invars]
+    new, info = jax.jit(step)(state, params, models, qpos, qvel, keys)
+    out[str(shard)] = {"costs": np.asarray(info.costs).tolist(),
+                       "scores": np.asarray(info.scores).tolist(),
+                       "weights": np.asarray(info.weights).tolist(),
+                       "mean": np.asarray(new.mean).tolist(),
+                       "devices": len(info.costs.sharding.device_set),
+                       "replicated": bool(info.costs.sharding.is_fully_replicated)}
+print("RESULT" + json.dumps(out))
+"""
+
+
+def test_sharded_replan_agrees_with_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    cache = jax.config.jax_compilation_cache_dir or ""
+    r = subprocess.run([sys.executable, "-c", CHILD, cache], env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.split("RESULT", 1)[1])
+    one, two = out["False"], out["True"]
+    assert out["mesh"] == 2
+    # the body's controls argument: (4 tapes per device, H = 20, nu = 2), vmap's seed axis
+    # added unsharded in front
+    assert [2, 4, 20, 2] in out["body_shapes"], out["body_shapes"]
+    assert one["devices"] == 1
+    assert two["devices"] == 2 and two["replicated"]
+    costs = np.asarray(one["costs"])
+    assert costs.shape == (2, 7, 2) and np.isfinite(costs).all()
+    assert np.ptp(costs[0]) > 0  # the tapes differ: the comparison is not trivial
+    for k in ("costs", "scores", "weights", "mean"):
+        np.testing.assert_allclose(two[k], one[k], rtol=1e-5, atol=1e-6, err_msg=k)
+
+
+@given(st.integers(1, 4096), st.integers(1, 64))
+def test_padded_size_is_the_next_multiple(k, d):
+    p = padded_size(k, d)
+    assert p % d == 0 and k <= p < k + d
+
+
+def test_host_backend_is_refused_in_one_line(cli_main):
+    code, _, err = cli_main(["run", "--backend", "mujoco", "--set",
+                             "planner.shard_rollouts=true", "--seconds", "0.02", "--no-video",
+                             "--out", os.devnull + "-never-written"])
+    assert code == 2
+    line = err.strip()
+    assert "\n" not in line and "planner.shard_rollouts" in line and "'mujoco'" in line
+
+
+def test_bench_refuses_a_host_backend(cli_main):
+    code, _, err = cli_main(["bench", "--shard-rollouts", "--backend", "mujoco", "-R", "1"])
+    assert code == 2
+    assert "--shard-rollouts" in err and "'mujoco'" in err and "\n" not in err.strip()
+
+
+def test_one_device_mesh_leaves_the_rollout_alone():
+    from riskdr_core.rollout import Rollout
+    from riskdr_core.sharding import rollout_mesh, shard_rollout, tape_mesh
+
+    ro = Rollout(model=None, prepare=lambda t: t, in_axes=None, run=lambda *a: a)
+    assert shard_rollout(ro, tape_mesh(1)) is ro and rollout_mesh(ro) is None
+    host = Rollout(model=None, prepare=lambda t: t, in_axes=None, run=lambda *a: a,
+                   jittable=False)
+    with pytest.raises(ValueError, match="host"):
+        shard_rollout(host, tape_mesh(1))
