@@ -48,10 +48,10 @@ def check_config(cfg: RunConfig) -> build.Components:
     """Load every plugin a config names (validating their configs) before any work starts."""
     build.load_risk(cfg.risk)
     comps = build.load_components(cfg)
+    build.check_shard_rollouts(cfg, comps.backend)
     build.planner_spec(cfg)
     build.episode_spec(cfg)
     build.check_task_model(comps.task, cfg.planner.dt)
-    build.check_shard_rollouts(cfg, comps.backend)
     return comps
 
 

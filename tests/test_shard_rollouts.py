@@ -48,24 +48,20 @@ for shard in (False, True):
     mesh = rollout_mesh(planner.rollout)
     state, models = replicate((state, models), mesh)  # committed to device 0 otherwise
     step = jax.vmap(planner.step, in_axes=(None, None, None, 0, 0, 0))
-    if shard:
-        # the shard_map of the rollout: its body sees 4 of the 8 padded tapes per device
-        jaxpr = jax.make_jaxpr(step)(state, params, models, qpos, qvel, keys)
+    traced = jax.jit(step).trace(state, params, models, qpos, qvel, keys)
+    if shard:  # the shard_map of the rollout: its body sees 4 of the 8 padded tapes
         def find(jx):
             for e in jx.eqns:
                 if e.primitive.name == "shard_map":
                     return e
                 for p in e.params.values():
-                    sub = getattr(p, "jaxpr", None)
-                    if sub is not None and hasattr(sub, "eqns"):
-                        f = find(sub)
-                        if f is not None:
-                            return f
-        eqn = find(jaxpr.jaxpr)
-        body = eqn.params["jaxpr"]
+                    sub = getattr(p, "jaxpr", p)
+                    if hasattr(sub, "eqns") and (f := find(sub)) is not None:
+                        return f
+        eqn = find(traced.jaxpr.jaxpr)
         out["mesh"] = int(mesh.size)
-        out["body_shapes"] = [list(v.aval.shape) for v in body.invars]
-    new, info = jax.jit(step)(state, params, models, qpos, qvel, keys)
+        out["body_shapes"] = [list(v.aval.shape) for v in eqn.params["jaxpr"].invars]
+    new, info = traced.lower().compile()(state, params, models, qpos, qvel, keys)
     out[str(shard)] = {"costs": np.asarray(info.costs).tolist(),
                        "scores": np.asarray(info.scores).tolist(),
                        "weights": np.asarray(info.weights).tolist(),
