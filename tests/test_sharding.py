@@ -1,9 +1,11 @@
-"""``study.devices``: a call's seeds split over local devices with ``jax.sharding``.
+"""``study.devices``: a call's seeds (or, with ``planner.shard_rollouts``, each replan's
+tapes) split over local devices with ``jax.sharding``.
 
 Runs in a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (XLA reads
 it when JAX starts its backends, so never in this process): one tiny MJX cell (K=8, R=2,
-0.2 s episode, 2 seeds) on one device and split over two; results agree to float round-off.
-Two MJX compiles (~30 s each on a CPU), hence slow.
+0.2 s episode, 2 seeds) on one device, with its seeds split over two and with its tapes
+split over two; results agree to float round-off. Three MJX compiles (~30 s each on a
+CPU), hence slow.
 """
 
 from __future__ import annotations
@@ -26,12 +28,14 @@ assert len(jax.local_devices()) == 2, jax.local_devices()
 d = {"backend": {"name": "mjx"}, "planner": {"samples": 8, "horizon": 0.1},
      "episode": {"seconds": 0.2, "domains": 2}, "study": {"seeds": 2}}
 out = {}
-for n in (1, 2):
+for name, n, shard in (("one", 1, False), ("seeds", 2, False), ("rollouts", 2, True)):
     d["study"]["devices"] = n
-    res = S.run_study(d, f"{sys.argv[1]}/d{n}", log=lambda m: None, figures=False)
+    d["planner"]["shard_rollouts"] = shard
+    res = S.run_study(d, f"{sys.argv[1]}/{name}", log=lambda m: None, figures=False)
     (cell,) = res.cells
-    out[n] = {"trials": res.trials, "devices": res.timing[cell.id]["devices"],
-              "cost": res.curves[cell.id]["cost"].tolist()}
+    t = res.timing[cell.id]
+    out[name] = {"trials": res.trials, "devices": t["devices"], "split": t["split"],
+                 "cost": res.curves[cell.id]["cost"].tolist()}
 print("RESULT" + json.dumps(out))
 """
 
@@ -45,10 +49,13 @@ def test_two_host_devices_agree_with_one(tmp_path):
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout.split("RESULT", 1)[1])
-    one, two = out["1"], out["2"]
-    assert len(one["devices"]) == 1 and len(two["devices"]) == 2
-    np.testing.assert_allclose(two["cost"], one["cost"], rtol=1e-4, atol=1e-6)
-    for a, b in zip(one["trials"], two["trials"], strict=True):
-        assert a["seed"] == b["seed"]
-        for k in ("time_avg_cost", "final_position_error", "final_orientation_error"):
-            assert b[k] == pytest.approx(a[k], rel=1e-4, abs=1e-6), k
+    one = out["one"]
+    assert len(one["devices"]) == 1 and one["split"] is None
+    assert out["seeds"]["split"] == "seeds" and out["rollouts"]["split"] == "rollouts"
+    for two in (out["seeds"], out["rollouts"]):
+        assert len(two["devices"]) == 2
+        np.testing.assert_allclose(two["cost"], one["cost"], rtol=1e-4, atol=1e-6)
+        for a, b in zip(one["trials"], two["trials"], strict=True):
+            assert a["seed"] == b["seed"]
+            for k in ("time_avg_cost", "final_position_error", "final_orientation_error"):
+                assert b[k] == pytest.approx(a[k], rel=1e-4, abs=1e-6), k
