@@ -94,6 +94,53 @@ def test_sharded_replan_agrees_with_one_device():
         np.testing.assert_allclose(two[k], one[k], rtol=1e-5, atol=1e-6, err_msg=k)
 
 
+WARP_CHILD = r"""
+import json, sys
+import jax, numpy as np
+jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
+from riskdr_core import build
+from riskdr_core.config import validate_run
+from riskdr_core.sharding import replicate, rollout_mesh
+K, R = 5, 2
+out = {}
+for shard in (False, True):
+    cfg = validate_run({"backend": {"name": "warp"}, "episode": {"domains": R},
+                        "planner": {"samples": K, "horizon": 0.05, "shard_rollouts": shard}})
+    comps = build.load_components(cfg)
+    planner, mj = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps)
+    params = planner.default_params()
+    qpos, qvel = comps.task.initial_state(jax.random.PRNGKey(4))
+    models = planner.rollout.prepare(comps.sampler.sample(jax.random.PRNGKey(5), mj, R))
+    state, models, qpos, qvel = replicate((planner.init(params), models, qpos, qvel),
+                                          rollout_mesh(planner.rollout))
+    step = jax.vmap(planner.step, in_axes=(None, None, None, None, None, 0))
+    _, info = jax.jit(step)(state, params, models, qpos, qvel,
+                            jax.random.split(jax.random.PRNGKey(3), 2))
+    engine = planner.rollout.run.engine
+    out[str(shard)] = {"costs": np.asarray(info.costs).tolist(),
+                       "worlds": sorted({w for _, w, _ in engine._cache})}
+print("RESULT" + json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_sharded_warp_replan_agrees_with_one_device():
+    """Warp's FFI call runs once per device on that device's worlds (CPU kernels here)."""
+    pytest.importorskip("mujoco_warp")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    cache = jax.config.jax_compilation_cache_dir or ""
+    r = subprocess.run([sys.executable, "-c", WARP_CHILD, cache], env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    out = json.loads(r.stdout.split("RESULT", 1)[1])
+    # 2 seeds x 5 tapes x 2 domains = 20 worlds in one call; sharded: 2 x 3 x 2 = 12 per
+    # device (5 tapes padded to 6)
+    assert out["False"]["worlds"] == [20] and out["True"]["worlds"] == [12]
+    np.testing.assert_allclose(out["True"]["costs"], out["False"]["costs"], rtol=1e-5,
+                               atol=1e-6)
+
+
 @given(st.integers(1, 4096), st.integers(1, 64))
 def test_padded_size_is_the_next_multiple(k, d):
     p = padded_size(k, d)
