@@ -19,7 +19,8 @@ from typing import Any
 
 from pydantic import Field
 
-from riskdr_core import DomainSampler, PluginConfig, load, plugin
+import riskdr_core as rd
+from riskdr_core import DomainSampler, PluginConfig, plugin
 
 FLOOR_PAIRS = tuple(f"corner_{c}_floor" for c in ("bl", "br", "tr", "tl"))
 STEP_PAIRS = (*(f"corner_{c}_step" for c in ("bl", "br", "tr", "tl")), "edge_box")
@@ -50,7 +51,5 @@ class PivotSamplerConfig(PluginConfig):
                                     "tau, box mass, kv")
 def pivot(config: PivotSamplerConfig) -> DomainSampler:
     """Pivot randomization: box-floor / box-step friction, tau, box mass, kv."""
-    base = load("samplers", "uniform", rules=[dict(r) for r in config.rules])
-    return DomainSampler(name="pivot", sample=base.sample,
-                         summary="pivot: box-floor / box-step friction, tau, box mass, kv",
-                         describe=lambda: base.describe().replace("uniform:", "pivot:", 1))
+    return rd.rules_sampler("pivot", config.rules,
+                            summary="pivot: box-floor / box-step friction, tau, box mass, kv")

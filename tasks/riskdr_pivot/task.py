@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import mujoco
 from pydantic import Field, ValidationInfo, field_validator
 
+import riskdr_core as rd
 from riskdr_core import PluginConfig, Task, plugin
 
 Array = jax.Array
@@ -63,17 +64,7 @@ def make_model(timestep: float = 0.01) -> mujoco.MjModel:
     Solver settings come from the XML: implicitfast integrator, Newton with 6 iterations,
     pyramidal cones (the settings the warp backend's fused solver supports).
     """
-    timestep = float(timestep)
-    if not timestep > 0.0:
-        raise ValueError(f"timestep must be positive, got {timestep}")
-    model = mujoco.MjModel.from_xml_string(model_xml())
-    model.opt.timestep = timestep
-    return model
-
-
-def wrap_angle(angle: Array) -> Array:
-    """Wrap angles into ``(-pi, pi]``."""
-    return jnp.pi - jnp.mod(jnp.pi - jnp.asarray(angle), 2.0 * jnp.pi)
+    return rd.package_model("riskdr_pivot", XML_FILE, timestep)
 
 
 class PivotConfig(PluginConfig):
@@ -119,7 +110,7 @@ def box_center(qpos: Array) -> Array:
 
 
 def _goal_terms(qpos: Array, params: dict) -> Array:
-    dq = wrap_angle(TARGET_ANGLE - qpos[BOX_PITCH])
+    dq = rd.wrap_angle(TARGET_ANGLE - qpos[BOX_PITCH])
     dc = jnp.asarray(GOAL_CENTER, qpos.dtype) - box_center(qpos)
     return params["w_q"] * jnp.square(dq) + params["w_p"] * jnp.sum(jnp.square(dc))
 
@@ -143,7 +134,7 @@ def errors(qpos: Array, qvel: Array) -> dict[str, Array]:
     del qvel
     dc = box_center(qpos) - jnp.asarray(GOAL_CENTER, qpos.dtype)
     return {"position": jnp.linalg.norm(dc),
-            "orientation": jnp.abs(wrap_angle(qpos[BOX_PITCH] - TARGET_ANGLE))}
+            "orientation": jnp.abs(rd.wrap_angle(qpos[BOX_PITCH] - TARGET_ANGLE))}
 
 
 def make_initial_state(config: PivotConfig):
@@ -171,14 +162,6 @@ def pivot(config: PivotConfig) -> Task:
     """Pivot: tip a box by 90 degrees over the edge of a step (contact-rich, planar)."""
     _check_model(make_model())
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
-
-    def goal_reached(errs: dict[str, Array]) -> Array:
-        return (jnp.asarray(errs["position"]) < pos_tol) & (
-            jnp.asarray(errs["orientation"]) < ori_tol)
-
-    dtype = jnp.result_type(float)
-    params = {k: jnp.asarray(getattr(config, k), dtype=dtype)
-              for k in ("w_q", "w_p", "w_c", "w_v", "w_terminal")}
     return Task(
         name="pivot",
         make_model=make_model,
@@ -186,8 +169,8 @@ def pivot(config: PivotConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=goal_reached,
-        params=params,
+        goal_reached=rd.goal_region(position=pos_tol, orientation=ori_tol),
+        params=rd.config_params(config, ("w_q", "w_p", "w_c", "w_v", "w_terminal")),
         default_sampler="pivot",
         summary=("Pivot (qpos = [box x, z, pitch, pusher x, z]); goal |c - c*| < "
                  f"{pos_tol} m, |pitch - pi/2| < {ori_tol} rad"),
@@ -197,10 +180,7 @@ def pivot(config: PivotConfig) -> Task:
 
 def _check_model(model: mujoco.MjModel) -> None:
     """Raise if the model's layout or geometry differs from the constants above."""
-    adr = [int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j)])
-           for j in JOINTS]
-    if adr != list(range(NQ)) or model.nq != NQ or model.nv != NV or model.nu != NU:
-        raise AssertionError(f"unexpected pivot layout: qposadr {adr}, nq {model.nq}")
+    rd.check_joints(model, JOINTS, nu=NU, what="pivot")
     box = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "box")
     step = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "step")
     size, step_size = model.geom_size[box], model.geom_size[step]
