@@ -319,6 +319,9 @@ def validate_plugins(cfg: RunConfig) -> None:
                                           "config for", 1)) from None
     build.planner_spec(cfg)
     build.episode_spec(cfg)
+    if cfg.planner.shard_rollouts:  # a host backend is refused before anything runs
+        backend = registry.load("backends", cfg.backend.name, **cfg.backend.config)
+        build.check_shard_rollouts(cfg, backend)
 
 
 def overlaps(a: str, b: str) -> bool:

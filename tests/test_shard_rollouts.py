@@ -172,3 +172,14 @@ def test_one_device_mesh_leaves_the_rollout_alone():
                    jittable=False)
     with pytest.raises(ValueError, match="host"):
         shard_rollout(host, tape_mesh(1))
+
+
+def test_study_refuses_a_host_backend_before_running(tmp_path):
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.study import run_study
+
+    study = {"backend": {"name": "mujoco"}, "planner": {"shard_rollouts": True},
+             "study": {"seeds": 1}}
+    with pytest.raises(ConfigError, match=r"planner\.shard_rollouts.*'mujoco'"):
+        run_study(study, tmp_path / "out", log=lambda m: None, figures=False)
+    assert not (tmp_path / "out").exists()
