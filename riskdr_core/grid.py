@@ -156,6 +156,10 @@ def config_hash(cfg: RunConfig) -> str:
     """A stable hash of a resolved run config, ignoring its seed."""
     d = cfg.model_dump(mode="json")
     d.pop("seed", None)
+    if not d["planner"].get("shard_rollouts"):
+        # a device-layout option added in 0.3: at its default it leaves the hash, and so
+        # the cell ids of results computed before it existed, unchanged
+        d["planner"].pop("shard_rollouts", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 

@@ -183,3 +183,20 @@ def test_study_refuses_a_host_backend_before_running(tmp_path):
     with pytest.raises(ConfigError, match=r"planner\.shard_rollouts.*'mujoco'"):
         run_study(study, tmp_path / "out", log=lambda m: None, figures=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_cell_ids_ignore_the_option_at_its_default():
+    """Results computed before the option existed keep their cell ids."""
+    import hashlib
+
+    from riskdr_core.config import validate_run
+    from riskdr_core.grid import config_hash
+
+    cfg = validate_run({"backend": {"name": "mjx"}})
+    d = cfg.model_dump(mode="json")
+    d.pop("seed")
+    del d["planner"]["shard_rollouts"]  # a config as the code before the option dumped it
+    before = hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode())
+    assert config_hash(cfg) == before.hexdigest()[:10]
+    sharded = validate_run({"backend": {"name": "mjx"}, "planner": {"shard_rollouts": True}})
+    assert config_hash(sharded) != config_hash(cfg)
