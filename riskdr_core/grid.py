@@ -156,6 +156,10 @@ def config_hash(cfg: RunConfig) -> str:
     """A stable hash of a resolved run config, ignoring its seed."""
     d = cfg.model_dump(mode="json")
     d.pop("seed", None)
+    if not d["planner"].get("shard_rollouts"):
+        # a device-layout option added in 0.3: at its default it leaves the hash, and so
+        # the cell ids of results computed before it existed, unchanged
+        d["planner"].pop("shard_rollouts", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
@@ -319,6 +323,9 @@ def validate_plugins(cfg: RunConfig) -> None:
                                           "config for", 1)) from None
     build.planner_spec(cfg)
     build.episode_spec(cfg)
+    if cfg.planner.shard_rollouts:  # a host backend is refused before anything runs
+        backend = registry.load("backends", cfg.backend.name, **cfg.backend.config)
+        build.check_shard_rollouts(cfg, backend)
 
 
 def overlaps(a: str, b: str) -> bool:
