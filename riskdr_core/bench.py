@@ -12,8 +12,9 @@ Per measurement (one backend, ``K``, ``R``):
   host backends), fresh sampling key each call;
 * ``floor_ms_median``: the **physics floor**: the same ``K·R`` rollouts of ``H`` steps with
   no sampling and no costs (MJX: a jitted ``vmap`` over domains × tapes of a ``lax.scan`` of
-  ``mjx.step``; MuJoCo: one ``mujoco.rollout`` call; backends whose ``run`` has a
-  ``physics`` attribute, e.g. ``warp``: that, the bare physics of the same call);
+  ``mjx.step``, the randomized fields as the domain axis, the rest of the model a
+  constant; MuJoCo: one ``mujoco.rollout`` call; backends whose ``run`` has a ``physics``
+  attribute, e.g. ``warp``: that, the bare physics of the same call);
 * ``floor_ratio = replan / floor`` (1 = no planning overhead; per iteration when
   ``iterations > 1``), the median over the timed repeats of the ratio of each replan to the
   floor call right after it, which cancels most of a shared machine's load changes;
@@ -201,9 +202,12 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
         return replan, floor_own, device
     model = rollout.model
     data0 = mjx.make_data(model)
-    axes = rollout.in_axes
+    fields = tuple(w["theta"])
+    theta = {f: getattr(models, f) for f in fields}
 
-    def one(m: Any, u: jax.Array) -> jax.Array:
+    def one(theta_r: dict[str, jax.Array], u: jax.Array) -> jax.Array:
+        m = model.replace(**theta_r)  # constants but the randomized fields
+
         def body(d: Any, u_t: jax.Array) -> tuple[Any, None]:
             return mjx.step(m, d.replace(ctrl=u_t)), None
 
@@ -215,21 +219,16 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     R = int(next(iter(w["theta"].values())).shape[0])
     domain_batch = max(1, MJX_CPU_MAX_BATCH // K)
     if dev.platform != "cpu" or domain_batch >= R:
-        physics = jax.jit(jax.vmap(over_tapes, in_axes=(axes, None)))
+        physics = jax.jit(jax.vmap(over_tapes, in_axes=(0, None)))
     else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain batches
-        fields = tuple(w["theta"])
-
-        def batched(m: Any, u: jax.Array) -> jax.Array:
-            def part(theta_r: dict[str, jax.Array]) -> jax.Array:
-                return over_tapes(m.replace(**theta_r), u)
-
-            return jax.lax.map(part, {f: getattr(m, f) for f in fields},
+        def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:
+            return jax.lax.map(lambda theta_r: over_tapes(theta_r, u), th,
                                batch_size=domain_batch)
 
         physics = jax.jit(batched)
 
     def floor(i: int) -> Any:
-        return jax.block_until_ready(physics(models, tapes[i]))
+        return jax.block_until_ready(physics(theta, tapes[i]))
 
     return replan, floor, device
 

@@ -129,6 +129,35 @@ def test_one_solver_iteration_planner_tapes_rank_alike(pusht):
         assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
 
 
+def test_skip_zero_damping_matches_mujoco_c_at_one_iteration(pusht):
+    """MJX's Euler step re-solves ``M qacc = qfrc_smooth + qfrc_constraint`` even without
+    damping, MuJoCo C keeps the solver's ``qacc``: after one (unconverged) Newton iteration
+    they differ (on this impact input, tape totals by up to ~300 % and the best tape in 2 of
+    3 domains). With ``skip_zero_damping`` MJX agrees with MuJoCo C to ~0.4 % in totals with
+    the same best tape everywhere, and the nominal model is untouched."""
+    from riskdr_backends.mjx_backend import make_mjx_rollout, planner_mj_model
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    task, sampler, model, fields = pusht
+    assert model.opt.iterations == 1 and not np.any(model.dof_damping)
+    flag = int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    assert planner_mj_model(model, fields, True).opt.disableflags & flag
+    assert not model.opt.disableflags & flag
+    assert planner_mj_model(model, (*fields, "dof_damping"), True) is model
+    qpos, qvel, u = _inputs()
+    theta = sampler.sample(jax.random.PRNGKey(3), model, R)
+    a = make_mjx_rollout(task, model, fields, skip_zero_damping=True)
+    b = make_mujoco_rollout(task, model, fields)
+    ra, ta = jax.jit(a.run)(a.prepare(theta), qpos, qvel, u, task.params)
+    rb, tb = b.run(b.prepare(theta), qpos, qvel, u, task.params)
+    assert _compare(ra, rb) < 5e-2 and _compare(ta, tb) < 2e-2
+    Ja = np.asarray(ra).sum(-1) + np.asarray(ta)
+    Jb = np.asarray(rb).sum(-1) + np.asarray(tb)
+    assert _compare(Ja, Jb) < 2e-2
+    for r in range(R):
+        assert np.argmin(Ja[:, r]) == np.argmin(Jb[:, r])
+
+
 def test_mujoco_semantics_against_mj_step(converged, rollouts):
     """running[k, r, t] is the cost of the state *before* step t; terminal of x_H."""
     task, sampler, model, _ = converged

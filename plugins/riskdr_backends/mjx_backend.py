@@ -1,35 +1,60 @@
 """The ``mjx`` backend: rollouts in MuJoCo MJX (JAX), jittable, on CPU or GPU.
 
 ``vmap`` over domains (outer) × tapes (inner) and ``lax.scan`` over the horizon. Only the
-randomized fields of the model carry a domain axis.
+randomized fields of the model carry a domain axis; every other field is taken from the
+nominal model closed over by ``run``, so XLA sees it as a constant however ``run`` is
+called (inside an episode, or jitted with the batched model as an argument).
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from pydantic import Field
 
 from riskdr_core import Backend, PluginConfig, Rollout, batch_model, import_mjx, plugin
 
 
-def _put_model(mj_model: Any) -> Any:
-    mjx = import_mjx()
+def planner_mj_model(mj_model: Any, fields: tuple[str, ...], skip_zero_damping: bool
+                     ) -> Any:
+    """The ``MjModel`` the rollouts step: ``mj_model`` itself, or, with
+    ``skip_zero_damping`` where no DOF has damping and ``dof_damping`` is not randomized, a
+    copy with MuJoCo's ``eulerdamp`` flag disabled.
 
-    return mjx.put_model(mj_model, impl="jax")
+    MuJoCo C's Euler integrator skips its implicit-damping solve when every ``dof_damping``
+    is zero and uses the constraint solver's ``qacc``; MJX always re-solves
+    ``(M + h·D) qacc = qfrc_smooth + qfrc_constraint``, which differs from the solver's
+    ``qacc`` wherever the solver has not converged (e.g. 1 Newton iteration).
+    """
+    damped = bool(np.any(np.asarray(mj_model.dof_damping) != 0))
+    if not skip_zero_damping or damped or "dof_damping" in fields:
+        return mj_model
+    import mujoco
+
+    out = copy.copy(mj_model)
+    out.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    return out
 
 
-def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...]) -> Rollout:
+def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
+                     skip_zero_damping: bool = False) -> Rollout:
     """A :class:`~riskdr_core.rollout.Rollout` on MJX for ``mj_model`` (the planner's model).
 
     ``run(models, qpos, qvel, controls (K, H, nu), task_params)`` returns running costs
     ``(K, R, H)`` and terminal costs ``(K, R)``; ``models`` is the batched model made by
-    ``prepare(theta)`` with ``R`` domains, where ``theta`` randomizes exactly ``fields``.
+    ``prepare(theta)`` with ``R`` domains, where ``theta`` randomizes exactly ``fields``
+    (``run`` reads only those fields of ``models``). ``skip_zero_damping``: see
+    :func:`planner_mj_model`.
     """
     mjx = import_mjx()
-    model = _put_model(mj_model)
+    model = mjx.put_model(planner_mj_model(mj_model, fields, skip_zero_damping), impl="jax")
     data0 = mjx.make_data(model)
+    fields = tuple(fields)
 
     def prepare(theta: dict[str, jax.Array]) -> Any:
         batched, _ = batch_model(model, theta)
@@ -37,8 +62,9 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...]) -> Rollo
 
     axes = jax.tree.map(lambda _: None, model).replace(**{k: 0 for k in fields})
 
-    def single(m: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
-               task_params: Any) -> tuple[jax.Array, jax.Array]:
+    def single(theta_r: dict[str, jax.Array], qpos: jax.Array, qvel: jax.Array,
+               controls: jax.Array, task_params: Any) -> tuple[jax.Array, jax.Array]:
+        m = model.replace(**theta_r)  # the nominal model's constants, one domain's fields
         d = data0.replace(qpos=qpos, qvel=qvel)
 
         def body(d: Any, u: jax.Array) -> tuple[Any, jax.Array]:
@@ -51,23 +77,30 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...]) -> Rollo
 
     def run(models: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
             task_params: Any) -> tuple[jax.Array, jax.Array]:
+        theta = {k: getattr(models, k) for k in fields}
         over_tapes = jax.vmap(single, in_axes=(None, None, None, 0, None))
-        over_domains = jax.vmap(over_tapes, in_axes=(axes, None, None, None, None))
-        running, terminal = over_domains(models, qpos, qvel, controls, task_params)
+        over_domains = jax.vmap(over_tapes, in_axes=(0, None, None, None, None))
+        running, terminal = over_domains(theta, qpos, qvel, controls, task_params)
         return jnp.swapaxes(running, 0, 1), jnp.swapaxes(terminal, 0, 1)
 
     return Rollout(model=model, prepare=prepare, in_axes=axes, run=run, jittable=True)
 
 
 class MJXConfig(PluginConfig):
-    """The MJX backend has no options yet."""
+    """Options of the MJX backend."""
+
+    skip_zero_damping: bool = Field(
+        False, description="skip MJX's implicit-damping solve in the Euler integrator where "
+        "no DOF has damping (as MuJoCo C does): faster, and the rollouts match MuJoCo C "
+        "when the constraint solver has not converged; off: MJX's own Euler step")
 
 
 @plugin(MJXConfig, summary="MuJoCo MJX (JAX): jittable rollouts on CPU or GPU")
 def mjx(config: MJXConfig) -> Backend:
     """MuJoCo MJX rollouts: ``vmap`` over domains × tapes, ``lax.scan`` over time."""
-    return Backend(name="mjx", make_rollout=make_mjx_rollout, jittable=True,
+    make = functools.partial(make_mjx_rollout, skip_zero_damping=config.skip_zero_damping)
+    return Backend(name="mjx", make_rollout=make, jittable=True,
                    summary="MuJoCo MJX (JAX), jittable")
 
 
-__all__ = ["make_mjx_rollout", "mjx"]
+__all__ = ["MJXConfig", "make_mjx_rollout", "mjx", "planner_mj_model"]
