@@ -24,8 +24,9 @@ K, H, R = 8, 20, 3
 def converged():
     """``pusht`` with 4 solver iterations: a converged solve, on which the backends agree.
 
-    At the paper's single iteration the solve stops unconverged and MJX's and MuJoCo C's
-    Newton steps differ: see test_one_solver_iteration_* and docs/pusht.md.
+    At the paper's single iteration the solve stops unconverged and MJX's Euler step
+    (which re-solves for qacc) departs from MuJoCo C's: see test_one_solver_iteration_*,
+    test_skip_zero_damping_* and docs/pusht.md.
     """
     from riskdr_core.episode import theta_fields
 
