@@ -44,9 +44,10 @@ damping).
 
 ``--stages`` adds ``stages_ms``: one ``mjx.step`` on the ``K·R`` states of the middle of the
 first replan's rollouts (contacts active), split into MJX's pipeline stages, each jitted
-alone and timed on the previous stage's output (medians; their sum is a little above one
-fused step). It uses MJX's internal modules (``mujoco.mjx._src``); if they move, it is
-skipped with a note.
+alone and timed on the previous stage's output (medians), ``dispatch`` (a call that does no
+work on the same batch: each stage's share of call overhead), ``excess`` (each stage minus
+``dispatch``: its work), ``sum`` and ``step`` (one fused, jitted ``mjx.step``). It uses
+MJX's internal modules (``mujoco.mjx._src``); if they move, it is skipped with a note.
 
 ``--hlo`` adds ``hlo``: per call, the number of jaxpr equations (sub-jaxprs included) and of
 instructions in the optimized HLO that XLA compiled.
@@ -182,8 +183,11 @@ def _stage_fns(mjx: Any) -> list[tuple[str, Callable[[Any, Any], Any]]]:
             "_impl.actuator_velocity": d._impl.actuator_moment @ d.qvel,
             "_impl.ten_velocity": d._impl.ten_J @ d.qvel})
 
+    def dispatch(m: Any, d: Any) -> Any:  # no work: the cost of one call on the batch
+        return d.replace(time=d.time + 0.0)
+
     return [
-        ("kinematics", smooth.kinematics), ("com_pos", smooth.com_pos),
+        ("dispatch", dispatch), ("kinematics", smooth.kinematics), ("com_pos", smooth.com_pos),
         ("camlight", smooth.camlight), ("tendon", smooth.tendon), ("crb", smooth.crb),
         ("tendon_armature", smooth.tendon_armature), ("factor_m", smooth.factor_m),
         ("collision", collision_driver.collision),
@@ -343,8 +347,12 @@ def _stages(mjx: Any, rollout: Any, models: Any, qpos: jax.Array, qvel: jax.Arra
     whole = batch(mjx.step)
     jax.block_until_ready(whole(models, inputs[0]))
     step_t = [_timed(whole, models, inputs[0]) for _ in range(max(3, repeats))]
-    out = {name: round(float(np.median(v)) * 1e3, 3) for name, v in times.items()}
-    out["sum"] = round(sum(out.values()), 3)
+    med = {name: float(np.median(v)) * 1e3 for name, v in times.items()}
+    base = med.pop("dispatch")
+    out: dict[str, Any] = {"dispatch": round(base, 3)}
+    out.update({name: round(v, 3) for name, v in med.items()})
+    out["excess"] = {name: round(v - base, 3) for name, v in med.items()}
+    out["sum"] = round(sum(med.values()), 3)
     out["step"] = round(float(np.median(step_t)) * 1e3, 3)
     return out
 
