@@ -344,7 +344,7 @@ def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht4):
 
     # the paper's Push-T, contacts by contype/conaffinity: two boxes on the floor plane
     # (4 corners each), the sphere pusher against both boxes and the floor, all condim 3
-    # (4 pyramidal rows each): within the fused solver's njmax <= 64
+    # (4 pyramidal rows each): within the fused solver's njmax <= 128
     assert contact_capacity(pusht4[2]) == (11, 44)
     # pusht_floor: two sphere feet on the floor (condim 3: 4 pyramidal rows each) and the
     # sphere pusher against two boxes (condim 1), all explicit pairs

@@ -162,7 +162,7 @@ def test_dense_address_and_unsupported_models(solver_setup):
     M = np.where(adr >= 0, d.M.numpy()[0][np.maximum(adr, 0)], 0.0)
     np.testing.assert_allclose(M, dense, rtol=1e-4, atol=1e-6)
     assert warp_solver.unsupported(m, NJMAX) is None
-    assert "64" in warp_solver.unsupported(m, 65)
+    assert "128" in warp_solver.unsupported(m, 129)
     for field, value, match in (("solver", int(mjw.SolverType.CG), "Newton"),
                                 ("cone", int(mjw.ConeType.ELLIPTIC), "elliptic"),
                                 ("noslip_iterations", 2, "noslip")):

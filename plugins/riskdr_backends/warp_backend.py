@@ -68,7 +68,8 @@ class WarpConfig(PluginConfig):
         "solve the constraints with riskdr's fused Newton solver (one kernel launch per "
         "step instead of MuJoCo Warp's ~50; the same method, results equal to the "
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
-        "Jacobian, nv <= 16, njmax <= 64; otherwise MuJoCo Warp's own solver"))
+        "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
+        "reason is printed once)"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "

@@ -96,6 +96,19 @@ def _warn_once(reason: str) -> None:
                                "(no pruning, no fused solver)", RuntimeWarning,
                                "riskdr_backends.warp", 0)
 
+def _note_fallback(part: str, reason: str) -> None:
+    """Print once per reason why a fused part is off for a model (MuJoCo Warp's own
+    kernels run instead): a one-line ``RuntimeWarning``."""
+    _warn_fallback(f"riskdr warp backend: the {part} is off for this model ({reason}); "
+                   "using MuJoCo Warp's own kernels for it")
+
+
+def _warn_fallback(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        warnings.warn_explicit(message, RuntimeWarning, "riskdr_backends.warp", 0)
+
+
 _OPT_SKIP = frozenset({"warn_overflow", "cone"})  # warnings: the engine's; cone: sizes rows
 
 
@@ -460,7 +473,9 @@ class WarpEngine:
         solve = None
         if self.fused_solver:
             self.fused_solver_reason = warp_solver.unsupported(model, self.njmax)
-            if self.fused_solver_reason is None:
+            if self.fused_solver_reason is not None:
+                _note_fallback("fused solver", self.fused_solver_reason)
+            else:
                 m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int,
                                  device=device)
                 solve = lambda m, d: warp_solver.solve(m, d, m_adr)  # noqa: E731

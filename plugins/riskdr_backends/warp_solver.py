@@ -30,8 +30,8 @@ MuJoCo Warp's to the solver's tolerance, not bit for bit (a different line-searc
 and no incremental Hessian updates); ``tests/test_warp_backend.py`` compares the two.
 
 :func:`unsupported` names why a model cannot use it (another solver, elliptic cones,
-sparse Jacobians, sleeping islands, the discrete integrator, noslip, or sizes whose
-registers would spill); the engine then keeps MuJoCo Warp's solver.
+sparse Jacobians, sleeping islands, the discrete integrator, noslip, or sizes beyond
+``MAX_NV`` dofs and ``MAX_NJMAX`` rows); the engine then keeps MuJoCo Warp's solver.
 """
 
 # no `from __future__ import annotations`: Warp resolves the @wp.func annotations (closure
@@ -45,8 +45,12 @@ import warp as wp
 from mujoco_warp._src import smooth as _smooth
 from mujoco_warp._src import types as _types
 
-MAX_NV = 16  # dofs: H (nv × nv) and its factor live in registers
-MAX_NJMAX = 64  # constraint rows per world: two register vectors of this length
+# The kernel is specialized to each model's (nv, njmax): small models keep everything in
+# registers; the largest sizes allowed here (contact-rich tasks: a hand with a free object,
+# ~24 dofs, ~128 rows) spill part of H and the row vectors to thread-local memory, which
+# costs time but not correctness.
+MAX_NV = 24  # dofs: H (nv × nv) and its factor, one thread per world
+MAX_NJMAX = 128  # constraint rows per world: two vectors of this length per thread
 # threads per block: each thread is one world's whole (serial) solve, so small blocks
 # spread the worlds over more SMs (2,048 worlds: 32 blocks instead of Warp's default 8)
 BLOCK_DIM = 64
