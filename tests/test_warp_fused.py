@@ -67,12 +67,15 @@ def _rollout(engine, group, qpos, qvel, ctrl, **parts):
         d.qacc_warmstart.zero_()
         d.act.zero_()
         d.time.zero_()
-        with _LaunchFilter(engine.pruned, group.zeroed, **parts):
+        with _LaunchFilter(engine.pruned, group.zeroed, **parts) as f:
             for u in ctrl:
                 d.ctrl.assign(u)
                 mjw.step(group.model, d)
                 qs.append(d.qpos.numpy().copy())
                 vs.append(d.qvel.numpy().copy())
+    # the fused parts given really ran, once per step, in place of MuJoCo Warp's
+    assert f.solves == len(ctrl) * ("solve" in parts)
+    assert f.tails == len(ctrl) * ("tail" in parts)
     return np.stack(qs), np.stack(vs)
 
 
@@ -143,3 +146,124 @@ def test_fused_solver_limits_and_the_printed_reason(monkeypatch):
     g.model.opt.solver = int(mjw.SolverType.NEWTON)
     assert warp_solver.unsupported(g.model, warp_solver.MAX_NJMAX) is None
     assert f"1..{warp_solver.MAX_NJMAX}" in warp_solver.unsupported(g.model, 129)
+
+
+def test_fused_tail_covers_every_task_and_matches_mujoco_warp(task_world):
+    """``STEPS`` steps from the task's start states with random controls: the fused
+    integration tail against MuJoCo Warp's integrator, both with MuJoCo Warp's solver."""
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_tail_reason is None, (name, engine.fused_tail_reason)
+    assert g.tail is not None
+    q0, v0 = _rollout(engine, g, qpos, qvel, ctrl)
+    q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, tail=g.tail)
+    assert np.isfinite(q1).all() and np.isfinite(v1).all()
+    dq, dv = np.abs(q1 - q0).max(), np.abs(v1 - v0).max()
+    vscale = np.abs(v0).max() + 1.0
+    print(f"{name}: max |dqpos| {dq:.2e}, max |dqvel| {dv:.2e} (scale {vscale:.2f})")
+    # the same integrator in float32 (a dense LU in place of MuJoCo Warp's block LDL):
+    # observed up to 1.5e-7 in qpos and 2e-6 in qvel (cube_rotate's fingers on the cube);
+    # 100x that leaves room for contact onsets amplifying rounding, far below any error
+    # in the terms (a missing damping or actuator derivative moves qvel by ~1e-2)
+    assert dq < 2e-5 and dv < 2e-4 * vscale, (name, dq, dv)
+
+
+SPIN_XML = """
+<mujoco>
+  <option timestep="0.005" integrator="{integrator}"/>
+  <default><geom contype="0" conaffinity="0"/></default>
+  <worldbody>
+    <body pos="0 0 1">
+      <joint type="free" damping="0.02"/>
+      <geom type="box" size="0.1 0.05 0.02" pos="0.05 0.02 0" mass="1"/>
+      <geom type="sphere" size="0.03" pos="-0.1 0 0.05" mass="0.3"/>
+    </body>
+    <body pos="1 0 1">
+      <joint type="ball" damping="0.05" armature="0.005"/>
+      <geom type="capsule" fromto="0 0 0 0.2 0.1 0" size="0.02"/>
+      <body pos="0.2 0.1 0">
+        <joint name="hinge" type="hinge" axis="0 1 0" damping="0.1"/>
+        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02"/>
+        <body pos="0.2 0 0">
+          <joint name="slide" type="slide" axis="1 0 0" damping="0.2" stiffness="20"
+                 armature="0.01"/>
+          <geom type="sphere" size="0.03"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <velocity joint="hinge" kv="0.5"/>
+    <general joint="slide" gaintype="affine" gainprm="1 0 0.3" biastype="affine"
+             biasprm="0 -2 -0.4" forcelimited="true" forcerange="-0.5 0.5"/>
+  </actuator>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("integrator", ["Euler", "implicitfast"])
+def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
+    """Every term of the tail at work: a free body with an offset centre of mass and no
+    symmetry spinning at 20 rad/s (its gyroscopic block), damping on free, ball, hinge and
+    slide joints, a velocity actuator and an affine one clamped by its force range."""
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_tail
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    mjm = mujoco.MjModel.from_xml_string(SPIN_XML.format(integrator=integrator))
+    n, steps = 2, 60
+    rng = np.random.default_rng(1)
+    qvel = np.zeros((n, mjm.nv), np.float32)
+    qvel[:, 3:6] = [[20.0, -7.0, 11.0], [-5.0, 18.0, 3.0]]  # the free body spins
+    qvel[:, 6:] = rng.uniform(-1, 1, (n, mjm.nv - 6))
+    ctrl = rng.uniform(-1, 1, (steps, n, mjm.nu)).astype(np.float32)
+    with wp.ScopedDevice("cpu"):
+        m = mjw.put_model(mjm)
+        assert warp_tail.unsupported(m) is None
+        tail = warp_tail.Tail(m, "cpu")
+        assert tail.nfree == 1
+        out = []
+        for fused in (False, True):
+            d = mjw.make_data(mjm, nworld=n, njmax=4)
+            d.qvel.assign(qvel)
+            force = []
+            with _LaunchFilter(frozenset(), frozenset(), None, tail if fused else None) as f:
+                for u in ctrl:
+                    d.ctrl.assign(u)
+                    mjw.step(m, d)
+                    force.append(d.actuator_force.numpy()[:, 1].copy())
+            assert f.tails == steps * fused
+            out.append((d.qpos.numpy(), d.qvel.numpy(), d.time.numpy(), np.array(force)))
+    (q0, v0, t0, f0), (q1, v1, t1, _) = out
+    assert (np.abs(f0) >= 0.5 - 1e-6).any()  # the affine actuator hits its force range
+    np.testing.assert_allclose(t1, t0, rtol=1e-6)
+    np.testing.assert_allclose(q1, q0, atol=2e-5)
+    np.testing.assert_allclose(v1, v0, atol=2e-4 * (np.abs(v0).max() + 1.0))
+    # the quaternions stay unit quaternions
+    np.testing.assert_allclose(np.linalg.norm(q1[:, 3:7], axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(q1[:, 7:11], axis=1), 1.0, atol=1e-6)
+
+
+def test_fused_tail_reasons():
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_tail
+
+    def reason(xml_integrator="implicitfast", extra="", fields=()):
+        mjm = mujoco.MjModel.from_xml_string(
+            SPIN_XML.format(integrator=xml_integrator).replace("</mujoco>",
+                                                               extra + "</mujoco>"))
+        with wp.ScopedDevice("cpu"):
+            return warp_tail.unsupported(mjw.put_model(mjm), fields)
+
+    assert reason() is None and reason("Euler") is None
+    assert "RK4" in reason("RK4")
+    assert "IMPLICIT" in reason("implicit")
+    assert "tendon" in reason(extra='<tendon><fixed name="t"><joint joint="hinge" coef="1"/>'
+                                    '</fixed></tendon>')
+    assert "na = 1" in reason(extra='<actuator><general joint="hinge" dyntype="filter" '
+                                    'dynprm="0.1"/></actuator>')
+    assert "actuator_damping" in reason(fields=("actuator_damping",))
+

@@ -70,6 +70,14 @@ class WarpConfig(PluginConfig):
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
         "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
         "reason is printed once)"))
+    fused_tail: bool = Field(True, description=(
+        "integrate with riskdr's fused integration tail (one kernel launch per step "
+        "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "
+        "derivative, its factor-solve, the velocity, position and time updates; the same "
+        "integrator, states equal to float32 rounding) where the model allows it: Euler "
+        "or implicitfast, nv <= 24, no activations, tendons, fluids or flex, joint "
+        "actuators with affine gain/bias; otherwise MuJoCo Warp's own (the reason is "
+        "printed once)"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -188,7 +196,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                max_cached=config.max_cached, opt=config.opt,
                                streams=config.streams,
                                prune=config.prune,
-                               fused_solver=config.fused_solver)  # the engine checks opt
+                               fused_solver=config.fused_solver,
+                               fused_tail=config.fused_tail)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

@@ -55,11 +55,12 @@ wp.config.quiet = True
 TESTED_MUJOCO_WARP: tuple[str, ...] = ("4.0.0",)
 
 try:  # MuJoCo Warp internals: a future layout must not break the plain path
+    from mujoco_warp._src import forward as _mjw_forward
     from mujoco_warp._src import solver as _mjw_solver
 
-    from riskdr_backends import warp_solver
+    from riskdr_backends import warp_solver, warp_tail
 except Exception as _exc:
-    _mjw_solver = warp_solver = None
+    _mjw_solver = _mjw_forward = warp_solver = warp_tail = None
     _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
 else:
     _INTERNALS_ERROR = ""
@@ -81,7 +82,7 @@ def patches_unsupported() -> str | None:
     if v not in TESTED_MUJOCO_WARP:
         return (f"mujoco-warp {v} is not a version riskdr's warp patches were tested on "
                 f"({', '.join(TESTED_MUJOCO_WARP)})")
-    if _mjw_solver is None or warp_solver is None:
+    if _mjw_solver is None or warp_solver is None or warp_tail is None:
         return f"mujoco-warp {v}'s internals did not import ({_INTERNALS_ERROR})"
     return None
 
@@ -93,7 +94,7 @@ def _warn_once(reason: str) -> None:
     if reason not in _WARNED:
         _WARNED.add(reason)
         warnings.warn_explicit(f"{reason}; using MuJoCo Warp's own solver and launches "
-                               "(no pruning, no fused solver)", RuntimeWarning,
+                               "(no pruning, no fused kernels)", RuntimeWarning,
                                "riskdr_backends.warp", 0)
 
 def _note_fallback(part: str, reason: str) -> None:
@@ -254,21 +255,25 @@ def prunable_zeroes(model: Any, pruned: frozenset[tuple[str, str]]) -> frozenset
 
 class _LaunchFilter:
     """While entered, ``warp.launch`` skips the kernels ``pruned`` (``(module, key)``
-    pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``), and, if
+    pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``); if
     ``solve`` is given, MuJoCo Warp's constraint solver (``solver.solve(m, d)``) is
-    replaced by ``solve(m, d)``; all three only when called from this thread: every other
-    launch, memset and solve (other threads, other kernels and arrays) goes through
-    unchanged. Counts what it skipped in :attr:`skipped` (kernel keys) and
-    :attr:`skipped_zeroes` (array ids), and the replaced solves in :attr:`solves`."""
+    replaced by ``solve(m, d)``, and if ``tail`` is given, its integrators after the
+    solver (``forward.euler(m, d)``, ``forward.implicit(m, d)``) by ``tail(m, d)``; all of
+    it only when called from this thread: every other launch, memset, solve and
+    integration (other threads, other kernels and arrays) goes through unchanged. Counts
+    what it skipped in :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array
+    ids), the replaced solves in :attr:`solves` and integrations in :attr:`tails`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]],
-                 zeroed: frozenset[int] = frozenset(), solve: Any = None):
+                 zeroed: frozenset[int] = frozenset(), solve: Any = None,
+                 tail: Any = None):
         self.pruned = pruned
         self.zeroed = zeroed
         self.solve = solve
-        self.solves = 0
+        self.tail = tail
+        self.solves = self.tails = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -308,6 +313,24 @@ class _LaunchFilter:
                 return fused(m, d)
 
             _mjw_solver.solve = solve
+        self._integrators = {name: getattr(_mjw_forward, name, None)
+                             for name in ("euler", "implicit")}
+        if self.tail is not None:
+            tail = self.tail
+
+            def integrator(name: str) -> Any:
+                upstream_integrator = self._integrators[name]
+
+                def integrate(m: Any, d: Any) -> None:
+                    if threading.get_ident() != thread:
+                        return upstream_integrator(m, d)
+                    self.tails += 1
+                    return tail(m, d)
+
+                return integrate
+
+            for name in self._integrators:
+                setattr(_mjw_forward, name, integrator(name))
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -315,6 +338,9 @@ class _LaunchFilter:
         wp.array.zero_ = self._zero
         if _mjw_solver is not None:
             _mjw_solver.solve = self._solve
+        if _mjw_forward is not None:
+            for name, upstream in self._integrators.items():
+                setattr(_mjw_forward, name, upstream)
         self._lock.release()
 
 
@@ -335,6 +361,7 @@ class _Group:
     views: list[tuple[Any, int]]  # (float view of a model field (W_g, n_f), offset in theta)
     zeroed: frozenset[int] = frozenset()  # ids of data arrays whose zero_() is skipped
     solve: Any = None  # the fused constraint solver's solve(m, d), None: MuJoCo Warp's
+    tail: Any = None  # the fused integration tail's tail(m, d), None: MuJoCo Warp's
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -398,12 +425,16 @@ class WarpEngine:
         kernel per step instead of MuJoCo Warp's ~50) where the model allows it
         (:attr:`fused_solver_reason` says why not); the same Newton method, results equal
         to the solver's tolerance.
+      fused_tail: integrate with :mod:`riskdr_backends.warp_tail` (one kernel per step
+        instead of MuJoCo Warp's ~10-14 after the solver) where the model allows it
+        (:attr:`fused_tail_reason` says why not); the same integrator, states equal to
+        float32 rounding.
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
-                 prune: bool = True, fused_solver: bool = True):
+                 prune: bool = True, fused_solver: bool = True, fused_tail: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -415,15 +446,20 @@ class WarpEngine:
         #: why the patches of MuJoCo Warp internals are off (None: allowed on this version)
         self.patches_reason = patches_unsupported()
         if self.patches_reason is not None:
-            if prune or fused_solver:
+            if prune or fused_solver or fused_tail:
                 _warn_once(self.patches_reason)
-            prune = fused_solver = False
+            prune = fused_solver = fused_tail = False
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
         #: why the fused solver is not used (None: it is; set once a model is built)
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
+        self.fused_tail = bool(fused_tail)
+        #: why the fused integration tail is not used (None: it is; set once a model is
+        #: built)
+        self.fused_tail_reason: str | None = (
+            None if fused_tail else self.patches_reason or "turned off")
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -479,8 +515,15 @@ class WarpEngine:
                 m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int,
                                  device=device)
                 solve = lambda m, d: warp_solver.solve(m, d, m_adr)  # noqa: E731
+        tail = None
+        if self.fused_tail:
+            self.fused_tail_reason = warp_tail.unsupported(model, self.fields)
+            if self.fused_tail_reason is not None:
+                _note_fallback("fused integration tail", self.fused_tail_reason)
+            else:
+                tail = warp_tail.Tail(model, device)
         return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
-                      solve=solve)
+                      solve=solve, tail=tail)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -519,8 +562,9 @@ class WarpEngine:
             for group in b.groups:
                 self._steps(b, group, after_step)
             return
-        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve)
-                 if self.pruned or g.zeroed or g.solve else contextlib.nullcontext())
+        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve, g.tail)
+                 if self.pruned or g.zeroed or g.solve or g.tail
+                 else contextlib.nullcontext())
         with prune:
             self._launch_steps(b, g, after_step)
 
