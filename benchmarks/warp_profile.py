@@ -5,11 +5,15 @@ Usage::
     python benchmarks/warp_profile.py [-K 128] [-R 16] [--repeats 20] [--top 25]
                                       [--streams N] [--opt KEY=VALUE ...]
                                       [--no-prune] [--no-fused-solver]
+                                      [--no-fused-tail] [--task NAME]
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
     python benchmarks/warp_profile.py -R 16 --compare-solvers
+    python benchmarks/warp_profile.py -R 16 --compare-tail
+    python benchmarks/warp_profile.py -K 8 -R 2 --count-launches [--task NAME]
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
-(Push-T, seed 1's state and domains, the first replan's tapes) × ``H = 50`` steps. Prints
+(Push-T unless ``--task`` names another registered task; seed 1's state and domains, the
+first replan's tapes) × ``H = 50`` steps. Prints
 one JSON object with
 
 * ``graph_ms``: median wall time of one rollout replayed from its CUDA graph;
@@ -30,7 +34,8 @@ one JSON object with
   ``MEM_FREE``, ``MEMSET``, ...; the outer graph, not the solver loop's body).
 
 ``--no-prune`` launches every kernel (the backend's ``prune = false``); ``--no-fused-solver``
-runs MuJoCo Warp's own constraint solver (``fused_solver = false``).
+runs MuJoCo Warp's own constraint solver (``fused_solver = false``); ``--no-fused-tail``
+MuJoCo Warp's own integration after the solver (``fused_tail = false``).
 
 ``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
 gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
@@ -50,6 +55,15 @@ error against a 50-iteration solve at tolerance 1e-12).
 ``--compare-solvers`` instead prints one JSON object: the same rollout (uncaptured) with the
 fused constraint solver and with MuJoCo Warp's own, ``max_abs_dqpos`` / ``max_abs_dqvel``
 (over all worlds and steps), ``max_final_pos_err_m`` and both solvers' iteration counts.
+``--compare-tail`` does the same for the fused integration tail against MuJoCo Warp's
+integration (``max_abs_dqpos``, ``max_abs_dqvel``).
+
+``--count-launches`` (CPU or GPU) instead prints one JSON object per engine setting
+(MuJoCo Warp's own path; pruning; pruning and the fused solver; pruning, the fused solver
+and the fused tail): the kernel launches of one ``mujoco_warp`` step that do work
+(``launches_per_step``; Warp skips zero-size launches, which make no graph node), its
+memsets and copies (``memsets_per_step``, ``copies_per_step``), and the launches by
+MuJoCo Warp module. Each launch, memset and copy is one node of the captured graph.
 """
 
 from __future__ import annotations
@@ -207,6 +221,91 @@ def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) 
           flush=True)
 
 
+def _compare_tail(engine: object, b: object, W: int, H: int, device: object) -> None:
+    """One JSON row: the rollout with the fused integration tail against MuJoCo Warp's."""
+    if engine.fused_tail_reason is not None:
+        raise SystemExit(f"the fused tail is off: {engine.fused_tail_reason}")
+    runs = {}
+    for fused in (True, False):
+        s = _fresh(engine, b, W, H, device)
+        if not fused:
+            for g in s.groups:
+                g.tail = None
+        engine._steps(s)
+        runs[fused] = s.out_q.numpy(), s.out_v.numpy()
+    (q1, v1), (q0, v0) = runs[True], runs[False]
+    print(json.dumps({"worlds": W, "steps": H,
+                      "max_abs_dqpos": float(np.abs(q1 - q0).max()),
+                      "max_abs_dqvel": float(np.abs(v1 - v0).max()),
+                      "max_abs_qvel": float(np.abs(v0).max())}), flush=True)
+
+
+def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
+    """Launches that do work, memsets and copies of one ``mujoco_warp`` step of group
+    ``g`` under the engine's filter (which wraps the counters), and launches by module."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    counts = {"launch": 0, "memset": 0, "copy": 0}
+    by_module: collections.Counter[str] = collections.Counter()
+    launch, zero, copy = wp.launch, wp.array.zero_, wp.copy
+
+    def counted_launch(kernel: object, *args: object, **kwargs: object) -> object:
+        dim = kwargs.get("dim", args[0] if args else 0)
+        if int(np.prod(dim)) > 0:
+            counts["launch"] += 1
+            by_module[getattr(getattr(kernel, "func", None), "__module__", "?")] += 1
+        return launch(kernel, *args, **kwargs)
+
+    def counted_zero(array: object) -> object:
+        counts["memset"] += 1
+        return zero(array)
+
+    def counted_copy(*args: object, **kwargs: object) -> object:
+        counts["copy"] += 1
+        return copy(*args, **kwargs)
+
+    wp.launch, wp.array.zero_, wp.copy = counted_launch, counted_zero, counted_copy
+    try:
+        with wp.ScopedDevice(device), _LaunchFilter(engine.pruned, g.zeroed, g.solve,
+                                                    g.tail):
+            mjw.step(g.model, g.data)
+    finally:
+        wp.launch, wp.array.zero_, wp.copy = launch, zero, copy
+    return counts, {k.removeprefix("mujoco_warp._src."): v
+                    for k, v in by_module.most_common()}
+
+
+def _count_launches(engine: object, b: object, W: int, H: int, device: object) -> None:
+    """One JSON row per engine setting: real launches, memsets and copies per step."""
+    settings = [("mujoco_warp", False, False, False), ("prune", True, False, False),
+                ("prune+fused_solver", True, True, False),
+                ("prune+fused_solver+fused_tail", True, True, True)]
+    pruned = engine.pruned
+    for name, prune, solver, tail in settings:
+        s = _fresh(engine, b, W, H, device)
+        g = s.groups[0]
+        if (solver and g.solve is None) or (tail and g.tail is None):
+            print(json.dumps({"setting": name, "skipped": engine.fused_solver_reason
+                              or engine.fused_tail_reason}), flush=True)
+            continue
+        if not prune:
+            engine.pruned, g.zeroed = frozenset(), frozenset()
+        if not solver:
+            g.solve = None
+        if not tail:
+            g.tail = None
+        try:
+            counts, by_module = _count_step(engine, g, device)
+        finally:
+            engine.pruned = pruned
+        print(json.dumps({"setting": name, "worlds": W, "launches_per_step": counts["launch"],
+                          "memsets_per_step": counts["memset"],
+                          "copies_per_step": counts["copy"], "by_module": by_module}),
+              flush=True)
+
+
 def _iterations_sweep(engine: object, b: object, W: int, H: int, device: object,
                       caps: list[int]) -> None:
     """One JSON row per iteration cap: solver iterations launched and the states' error."""
@@ -243,8 +342,15 @@ def main() -> None:
     ap.add_argument("--no-prune", action="store_true", help="backend config prune = false")
     ap.add_argument("--no-fused-solver", action="store_true",
                     help="backend config fused_solver = false (MuJoCo Warp's own solver)")
+    ap.add_argument("--no-fused-tail", action="store_true",
+                    help="backend config fused_tail = false (MuJoCo Warp's own integration)")
+    ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
     ap.add_argument("--compare-solvers", action="store_true",
                     help="the rollout's states with the fused solver against MuJoCo Warp's")
+    ap.add_argument("--compare-tail", action="store_true",
+                    help="the rollout's states with the fused tail against MuJoCo Warp's")
+    ap.add_argument("--count-launches", action="store_true",
+                    help="launches, memsets and copies per step, per engine setting")
     ap.add_argument("--iterations-sweep", default=None, metavar="CAPS",
                     help="comma-separated Newton iteration caps, e.g. 3,4,5,6")
     args = ap.parse_args()
@@ -255,7 +361,8 @@ def main() -> None:
     K, R = args.samples, max(args.domains, 1)
     w = bench.workload("warp", K, args.domains, args.horizon, 6,
                         {"opt": opt, "streams": args.streams, "prune": not args.no_prune,
-                         "fused_solver": not args.no_fused_solver}, 1)
+                         "fused_solver": not args.no_fused_solver,
+                         "fused_tail": not args.no_fused_tail}, 1, task=args.task)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
@@ -274,6 +381,12 @@ def main() -> None:
 
     if args.compare_solvers:
         _compare_solvers(engine, b, W, H, device)
+        return
+    if args.compare_tail:
+        _compare_tail(engine, b, W, H, device)
+        return
+    if args.count_launches:
+        _count_launches(engine, b, W, H, device)
         return
     if args.iterations_sweep:
         caps = [int(c) for c in args.iterations_sweep.split(",")]
@@ -295,7 +408,9 @@ def main() -> None:
     row: dict[str, object] = {"worlds": W, "steps": H, "opt": opt, "device": str(device),
                               "streams": len(b.groups), "graph": bool(b.graph),
                               "prune": not args.no_prune,
-                              "fused_solver": engine.fused_solver_reason is None}
+                              "fused_solver": engine.fused_solver_reason is None,
+                              "fused_tail": engine.fused_tail_reason is None,
+                              "task": args.task}
     row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
     replay = b.graph and device.is_cuda
     if replay:  # before any FFI call: see graph_event_ms_after_ffi
