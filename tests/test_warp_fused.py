@@ -7,7 +7,10 @@ worlds from the task's own random start states driven by random controls into co
 * the fused constraint solver (``riskdr_backends.warp_solver``) applies to the task and,
   converged, solves the same constraint problems as MuJoCo Warp's Newton solver;
 * the fused integration tail (``riskdr_backends.warp_tail``) gives MuJoCo Warp's states
-  over a few dozen steps.
+  over a few dozen steps;
+* the fused velocity stage (``riskdr_backends.warp_velocity``) writes MuJoCo Warp's
+  velocity, actuation and smooth-acceleration quantities, and all fused parts together
+  give the fused solver's states.
 """
 
 from __future__ import annotations
@@ -54,7 +57,7 @@ def _start(task_name: str, model, seed: int = 0):
 
 def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     """``qpos (STEPS + 1, W, nq)``, ``qvel`` of ``mjw.step`` under the engine's filter with
-    the fused ``parts`` given (``solve=``, ``tail=``; None: MuJoCo Warp's own)."""
+    the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``; else MuJoCo Warp's)."""
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends.warp_engine import _LaunchFilter
@@ -76,6 +79,7 @@ def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     # the fused parts given really ran, once per step, in place of MuJoCo Warp's
     assert f.solves == len(ctrl) * ("solve" in parts)
     assert f.tails == len(ctrl) * ("tail" in parts)
+    assert f.velocities == len(ctrl) * ("velocity" in parts)
     return np.stack(qs), np.stack(vs)
 
 
@@ -177,7 +181,7 @@ SPIN_XML = """
       <geom type="box" size="0.1 0.05 0.02" pos="0.05 0.02 0" mass="1"/>
       <geom type="sphere" size="0.03" pos="-0.1 0 0.05" mass="0.3"/>
     </body>
-    <body pos="1 0 1">
+    <body pos="1 0 1" gravcomp="0.5">
       <joint type="ball" damping="0.05" armature="0.005"/>
       <geom type="capsule" fromto="0 0 0 0.2 0.1 0" size="0.02"/>
       <body pos="0.2 0.1 0">
@@ -202,13 +206,16 @@ SPIN_XML = """
 
 @pytest.mark.parametrize("integrator", ["Euler", "implicitfast"])
 def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
-    """Every term of the tail at work: a free body with an offset centre of mass and no
-    symmetry spinning at 20 rad/s (its gyroscopic block), damping on free, ball, hinge and
-    slide joints, a velocity actuator and an affine one clamped by its force range."""
+    """Every term of the tail and the velocity stage at work: a free body with an offset
+    centre of mass and no symmetry spinning at 20 rad/s (its gyroscopic block, its
+    Coriolis forces), damping on free, ball, hinge and slide joints, gravity compensation,
+    a velocity actuator and an affine one (gain and bias on length and velocity) clamped by
+    its force range. MuJoCo Warp's own path against the fused tail alone and against the
+    fused solver, velocity stage and tail together."""
     import mujoco
     import mujoco_warp as mjw
     import warp as wp
-    from riskdr_backends import warp_tail
+    from riskdr_backends import warp_solver, warp_tail, warp_velocity
     from riskdr_backends.warp_engine import _LaunchFilter
 
     mjm = mujoco.MjModel.from_xml_string(SPIN_XML.format(integrator=integrator))
@@ -221,28 +228,39 @@ def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
     with wp.ScopedDevice("cpu"):
         m = mjw.put_model(mjm)
         assert warp_tail.unsupported(m) is None
+        assert warp_velocity.unsupported(m) is None
         tail = warp_tail.Tail(m, "cpu")
         assert tail.nfree == 1
+        m_adr = wp.array(warp_solver.dense_m_address(m), dtype=int)
+        velocity = warp_velocity.Velocity(m, "cpu")
         out = []
-        for fused in (False, True):
+        for parts in ((), ("tail",), ("solve", "tail", "velocity")):
             d = mjw.make_data(mjm, nworld=n, njmax=4)
             d.qvel.assign(qvel)
             force = []
-            with _LaunchFilter(frozenset(), frozenset(), None, tail if fused else None) as f:
+            with _LaunchFilter(frozenset(), frozenset(),
+                               (lambda mm, dd: warp_solver.solve(mm, dd, m_adr))
+                               if "solve" in parts else None,
+                               tail if "tail" in parts else None,
+                               velocity if "velocity" in parts else None) as f:
                 for u in ctrl:
                     d.ctrl.assign(u)
                     mjw.step(m, d)
                     force.append(d.actuator_force.numpy()[:, 1].copy())
-            assert f.tails == steps * fused
+            assert f.tails == steps * ("tail" in parts)
+            assert f.velocities == steps * ("velocity" in parts)
             out.append((d.qpos.numpy(), d.qvel.numpy(), d.time.numpy(), np.array(force)))
-    (q0, v0, t0, f0), (q1, v1, t1, _) = out
+    q0, v0, t0, f0 = out[0]
     assert (np.abs(f0) >= 0.5 - 1e-6).any()  # the affine actuator hits its force range
-    np.testing.assert_allclose(t1, t0, rtol=1e-6)
-    np.testing.assert_allclose(q1, q0, atol=2e-5)
-    np.testing.assert_allclose(v1, v0, atol=2e-4 * (np.abs(v0).max() + 1.0))
-    # the quaternions stay unit quaternions
-    np.testing.assert_allclose(np.linalg.norm(q1[:, 3:7], axis=1), 1.0, atol=1e-6)
-    np.testing.assert_allclose(np.linalg.norm(q1[:, 7:11], axis=1), 1.0, atol=1e-6)
+    assert (np.abs(f0) < 0.5 - 1e-3).any()  # and works inside it
+    for q1, v1, t1, f1 in out[1:]:
+        np.testing.assert_allclose(t1, t0, rtol=1e-6)
+        np.testing.assert_allclose(q1, q0, atol=2e-5)
+        np.testing.assert_allclose(v1, v0, atol=2e-4 * (np.abs(v0).max() + 1.0))
+        np.testing.assert_allclose(f1, f0, atol=2e-4)
+        # the quaternions stay unit quaternions
+        np.testing.assert_allclose(np.linalg.norm(q1[:, 3:7], axis=1), 1.0, atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(q1[:, 7:11], axis=1), 1.0, atol=1e-6)
 
 
 def test_fused_tail_reasons():
@@ -267,3 +285,55 @@ def test_fused_tail_reasons():
                                     'dynprm="0.1"/></actuator>')
     assert "actuator_damping" in reason(fields=("actuator_damping",))
 
+
+
+_STAGE = ("actuator_velocity", "cvel", "cdof_dot", "cacc", "cfrc_int", "qfrc_damper",
+          "qfrc_gravcomp", "qfrc_passive", "qfrc_bias", "actuator_force", "qfrc_actuator",
+          "qfrc_smooth", "qacc_smooth")
+
+
+def test_fused_velocity_stage_covers_every_task_and_matches_mujoco_warp(task_world):
+    """The fused velocity stage writes what MuJoCo Warp's velocity, actuation and
+    smooth-acceleration stages write (its outputs are NaN before it runs), and the states
+    over ``STEPS`` steps with everything fused equal MuJoCo Warp's path's."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_velocity_reason is None, (name, engine.fused_velocity_reason)
+    assert g.velocity is not None
+    d = g.data
+    saved = {k: getattr(d, k).numpy().copy() for k in ("qpos", "qvel", "qacc_warmstart")}
+    out = []
+    for velocity in (None, g.velocity):
+        with wp.ScopedDevice("cpu"):
+            for k, v in saved.items():
+                getattr(d, k).assign(v)
+            if velocity is not None:
+                for k in _STAGE:
+                    getattr(d, k).fill_(float("nan"))
+            with _LaunchFilter(engine.pruned, g.zeroed, g.solve, None, velocity) as f:
+                mjw.forward(g.model, d)
+            assert f.velocities == (velocity is not None)
+            out.append({k: getattr(d, k).numpy().copy() for k in _STAGE})
+    up, fu = out
+    for k in _STAGE:
+        # the same operations in float32, the subtree sums and the solve in another order:
+        # observed equal to the bit but for cfrc_int (2e-9) and qacc_smooth (1e-7 of its
+        # scale, Cholesky instead of MuJoCo Warp's per-tree LDL)
+        scale = np.abs(up[k]).max() + 1e-6
+        assert np.isfinite(fu[k]).all(), (name, k)
+        assert np.abs(fu[k] - up[k]).max() <= 1e-5 * scale, (name, k)
+    q0, v0 = _rollout(engine, g, qpos, qvel, ctrl)
+    q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve, tail=g.tail,
+                      velocity=g.velocity)
+    q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
+    # everything fused against the fused solver alone (the velocity stage and the tail
+    # agree to rounding, as above) and against MuJoCo Warp's own path (its solver stops
+    # iterating at other points: the solver's tolerance, not rounding)
+    vscale = np.abs(v2).max() + 1.0
+    assert np.abs(q1 - q2).max() < 2e-5 and np.abs(v1 - v2).max() < 2e-4 * vscale, name
+    assert np.isfinite(q0).all()
+    print(f"{name}: all fused vs MuJoCo Warp: |dqpos| {np.abs(q1 - q0).max():.1e}, "
+          f"|dqvel| {np.abs(v1 - v0).max():.1e}")

@@ -78,6 +78,13 @@ class WarpConfig(PluginConfig):
         "or implicitfast, nv <= 24, no activations, tendons, fluids or flex, joint "
         "actuators with affine gain/bias; otherwise MuJoCo Warp's own (the reason is "
         "printed once)"))
+    fused_velocity: bool = Field(True, description=(
+        "run each step's velocity, actuation and smooth-acceleration stages (actuator "
+        "velocities, body velocities, passive forces, Newton-Euler bias forces, actuator "
+        "forces, qfrc_smooth and its solve) as one riskdr kernel instead of MuJoCo Warp's "
+        "~15 launches; the same quantities to float32 rounding; where the model allows it "
+        "(the fused tail's conditions, no sensors, springs or adhesion) and the fused "
+        "solver is on; otherwise MuJoCo Warp's own (the reason is printed once)"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -197,7 +204,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                streams=config.streams,
                                prune=config.prune,
                                fused_solver=config.fused_solver,
-                               fused_tail=config.fused_tail)  # the engine checks opt
+                               fused_tail=config.fused_tail,
+                               fused_velocity=config.fused_velocity)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

@@ -58,9 +58,9 @@ try:  # MuJoCo Warp internals: a future layout must not break the plain path
     from mujoco_warp._src import forward as _mjw_forward
     from mujoco_warp._src import solver as _mjw_solver
 
-    from riskdr_backends import warp_solver, warp_tail
+    from riskdr_backends import warp_solver, warp_tail, warp_velocity
 except Exception as _exc:
-    _mjw_solver = _mjw_forward = warp_solver = warp_tail = None
+    _mjw_solver = _mjw_forward = warp_solver = warp_tail = warp_velocity = None
     _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
 else:
     _INTERNALS_ERROR = ""
@@ -82,7 +82,7 @@ def patches_unsupported() -> str | None:
     if v not in TESTED_MUJOCO_WARP:
         return (f"mujoco-warp {v} is not a version riskdr's warp patches were tested on "
                 f"({', '.join(TESTED_MUJOCO_WARP)})")
-    if _mjw_solver is None or warp_solver is None or warp_tail is None:
+    if _mjw_solver is None or warp_velocity is None:
         return f"mujoco-warp {v}'s internals did not import ({_INTERNALS_ERROR})"
     return None
 
@@ -257,23 +257,28 @@ class _LaunchFilter:
     """While entered, ``warp.launch`` skips the kernels ``pruned`` (``(module, key)``
     pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``); if
     ``solve`` is given, MuJoCo Warp's constraint solver (``solver.solve(m, d)``) is
-    replaced by ``solve(m, d)``, and if ``tail`` is given, its integrators after the
-    solver (``forward.euler(m, d)``, ``forward.implicit(m, d)``) by ``tail(m, d)``; all of
-    it only when called from this thread: every other launch, memset, solve and
-    integration (other threads, other kernels and arrays) goes through unchanged. Counts
-    what it skipped in :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array
-    ids), the replaced solves in :attr:`solves` and integrations in :attr:`tails`."""
+    replaced by ``solve(m, d)``, if ``tail`` is given, its integrators after the solver
+    (``forward.euler(m, d)``, ``forward.implicit(m, d)``) by ``tail(m, d)``, and if
+    ``velocity`` is given, its velocity stage (``forward.fwd_velocity``) by
+    ``velocity(m, d)`` and the actuation and smooth-acceleration stages after it
+    (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing; all of it only
+    when called from this thread: every other launch, memset, solve and stage (other
+    threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
+    :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
+    solves in :attr:`solves`, integrations in :attr:`tails` and velocity stages in
+    :attr:`velocities`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]],
                  zeroed: frozenset[int] = frozenset(), solve: Any = None,
-                 tail: Any = None):
+                 tail: Any = None, velocity: Any = None):
         self.pruned = pruned
         self.zeroed = zeroed
         self.solve = solve
         self.tail = tail
-        self.solves = self.tails = 0
+        self.velocity = velocity
+        self.solves = self.tails = self.velocities = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -313,24 +318,29 @@ class _LaunchFilter:
                 return fused(m, d)
 
             _mjw_solver.solve = solve
-        self._integrators = {name: getattr(_mjw_forward, name, None)
-                             for name in ("euler", "implicit")}
+        self._stages = {name: getattr(_mjw_forward, name, None)
+                        for name in ("euler", "implicit", "fwd_velocity", "fwd_actuation",
+                                     "fwd_acceleration")}
+
+        def swap(name: str, fused: Any, counter: str | None) -> None:
+            upstream_stage = self._stages[name]
+
+            def stage(m: Any, d: Any, *args: Any, **kwargs: Any) -> None:
+                if threading.get_ident() != thread:
+                    return upstream_stage(m, d, *args, **kwargs)
+                if counter is not None:
+                    setattr(self, counter, getattr(self, counter) + 1)
+                return fused(m, d)
+
+            setattr(_mjw_forward, name, stage)
+
         if self.tail is not None:
-            tail = self.tail
-
-            def integrator(name: str) -> Any:
-                upstream_integrator = self._integrators[name]
-
-                def integrate(m: Any, d: Any) -> None:
-                    if threading.get_ident() != thread:
-                        return upstream_integrator(m, d)
-                    self.tails += 1
-                    return tail(m, d)
-
-                return integrate
-
-            for name in self._integrators:
-                setattr(_mjw_forward, name, integrator(name))
+            swap("euler", self.tail, "tails")
+            swap("implicit", self.tail, "tails")
+        if self.velocity is not None:
+            swap("fwd_velocity", self.velocity, "velocities")
+            swap("fwd_actuation", _nothing, None)
+            swap("fwd_acceleration", _nothing, None)
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -339,9 +349,13 @@ class _LaunchFilter:
         if _mjw_solver is not None:
             _mjw_solver.solve = self._solve
         if _mjw_forward is not None:
-            for name, upstream in self._integrators.items():
+            for name, upstream in self._stages.items():
                 setattr(_mjw_forward, name, upstream)
         self._lock.release()
+
+
+def _nothing(m: Any, d: Any) -> None:
+    """A stage the fused velocity stage has already done."""
 
 
 def _float_view(a: Any, rows: int) -> Any:
@@ -362,6 +376,7 @@ class _Group:
     zeroed: frozenset[int] = frozenset()  # ids of data arrays whose zero_() is skipped
     solve: Any = None  # the fused constraint solver's solve(m, d), None: MuJoCo Warp's
     tail: Any = None  # the fused integration tail's tail(m, d), None: MuJoCo Warp's
+    velocity: Any = None  # the fused velocity stage's velocity(m, d), None: MuJoCo Warp's
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -429,12 +444,18 @@ class WarpEngine:
         instead of MuJoCo Warp's ~10-14 after the solver) where the model allows it
         (:attr:`fused_tail_reason` says why not); the same integrator, states equal to
         float32 rounding.
+      fused_velocity: run the step's velocity, actuation and smooth-acceleration stages
+        with :mod:`riskdr_backends.warp_velocity` (one kernel per step instead of MuJoCo
+        Warp's ~15) where the model allows it and the fused solver is on
+        (:attr:`fused_velocity_reason` says why not); the same quantities to float32
+        rounding.
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
-                 prune: bool = True, fused_solver: bool = True, fused_tail: bool = True):
+                 prune: bool = True, fused_solver: bool = True, fused_tail: bool = True,
+                 fused_velocity: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -446,9 +467,9 @@ class WarpEngine:
         #: why the patches of MuJoCo Warp internals are off (None: allowed on this version)
         self.patches_reason = patches_unsupported()
         if self.patches_reason is not None:
-            if prune or fused_solver or fused_tail:
+            if prune or fused_solver or fused_tail or fused_velocity:
                 _warn_once(self.patches_reason)
-            prune = fused_solver = fused_tail = False
+            prune = fused_solver = fused_tail = fused_velocity = False
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
@@ -460,6 +481,10 @@ class WarpEngine:
         #: built)
         self.fused_tail_reason: str | None = (
             None if fused_tail else self.patches_reason or "turned off")
+        self.fused_velocity = bool(fused_velocity)
+        #: why the fused velocity stage is not used (None: it is; set once a model is built)
+        self.fused_velocity_reason: str | None = (
+            None if fused_velocity else self.patches_reason or "turned off")
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -522,8 +547,18 @@ class WarpEngine:
                 _note_fallback("fused integration tail", self.fused_tail_reason)
             else:
                 tail = warp_tail.Tail(model, device)
+        velocity = None
+        if self.fused_velocity:
+            self.fused_velocity_reason = (
+                "it needs the fused solver (MuJoCo Warp's solver reads the factor of M "
+                "that the fused stage does not write)" if solve is None
+                else warp_velocity.unsupported(model, self.fields))
+            if self.fused_velocity_reason is not None:
+                _note_fallback("fused velocity stage", self.fused_velocity_reason)
+            else:
+                velocity = warp_velocity.Velocity(model, device)
         return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
-                      solve=solve, tail=tail)
+                      solve=solve, tail=tail, velocity=velocity)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -562,8 +597,8 @@ class WarpEngine:
             for group in b.groups:
                 self._steps(b, group, after_step)
             return
-        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve, g.tail)
-                 if self.pruned or g.zeroed or g.solve or g.tail
+        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve, g.tail, g.velocity)
+                 if self.pruned or g.zeroed or g.solve or g.tail or g.velocity
                  else contextlib.nullcontext())
         with prune:
             self._launch_steps(b, g, after_step)
