@@ -209,8 +209,8 @@ def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) 
     for fused in (True, False):
         s = _fresh(engine, b, W, H, device)
         if not fused:
-            for g in s.groups:
-                g.solve = None
+            for g in s.groups:  # the fused velocity stage runs only with the fused solver
+                g.solve = g.velocity = None
         runs[fused] = _steps_niter(engine, s, W, H), s.out_q.numpy(), s.out_v.numpy()
     (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
     print(json.dumps({"worlds": W, "steps": H,
