@@ -9,8 +9,9 @@ worlds from the task's own random start states driven by random controls into co
 * the fused integration tail (``riskdr_backends.warp_tail``) gives MuJoCo Warp's states
   over a few dozen steps;
 * the fused velocity stage (``riskdr_backends.warp_velocity``) writes MuJoCo Warp's
-  velocity, actuation and smooth-acceleration quantities, and all fused parts together
-  give the fused solver's states.
+  velocity, actuation and smooth-acceleration quantities, the fused position stage
+  (``riskdr_backends.warp_position``) its kinematics, inertias and mass matrix, and all
+  fused parts together give the fused solver's states.
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ def _start(task_name: str, model, seed: int = 0):
 
 def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     """``qpos (STEPS + 1, W, nq)``, ``qvel`` of ``mjw.step`` under the engine's filter with
-    the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``; else MuJoCo Warp's)."""
+    the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``, ``position=``; else
+    MuJoCo Warp's)."""
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends.warp_engine import _LaunchFilter
@@ -80,6 +82,7 @@ def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     assert f.solves == len(ctrl) * ("solve" in parts)
     assert f.tails == len(ctrl) * ("tail" in parts)
     assert f.velocities == len(ctrl) * ("velocity" in parts)
+    assert f.positions == len(ctrl) * ("position" in parts)
     return np.stack(qs), np.stack(vs)
 
 
@@ -184,7 +187,7 @@ SPIN_XML = """
     <body pos="1 0 1" gravcomp="0.5">
       <joint type="ball" damping="0.05" armature="0.005"/>
       <geom type="capsule" fromto="0 0 0 0.2 0.1 0" size="0.02"/>
-      <body pos="0.2 0.1 0">
+      <body pos="0.2 0.1 0" euler="0.3 0 0.2">
         <joint name="hinge" type="hinge" axis="0 1 0" damping="0.1"/>
         <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02"/>
         <body pos="0.2 0 0">
@@ -210,12 +213,13 @@ def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
     centre of mass and no symmetry spinning at 20 rad/s (its gyroscopic block, its
     Coriolis forces), damping on free, ball, hinge and slide joints, gravity compensation,
     a velocity actuator and an affine one (gain and bias on length and velocity) clamped by
-    its force range. MuJoCo Warp's own path against the fused tail alone and against the
-    fused solver, velocity stage and tail together."""
+    its force range, bodies offset and rotated from their parents, their joints and
+    inertias. MuJoCo Warp's own path against the fused tail alone and against every fused
+    part together."""
     import mujoco
     import mujoco_warp as mjw
     import warp as wp
-    from riskdr_backends import warp_solver, warp_tail, warp_velocity
+    from riskdr_backends import warp_position, warp_solver, warp_tail, warp_velocity
     from riskdr_backends.warp_engine import _LaunchFilter
 
     mjm = mujoco.MjModel.from_xml_string(SPIN_XML.format(integrator=integrator))
@@ -233,8 +237,10 @@ def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
         assert tail.nfree == 1
         m_adr = wp.array(warp_solver.dense_m_address(m), dtype=int)
         velocity = warp_velocity.Velocity(m, "cpu")
+        assert warp_position.unsupported(m) is None
+        position = warp_position.Position(m, "cpu")
         out = []
-        for parts in ((), ("tail",), ("solve", "tail", "velocity")):
+        for parts in ((), ("tail",), ("solve", "tail", "velocity", "position")):
             d = mjw.make_data(mjm, nworld=n, njmax=4)
             d.qvel.assign(qvel)
             force = []
@@ -242,13 +248,15 @@ def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
                                (lambda mm, dd: warp_solver.solve(mm, dd, m_adr))
                                if "solve" in parts else None,
                                tail if "tail" in parts else None,
-                               velocity if "velocity" in parts else None) as f:
+                               velocity if "velocity" in parts else None,
+                               position if "position" in parts else None) as f:
                 for u in ctrl:
                     d.ctrl.assign(u)
                     mjw.step(m, d)
                     force.append(d.actuator_force.numpy()[:, 1].copy())
             assert f.tails == steps * ("tail" in parts)
             assert f.velocities == steps * ("velocity" in parts)
+            assert f.positions == steps * ("position" in parts)
             out.append((d.qpos.numpy(), d.qvel.numpy(), d.time.numpy(), np.array(force)))
     q0, v0, t0, f0 = out[0]
     assert (np.abs(f0) >= 0.5 - 1e-6).any()  # the affine actuator hits its force range
@@ -337,3 +345,54 @@ def test_fused_velocity_stage_covers_every_task_and_matches_mujoco_warp(task_wor
     assert np.isfinite(q0).all()
     print(f"{name}: all fused vs MuJoCo Warp: |dqpos| {np.abs(q1 - q0).max():.1e}, "
           f"|dqvel| {np.abs(v1 - v0).max():.1e}")
+
+
+_POSITION = ("xpos", "xquat", "xmat", "xipos", "ximat", "xanchor", "xaxis", "subtree_com",
+             "cinert", "cdof", "crb", "M")
+_MOVING = ("xpos", "xquat", "xmat", "xipos", "ximat", "subtree_com", "cinert", "crb")
+
+
+def test_fused_position_stage_covers_every_task_and_matches_mujoco_warp(task_world):
+    """The fused position stage writes what MuJoCo Warp's kinematics, com, inertia and
+    mass-matrix kernels write (NaN before it runs, but for the world body's row, which
+    ``make_data`` sets and no step writes), and every fused part together gives the fused
+    solver's states."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_position_reason is None, (name, engine.fused_position_reason)
+    assert g.position is not None
+    d = g.data
+    saved = {k: getattr(d, k).numpy().copy() for k in ("qpos", "qvel", "qacc_warmstart")}
+    out = []
+    for position in (None, g.position):
+        with wp.ScopedDevice("cpu"):
+            for k, v in saved.items():
+                getattr(d, k).assign(v)
+            if position is not None:
+                for k in _POSITION:
+                    a = getattr(d, k)
+                    fill = np.full(a.numpy().shape, np.nan, a.numpy().dtype)
+                    if k in _MOVING:
+                        fill[:, 0] = a.numpy()[:, 0]
+                    a.assign(fill)
+            with _LaunchFilter(engine.pruned, g.zeroed, g.solve, None, g.velocity,
+                               position) as f:
+                mjw.forward(g.model, d)
+            assert f.positions == (position is not None)
+            out.append({k: getattr(d, k).numpy().astype(np.float64)
+                        for k in (*_POSITION, "geom_xpos", "geom_xmat")})
+    up, fu = out
+    for k in (*_POSITION, "geom_xpos", "geom_xmat"):
+        # float32 rotations through matrices and sums in another order: observed at most
+        # 3.6e-7 (rotation matrices, cdof) and 3e-8 of M's scale
+        scale = np.abs(up[k]).max() + 1e-6
+        assert np.isfinite(fu[k]).all(), (name, k)
+        assert np.abs(fu[k] - up[k]).max() <= 2e-6 * max(scale, 1.0), (name, k)
+    q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve, tail=g.tail,
+                      velocity=g.velocity, position=g.position)
+    q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
+    vscale = np.abs(v2).max() + 1.0
+    assert np.abs(q1 - q2).max() < 2e-5 and np.abs(v1 - v2).max() < 2e-4 * vscale, name

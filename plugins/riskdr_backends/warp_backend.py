@@ -85,6 +85,13 @@ class WarpConfig(PluginConfig):
         "~15 launches; the same quantities to float32 rounding; where the model allows it "
         "(the fused tail's conditions, no sensors, springs or adhesion) and the fused "
         "solver is on; otherwise MuJoCo Warp's own (the reason is printed once)"))
+    fused_position: bool = Field(True, description=(
+        "compute each step's kinematics, centres of mass, com-based and composite "
+        "inertias, motion axes and mass matrix as one riskdr kernel instead of MuJoCo "
+        "Warp's ~11 launches; the same quantities to float32 rounding; where the model "
+        "allows it (the fused velocity stage's conditions, no mocap bodies, sites, "
+        "cameras, lights or actuator armature); otherwise MuJoCo Warp's own (the reason "
+        "is printed once)"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -205,7 +212,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                prune=config.prune,
                                fused_solver=config.fused_solver,
                                fused_tail=config.fused_tail,
-                               fused_velocity=config.fused_velocity)  # the engine checks opt
+                               fused_velocity=config.fused_velocity,
+                               fused_position=config.fused_position)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

@@ -56,11 +56,13 @@ TESTED_MUJOCO_WARP: tuple[str, ...] = ("4.0.0",)
 
 try:  # MuJoCo Warp internals: a future layout must not break the plain path
     from mujoco_warp._src import forward as _mjw_forward
+    from mujoco_warp._src import smooth as _mjw_smooth
     from mujoco_warp._src import solver as _mjw_solver
 
-    from riskdr_backends import warp_solver, warp_tail, warp_velocity
+    from riskdr_backends import warp_position, warp_solver, warp_tail, warp_velocity
 except Exception as _exc:
-    _mjw_solver = _mjw_forward = warp_solver = warp_tail = warp_velocity = None
+    _mjw_solver = _mjw_forward = _mjw_smooth = None
+    warp_position = warp_solver = warp_tail = warp_velocity = None
     _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
 else:
     _INTERNALS_ERROR = ""
@@ -82,7 +84,7 @@ def patches_unsupported() -> str | None:
     if v not in TESTED_MUJOCO_WARP:
         return (f"mujoco-warp {v} is not a version riskdr's warp patches were tested on "
                 f"({', '.join(TESTED_MUJOCO_WARP)})")
-    if _mjw_solver is None or warp_velocity is None:
+    if _mjw_solver is None or warp_position is None:
         return f"mujoco-warp {v}'s internals did not import ({_INTERNALS_ERROR})"
     return None
 
@@ -261,24 +263,28 @@ class _LaunchFilter:
     (``forward.euler(m, d)``, ``forward.implicit(m, d)``) by ``tail(m, d)``, and if
     ``velocity`` is given, its velocity stage (``forward.fwd_velocity``) by
     ``velocity(m, d)`` and the actuation and smooth-acceleration stages after it
-    (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing; all of it only
+    (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing, and if
+    ``position`` is given, its kinematics (``forward.fwd_kinematics``) by
+    ``position(m, d)`` and the composite inertia and tendon armature after it
+    (``smooth.crb``, ``smooth.tendon_armature``) by nothing; all of it only
     when called from this thread: every other launch, memset, solve and stage (other
     threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
     :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
-    solves in :attr:`solves`, integrations in :attr:`tails` and velocity stages in
-    :attr:`velocities`."""
+    solves in :attr:`solves`, integrations in :attr:`tails`, velocity stages in
+    :attr:`velocities` and position stages in :attr:`positions`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]],
                  zeroed: frozenset[int] = frozenset(), solve: Any = None,
-                 tail: Any = None, velocity: Any = None):
+                 tail: Any = None, velocity: Any = None, position: Any = None):
         self.pruned = pruned
         self.zeroed = zeroed
         self.solve = solve
         self.tail = tail
         self.velocity = velocity
-        self.solves = self.tails = self.velocities = 0
+        self.position = position
+        self.solves = self.tails = self.velocities = self.positions = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -318,12 +324,15 @@ class _LaunchFilter:
                 return fused(m, d)
 
             _mjw_solver.solve = solve
-        self._stages = {name: getattr(_mjw_forward, name, None)
+        self._stages = {(_mjw_forward, name): getattr(_mjw_forward, name, None)
                         for name in ("euler", "implicit", "fwd_velocity", "fwd_actuation",
-                                     "fwd_acceleration")}
+                                     "fwd_acceleration", "fwd_kinematics")}
+        self._stages.update({(_mjw_smooth, name): getattr(_mjw_smooth, name, None)
+                             for name in ("crb", "tendon_armature")})
 
-        def swap(name: str, fused: Any, counter: str | None) -> None:
-            upstream_stage = self._stages[name]
+        def swap(name: str, fused: Any, counter: str | None,
+                 module: Any = _mjw_forward) -> None:
+            upstream_stage = self._stages[module, name]
 
             def stage(m: Any, d: Any, *args: Any, **kwargs: Any) -> None:
                 if threading.get_ident() != thread:
@@ -332,7 +341,7 @@ class _LaunchFilter:
                     setattr(self, counter, getattr(self, counter) + 1)
                 return fused(m, d)
 
-            setattr(_mjw_forward, name, stage)
+            setattr(module, name, stage)
 
         if self.tail is not None:
             swap("euler", self.tail, "tails")
@@ -341,6 +350,10 @@ class _LaunchFilter:
             swap("fwd_velocity", self.velocity, "velocities")
             swap("fwd_actuation", _nothing, None)
             swap("fwd_acceleration", _nothing, None)
+        if self.position is not None:
+            swap("fwd_kinematics", self.position, "positions")
+            swap("crb", _nothing, None, _mjw_smooth)
+            swap("tendon_armature", _nothing, None, _mjw_smooth)
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -349,8 +362,8 @@ class _LaunchFilter:
         if _mjw_solver is not None:
             _mjw_solver.solve = self._solve
         if _mjw_forward is not None:
-            for name, upstream in self._stages.items():
-                setattr(_mjw_forward, name, upstream)
+            for (module, name), upstream in self._stages.items():
+                setattr(module, name, upstream)
         self._lock.release()
 
 
@@ -377,6 +390,7 @@ class _Group:
     solve: Any = None  # the fused constraint solver's solve(m, d), None: MuJoCo Warp's
     tail: Any = None  # the fused integration tail's tail(m, d), None: MuJoCo Warp's
     velocity: Any = None  # the fused velocity stage's velocity(m, d), None: MuJoCo Warp's
+    position: Any = None  # the fused position stage's position(m, d), None: MuJoCo Warp's
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -449,13 +463,18 @@ class WarpEngine:
         Warp's ~15) where the model allows it and the fused solver is on
         (:attr:`fused_velocity_reason` says why not); the same quantities to float32
         rounding.
+      fused_position: compute the step's kinematics, centres of mass, ``cinert``,
+        ``cdof``, ``crb`` and ``M`` with :mod:`riskdr_backends.warp_position` (one kernel
+        per step instead of MuJoCo Warp's ~11) where the model allows it
+        (:attr:`fused_position_reason` says why not); the same quantities to float32
+        rounding.
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
                  prune: bool = True, fused_solver: bool = True, fused_tail: bool = True,
-                 fused_velocity: bool = True):
+                 fused_velocity: bool = True, fused_position: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -467,9 +486,9 @@ class WarpEngine:
         #: why the patches of MuJoCo Warp internals are off (None: allowed on this version)
         self.patches_reason = patches_unsupported()
         if self.patches_reason is not None:
-            if prune or fused_solver or fused_tail or fused_velocity:
+            if prune or fused_solver or fused_tail or fused_velocity or fused_position:
                 _warn_once(self.patches_reason)
-            prune = fused_solver = fused_tail = fused_velocity = False
+            prune = fused_solver = fused_tail = fused_velocity = fused_position = False
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
@@ -485,6 +504,10 @@ class WarpEngine:
         #: why the fused velocity stage is not used (None: it is; set once a model is built)
         self.fused_velocity_reason: str | None = (
             None if fused_velocity else self.patches_reason or "turned off")
+        self.fused_position = bool(fused_position)
+        #: why the fused position stage is not used (None: it is; set once a model is built)
+        self.fused_position_reason: str | None = (
+            None if fused_position else self.patches_reason or "turned off")
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -557,8 +580,15 @@ class WarpEngine:
                 _note_fallback("fused velocity stage", self.fused_velocity_reason)
             else:
                 velocity = warp_velocity.Velocity(model, device)
+        position = None
+        if self.fused_position:
+            self.fused_position_reason = warp_position.unsupported(model, self.fields)
+            if self.fused_position_reason is not None:
+                _note_fallback("fused position stage", self.fused_position_reason)
+            else:
+                position = warp_position.Position(model, device)
         return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
-                      solve=solve, tail=tail, velocity=velocity)
+                      solve=solve, tail=tail, velocity=velocity, position=position)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -597,8 +627,9 @@ class WarpEngine:
             for group in b.groups:
                 self._steps(b, group, after_step)
             return
-        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve, g.tail, g.velocity)
-                 if self.pruned or g.zeroed or g.solve or g.tail or g.velocity
+        fused = (g.solve, g.tail, g.velocity, g.position)
+        prune = (_LaunchFilter(self.pruned, g.zeroed, *fused)
+                 if self.pruned or g.zeroed or any(f is not None for f in fused)
                  else contextlib.nullcontext())
         with prune:
             self._launch_steps(b, g, after_step)
