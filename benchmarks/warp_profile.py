@@ -6,6 +6,7 @@ Usage::
                                       [--streams N] [--opt KEY=VALUE ...]
                                       [--no-prune] [--no-fused-solver]
                                       [--no-fused-tail] [--no-fused-velocity]
+                                      [--no-fused-position]
                                       [--task NAME]
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
     python benchmarks/warp_profile.py -R 16 --compare-solvers
@@ -38,9 +39,10 @@ one JSON object with
 runs MuJoCo Warp's own constraint solver (``fused_solver = false``); ``--no-fused-tail``
 MuJoCo Warp's own integration after the solver (``fused_tail = false``);
 ``--no-fused-velocity`` MuJoCo Warp's own velocity, actuation and smooth-acceleration
-stages (``fused_velocity = false``). Comparing ``graph_ms`` with and without
-``--no-fused-tail --no-fused-velocity`` on one warm GPU measures what the two fused stages
-save.
+stages (``fused_velocity = false``); ``--no-fused-position`` MuJoCo Warp's own position
+stage (``fused_position = false``). Comparing ``graph_ms`` with and without
+``--no-fused-tail --no-fused-velocity --no-fused-position`` on one warm GPU measures what
+the fused stages save.
 
 ``graph_ms`` far above ``kernel_gpu_ms`` means the rollout is bound by launch latency and
 gaps between kernels (fewer kernels help); close to it, by the kernels' work (fewer
@@ -65,10 +67,10 @@ integration (``max_abs_dqpos``, ``max_abs_dqvel``).
 
 ``--count-launches`` (CPU or GPU) instead prints one JSON object per engine setting
 (MuJoCo Warp's own path; pruning; + the fused solver; + the fused tail; + the fused
-velocity stage): the kernel launches of one ``mujoco_warp`` step that do work
-(``launches_per_step``; Warp skips zero-size launches, which make no graph node), its
-memsets and copies (``memsets_per_step``, ``copies_per_step``), and the launches by
-MuJoCo Warp module. Each launch, memset and copy is one node of the captured graph.
+velocity stage; + the fused position stage): the kernel launches of one ``mujoco_warp``
+step that do work (``launches_per_step``; Warp skips zero-size launches, which make no
+graph node), its memsets and copies (``memsets_per_step``, ``copies_per_step``), and the
+launches by MuJoCo Warp module. Each launch, memset and copy is one node of the captured graph.
 """
 
 from __future__ import annotations
@@ -274,7 +276,7 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
     wp.launch, wp.array.zero_, wp.copy = counted_launch, counted_zero, counted_copy
     try:
         with wp.ScopedDevice(device), _LaunchFilter(engine.pruned, g.zeroed, g.solve,
-                                                    g.tail, g.velocity):
+                                                    g.tail, g.velocity, g.position):
             mjw.step(g.model, g.data)
     finally:
         wp.launch, wp.array.zero_, wp.copy = launch, zero, copy
@@ -284,20 +286,22 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
 
 def _count_launches(engine: object, b: object, W: int, H: int, device: object) -> None:
     """One JSON row per engine setting: real launches, memsets and copies per step."""
-    settings = [("mujoco_warp", False, False, False, False),
-                ("prune", True, False, False, False),
-                ("prune+fused_solver", True, True, False, False),
-                ("prune+fused_solver+fused_tail", True, True, True, False),
-                ("prune+fused_solver+fused_tail+fused_velocity", True, True, True, True)]
+    settings = [("mujoco_warp", False, False, False, False, False),
+                ("prune", True, False, False, False, False),
+                ("prune+fused_solver", True, True, False, False, False),
+                ("prune+fused_solver+fused_tail", True, True, True, False, False),
+                ("prune+fused_solver+fused_tail+fused_velocity", True, True, True, True,
+                 False),
+                ("all fused", True, True, True, True, True)]
     pruned = engine.pruned
-    for name, prune, solver, tail, velocity in settings:
+    for name, prune, solver, tail, velocity, position in settings:
         s = _fresh(engine, b, W, H, device)
         g = s.groups[0]
         if ((solver and g.solve is None) or (tail and g.tail is None)
-                or (velocity and g.velocity is None)):
+                or (velocity and g.velocity is None) or (position and g.position is None)):
             print(json.dumps({"setting": name, "skipped": engine.fused_solver_reason
-                              or engine.fused_tail_reason
-                              or engine.fused_velocity_reason}), flush=True)
+                              or engine.fused_tail_reason or engine.fused_velocity_reason
+                              or engine.fused_position_reason}), flush=True)
             continue
         if not prune:
             engine.pruned, g.zeroed = frozenset(), frozenset()
@@ -307,6 +311,8 @@ def _count_launches(engine: object, b: object, W: int, H: int, device: object) -
             g.tail = None
         if not velocity:
             g.velocity = None
+        if not position:
+            g.position = None
         try:
             counts, by_module = _count_step(engine, g, device)
         finally:
@@ -357,6 +363,8 @@ def main() -> None:
                     help="backend config fused_tail = false (MuJoCo Warp's own integration)")
     ap.add_argument("--no-fused-velocity", action="store_true",
                     help="backend config fused_velocity = false (MuJoCo Warp's own stages)")
+    ap.add_argument("--no-fused-position", action="store_true",
+                    help="backend config fused_position = false (MuJoCo Warp's own stage)")
     ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
     ap.add_argument("--compare-solvers", action="store_true",
                     help="the rollout's states with the fused solver against MuJoCo Warp's")
@@ -376,7 +384,8 @@ def main() -> None:
                         {"opt": opt, "streams": args.streams, "prune": not args.no_prune,
                          "fused_solver": not args.no_fused_solver,
                          "fused_tail": not args.no_fused_tail,
-                         "fused_velocity": not args.no_fused_velocity}, 1, task=args.task)
+                         "fused_velocity": not args.no_fused_velocity,
+                         "fused_position": not args.no_fused_position}, 1, task=args.task)
     planner = w["planner"]
     engine = planner.rollout.run.engine
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
@@ -425,6 +434,7 @@ def main() -> None:
                               "fused_solver": engine.fused_solver_reason is None,
                               "fused_tail": engine.fused_tail_reason is None,
                               "fused_velocity": engine.fused_velocity_reason is None,
+                              "fused_position": engine.fused_position_reason is None,
                               "task": args.task}
     row["graph_ms"] = timed(lambda: engine.run(b), args.repeats) if b.graph else None
     replay = b.graph and device.is_cuda
