@@ -48,6 +48,7 @@ def check_config(cfg: RunConfig) -> build.Components:
     """Load every plugin a config names (validating their configs) before any work starts."""
     build.load_risk(cfg.risk)
     comps = build.load_components(cfg)
+    build.check_shard_rollouts(cfg, comps.backend)
     build.planner_spec(cfg)
     build.episode_spec(cfg)
     build.check_task_model(comps.task, cfg.planner.dt)
@@ -71,6 +72,11 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     key = jax.random.PRNGKey(cfg.seed)
     setup = episode.setup(key)
     carry = episode.init_carry(setup, params)
+    if episode.jittable:  # planner.shard_rollouts: inputs on every device of its mesh
+        from riskdr_core.sharding import replicate, rollout_mesh
+
+        mesh = rollout_mesh(episode.planner.rollout)
+        params, setup, carry = replicate((params, setup, carry), mesh)
     chunk = jax.jit(episode.chunk) if episode.jittable else episode.chunk
     n = episode.spec.num_replans
     if on_replan:

@@ -68,7 +68,30 @@ class WarpConfig(PluginConfig):
         "solve the constraints with riskdr's fused Newton solver (one kernel launch per "
         "step instead of MuJoCo Warp's ~50; the same method, results equal to the "
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
-        "Jacobian, nv <= 16, njmax <= 64; otherwise MuJoCo Warp's own solver"))
+        "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
+        "reason is printed once)"))
+    fused_tail: bool = Field(True, description=(
+        "integrate with riskdr's fused integration tail (one kernel launch per step "
+        "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "
+        "derivative, its factor-solve, the velocity, position and time updates; the same "
+        "integrator, states equal to float32 rounding) where the model allows it: Euler "
+        "or implicitfast, nv <= 24, no activations, tendons, fluids or flex, joint "
+        "actuators with affine gain/bias; otherwise MuJoCo Warp's own (the reason is "
+        "printed once)"))
+    fused_velocity: bool = Field(True, description=(
+        "run each step's velocity, actuation and smooth-acceleration stages (actuator "
+        "velocities, body velocities, passive forces, Newton-Euler bias forces, actuator "
+        "forces, qfrc_smooth and its solve) as one riskdr kernel instead of MuJoCo Warp's "
+        "~15 launches; the same quantities to float32 rounding; where the model allows it "
+        "(the fused tail's conditions, no sensors, springs or adhesion) and the fused "
+        "solver is on; otherwise MuJoCo Warp's own (the reason is printed once)"))
+    fused_position: bool = Field(True, description=(
+        "compute each step's kinematics, centres of mass, com-based and composite "
+        "inertias, motion axes and mass matrix as one riskdr kernel instead of MuJoCo "
+        "Warp's ~11 launches; the same quantities to float32 rounding; where the model "
+        "allows it (the fused velocity stage's conditions, no mocap bodies, sites, "
+        "cameras, lights or actuator armature); otherwise MuJoCo Warp's own (the reason "
+        "is printed once)"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "
@@ -187,7 +210,10 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                max_cached=config.max_cached, opt=config.opt,
                                streams=config.streams,
                                prune=config.prune,
-                               fused_solver=config.fused_solver)  # the engine checks opt
+                               fused_solver=config.fused_solver,
+                               fused_tail=config.fused_tail,
+                               fused_velocity=config.fused_velocity,
+                               fused_position=config.fused_position)  # the engine checks opt
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

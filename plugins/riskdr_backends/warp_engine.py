@@ -55,11 +55,14 @@ wp.config.quiet = True
 TESTED_MUJOCO_WARP: tuple[str, ...] = ("4.0.0",)
 
 try:  # MuJoCo Warp internals: a future layout must not break the plain path
+    from mujoco_warp._src import forward as _mjw_forward
+    from mujoco_warp._src import smooth as _mjw_smooth
     from mujoco_warp._src import solver as _mjw_solver
 
-    from riskdr_backends import warp_solver
+    from riskdr_backends import warp_position, warp_solver, warp_tail, warp_velocity
 except Exception as _exc:
-    _mjw_solver = warp_solver = None
+    _mjw_solver = _mjw_forward = _mjw_smooth = None
+    warp_position = warp_solver = warp_tail = warp_velocity = None
     _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
 else:
     _INTERNALS_ERROR = ""
@@ -81,7 +84,7 @@ def patches_unsupported() -> str | None:
     if v not in TESTED_MUJOCO_WARP:
         return (f"mujoco-warp {v} is not a version riskdr's warp patches were tested on "
                 f"({', '.join(TESTED_MUJOCO_WARP)})")
-    if _mjw_solver is None or warp_solver is None:
+    if _mjw_solver is None or warp_position is None:
         return f"mujoco-warp {v}'s internals did not import ({_INTERNALS_ERROR})"
     return None
 
@@ -93,8 +96,21 @@ def _warn_once(reason: str) -> None:
     if reason not in _WARNED:
         _WARNED.add(reason)
         warnings.warn_explicit(f"{reason}; using MuJoCo Warp's own solver and launches "
-                               "(no pruning, no fused solver)", RuntimeWarning,
+                               "(no pruning, no fused kernels)", RuntimeWarning,
                                "riskdr_backends.warp", 0)
+
+def _note_fallback(part: str, reason: str) -> None:
+    """Print once per reason why a fused part is off for a model (MuJoCo Warp's own
+    kernels run instead): a one-line ``RuntimeWarning``."""
+    _warn_fallback(f"riskdr warp backend: the {part} is off for this model ({reason}); "
+                   "using MuJoCo Warp's own kernels for it")
+
+
+def _warn_fallback(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        warnings.warn_explicit(message, RuntimeWarning, "riskdr_backends.warp", 0)
+
 
 _OPT_SKIP = frozenset({"warn_overflow", "cone"})  # warnings: the engine's; cone: sizes rows
 
@@ -241,21 +257,34 @@ def prunable_zeroes(model: Any, pruned: frozenset[tuple[str, str]]) -> frozenset
 
 class _LaunchFilter:
     """While entered, ``warp.launch`` skips the kernels ``pruned`` (``(module, key)``
-    pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``), and, if
+    pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``); if
     ``solve`` is given, MuJoCo Warp's constraint solver (``solver.solve(m, d)``) is
-    replaced by ``solve(m, d)``; all three only when called from this thread: every other
-    launch, memset and solve (other threads, other kernels and arrays) goes through
-    unchanged. Counts what it skipped in :attr:`skipped` (kernel keys) and
-    :attr:`skipped_zeroes` (array ids), and the replaced solves in :attr:`solves`."""
+    replaced by ``solve(m, d)``, if ``tail`` is given, its integrators after the solver
+    (``forward.euler(m, d)``, ``forward.implicit(m, d)``) by ``tail(m, d)``, and if
+    ``velocity`` is given, its velocity stage (``forward.fwd_velocity``) by
+    ``velocity(m, d)`` and the actuation and smooth-acceleration stages after it
+    (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing, and if
+    ``position`` is given, its kinematics (``forward.fwd_kinematics``) by
+    ``position(m, d)`` and the composite inertia and tendon armature after it
+    (``smooth.crb``, ``smooth.tendon_armature``) by nothing; all of it only
+    when called from this thread: every other launch, memset, solve and stage (other
+    threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
+    :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
+    solves in :attr:`solves`, integrations in :attr:`tails`, velocity stages in
+    :attr:`velocities` and position stages in :attr:`positions`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]],
-                 zeroed: frozenset[int] = frozenset(), solve: Any = None):
+                 zeroed: frozenset[int] = frozenset(), solve: Any = None,
+                 tail: Any = None, velocity: Any = None, position: Any = None):
         self.pruned = pruned
         self.zeroed = zeroed
         self.solve = solve
-        self.solves = 0
+        self.tail = tail
+        self.velocity = velocity
+        self.position = position
+        self.solves = self.tails = self.velocities = self.positions = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -295,6 +324,36 @@ class _LaunchFilter:
                 return fused(m, d)
 
             _mjw_solver.solve = solve
+        self._stages = {(_mjw_forward, name): getattr(_mjw_forward, name, None)
+                        for name in ("euler", "implicit", "fwd_velocity", "fwd_actuation",
+                                     "fwd_acceleration", "fwd_kinematics")}
+        self._stages.update({(_mjw_smooth, name): getattr(_mjw_smooth, name, None)
+                             for name in ("crb", "tendon_armature")})
+
+        def swap(name: str, fused: Any, counter: str | None,
+                 module: Any = _mjw_forward) -> None:
+            upstream_stage = self._stages[module, name]
+
+            def stage(m: Any, d: Any, *args: Any, **kwargs: Any) -> None:
+                if threading.get_ident() != thread:
+                    return upstream_stage(m, d, *args, **kwargs)
+                if counter is not None:
+                    setattr(self, counter, getattr(self, counter) + 1)
+                return fused(m, d)
+
+            setattr(module, name, stage)
+
+        if self.tail is not None:
+            swap("euler", self.tail, "tails")
+            swap("implicit", self.tail, "tails")
+        if self.velocity is not None:
+            swap("fwd_velocity", self.velocity, "velocities")
+            swap("fwd_actuation", _nothing, None)
+            swap("fwd_acceleration", _nothing, None)
+        if self.position is not None:
+            swap("fwd_kinematics", self.position, "positions")
+            swap("crb", _nothing, None, _mjw_smooth)
+            swap("tendon_armature", _nothing, None, _mjw_smooth)
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -302,7 +361,14 @@ class _LaunchFilter:
         wp.array.zero_ = self._zero
         if _mjw_solver is not None:
             _mjw_solver.solve = self._solve
+        if _mjw_forward is not None:
+            for (module, name), upstream in self._stages.items():
+                setattr(module, name, upstream)
         self._lock.release()
+
+
+def _nothing(m: Any, d: Any) -> None:
+    """A stage the fused velocity stage has already done."""
 
 
 def _float_view(a: Any, rows: int) -> Any:
@@ -322,6 +388,9 @@ class _Group:
     views: list[tuple[Any, int]]  # (float view of a model field (W_g, n_f), offset in theta)
     zeroed: frozenset[int] = frozenset()  # ids of data arrays whose zero_() is skipped
     solve: Any = None  # the fused constraint solver's solve(m, d), None: MuJoCo Warp's
+    tail: Any = None  # the fused integration tail's tail(m, d), None: MuJoCo Warp's
+    velocity: Any = None  # the fused velocity stage's velocity(m, d), None: MuJoCo Warp's
+    position: Any = None  # the fused position stage's position(m, d), None: MuJoCo Warp's
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -385,12 +454,27 @@ class WarpEngine:
         kernel per step instead of MuJoCo Warp's ~50) where the model allows it
         (:attr:`fused_solver_reason` says why not); the same Newton method, results equal
         to the solver's tolerance.
+      fused_tail: integrate with :mod:`riskdr_backends.warp_tail` (one kernel per step
+        instead of MuJoCo Warp's ~10-14 after the solver) where the model allows it
+        (:attr:`fused_tail_reason` says why not); the same integrator, states equal to
+        float32 rounding.
+      fused_velocity: run the step's velocity, actuation and smooth-acceleration stages
+        with :mod:`riskdr_backends.warp_velocity` (one kernel per step instead of MuJoCo
+        Warp's ~15) where the model allows it and the fused solver is on
+        (:attr:`fused_velocity_reason` says why not); the same quantities to float32
+        rounding.
+      fused_position: compute the step's kinematics, centres of mass, ``cinert``,
+        ``cdof``, ``crb`` and ``M`` with :mod:`riskdr_backends.warp_position` (one kernel
+        per step instead of MuJoCo Warp's ~11) where the model allows it
+        (:attr:`fused_position_reason` says why not); the same quantities to float32
+        rounding.
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
-                 prune: bool = True, fused_solver: bool = True):
+                 prune: bool = True, fused_solver: bool = True, fused_tail: bool = True,
+                 fused_velocity: bool = True, fused_position: bool = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
         self.streams = int(streams)
@@ -402,15 +486,28 @@ class WarpEngine:
         #: why the patches of MuJoCo Warp internals are off (None: allowed on this version)
         self.patches_reason = patches_unsupported()
         if self.patches_reason is not None:
-            if prune or fused_solver:
+            if prune or fused_solver or fused_tail or fused_velocity or fused_position:
                 _warn_once(self.patches_reason)
-            prune = fused_solver = False
+            prune = fused_solver = fused_tail = fused_velocity = fused_position = False
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
         #: why the fused solver is not used (None: it is; set once a model is built)
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
+        self.fused_tail = bool(fused_tail)
+        #: why the fused integration tail is not used (None: it is; set once a model is
+        #: built)
+        self.fused_tail_reason: str | None = (
+            None if fused_tail else self.patches_reason or "turned off")
+        self.fused_velocity = bool(fused_velocity)
+        #: why the fused velocity stage is not used (None: it is; set once a model is built)
+        self.fused_velocity_reason: str | None = (
+            None if fused_velocity else self.patches_reason or "turned off")
+        self.fused_position = bool(fused_position)
+        #: why the fused position stage is not used (None: it is; set once a model is built)
+        self.fused_position_reason: str | None = (
+            None if fused_position else self.patches_reason or "turned off")
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
@@ -460,12 +557,38 @@ class WarpEngine:
         solve = None
         if self.fused_solver:
             self.fused_solver_reason = warp_solver.unsupported(model, self.njmax)
-            if self.fused_solver_reason is None:
+            if self.fused_solver_reason is not None:
+                _note_fallback("fused solver", self.fused_solver_reason)
+            else:
                 m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int,
                                  device=device)
                 solve = lambda m, d: warp_solver.solve(m, d, m_adr)  # noqa: E731
+        tail = None
+        if self.fused_tail:
+            self.fused_tail_reason = warp_tail.unsupported(model, self.fields)
+            if self.fused_tail_reason is not None:
+                _note_fallback("fused integration tail", self.fused_tail_reason)
+            else:
+                tail = warp_tail.Tail(model, device)
+        velocity = None
+        if self.fused_velocity:
+            self.fused_velocity_reason = (
+                "it needs the fused solver (MuJoCo Warp's solver reads the factor of M "
+                "that the fused stage does not write)" if solve is None
+                else warp_velocity.unsupported(model, self.fields))
+            if self.fused_velocity_reason is not None:
+                _note_fallback("fused velocity stage", self.fused_velocity_reason)
+            else:
+                velocity = warp_velocity.Velocity(model, device)
+        position = None
+        if self.fused_position:
+            self.fused_position_reason = warp_position.unsupported(model, self.fields)
+            if self.fused_position_reason is not None:
+                _note_fallback("fused position stage", self.fused_position_reason)
+            else:
+                position = warp_position.Position(model, device)
         return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
-                      solve=solve)
+                      solve=solve, tail=tail, velocity=velocity, position=position)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -504,8 +627,10 @@ class WarpEngine:
             for group in b.groups:
                 self._steps(b, group, after_step)
             return
-        prune = (_LaunchFilter(self.pruned, g.zeroed, g.solve)
-                 if self.pruned or g.zeroed or g.solve else contextlib.nullcontext())
+        fused = (g.solve, g.tail, g.velocity, g.position)
+        prune = (_LaunchFilter(self.pruned, g.zeroed, *fused)
+                 if self.pruned or g.zeroed or any(f is not None for f in fused)
+                 else contextlib.nullcontext())
         with prune:
             self._launch_steps(b, g, after_step)
 

@@ -1,0 +1,398 @@
+"""riskdr's fused warp kernels against MuJoCo Warp's own, on every registered task.
+
+Real MuJoCo Warp physics on Warp's CPU kernels, each task's planner model exactly as the
+warp backend builds it (``WarpEngine``: contact capacity, pruning, option tweaks), ``W``
+worlds from the task's own random start states driven by random controls into contact:
+
+* the fused constraint solver (``riskdr_backends.warp_solver``) applies to the task and,
+  converged, solves the same constraint problems as MuJoCo Warp's Newton solver;
+* the fused integration tail (``riskdr_backends.warp_tail``) gives MuJoCo Warp's states
+  over a few dozen steps;
+* the fused velocity stage (``riskdr_backends.warp_velocity``) writes MuJoCo Warp's
+  velocity, actuation and smooth-acceleration quantities, the fused position stage
+  (``riskdr_backends.warp_position``) its kinematics, inertias and mass matrix, and all
+  fused parts together give the fused solver's states.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco_warp")
+
+import jax
+
+from riskdr_core import names
+
+TASKS = names("tasks")
+W, STEPS = 4, 24
+
+
+def _engine(task_name: str, **kw):
+    """The warp backend's engine for the task's planner model (no randomized fields)."""
+    from riskdr_backends.warp_backend import contact_capacity
+    from riskdr_backends.warp_engine import WarpEngine
+
+    import riskdr_core as rd
+
+    model = rd.load("tasks", task_name).make_model(0.01)
+    nconmax, njmax = contact_capacity(model)
+    return model, WarpEngine(model, (), nconmax, njmax, graph=False, **kw)
+
+
+def _start(task_name: str, model, seed: int = 0):
+    """``W`` start states of the task and ``(STEPS, W, nu)`` random controls in range."""
+    import riskdr_core as rd
+
+    task = rd.load("tasks", task_name)
+    keys = jax.random.split(jax.random.PRNGKey(seed), W)
+    states = [task.initial_state(k) for k in keys]
+    qpos = np.stack([np.asarray(q, np.float32) for q, _ in states])
+    qvel = np.stack([np.asarray(v, np.float32) for _, v in states])
+    rng = np.random.default_rng(seed)
+    lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    ctrl = rng.uniform(lo, hi, (STEPS, W, model.nu)).astype(np.float32)
+    return qpos, qvel, ctrl
+
+
+def _rollout(engine, group, qpos, qvel, ctrl, **parts):
+    """``qpos (STEPS + 1, W, nq)``, ``qvel`` of ``mjw.step`` under the engine's filter with
+    the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``, ``position=``; else
+    MuJoCo Warp's)."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    d = group.data
+    qs, vs = [qpos], [qvel]
+    with wp.ScopedDevice("cpu"):
+        d.qpos.assign(qpos)
+        d.qvel.assign(qvel)
+        d.qacc_warmstart.zero_()
+        d.act.zero_()
+        d.time.zero_()
+        with _LaunchFilter(engine.pruned, group.zeroed, **parts) as f:
+            for u in ctrl:
+                d.ctrl.assign(u)
+                mjw.step(group.model, d)
+                qs.append(d.qpos.numpy().copy())
+                vs.append(d.qvel.numpy().copy())
+    # the fused parts given really ran, once per step, in place of MuJoCo Warp's
+    assert f.solves == len(ctrl) * ("solve" in parts)
+    assert f.tails == len(ctrl) * ("tail" in parts)
+    assert f.velocities == len(ctrl) * ("velocity" in parts)
+    assert f.positions == len(ctrl) * ("position" in parts)
+    return np.stack(qs), np.stack(vs)
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def task_world(request):
+    """(task name, MjModel, engine, group) after ``STEPS`` steps into contact."""
+    model, engine = _engine(request.param)
+    g = engine.buffers(W, 1, "cpu").groups[0]
+    qpos, qvel, ctrl = _start(request.param, model)
+    _rollout(engine, g, qpos, qvel, ctrl)  # MuJoCo Warp's own solver and tail
+    return request.param, model, engine, g, (qpos, qvel, ctrl)
+
+
+def test_fused_solver_covers_every_task_and_matches_mujoco_warp(task_world):
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_solver
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    name, _, engine, g, _ = task_world
+    assert engine.fused_solver_reason is None, (name, engine.fused_solver_reason)
+    assert g.solve is not None
+    m, d = g.model, g.data
+    saved = {k: getattr(d, k).numpy().copy() for k in ("qpos", "qvel", "qacc_warmstart")}
+    old = int(m.opt.iterations), float(m.opt.tolerance.numpy()[0])
+    m.opt.iterations = 100  # converged solves: both solvers reach the same minimum
+    m.opt.tolerance.fill_(1e-10)
+    out = []
+    try:
+        for solve in (None, g.solve):
+            with wp.ScopedDevice("cpu"):
+                for k, v in saved.items():
+                    getattr(d, k).assign(v)
+                with _LaunchFilter(engine.pruned, g.zeroed, solve) as f:
+                    mjw.forward(m, d)
+                assert f.solves == (solve is not None)
+                out.append({"qacc": d.qacc.numpy().copy(), "nefc": d.nefc.numpy().copy(),
+                            "qfrc": d.qfrc_constraint.numpy().copy(),
+                            "force": d.efc.force.numpy().copy()})
+    finally:
+        m.opt.iterations = old[0]
+        m.opt.tolerance.fill_(old[1])
+    up, fu = out
+    assert (up["nefc"] > 0).all(), f"{name}: no constraint rows after {STEPS} steps"
+    assert up["nefc"].max() <= engine.njmax <= warp_solver.MAX_NJMAX
+    scale = np.abs(up["qacc"]).max(axis=1, keepdims=True) + 1.0
+    assert np.max(np.abs(up["qacc"] - fu["qacc"]) / scale) < 2e-3, name
+    np.testing.assert_allclose(fu["qfrc"], up["qfrc"], atol=2e-3 * np.abs(up["qfrc"]).max()
+                               + 1e-6)
+    for w in range(W):
+        n = up["nefc"][w]
+        fmax = np.abs(up["force"][w, :n]).max()
+        np.testing.assert_allclose(fu["force"][w, :n], up["force"][w, :n],
+                                   atol=2e-3 * fmax + 1e-6)
+
+
+def test_fused_solver_limits_and_the_printed_reason(monkeypatch):
+    from riskdr_backends import warp_engine, warp_solver
+
+    assert warp_solver.MAX_NV >= 24 and warp_solver.MAX_NJMAX >= 128
+    monkeypatch.setattr(warp_engine, "_WARNED", set())
+    _model, engine = _engine("pusht", opt={"solver": 1})  # CG: not the fused Newton solver
+    with pytest.warns(RuntimeWarning, match=r"fused solver is off for this model .*Newton"):
+        g = engine.buffers(2, 1, "cpu").groups[0]
+    assert g.solve is None and "Newton" in engine.fused_solver_reason
+    import mujoco_warp as mjw
+
+    g.model.opt.solver = int(mjw.SolverType.NEWTON)
+    assert warp_solver.unsupported(g.model, warp_solver.MAX_NJMAX) is None
+    assert f"1..{warp_solver.MAX_NJMAX}" in warp_solver.unsupported(g.model, 129)
+
+
+def test_fused_tail_covers_every_task_and_matches_mujoco_warp(task_world):
+    """``STEPS`` steps from the task's start states with random controls: the fused
+    integration tail against MuJoCo Warp's integrator, both with MuJoCo Warp's solver."""
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_tail_reason is None, (name, engine.fused_tail_reason)
+    assert g.tail is not None
+    q0, v0 = _rollout(engine, g, qpos, qvel, ctrl)
+    q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, tail=g.tail)
+    assert np.isfinite(q1).all() and np.isfinite(v1).all()
+    dq, dv = np.abs(q1 - q0).max(), np.abs(v1 - v0).max()
+    vscale = np.abs(v0).max() + 1.0
+    print(f"{name}: max |dqpos| {dq:.2e}, max |dqvel| {dv:.2e} (scale {vscale:.2f})")
+    # the same integrator in float32 (a dense LU in place of MuJoCo Warp's block LDL):
+    # observed up to 1.5e-7 in qpos and 2e-6 in qvel (cube_rotate's fingers on the cube);
+    # 100x that leaves room for contact onsets amplifying rounding, far below any error
+    # in the terms (a missing damping or actuator derivative moves qvel by ~1e-2)
+    assert dq < 2e-5 and dv < 2e-4 * vscale, (name, dq, dv)
+
+
+SPIN_XML = """
+<mujoco>
+  <option timestep="0.005" integrator="{integrator}"/>
+  <default><geom contype="0" conaffinity="0"/></default>
+  <worldbody>
+    <body pos="0 0 1">
+      <joint type="free" damping="0.02"/>
+      <geom type="box" size="0.1 0.05 0.02" pos="0.05 0.02 0" mass="1"/>
+      <geom type="sphere" size="0.03" pos="-0.1 0 0.05" mass="0.3"/>
+    </body>
+    <body pos="1 0 1" gravcomp="0.5">
+      <joint type="ball" damping="0.05" armature="0.005"/>
+      <geom type="capsule" fromto="0 0 0 0.2 0.1 0" size="0.02"/>
+      <body pos="0.2 0.1 0" euler="0.3 0 0.2">
+        <joint name="hinge" type="hinge" axis="0 1 0" damping="0.1"/>
+        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02"/>
+        <body pos="0.2 0 0">
+          <joint name="slide" type="slide" axis="1 0 0" damping="0.2" stiffness="20"
+                 armature="0.01"/>
+          <geom type="sphere" size="0.03"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <velocity joint="hinge" kv="0.5"/>
+    <general joint="slide" gaintype="affine" gainprm="1 0 0.3" biastype="affine"
+             biasprm="0 -2 -0.4" forcelimited="true" forcerange="-0.5 0.5"/>
+  </actuator>
+</mujoco>
+"""
+
+
+@pytest.mark.parametrize("integrator", ["Euler", "implicitfast"])
+def test_fused_tail_on_a_spinning_free_body_and_a_chain(integrator):
+    """Every term of the tail and the velocity stage at work: a free body with an offset
+    centre of mass and no symmetry spinning at 20 rad/s (its gyroscopic block, its
+    Coriolis forces), damping on free, ball, hinge and slide joints, gravity compensation,
+    a velocity actuator and an affine one (gain and bias on length and velocity) clamped by
+    its force range, bodies offset and rotated from their parents, their joints and
+    inertias. MuJoCo Warp's own path against the fused tail alone and against every fused
+    part together."""
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_position, warp_solver, warp_tail, warp_velocity
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    mjm = mujoco.MjModel.from_xml_string(SPIN_XML.format(integrator=integrator))
+    n, steps = 2, 60
+    rng = np.random.default_rng(1)
+    qvel = np.zeros((n, mjm.nv), np.float32)
+    qvel[:, 3:6] = [[20.0, -7.0, 11.0], [-5.0, 18.0, 3.0]]  # the free body spins
+    qvel[:, 6:] = rng.uniform(-1, 1, (n, mjm.nv - 6))
+    ctrl = rng.uniform(-1, 1, (steps, n, mjm.nu)).astype(np.float32)
+    with wp.ScopedDevice("cpu"):
+        m = mjw.put_model(mjm)
+        assert warp_tail.unsupported(m) is None
+        assert warp_velocity.unsupported(m) is None
+        tail = warp_tail.Tail(m, "cpu")
+        assert tail.nfree == 1
+        m_adr = wp.array(warp_solver.dense_m_address(m), dtype=int)
+        velocity = warp_velocity.Velocity(m, "cpu")
+        assert warp_position.unsupported(m) is None
+        position = warp_position.Position(m, "cpu")
+        out = []
+        for parts in ((), ("tail",), ("solve", "tail", "velocity", "position")):
+            d = mjw.make_data(mjm, nworld=n, njmax=4)
+            d.qvel.assign(qvel)
+            force = []
+            with _LaunchFilter(frozenset(), frozenset(),
+                               (lambda mm, dd: warp_solver.solve(mm, dd, m_adr))
+                               if "solve" in parts else None,
+                               tail if "tail" in parts else None,
+                               velocity if "velocity" in parts else None,
+                               position if "position" in parts else None) as f:
+                for u in ctrl:
+                    d.ctrl.assign(u)
+                    mjw.step(m, d)
+                    force.append(d.actuator_force.numpy()[:, 1].copy())
+            assert f.tails == steps * ("tail" in parts)
+            assert f.velocities == steps * ("velocity" in parts)
+            assert f.positions == steps * ("position" in parts)
+            out.append((d.qpos.numpy(), d.qvel.numpy(), d.time.numpy(), np.array(force)))
+    q0, v0, t0, f0 = out[0]
+    assert (np.abs(f0) >= 0.5 - 1e-6).any()  # the affine actuator hits its force range
+    assert (np.abs(f0) < 0.5 - 1e-3).any()  # and works inside it
+    for q1, v1, t1, f1 in out[1:]:
+        np.testing.assert_allclose(t1, t0, rtol=1e-6)
+        np.testing.assert_allclose(q1, q0, atol=2e-5)
+        np.testing.assert_allclose(v1, v0, atol=2e-4 * (np.abs(v0).max() + 1.0))
+        np.testing.assert_allclose(f1, f0, atol=2e-4)
+        # the quaternions stay unit quaternions
+        np.testing.assert_allclose(np.linalg.norm(q1[:, 3:7], axis=1), 1.0, atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(q1[:, 7:11], axis=1), 1.0, atol=1e-6)
+
+
+def test_fused_tail_reasons():
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_tail
+
+    def reason(xml_integrator="implicitfast", extra="", fields=()):
+        mjm = mujoco.MjModel.from_xml_string(
+            SPIN_XML.format(integrator=xml_integrator).replace("</mujoco>",
+                                                               extra + "</mujoco>"))
+        with wp.ScopedDevice("cpu"):
+            return warp_tail.unsupported(mjw.put_model(mjm), fields)
+
+    assert reason() is None and reason("Euler") is None
+    assert "RK4" in reason("RK4")
+    assert "IMPLICIT" in reason("implicit")
+    assert "tendon" in reason(extra='<tendon><fixed name="t"><joint joint="hinge" coef="1"/>'
+                                    '</fixed></tendon>')
+    assert "na = 1" in reason(extra='<actuator><general joint="hinge" dyntype="filter" '
+                                    'dynprm="0.1"/></actuator>')
+    assert "actuator_damping" in reason(fields=("actuator_damping",))
+
+
+
+_STAGE = ("actuator_velocity", "cvel", "cdof_dot", "cacc", "cfrc_int", "qfrc_damper",
+          "qfrc_gravcomp", "qfrc_passive", "qfrc_bias", "actuator_force", "qfrc_actuator",
+          "qfrc_smooth", "qacc_smooth")
+
+
+def test_fused_velocity_stage_covers_every_task_and_matches_mujoco_warp(task_world):
+    """The fused velocity stage writes what MuJoCo Warp's velocity, actuation and
+    smooth-acceleration stages write (its outputs are NaN before it runs), and the states
+    over ``STEPS`` steps with everything fused equal MuJoCo Warp's path's."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_velocity_reason is None, (name, engine.fused_velocity_reason)
+    assert g.velocity is not None
+    d = g.data
+    saved = {k: getattr(d, k).numpy().copy() for k in ("qpos", "qvel", "qacc_warmstart")}
+    out = []
+    for velocity in (None, g.velocity):
+        with wp.ScopedDevice("cpu"):
+            for k, v in saved.items():
+                getattr(d, k).assign(v)
+            if velocity is not None:
+                for k in _STAGE:
+                    getattr(d, k).fill_(float("nan"))
+            with _LaunchFilter(engine.pruned, g.zeroed, g.solve, None, velocity) as f:
+                mjw.forward(g.model, d)
+            assert f.velocities == (velocity is not None)
+            out.append({k: getattr(d, k).numpy().copy() for k in _STAGE})
+    up, fu = out
+    for k in _STAGE:
+        # the same operations in float32, the subtree sums and the solve in another order:
+        # observed equal to the bit but for cfrc_int (2e-9) and qacc_smooth (1e-7 of its
+        # scale, Cholesky instead of MuJoCo Warp's per-tree LDL)
+        scale = np.abs(up[k]).max() + 1e-6
+        assert np.isfinite(fu[k]).all(), (name, k)
+        assert np.abs(fu[k] - up[k]).max() <= 1e-5 * scale, (name, k)
+    q0, v0 = _rollout(engine, g, qpos, qvel, ctrl)
+    q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve, tail=g.tail,
+                      velocity=g.velocity)
+    q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
+    # everything fused against the fused solver alone (the velocity stage and the tail
+    # agree to rounding, as above) and against MuJoCo Warp's own path (its solver stops
+    # iterating at other points: the solver's tolerance, not rounding)
+    vscale = np.abs(v2).max() + 1.0
+    assert np.abs(q1 - q2).max() < 2e-5 and np.abs(v1 - v2).max() < 2e-4 * vscale, name
+    assert np.isfinite(q0).all()
+    print(f"{name}: all fused vs MuJoCo Warp: |dqpos| {np.abs(q1 - q0).max():.1e}, "
+          f"|dqvel| {np.abs(v1 - v0).max():.1e}")
+
+
+_POSITION = ("xpos", "xquat", "xmat", "xipos", "ximat", "xanchor", "xaxis", "subtree_com",
+             "cinert", "cdof", "crb", "M")
+_MOVING = ("xpos", "xquat", "xmat", "xipos", "ximat", "subtree_com", "cinert", "crb")
+
+
+def test_fused_position_stage_covers_every_task_and_matches_mujoco_warp(task_world):
+    """The fused position stage writes what MuJoCo Warp's kinematics, com, inertia and
+    mass-matrix kernels write (NaN before it runs, but for the world body's row, which
+    ``make_data`` sets and no step writes), and every fused part together gives the fused
+    solver's states."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_position_reason is None, (name, engine.fused_position_reason)
+    assert g.position is not None
+    d = g.data
+    saved = {k: getattr(d, k).numpy().copy() for k in ("qpos", "qvel", "qacc_warmstart")}
+    out = []
+    for position in (None, g.position):
+        with wp.ScopedDevice("cpu"):
+            for k, v in saved.items():
+                getattr(d, k).assign(v)
+            if position is not None:
+                for k in _POSITION:
+                    a = getattr(d, k)
+                    fill = np.full(a.numpy().shape, np.nan, a.numpy().dtype)
+                    if k in _MOVING:
+                        fill[:, 0] = a.numpy()[:, 0]
+                    a.assign(fill)
+            with _LaunchFilter(engine.pruned, g.zeroed, g.solve, None, g.velocity,
+                               position) as f:
+                mjw.forward(g.model, d)
+            assert f.positions == (position is not None)
+            out.append({k: getattr(d, k).numpy().astype(np.float64)
+                        for k in (*_POSITION, "geom_xpos", "geom_xmat")})
+    up, fu = out
+    for k in (*_POSITION, "geom_xpos", "geom_xmat"):
+        # float32 rotations through matrices and sums in another order: observed at most
+        # 3.6e-7 (rotation matrices, cdof) and 3e-8 of M's scale
+        scale = np.abs(up[k]).max() + 1e-6
+        assert np.isfinite(fu[k]).all(), (name, k)
+        assert np.abs(fu[k] - up[k]).max() <= 2e-6 * max(scale, 1.0), (name, k)
+    q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve, tail=g.tail,
+                      velocity=g.velocity, position=g.position)
+    q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
+    vscale = np.abs(v2).max() + 1.0
+    assert np.abs(q1 - q2).max() < 2e-5 and np.abs(v1 - v2).max() < 2e-4 * vscale, name
