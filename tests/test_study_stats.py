@@ -28,7 +28,8 @@ def test_constant_shift_gives_a_point_interval_at_the_shift(values, shift):
     d = stats.paired_difference(ref + shift, ref, resamples=RESAMPLES)
     diff = (ref + shift) - ref  # the shift as float arithmetic gives it
     assert d.n == len(values)
-    assert d.ci_low <= d.mean <= d.ci_high
+    # the differences vary in their last bits, and so do the resample means' sums
+    assert d.ci_low - 1e-9 <= d.mean <= d.ci_high + 1e-9
     assert d.ci_low >= diff.min() - 1e-9 and d.ci_high <= diff.max() + 1e-9
     assert d.mean == pytest.approx(shift, abs=1e-9)
 
