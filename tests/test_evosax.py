@@ -201,3 +201,14 @@ def test_replan_reset_warm_start(name):
     if name == "cma_es":
         np.testing.assert_allclose(restart.extra.C, np.eye(N * NU), atol=1e-6)
     assert rd.load("spc", "open_es").warm_start is None
+
+
+def test_the_strategies_entry_points_name_the_evosax_extra():
+    """So that without evosax they are listed "not installed (optional)", not broken."""
+    from importlib import metadata
+
+    eps = {ep.name: ep for ep in metadata.entry_points(group="riskdr.spc")
+           if ep.value.startswith("riskdr_evosax.")}
+    assert set(eps) == set(STRATEGIES)
+    for ep in eps.values():
+        assert ep.extras == ["evosax"], ep
