@@ -157,7 +157,7 @@ def config_hash(cfg: RunConfig) -> str:
     d = cfg.model_dump(mode="json")
     d.pop("seed", None)
     if not d["planner"].get("shard_rollouts"):
-        # a device-layout option added in 0.3: at its default it leaves the hash, and so
+        # a device-layout option added after 0.2.0: at its default it leaves the hash, and so
         # the cell ids of results computed before it existed, unchanged
         d["planner"].pop("shard_rollouts", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))

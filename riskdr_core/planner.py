@@ -23,6 +23,7 @@ Static sizes live in :class:`PlannerSpec`; floats live in :class:`PlannerParams`
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
@@ -190,8 +191,13 @@ class Planner:
         S = spline.shift_matrix(self.spec.num_knots, self.spec.horizon,
                                 self.spec.interpolation, float(delta))
         state = state._replace(mean=jnp.asarray(S) @ state.mean)
-        if params is not None and self.spc.warm_start is not None:
-            state = self.spc.warm_start(state, params.spc)
+        if self.spc.warm_start is not None:
+            if params is None:
+                warnings.warn("Planner.shift without params skips the algorithm's warm_start "
+                              "(its search distribution is carried over unchanged); pass the "
+                              "planner params", RuntimeWarning, stacklevel=2)
+            else:
+                state = self.spc.warm_start(state, params.spc)
         return state
 
     def controls(self, knots: jax.Array) -> jax.Array:

@@ -649,5 +649,6 @@ def test_planner_shift_applies_the_warm_start():
     params = PlannerParams(risk=(), risk_index=jnp.int32(0), spc=algo.params, task={})
     shifted = Planner.shift(_P(), state, 0.02, params)
     np.testing.assert_allclose(shifted.std, float(algo.params["sigma"]))
-    kept = Planner.shift(_P(), state, 0.02)  # no params: the mean shift only
+    with pytest.warns(RuntimeWarning, match="skips the algorithm's warm_start"):
+        kept = Planner.shift(_P(), state, 0.02)  # no params: the mean shift only
     np.testing.assert_array_equal(kept.std, state.std)

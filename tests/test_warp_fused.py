@@ -349,6 +349,8 @@ def test_fused_velocity_stage_covers_every_task_and_matches_mujoco_warp(task_wor
 
 _POSITION = ("xpos", "xquat", "xmat", "xipos", "ximat", "xanchor", "xaxis", "subtree_com",
              "cinert", "cdof", "crb", "M")
+_EXACT = ("xpos", "xquat", "xmat", "xipos", "ximat", "xanchor", "xaxis", "cdof", "geom_xpos",
+          "geom_xmat")
 _MOVING = ("xpos", "xquat", "xmat", "xipos", "ximat", "subtree_com", "cinert", "crb")
 
 
@@ -386,11 +388,12 @@ def test_fused_position_stage_covers_every_task_and_matches_mujoco_warp(task_wor
                         for k in (*_POSITION, "geom_xpos", "geom_xmat")})
     up, fu = out
     for k in (*_POSITION, "geom_xpos", "geom_xmat"):
-        # float32 rotations through matrices and sums in another order: observed at most
-        # 3.6e-7 (rotation matrices, cdof) and 3e-8 of M's scale
         scale = np.abs(up[k]).max() + 1e-6
         assert np.isfinite(fu[k]).all(), (name, k)
-        assert np.abs(fu[k] - up[k]).max() <= 2e-6 * max(scale, 1.0), (name, k)
+        if k in _EXACT:  # MuJoCo's own rotation arithmetic: the same bits (contacts hinge on them)
+            np.testing.assert_array_equal(fu[k], up[k], err_msg=f"{name}: {k}")
+        else:  # sums in another order: observed at most 4e-9 m (subtree com), 4e-10 of scale
+            assert np.abs(fu[k] - up[k]).max() <= 2e-6 * max(scale, 1.0), (name, k)
     q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve, tail=g.tail,
                       velocity=g.velocity, position=g.position)
     q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
