@@ -56,8 +56,8 @@ worlds and tapes, uncaptured, CPU or GPU): ``sum_max_niter`` (the per-step maxim
 MuJoCo Warp's ``solver_niter`` over all worlds, summed over the steps: what a
 graph-conditional solver loop launches; ``sum_max_niter_per_group``: the same per world
 group of ``--streams``), ``mean_niter`` (per world and step) and
-``max_pos_err_m`` / ``max_yaw_err`` (worst final block and pusher position / block yaw
-error against a 50-iteration solve at tolerance 1e-12).
+``max_pos_err_m`` / ``max_yaw_err`` (worst final slide-joint position / hinge angle
+error, e.g. Push-T's block and pusher positions / block yaw, against a 50-iteration solve at tolerance 1e-12).
 
 ``--compare-solvers`` instead prints one JSON object: the same rollout (uncaptured) with the
 fused constraint solver and with MuJoCo Warp's own, ``max_abs_dqpos`` / ``max_abs_dqvel``
@@ -203,6 +203,19 @@ def _steps_niter(engine: object, s: object, W: int, H: int) -> np.ndarray:
     return niter
 
 
+def _joint_qpos(engine: object, kind: str) -> list[int]:
+    """The qpos indices of the model's ``kind`` ("SLIDE": metres, "HINGE": radians) joints."""
+    import mujoco
+
+    m = engine.mj_model
+    t = getattr(mujoco.mjtJoint, f"mjJNT_{kind}")
+    return [int(m.jnt_qposadr[j]) for j in range(m.njnt) if m.jnt_type[j] == t]
+
+
+def _slide_qpos(engine: object) -> list[int]:
+    return _joint_qpos(engine, "SLIDE")
+
+
 def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) -> None:
     """One JSON row: the rollout with the fused solver against MuJoCo Warp's solver."""
     if engine.fused_solver_reason is not None:
@@ -219,7 +232,7 @@ def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) 
                       "max_abs_dqpos": float(np.abs(q1 - q0).max()),
                       "max_abs_dqvel": float(np.abs(v1 - v0).max()),
                       "max_final_pos_err_m": float(np.abs(q1[:, -1] - q0[:, -1])[
-                          :, [0, 1, 4, 5]].max()),
+                          :, _slide_qpos(engine)].max()),
                       "sum_max_niter_fused": int(n1.max(axis=1).sum()),
                       "sum_max_niter_mujoco_warp": int(n0.max(axis=1).sum()),
                       "mean_niter_fused": round(float(n1.mean()), 3),
@@ -343,8 +356,9 @@ def _iterations_sweep(engine: object, b: object, W: int, H: int, device: object,
                           "sum_max_niter_per_group": [int(niter[:, rows].max(axis=1).sum())
                                                       for rows in groups],
                           "mean_niter": round(float(niter.mean()), 3),
-                          "max_pos_err_m": float(err[:, [0, 1, 4, 5]].max()),
-                          "max_yaw_err": float(err[:, 2].max())}), flush=True)
+                          "max_pos_err_m": float(err[:, _slide_qpos(engine)].max()),
+                          "max_yaw_err": float(err[:, _joint_qpos(engine, "HINGE")].max())}),
+              flush=True)
 
 
 def main() -> None:
