@@ -57,7 +57,8 @@ MuJoCo Warp's ``solver_niter`` over all worlds, summed over the steps: what a
 graph-conditional solver loop launches; ``sum_max_niter_per_group``: the same per world
 group of ``--streams``), ``mean_niter`` (per world and step) and
 ``max_pos_err_m`` / ``max_yaw_err`` (worst final slide-joint position / hinge angle
-error, e.g. Push-T's block and pusher positions / block yaw, against a 50-iteration solve at tolerance 1e-12).
+error, e.g. Push-T's block and pusher positions / block yaw, against a 50-iteration
+solve at tolerance 1e-12).
 
 ``--compare-solvers`` instead prints one JSON object: the same rollout (uncaptured) with the
 fused constraint solver and with MuJoCo Warp's own, ``max_abs_dqpos`` / ``max_abs_dqvel``
