@@ -33,13 +33,13 @@ import mujoco_warp as mjw
 import warp as wp
 from mujoco_warp._src import types as _types
 
-from riskdr_backends import warp_solver, warp_velocity
+from riskdr_backends import warp_algebra, warp_solver, warp_velocity
 
 BLOCK_DIM = warp_solver.BLOCK_DIM
 _vec10 = _types.vec10
 _FREE, _BALL, _SLIDE = (int(mjw.JointType.FREE), int(mjw.JointType.BALL),
                         int(mjw.JointType.SLIDE))
-_MINVAL = 1e-15
+_MINVAL = warp_algebra.MINVAL
 
 
 def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
@@ -100,20 +100,7 @@ def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
         r = 2.0 * (wp.dot(u, v) * u) + (s * s - wp.dot(u, u)) * v
         return r + 2.0 * s * wp.cross(u, v)
 
-    @wp.func
-    def pair(a: wp.vec3, b: wp.vec3) -> sv:
-        return sv(a[0], a[1], a[2], b[0], b[1], b[2])
-
-    @wp.func
-    def inertia_times(c: _vec10, v: sv) -> sv:
-        """``cinert``-layout spatial inertia ``c`` times the motion ``v``."""
-        w = wp.vec3(v[0], v[1], v[2])
-        u = wp.vec3(v[3], v[4], v[5])
-        mc = wp.vec3(c[6], c[7], c[8])
-        Iw = wp.vec3(c[0] * w[0] + c[3] * w[1] + c[4] * w[2],
-                     c[3] * w[0] + c[1] * w[1] + c[5] * w[2],
-                     c[4] * w[0] + c[5] * w[1] + c[2] * w[2])
-        return pair(Iw + wp.cross(mc, u), c[9] * u - wp.cross(mc, w))
+    pair, inertia_times = warp_algebra.pair, warp_algebra.inertia_times
 
     @wp.kernel(module="unique", enable_backward=False)
     def kernel(

@@ -45,6 +45,8 @@ import warp as wp
 from mujoco_warp._src import smooth as _smooth
 from mujoco_warp._src import types as _types
 
+from riskdr_backends import warp_algebra
+
 # The kernel is specialized to each model's (nv, njmax): small models keep everything in
 # registers; the largest sizes allowed here (contact-rich tasks: a hand with a free object,
 # ~24 dofs, ~128 rows) spill part of H and the row vectors to thread-local memory, which
@@ -60,7 +62,7 @@ _SATISFIED = int(_types.ConstraintState.SATISFIED)
 _LINEARNEG = int(_types.ConstraintState.LINEARNEG)
 _LINEARPOS = int(_types.ConstraintState.LINEARPOS)
 _ITERATIONS = int(mjw.OverflowType.ITERATIONS)
-_MINVAL = 1e-15  # mujoco.mjMINVAL
+_MINVAL = warp_algebra.MINVAL
 
 
 def unsupported(model: Any, njmax: int) -> str | None:
@@ -139,33 +141,7 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
             return 1
         return 2
 
-    @wp.func
-    def factor_solve(H: mat, g: vec) -> vec:
-        """``H⁻¹ g`` by a Cholesky factorization of the symmetric positive ``H``."""
-        L = mat()
-        for i in range(NV):
-            for j in range(i + 1):
-                s = H[i, j]
-                for k in range(j):
-                    s -= L[i, k] * L[j, k]
-                if i == j:
-                    L[i, i] = wp.sqrt(wp.max(s, MINVAL))
-                else:
-                    L[i, j] = s / L[j, j]
-        y = vec()
-        for i in range(NV):
-            s = g[i]
-            for k in range(i):
-                s -= L[i, k] * y[k]
-            y[i] = s / L[i, i]
-        x = vec()
-        for ii in range(NV):
-            i = NV - 1 - ii
-            s = y[i]
-            for k in range(i + 1, NV):
-                s -= L[k, i] * x[k]
-            x[i] = s / L[i, i]
-        return x
+    factor_solve = warp_algebra.cholesky_solve(NV)  # H⁻¹ g, H symmetric positive
 
     @wp.func
     def gradient_step(M: mat, Ma: vec, f: vec, jar: rowvec, w: int, nefc: int, ne: int,

@@ -43,13 +43,12 @@ import numpy as np
 import warp as wp
 from mujoco_warp._src import types as _types
 
-from riskdr_backends import warp_solver, warp_tail
+from riskdr_backends import warp_algebra, warp_solver, warp_tail
 
 MAX_NV = warp_solver.MAX_NV
 BLOCK_DIM = warp_solver.BLOCK_DIM
 _vec10 = _types.vec10
 _FREE, _BALL = int(mjw.JointType.FREE), int(mjw.JointType.BALL)
-_MINVAL = 1e-15
 
 
 def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
@@ -105,23 +104,14 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
     actuators."""
     NV, NJNT, NBODY, NU = nv, njnt, nbody, nu
     GRAVITY, SPRING, DAMPER, CLAMPCTRL = gravity, spring, damper, clampctrl
-    FREE, BALL, MINVAL = _FREE, _BALL, _MINVAL
+    FREE, BALL = _FREE, _BALL
     vec = wp.types.vector(length=NV, dtype=float)
     mat = wp.types.matrix(shape=(NV, NV), dtype=float)
     sv = wp.spatial_vector
 
-    @wp.func
-    def pair(a: wp.vec3, b: wp.vec3) -> sv:
-        """The spatial vector (a, b)."""
-        return sv(a[0], a[1], a[2], b[0], b[1], b[2])
-
-    @wp.func
-    def top(a: sv) -> wp.vec3:
-        return wp.vec3(a[0], a[1], a[2])
-
-    @wp.func
-    def bottom(a: sv) -> wp.vec3:
-        return wp.vec3(a[3], a[4], a[5])
+    pair, top, bottom = warp_algebra.pair, warp_algebra.top, warp_algebra.bottom
+    inertia_times = warp_algebra.inertia_times
+    cholesky_solve = warp_algebra.cholesky_solve(NV)
 
     @wp.func
     def cross_motion(u: sv, v: sv) -> sv:
@@ -134,18 +124,6 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
         """``v ×* f`` of a motion and a force vector."""
         return pair(wp.cross(top(v), top(f)) + wp.cross(bottom(v), bottom(f)),
                     wp.cross(top(v), bottom(f)))
-
-    @wp.func
-    def inertia_times(c: _vec10, v: sv) -> sv:
-        """The spatial inertia ``c`` (MuJoCo's ``cinert``: rotational inertia xx yy zz xy
-        xz yz about the frame, ``m·com``, ``m``) times the motion ``v``."""
-        w = top(v)
-        u = bottom(v)
-        mc = wp.vec3(c[6], c[7], c[8])
-        Iw = wp.vec3(c[0] * w[0] + c[3] * w[1] + c[4] * w[2],
-                     c[3] * w[0] + c[1] * w[1] + c[5] * w[2],
-                     c[4] * w[0] + c[5] * w[1] + c[2] * w[2])
-        return pair(Iw + wp.cross(mc, u), c[9] * u - wp.cross(mc, w))
 
     @wp.kernel(module="unique", enable_backward=False)
     def kernel(
@@ -331,28 +309,7 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
                 adr = m_adr[i, j]
                 if adr >= 0:
                     M[i, j] = M_in[w, adr]
-        # Cholesky M = L Lᵀ in place (lower triangle), then the two triangular solves
-        for i in range(NV):
-            for j in range(i + 1):
-                s = M[i, j]
-                for k in range(j):
-                    s -= M[i, k] * M[j, k]
-                if i == j:
-                    M[i, i] = wp.sqrt(wp.max(s, MINVAL))
-                else:
-                    M[i, j] = s / M[j, j]
-        y = vec()
-        for i in range(NV):
-            s = rhs[i]
-            for k in range(i):
-                s -= M[i, k] * y[k]
-            y[i] = s / M[i, i]
-        for ii in range(NV):
-            i = NV - 1 - ii
-            s = y[i]
-            for k in range(i + 1, NV):
-                s -= M[k, i] * y[k]
-            y[i] = s / M[i, i]
+        y = cholesky_solve(M, rhs)
         for i in range(NV):
             qacc_smooth_out[w, i] = y[i]
 
