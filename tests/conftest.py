@@ -47,6 +47,23 @@ def cli_main(capsys):
     return run
 
 
+@pytest.fixture
+def wait_for_first_cell():
+    """``wait(proc, cells_dir, poll)``: wait (up to 300 s) until a `riskdr study` subprocess
+    ``proc`` has committed a cell into ``cells_dir``, then check it is still running."""
+    import time
+
+    def wait(proc, cells_dir, poll):
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if cells_dir.is_dir() and list(cells_dir.glob("*.json")):
+                break
+            time.sleep(poll)
+        assert proc.poll() is None, proc.stdout.read().decode()
+
+    return wait
+
+
 @pytest.fixture(scope="session")
 def pusht():
     """Push-T's task, default sampler, planner ``MjModel`` (10 ms) and randomized fields."""

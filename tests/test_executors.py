@@ -180,7 +180,7 @@ def test_ray_equals_local_despite_a_killed_worker(ray_cluster, local_run, tmp_pa
     assert csv_text(tmp_path / "res") == csv_text(local_run[0])
 
 
-def test_ray_killed_driver_resumes(local_run, tmp_path):
+def test_ray_killed_driver_resumes(local_run, tmp_path, wait_for_first_cell):
     """SIGKILL a `riskdr study --executor ray` driver (with the local Ray cluster it started:
     its process group) after its first cell, then resume (in this process, with the local
     executor: the committed cells are the same files)."""
@@ -198,12 +198,7 @@ def test_ray_killed_driver_resumes(local_run, tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None:
-            if cells_dir.is_dir() and list(cells_dir.glob("*.json")):
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, proc.stdout.read().decode()
+        wait_for_first_cell(proc, cells_dir, poll=0.01)
         seen = sorted(p.name for p in cells_dir.glob("*.json"))
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and the Ray cluster it started
         proc.wait(60)

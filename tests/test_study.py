@@ -15,7 +15,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -568,7 +567,7 @@ def test_plot_cli_regenerates(tiny, tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
-def test_kill_resume_subprocess(tiny, tmp_path, sig):
+def test_kill_resume_subprocess(tiny, tmp_path, sig, wait_for_first_cell):
     """Kill a real `riskdr study` after its first cell, then resume and finish."""
     # same static config as the tiny study's R = 2 group, so the in-process resume below
     # reuses its compiled episode; four cells of about a second each
@@ -590,12 +589,7 @@ def test_kill_resume_subprocess(tiny, tmp_path, sig):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None:
-            if cells_dir.is_dir() and list(cells_dir.glob("*.json")):
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, proc.stdout.read().decode()
+        wait_for_first_cell(proc, cells_dir, poll=0.02)
         proc.send_signal(sig)
         code = proc.wait(60)
         if sig == signal.SIGINT:  # Ctrl-C: a clean exit, no traceback
