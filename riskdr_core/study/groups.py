@@ -117,15 +117,14 @@ class GroupRunner:
 
     def __init__(self, group: Group, seeds: list[int], seed_batch: int | None,
                  cells_per_call: int = 1, devices: int | None = None):
-        import jax
-
         from riskdr_core import build
+        from riskdr_core.sharding import local_devices
 
         self.group = group
         self.seeds = seeds
         self.batch = min(seed_batch or len(seeds), len(seeds))
         self.cpc = max(1, min(cells_per_call, len(group.cells)))
-        self.devices = jax.local_devices()[:devices] if devices else jax.local_devices()
+        self.devices = local_devices(devices)
         self.cache_key = (group.key, tuple(build.risk_static_key(r) for r in group.bank),
                           self.batch, self.cpc, len(self.devices))
         self.sharded = False
