@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 import riskdr_core as rd
-from riskdr_core.study.stats import bootstrap_ci, paired_difference
 
 OPS = ("mean", "max", "min")
 
@@ -67,7 +66,7 @@ def _fmt(x: float, digits: int = 4) -> str:
 
 
 def _diff(a: np.ndarray, b: np.ndarray) -> tuple[str, float, float, float]:
-    d = paired_difference(a, b)
+    d = rd.paired_difference(a, b)
     text = (f"{_fmt(d.mean)} [{_fmt(d.ci_low)}, {_fmt(d.ci_high)}] "
             f"(median {_fmt(d.median)}, n={d.n})")
     return text, d.mean, d.ci_low, d.ci_high
@@ -101,7 +100,7 @@ def main() -> None:
             err = _col(tr, s, "final_position_error")
             succ = np.asarray([bool(tr[i].get("success")) for i in s])
             ttg = _col(tr, s, "time_to_goal", censor=T)
-            lo, hi = bootstrap_ci(cost)
+            lo, hi = rd.bootstrap_ci(cost)
             print(f"| {r} | {op if r > 0 else 'any (R = 0)'} | {len(s)} | {_fmt(np.nanmean(cost))} "
                   f"[{_fmt(lo)}, {_fmt(hi)}] | {_fmt(np.nanmedian(cost))} | "
                   f"{_fmt(100 * np.nanmedian(err), 3)} | {succ.mean():.0%} ({succ.sum()}/{len(s)}) "

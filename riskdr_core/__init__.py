@@ -11,9 +11,10 @@ the plugin records and protocols, ``Params`` / ``PRNGKey`` / :func:`as_params`, 
 contract (:class:`Rollout`, :func:`costs_from_states`, :func:`full_state`), randomized
 domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
 (:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`), episodes
-(:func:`build_episode`) and helpers for task authors (:func:`package_model`,
-:func:`check_joints`, :func:`config_params`, :func:`wrap_angle`, :func:`goal_region`,
-:func:`rules_sampler`). Plugins import nothing else of ``riskdr_core``.
+(:func:`build_episode`), helpers for task authors (:func:`package_model`,
+:func:`check_joints`, :func:`control_limits`, :func:`config_params`, :func:`wrap_angle`,
+:func:`goal_region`, :func:`rules_sampler`) and the study statistics
+(:func:`bootstrap_ci`, :func:`paired_difference`). Plugins import nothing else of ``riskdr_core``.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -58,6 +59,10 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          "wrap_angle": "riskdr_core.angles", "goal_region": "riskdr_core.goals",
          "rules_sampler": "riskdr_core.task_sampler",
          "package_model": "riskdr_core.task_model", "check_joints": "riskdr_core.task_model",
+         "control_limits": "riskdr_core.planner",
+         # statistics for study results
+         "bootstrap_ci": "riskdr_core.study.stats",
+         "paired_difference": "riskdr_core.study.stats",
          # episodes
          "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
          "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config",
@@ -106,9 +111,11 @@ __all__ = [
     "as_params",
     "available",
     "batch_model",
+    "bootstrap_ci",
     "build_episode",
     "check_joints",
     "config_params",
+    "control_limits",
     "costs_from_states",
     "default_tx",
     "full_state",
@@ -122,6 +129,7 @@ __all__ = [
     "masked_scores",
     "names",
     "package_model",
+    "paired_difference",
     "plugin",
     "ranks",
     "rules_sampler",
