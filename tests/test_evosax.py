@@ -195,6 +195,7 @@ def test_replan_reset_warm_start(name):
             np.testing.assert_allclose(out.extra.p_c, (1 - rho) * state.extra.p_c, rtol=1e-5)
             np.testing.assert_allclose(out.extra.p_std, (1 - rho) * state.extra.p_std,
                                        rtol=1e-5)
+            assert int(out.extra.generation_counter) == (0 if rho == 1.0 else 15)
     assert warm._cache_size() == 1  # replan_reset is traced
     restart = warm(state, algo.params)  # the default restarts from σ I
     np.testing.assert_allclose(np.asarray(restart.std), sigma, rtol=1e-5)

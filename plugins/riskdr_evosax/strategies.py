@@ -222,7 +222,8 @@ def _toward_sigma(est: Any, p: Params) -> tuple[Any, Any, Any]:
 
 def _cma_warm(est: Any, p: Params) -> Any:
     """Between replans: the search covariance ``std² C`` moves ``ρ`` of the way to ``σ² I``
-    and the evolution paths decay by ``1 - ρ`` (``ρ = 1``: a restart, ``0``: carry over).
+    and the evolution paths decay by ``1 - ρ`` (``ρ = 1``: a restart, generation count 0
+    included; ``0``: carry over).
 
     Works for the full ``C (d, d)`` and Sep-CMA-ES's diagonal ``C (d,)``.
     """
@@ -231,8 +232,12 @@ def _cma_warm(est: Any, p: Params) -> Any:
     eye = jnp.eye(est.C.shape[0], dtype=est.C.dtype) if est.C.ndim == 2 else 1.0
     cov = kept * est.C + rho * sigma2 * eye
     std_c = jnp.clip(std, p["std_min"], p["std_max"]).astype(std.dtype)
+    # a full restart also restarts the generation count, which scales the step-size path's
+    # expected norm in the h_σ test (a fresh zero path after many generations would pass it)
+    gen = jnp.where(rho >= 1, jnp.zeros_like(est.generation_counter), est.generation_counter)
     return est.replace(std=std_c, C=(cov / jnp.square(std_c)).astype(est.C.dtype),
-                       p_std=(1 - rho) * est.p_std, p_c=(1 - rho) * est.p_c)
+                       p_std=(1 - rho) * est.p_std, p_c=(1 - rho) * est.p_c,
+                       generation_counter=gen)
 
 
 def _cma_params(default: Any, p: Params) -> Any:
