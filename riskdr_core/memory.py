@@ -24,6 +24,12 @@ The limit is the memory available now: ``MemAvailable`` of ``/proc/meminfo`` (el
 ``os.sysconf``), and for a GPU backend also the accelerator's free memory where JAX reports
 it. A run over the limit is refused with both numbers; ``--force-memory`` (``riskdr run``,
 ``riskdr study``, ``riskdr bench``) runs it anyway.
+
+Over ``D`` devices (jittable backends) each device holds a share of the worlds: with
+``planner.shard_rollouts`` ``S · max(R, 1) · ceil(K / D)`` (the tapes split), otherwise a
+study's seed split ``ceil(S / D) · max(R, 1) · K``. The device's free memory is compared
+with one device's share (and ``BASE``), the host's with the whole run, since host devices
+(``--xla_force_host_platform_device_count``) share the host's memory.
 """
 
 from __future__ import annotations
@@ -54,14 +60,25 @@ GPU_BACKENDS = ("mjx", "warp")
 class Estimate:
     """A memory estimate and what it was computed from."""
 
-    bytes: int
+    bytes: int  # the whole run, all devices
     worlds: int  # B = S · max(R, 1) · K
     steps: int  # H
     backend: str
+    devices: int = 1  # devices the worlds are split over
+    device_bytes: int | None = None  # one device's share (None: all of ``bytes``)
 
-    def describe(self) -> str:
-        return (f"about {self.bytes / 2**30:.1f} GiB ({self.worlds} worlds = seeds x domains "
-                f"x samples, {self.steps} steps, backend {self.backend})")
+    @property
+    def per_device(self) -> int:
+        """Bytes one device holds (``bytes`` on one device)."""
+        return self.bytes if self.device_bytes is None else self.device_bytes
+
+    def describe(self, per_device: bool = False) -> str:
+        size = self.per_device if per_device else self.bytes
+        split = f", {self.per_device / 2**30:.1f} GiB on each of {self.devices} devices" \
+            if self.devices > 1 and not per_device else ""
+        where = f" on one of {self.devices} devices" if per_device and self.devices > 1 else ""
+        return (f"about {size / 2**30:.1f} GiB{where} ({self.worlds} worlds = seeds x "
+                f"domains x samples, {self.steps} steps, backend {self.backend}{split})")
 
 
 def _dims(cfg: Any) -> tuple[int, int, int]:
@@ -76,19 +93,26 @@ def _dims(cfg: Any) -> tuple[int, int, int]:
     return nstate, int(model.nu), int(mujoco.MjData(model).nbuffer)
 
 
-def estimate(cfg: Any, seeds_per_call: int = 1, dims: tuple[int, int, int] | None = None
-             ) -> Estimate:
+def estimate(cfg: Any, seeds_per_call: int = 1, dims: tuple[int, int, int] | None = None,
+             devices: int = 1) -> Estimate:
     """Estimate the peak memory of running ``cfg`` (a ``RunConfig``) ``seeds_per_call`` seeds
-    at a time. ``dims`` (``(nstate, nu, world bytes)``) defaults to the task model's."""
+    at a time over ``devices`` devices (a study's seed split, or the tapes with
+    ``planner.shard_rollouts``; host backends use one). ``dims`` (``(nstate, nu, world
+    bytes)``) defaults to the task model's."""
     nstate, nu, world = dims if dims is not None else _dims(cfg)
-    K, R = cfg.planner.samples, max(cfg.episode.domains, 1)
+    S, K, R = max(1, seeds_per_call), cfg.planner.samples, max(cfg.episode.domains, 1)
     H = max(1, math.ceil(cfg.planner.horizon / cfg.planner.dt - 1e-9))
-    B = max(1, seeds_per_call) * R * K
     name = cfg.backend.name
     step, per_world = STEP.get(name, max(STEP.values())), WORLD.get(name, max(WORLD.values()))
     base = BASE.get(name, max(BASE.values()))
-    total = base + B * (H * step * (nstate + nu) + per_world * world)
-    return Estimate(int(total), B, H, name)
+    D = max(1, int(devices)) if name in GPU_BACKENDS else 1
+    one = H * step * (nstate + nu) + per_world * world  # bytes of one world
+    B = S * R * K
+    if D == 1:
+        return Estimate(int(base + B * one), B, H, name)
+    shard = S * R * -(-K // D) if getattr(cfg.planner, "shard_rollouts", False) \
+        else -(-S // D) * R * K
+    return Estimate(int(base + B * one), B, H, name, D, int(base + shard * one))
 
 
 def host_available() -> int | None:
@@ -123,6 +147,11 @@ def device_available() -> int | None:
 
 def limit(backend: str) -> tuple[int, str] | None:
     """``(bytes, where)``: the tighter of host and (for a GPU backend) device memory."""
+    out = _limits(backend)
+    return min(out) if out else None
+
+
+def _limits(backend: str) -> list[tuple[int, str]]:
     out: list[tuple[int, str]] = []
     host = host_available()
     if host is not None:
@@ -131,20 +160,23 @@ def limit(backend: str) -> tuple[int, str] | None:
         dev = device_available()
         if dev is not None:
             out.append((dev, "free accelerator memory"))
-    return min(out) if out else None
+    return out
 
 
 def check(est: Estimate, *, force: bool = False, what: str = "this run",
           hint: str = "--force-memory") -> None:
-    """Raise :class:`ConfigError` when ``est`` exceeds the memory available (unless force)."""
+    """Raise :class:`ConfigError` when ``est`` exceeds the memory available (unless force):
+    the whole run against the host's memory, one device's share against the device's."""
     if force:
         return
-    lim = limit(est.backend)
-    if lim is None or est.bytes <= lim[0]:
-        return
-    raise ConfigError(f"{what} needs {est.describe()}, more than the {lim[1]} "
-                      f"({lim[0] / 2**30:.1f} GiB); lower planner.samples / episode.domains"
-                      f" (or study.seed_batch), or pass {hint} to run anyway")
+    for avail, where in sorted(_limits(est.backend)):
+        device = where == "free accelerator memory"
+        need = est.per_device if device else est.bytes
+        if need > avail:
+            raise ConfigError(
+                f"{what} needs {est.describe(per_device=device)}, more than the {where} "
+                f"({avail / 2**30:.1f} GiB); lower planner.samples / episode.domains"
+                f" (or study.seed_batch), or pass {hint} to run anyway")
 
 
 def check_study(study: Any, *, force: bool = False) -> Estimate | None:
@@ -161,17 +193,30 @@ def check_study(study: Any, *, force: bool = False) -> Estimate | None:
         if key not in dims:
             dims[key] = _dims(cell.config)
         est = estimate(cell.config, min(per_call, len(study.seed_list())
-                                        * spec.cells_per_call), dims[key])
-        if worst is None or est.bytes > worst.bytes:
+                                        * spec.cells_per_call), dims[key],
+                       devices=_device_count(cell.config, spec.devices))
+        if worst is None or est.per_device > worst.per_device:
             worst = est
     if worst is not None:
         check(worst, force=force, what="the study's largest cell")
     return worst
 
 
+def _device_count(cfg: Any, devices: int | None) -> int:
+    """Local devices a run of ``cfg`` splits over: the first ``devices`` (None: all) for a
+    jittable backend, one for a host backend (JAX is only imported for a GPU backend)."""
+    if cfg.backend.name not in GPU_BACKENDS:
+        return 1
+    from riskdr_core.sharding import local_devices
+
+    return len(local_devices(devices))
+
+
 def check_run(cfg: Any, *, force: bool = False, seeds_per_call: int = 1,
               what: str = "this run") -> Estimate:
-    """Estimate ``cfg`` and refuse it if it cannot fit (see :func:`check`)."""
-    est = estimate(cfg, seeds_per_call)
+    """Estimate ``cfg`` and refuse it if it cannot fit (see :func:`check`). With
+    ``planner.shard_rollouts`` the tapes are split over all local devices."""
+    devices = _device_count(cfg, None) if cfg.planner.shard_rollouts else 1
+    est = estimate(cfg, seeds_per_call, devices=devices)
     check(est, force=force, what=what)
     return est

@@ -57,6 +57,46 @@ def test_refused_over_the_limit_unless_forced(monkeypatch):
     memory.check(memory.estimate(_cfg("mujoco", 8, 1), dims=PUSHT))  # 0.6 GiB fits
 
 
+def _sharded(backend, K, R):
+    return validate_run({"backend": {"name": backend}, "episode": {"domains": R},
+                         "planner": {"samples": K, "shard_rollouts": True},
+                         "task": {"name": "pusht_floor"}})
+
+
+def test_devices_hold_a_share_of_the_worlds():
+    b = memory.BASE["mjx"]
+    one = memory.estimate(_cfg("mjx", 64, 4), seeds_per_call=3, dims=PUSHT)
+    per_world = (one.bytes - b) / one.worlds
+    assert one.devices == 1 and one.per_device == one.bytes
+    # seed split: ceil(3 / 2) = 2 of the 3 seeds on a device; the whole run is unchanged
+    split = memory.estimate(_cfg("mjx", 64, 4), seeds_per_call=3, dims=PUSHT, devices=2)
+    assert split.bytes == one.bytes and split.devices == 2
+    assert split.per_device - b == pytest.approx(2 * 4 * 64 * per_world, rel=1e-6)
+    # shard_rollouts: the tapes split, K = 63 padded to 64 -> 32 a device, all 3 seeds
+    tapes = memory.estimate(_sharded("mjx", 63, 4), seeds_per_call=3, dims=PUSHT, devices=2)
+    assert tapes.per_device - b == pytest.approx(3 * 4 * 32 * per_world, rel=1e-6)
+    assert "on each of 2 devices" in tapes.describe()
+    # a host backend runs on one device whatever is asked
+    host = memory.estimate(_cfg("mujoco", 64, 4), dims=PUSHT, devices=4)
+    assert host.devices == 1 and host.per_device == host.bytes
+
+
+def test_device_share_against_device_memory_whole_run_against_host(monkeypatch):
+    est = memory.estimate(_sharded("mjx", 4096, 64), dims=PUSHT, devices=4)
+    gib = 1 << 30
+    monkeypatch.setattr(memory, "device_available", lambda: est.per_device + gib)
+    monkeypatch.setattr(memory, "host_available", lambda: est.bytes + gib)
+    memory.check(est)  # each device holds its share; the host holds everything
+    monkeypatch.setattr(memory, "device_available", lambda: est.per_device - gib)
+    with pytest.raises(ConfigError, match=r"GiB on one of 4 devices .* more than the free "
+                                          r"accelerator memory"):
+        memory.check(est)
+    monkeypatch.setattr(memory, "device_available", lambda: est.per_device + gib)
+    monkeypatch.setattr(memory, "host_available", lambda: est.bytes - gib)
+    with pytest.raises(ConfigError, match=r"on each of 4 devices.*available host memory"):
+        memory.check(est)
+
+
 def test_host_available_reads_meminfo():
     avail = memory.host_available()
     assert avail is None or avail > 0

@@ -59,3 +59,25 @@ def test_two_host_devices_agree_with_one(tmp_path):
             assert a["seed"] == b["seed"]
             for k in ("time_avg_cost", "final_position_error", "final_orientation_error"):
                 assert b[k] == pytest.approx(a[k], rel=1e-4, abs=1e-6), k
+
+
+@pytest.mark.slow
+def test_cli_cpu_devices_splits_the_seeds_of_a_jittable_backend(tmp_path):
+    """``riskdr study --cpu-devices 2`` sets XLA's host devices before anything starts JAX
+    (the up-front memory check of a GPU-capable backend queries the devices)."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "riskdr_core.cli.main", "study", "--preset", "quick",
+           "--cpu-devices", "2", "--out", str(out), "--no-report", "--no-figures",
+           "--no-progress", "--set", "backend.name=mjx", "--set", "study.seeds=2",
+           "--set", "episode.seconds=0.04", "--set", "planner.samples=8",
+           "--set", "planner.horizon=0.1",
+           "--set", 'study.grid={"episode.domains": [2], "risk.name": ["mean"]}',
+           "--set", "study.figure_domains=[2]"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "had no effect" not in r.stderr
+    (cell,) = (out / "cells").glob("*.json")
+    timing = json.loads(cell.read_text())["timing"]
+    assert len(timing["devices"]) == 2 and timing["split"] == "seeds"

@@ -76,6 +76,8 @@ def study(
         cfg = grid.load_study(config, overrides or [])
         name = config.stem
     out_dir = out or Path("results") / name
+    if cpu_devices is not None:  # before anything starts JAX (the memory check does)
+        _set_cpu_devices(cpu_devices)
     from riskdr_core import memory
 
     memory.check_study(cfg, force=force_memory)
@@ -91,8 +93,6 @@ def study(
         raise ConfigError(f"--ray-address, --workers and --gpus-per-worker are options of "
                           f"--executor ray, not of executor {exe_name!r}")
     exe = registry.load("executors", exe_name, **opts)
-    if cpu_devices is not None:
-        _set_cpu_devices(cpu_devices)
 
     import time
 
