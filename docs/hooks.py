@@ -377,7 +377,9 @@ One syntax in every command (`run`, `study`, `landscape`):
   `episode.replan_period`.
 * `run`, `study` and `bench` estimate the memory they need from K, R, the horizon and the
   backend before starting and refuse a size that does not fit (naming the estimate and
-  the available memory); `--force-memory` runs it anyway.
+  the available memory); `--force-memory` runs it anyway. Split over several devices (a
+  study's seeds, or the tapes with `planner.shard_rollouts`), one device's share is
+  checked against a GPU's free memory and the whole run against the host's.
 """
 
 
