@@ -102,6 +102,19 @@ def check_task_model(task: Task, timestep: float) -> Any:
     return model
 
 
+def check_spc(cfg: RunConfig, spc: SPCAlgorithm, nu: int) -> None:
+    """Trace the algorithm's ``init`` and ``ask`` at the run's sizes (shapes only, nothing is
+    computed), so that a plugin's own size checks (an even ``K``, a minimum population)
+    fail before any output is written."""
+    shape = jax.ShapeDtypeStruct((cfg.planner.knots, nu), jnp.float32)
+
+    def first_ask(mean: Any) -> Any:
+        state = spc.init(mean, spc.params)
+        return spc.ask(jax.random.PRNGKey(0), state, spc.params, cfg.planner.samples)
+
+    jax.eval_shape(first_ask, shape)
+
+
 def check_shard_rollouts(cfg: RunConfig, backend: Backend) -> None:
     """Refuse ``planner.shard_rollouts`` with a host backend (one line, names the backend)."""
     if cfg.planner.shard_rollouts and not backend.jittable:

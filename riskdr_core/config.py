@@ -24,9 +24,11 @@ Overrides use dotted paths: ``--set risk.config.alpha=0.1 --set episode.domains=
 
 from __future__ import annotations
 
+import difflib
 import json
 import re
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any, Literal
 
@@ -324,7 +326,7 @@ def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
         try:
             ref = PluginRef.model_validate(value)
         except ValidationError as exc:
-            raise ConfigError(format_errors(exc, where)) from None
+            raise ConfigError(format_errors(exc, where, PluginRef)) from None
         return ref.model_dump()
     if not isinstance(value, str) or not value.strip():
         raise ConfigError(f"{where}: {value!r} is not a plugin spec (use a name, "
@@ -363,13 +365,43 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     return out
 
 
-def format_errors(exc: ValidationError, where: str = "config") -> str:
-    """One line naming each bad field, its value and what is allowed."""
+def _fields_at(model: type | None, loc: tuple[Any, ...]) -> list[str] | None:
+    """The field names of the pydantic model that holds ``loc``'s last key (None if the path
+    leaves the typed models, e.g. into a plugin's free-form ``config`` table)."""
+    for part in loc[:-1]:
+        if not (isinstance(model, type) and issubclass(model, BaseModel)):
+            return None
+        field = model.model_fields.get(str(part))
+        if field is None:
+            return None
+        ann = field.annotation
+        args = [a for a in typing.get_args(ann) if a is not type(None)]
+        model = ann if isinstance(ann, type) else (args[0] if len(args) == 1 else None)
+    if isinstance(model, type) and issubclass(model, BaseModel):
+        return list(model.model_fields)
+    return None
+
+
+def _unknown_key(loc: tuple[Any, ...], model: type | None) -> str:
+    """``"planner.sample: unknown key (did you mean 'samples'?; allowed: ...)"``."""
+    text = ".".join(str(p) for p in loc)
+    allowed = _fields_at(model, loc) if loc else None
+    if not allowed:
+        return f"{text}: unknown key"
+    close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    return f"{text}: unknown key ({hint}allowed: {', '.join(allowed)})"
+
+
+def format_errors(exc: ValidationError, where: str = "config",
+                  model: type | None = None) -> str:
+    """One line naming each bad field, its value and what is allowed (``model``, the pydantic
+    model validated, lets an unknown key list the allowed ones)."""
     parts = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
         if err["type"] == "extra_forbidden":
-            parts.append(f"{loc}: unknown key")
+            parts.append(_unknown_key(tuple(err["loc"]), model))
         elif err["type"] == "value_error":  # a model check: its message names the fields
             msg = str(err["msg"]).removeprefix("Value error, ")
             parts.append(f"{loc}: {msg}" if err["loc"] else msg)
@@ -397,4 +429,4 @@ def validate_run(data: dict[str, Any]) -> RunConfig:
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_errors(exc, "run config")) from None
+        raise ConfigError(format_errors(exc, "run config", RunConfig)) from None

@@ -35,6 +35,7 @@ sizes, before anything runs; errors name the cell and the field.
 from __future__ import annotations
 
 import difflib
+import functools
 import hashlib
 import json
 import re
@@ -306,6 +307,18 @@ def _config_model(group: str, name: str) -> type:
     return _CONFIG_MODELS[key]
 
 
+@functools.lru_cache(maxsize=256)
+def _check_spc(algorithm: str, task: str, samples: int, knots: int, dt: float) -> None:
+    """:func:`riskdr_core.build.check_spc` once per (algorithm, task, K, knots, dt)."""
+    from riskdr_core import build, registry
+
+    alg, tsk = PluginRef.model_validate_json(algorithm), PluginRef.model_validate_json(task)
+    spc = registry.load("spc", alg.name, **alg.config)
+    model = build.check_task_model(registry.load("tasks", tsk.name, **tsk.config), dt)
+    probe = RunConfig.model_validate({"planner": {"samples": samples, "knots": knots}})
+    build.check_spc(probe, spc, int(model.nu))
+
+
 def validate_plugins(cfg: RunConfig) -> None:
     """Validate each plugin's own config and the planner / episode sizes of ``cfg``."""
     from riskdr_core import build, registry
@@ -318,11 +331,13 @@ def validate_plugins(cfg: RunConfig) -> None:
         try:
             model(**ref.config)
         except ValidationError as exc:
-            msg = registry.format_validation_error(f"{group} plugin {ref.name!r}", exc)
+            msg = registry.format_validation_error(f"{group} plugin {ref.name!r}", exc, model)
             raise ConfigError(msg.replace("invalid config for", f"{fld}.config: invalid "
                                           "config for", 1)) from None
     build.planner_spec(cfg)
     build.episode_spec(cfg)
+    _check_spc(cfg.algorithm.model_dump_json(), cfg.task.model_dump_json(),
+               cfg.planner.samples, cfg.planner.knots, cfg.planner.dt)
     if cfg.planner.shard_rollouts:  # a host backend is refused before anything runs
         backend = registry.load("backends", cfg.backend.name, **cfg.backend.config)
         build.check_shard_rollouts(cfg, backend)
@@ -376,7 +391,7 @@ def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
         try:
             cfg = RunConfig.model_validate(_apply(base, values))
         except ValidationError as exc:
-            raise ConfigError(cfgmod.format_errors(exc, f"{where}")) from None
+            raise ConfigError(cfgmod.format_errors(exc, f"{where}", RunConfig)) from None
         if check_plugins:
             try:
                 validate_plugins(cfg)
@@ -488,7 +503,7 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
     try:
         study = StudyConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(cfgmod.format_errors(exc, "study config")) from None
+        raise ConfigError(cfgmod.format_errors(exc, "study config", StudyConfig)) from None
     _check_seeds(study)
     return study
 

@@ -165,11 +165,13 @@ def load_plugin(group: str, name: str) -> Plugin:
     return obj
 
 
-def format_validation_error(where: str, exc: ValidationError) -> str:
-    """One line per problem: field, value given and what is allowed."""
+def format_validation_error(where: str, exc: ValidationError, model: type | None = None
+                            ) -> str:
+    """One line per problem: field, value given and what is allowed (an unknown key lists
+    ``model``'s fields)."""
     from riskdr_core.config import format_errors
 
-    return format_errors(exc, f"config for {where}")
+    return format_errors(exc, f"config for {where}", model)
 
 
 def load(group: str, name: str, **config: Any) -> Any:
@@ -189,7 +191,8 @@ def load(group: str, name: str, **config: Any) -> Any:
     try:
         cfg = config_model(**config)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(f"{group} plugin {name!r}", exc)) from None
+        raise ConfigError(format_validation_error(f"{group} plugin {name!r}", exc,
+                                                  config_model)) from None
     obj = spec.build(cfg)
     protocol = PROTOCOLS[group]
     if not isinstance(obj, protocol):

@@ -51,7 +51,8 @@ def check_config(cfg: RunConfig) -> build.Components:
     build.check_shard_rollouts(cfg, comps.backend)
     build.planner_spec(cfg)
     build.episode_spec(cfg)
-    build.check_task_model(comps.task, cfg.planner.dt)
+    model = build.check_task_model(comps.task, cfg.planner.dt)
+    build.check_spc(cfg, comps.spc, int(model.nu))
     return comps
 
 

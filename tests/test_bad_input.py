@@ -61,6 +61,10 @@ RUN = [
     (["--seed", "0"], "seed=0"),
     (["--set", "episode.seconds=nan"], "finite"),
     (["--set", "episode.secnds=2"], "episode.secnds: unknown key"),
+    (["--set", "planner.sample=64"], "did you mean 'samples'? allowed: samples, horizon"),
+    (["--risk", "cvar:alfa=0.2"], "did you mean 'alpha'? allowed: alpha, tail"),
+    # a plugin's own size checks run before any output (its init / ask traced for shapes)
+    (["--algorithm", "open_es", "--samples", "33"], "needs an even number of samples"),
     (["--set", "planner.samples=many"], "planner.samples='many'"),
     (["--risk", "maxx"], "did you mean 'max'"),
     (["--task", "pushtt"], "did you mean 'pusht'"),
@@ -188,6 +192,9 @@ STUDY = [
     (["--set", "study.grid.planner.samples=[100000]"], "--force-memory"),
     (["--set", "study.figure_domains=[7]"], "study.figure_domains"),
     (["--set", "study.seed_batch=0"], "study.seed_batch=0"),
+    (["--set", "study.seedz=3"], "did you mean 'seeds'?"),
+    (["--set", 'study.grid.algorithm.name=["open_es"]', "--set", "planner.samples=33"],
+     "needs an even number of samples"),
 ]
 
 
@@ -230,6 +237,17 @@ def test_study_needs_file_or_preset(out):
 
 
 # ------------------------------------------------------------------ bench, landscape
+@pytest.mark.parametrize(("args", "expected"), [
+    (["--backend", "nosuch"], "no backends plugin named 'nosuch'"),
+    (["--backend", "mujoco", "--option", "mujoco.chunk_size=0"], "chunk_size=0"),
+    (["--backend", "mujoco", "--option", "mujoco.chunksize=2"], "did you mean 'chunk_size'"),
+    (["--backend", "mujoco", "--option", "warp.graph=false"], "not measured here"),
+])
+def test_bench_backends_and_options_checked_before_measuring(args, expected):
+    """Also without --in-process: nothing is measured (no process started per R)."""
+    assert expected in bad(["bench", *args])
+
+
 def test_bench_memory_estimate():
     line = bad(["bench", "--in-process", "--backend", "mujoco", "-R", "4096", "-K", "4096"])
     assert "bench mujoco K=4096 R=4096 needs about" in line and "--force-memory" in line

@@ -80,11 +80,12 @@ def bench(
         if backend is None:  # the default list: its jittable backends
             backends = [b for b in backends if _jittable(b)]
         _check_jittable(backends)
-    _check_memory(backends, samples, rs, horizon, force_memory)
     configs: dict[str, dict] = {"mujoco": {"nthread": nthread}} if nthread is not None else {}
     for opt in option or []:
         name, key, value = _option(opt)
         configs.setdefault(name, {})[key] = value
+    _check_backends(backends, configs)
+    _check_memory(backends, samples, rs, horizon, force_memory)
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
                            iterations=iterations, backend_configs=configs or None,
@@ -103,6 +104,27 @@ def bench(
         _table(rows)
     if any(m.get("error") for m in rows):
         raise typer.Exit(1)
+
+
+def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
+    """Every backend measured is registered and installed, every ``--option`` names one of
+    them and validates against its config (before any measurement starts)."""
+    from pydantic import ValidationError
+
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.registry import config_model, format_validation_error
+
+    for name in configs:
+        if name not in backends:
+            raise ConfigError(f"--option {name}.*: backend {name!r} is not measured here "
+                              f"(measured: {', '.join(backends)})")
+    for name in backends:
+        model = config_model("backends", name)  # not found / not installed: one line
+        try:
+            model(**configs.get(name, {}))
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(f"backends plugin {name!r}", exc, model)
+                              .replace("config for", "--option: config for", 1)) from None
 
 
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,
