@@ -383,7 +383,7 @@ def _fields_at(model: type | None, loc: tuple[Any, ...]) -> list[str] | None:
 
 
 def _unknown_key(loc: tuple[Any, ...], model: type | None) -> str:
-    """``"planner.sample: unknown key (did you mean 'samples'?; allowed: ...)"``."""
+    """``"planner.sample: unknown key (did you mean 'samples'? allowed: ...)"``."""
     text = ".".join(str(p) for p in loc)
     allowed = _fields_at(model, loc) if loc else None
     if not allowed:
