@@ -51,6 +51,7 @@ RUN = [
     (["--samples", "0"], "planner.samples=0"),
     (["--domains", "-1"], "episode.domains=-1"),
     (["--risk", "cvar", "--alpha", "0"], "alpha=0.0"),
+    (["--alpha", "0.2"], "risk operator 'mean' has no alpha option; operators that take it:"),
     (["--risk", "cvar", "--alpha", "1.5"], "alpha=1.5"),
     (["--risk", "var", "--tail", "middle"], "tail='middle'"),
     (["--sigma", "-0.1"], "sigma=-0.1"),

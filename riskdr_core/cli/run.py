@@ -39,6 +39,28 @@ ForceMemory = Annotated[bool, typer.Option(
     "--force-memory", help="Run even if the memory estimate exceeds the available memory.")]
 
 
+def _check_risk_flags(cfg: Any, **given: object) -> None:
+    """``--alpha`` / ``--tail`` with a risk operator that has no such option: one line that
+    names the operator and the ones that take it (not "unknown key" of a plugin never named).
+    """
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.registry import config_model, names
+
+    flags = [k for k, v in given.items() if v is not None]
+    if not flags:
+        return
+    fields = config_model("risk", cfg.risk.name).model_fields
+    missing = [k for k in flags if k not in fields]
+    if missing:
+        takes = [n for n in names("risk")
+                 if all(k in config_model("risk", n).model_fields for k in missing)]
+        opts = "/".join(f"--{k}" for k in missing)
+        example = f" (e.g. --risk {takes[0]})" if takes else ""
+        raise ConfigError(f"{opts}: risk operator {cfg.risk.name!r} has no "
+                          f"{' or '.join(missing)} option; operators that take it: "
+                          f"{', '.join(takes) or 'none'}{example}")
+
+
 def run_config(config: Path | None, task: str | None, sampler: str | None, risk: str | None,
                alpha: float | None, tail: str | None, algorithm: str | None,
                sigma: float | None, backend: str | None, domains: int | None,
@@ -61,6 +83,7 @@ def run_config(config: Path | None, task: str | None, sampler: str | None, risk:
                 "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
     flags.update({k: v for k, v in explicit.items() if v is not None})
     cfg = load_config(str(config) if config else None, overrides or [], flags)
+    _check_risk_flags(cfg, alpha=alpha, tail=tail)
     check_config(cfg)  # bad names / configs fail here, before any output is written
     memory.check_run(cfg, force=force_memory)
     note = cfg.backend_note()

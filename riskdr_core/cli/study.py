@@ -62,8 +62,10 @@ def study(
     from riskdr_core import grid
 
     if list_presets:
-        for name, desc in grid.list_presets():
-            typer.echo(f"{name:10s} {desc}")
+        presets = grid.list_presets()
+        width = max((len(name) for name, _ in presets), default=0)
+        for name, desc in presets:
+            typer.echo(f"{name:{width}s}  {desc}")
         return
     if (config is None) == (preset is None):
         raise ConfigError("give a study file or --preset NAME (not both); "
