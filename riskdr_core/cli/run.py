@@ -9,27 +9,30 @@ import typer
 
 Set = Annotated[list[str] | None, typer.Option(
     "--set", help="Override any config field: --set risk.config.alpha=0.1, --set "
-                  "risk=cvar:alpha=0.2, --set 'algorithm.config={temperature = 0.5}' "
-                  "(repeatable).")]
+                  "risk=cvar:alpha=0.2, with --algorithm mppi --set "
+                  "'algorithm.config={temperature = 0.5}' (repeatable).")]
 AUTO = " Default auto: mujoco on a CPU, warp on a GPU with MuJoCo Warp, else mjx."
 
 
-def _plugin_help(what: str, group: str, extra: str = "") -> str:
+def _plugin_help(what: str, group: str, example: str, extra: str = "") -> str:
     return (f"{what} (riskdr.{group}): NAME or NAME:KEY=VALUE,... "
-            f"(e.g. cvar:alpha=0.2,tail=lower).{extra}")
+            f"(e.g. {example}).{extra}")
 
 
 # Option aliases shared by `riskdr run` and `riskdr view`.
 ConfigArg = Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")]
-Task = Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks"))]
-Sampler = Annotated[str | None, typer.Option(help=_plugin_help("Domain sampler", "samplers"))]
-Risk = Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk"))]
+Task = Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks", "pivot"))]
+Sampler = Annotated[str | None, typer.Option(help=_plugin_help("Domain sampler", "samplers",
+                                                                  "uniform"))]
+Risk = Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk",
+                                                               "cvar:alpha=0.2,tail=lower"))]
 Alpha = Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")]
 Tail = Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")]
-Algorithm = Annotated[str | None, typer.Option(help=_plugin_help("SPC algorithm", "spc"))]
+Algorithm = Annotated[str | None, typer.Option(help=_plugin_help("SPC algorithm", "spc",
+                                                                    "mppi:temperature=0.5"))]
 Sigma = Annotated[float | None, typer.Option(help="Sampling noise σ.")]
 BackendOpt = Annotated[str | None, typer.Option(
-    help=_plugin_help("Rollout backend", "backends", AUTO))]
+    help=_plugin_help("Rollout backend", "backends", "mujoco:nthread=2", AUTO))]
 Domains = Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")]
 Samples = Annotated[int | None, typer.Option(help="K sampled tapes.")]
 Seconds = Annotated[float | None, typer.Option(help="Simulated seconds.")]
