@@ -249,6 +249,16 @@ def test_bench_backends_and_options_checked_before_measuring(args, expected):
     assert expected in bad(["bench", *args])
 
 
+@pytest.mark.parametrize("args", [["bench", "-K", "0"], ["study", "--cpu-devices", "0"],
+                                  ["run", "--bogus"], ["nosuchcommand"]])
+def test_option_parsing_errors_are_one_line_through_main(cli_main, args):
+    """Typer's own checks (ranges, unknown options or commands) print one line, exit 2."""
+    code, _, err = cli_main(args)
+    assert code == 2 and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("error: "), err
+    assert "--help" in err
+
+
 def test_bench_memory_estimate():
     line = bad(["bench", "--in-process", "--backend", "mujoco", "-R", "4096", "-K", "4096"])
     assert "bench mujoco K=4096 R=4096 needs about" in line and "--force-memory" in line

@@ -64,14 +64,29 @@ def main() -> None:
     if "COLUMNS" not in os.environ and not sys.stdout.isatty():
         # rich would fall back to 80 columns and cut long option help mid-word
         os.environ["COLUMNS"] = str(HELP_WIDTH)
+    # click's exceptions as typer raises them (typer may vendor its own click)
+    errors = sys.modules[typer.BadParameter.__module__]
+    usage_error, click_exception = errors.UsageError, errors.ClickException
+    no_args = getattr(errors, "NoArgsIsHelpError", ())
     try:
-        app()
+        code = app(standalone_mode=False)
+    except no_args as exc:  # `riskdr` alone: its help, as before
+        typer.echo(exc.ctx.get_help() if exc.ctx is not None else str(exc), err=True)
+        sys.exit(2)
+    except usage_error as exc:  # a bad option value, a missing argument: one line
+        where = exc.ctx.command_path if exc.ctx is not None else "riskdr"
+        typer.echo(f"error: {exc.format_message()} (see {where} --help)", err=True)
+        sys.exit(2)
+    except click_exception as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
     except RiskdrError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, typer.Abort):
         typer.echo("interrupted", err=True)
         sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
