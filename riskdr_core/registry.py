@@ -44,11 +44,15 @@ class PluginInfo:
     status: str = "unchecked"  # "ok", "broken", "not installed", "shadowed" or "unchecked"
     summary: str = ""
     error: str = ""
+    # the optional extra(s) it needs and their installed requirements, e.g.
+    # "evosax: evosax 0.3.2" ("" for a plugin that needs none)
+    extra: str = ""
 
     def as_dict(self) -> dict[str, str]:
         return dict(group=self.group, name=self.name, value=self.value,
                     distribution=self.distribution, version=self.version,
-                    status=self.status, summary=self.summary, error=self.error)
+                    status=self.status, summary=self.summary, error=self.error,
+                    extra=self.extra)
 
 
 def _group(group: str) -> str:
@@ -87,7 +91,7 @@ def available(group: str | None = None) -> list[PluginInfo]:
       sorted by group then name.
     """
     groups = [_group(group)] if group else list(GROUPS)
-    infos = [PluginInfo(g, ep.name, ep.value, dist, ver)
+    infos = [PluginInfo(g, ep.name, ep.value, dist, ver, extra=describe_extra(ep))
              for g in groups for ep, dist, ver in _entry_points(g)]
     return sorted(infos, key=lambda i: (GROUPS.index(i.group), i.name, i.distribution))
 
@@ -119,6 +123,34 @@ def _find(group: str, name: str) -> tuple[md.EntryPoint, str, str]:
     return matches[0]
 
 
+def _extra_requirements(ep: md.EntryPoint) -> list[str]:
+    """Package names the extras an entry point names require (``[]`` if it names none)."""
+    if not ep.extras or ep.dist is None:
+        return []
+    out = []
+    for req in ep.dist.requires or []:
+        spec, _, marker = req.partition(";")
+        extra = re.search(r"""extra\s*==\s*["']([^"']+)["']""", marker)
+        pkg = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", spec)
+        if extra is not None and extra.group(1) in ep.extras and pkg is not None:
+            out.append(pkg.group(1))
+    return list(dict.fromkeys(out))
+
+
+def describe_extra(ep: md.EntryPoint) -> str:
+    """``"evosax: evosax 0.3.2"``: the extras an entry point names and the installed version
+    of each of their requirements ("not installed" where missing); ``""`` if it names none."""
+    if not ep.extras:
+        return ""
+    parts = []
+    for pkg in _extra_requirements(ep):
+        try:
+            parts.append(f"{pkg} {md.version(pkg)}")
+        except md.PackageNotFoundError:
+            parts.append(f"{pkg} not installed")
+    return f"{','.join(ep.extras)}: {', '.join(parts)}" if parts else ",".join(ep.extras)
+
+
 def missing_extra(ep: md.EntryPoint) -> str | None:
     """The install hint of an entry point whose optional dependencies are missing, else None.
 
@@ -126,21 +158,12 @@ def missing_extra(ep: md.EntryPoint) -> str | None:
     ``pyproject.toml``); when a requirement of such an extra is not installed the plugin is
     "not installed", not broken.
     """
-    if not ep.extras or ep.dist is None:
-        return None
-    dist = ep.dist.metadata["Name"]
-    for req in ep.dist.requires or []:
-        spec, _, marker = req.partition(";")
-        extra = re.search(r"""extra\s*==\s*["']([^"']+)["']""", marker)
-        if extra is None or extra.group(1) not in ep.extras:
-            continue
-        pkg = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", spec)
-        if pkg is None:
-            continue
+    for pkg in _extra_requirements(ep):
         try:
-            md.distribution(pkg.group(1))
+            md.distribution(pkg)
         except md.PackageNotFoundError:
-            return f'pip install "{dist}[{",".join(ep.extras)}]"'
+            assert ep.dist is not None  # _extra_requirements is empty without it
+            return f'pip install "{ep.dist.metadata["Name"]}[{",".join(ep.extras)}]"'
     return None
 
 
@@ -236,7 +259,7 @@ def inspect_plugins(group: str | None = None) -> list[PluginInfo]:
             out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
                                   info.version, "shadowed", "", (
                                       f"riskdr's built-in {info.name!r} takes precedence; "
-                                      f"register it under another name")))
+                                      f"register it under another name"), info.extra))
             continue
         ep = next((ep for ep, d, _ in _entry_points(info.group)
                    if ep.name == info.name and d == info.distribution), None)
@@ -244,7 +267,7 @@ def inspect_plugins(group: str | None = None) -> list[PluginInfo]:
         if hint is not None:
             out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
                                   info.version, "not installed", "",
-                                  f"optional: {hint}"))
+                                  f"optional: {hint}", info.extra))
             continue
         try:
             if counts[(info.group, info.name)] > 1:
@@ -255,5 +278,5 @@ def inspect_plugins(group: str | None = None) -> list[PluginInfo]:
         except Exception as exc:  # report, never crash the listing
             status, error = "broken", str(exc)
         out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
-                              info.version, status, summary, error))
+                              info.version, status, summary, error, info.extra))
     return out

@@ -190,6 +190,7 @@ def test_missing_optional_dependency_is_not_installed_not_broken(fake_plugins):
     info = {i.name: i for i in riskdr_core.inspect_plugins("risk")}["needsextra"]
     assert info.status == "not installed"
     assert info.error == 'optional: pip install "bad-plugins[fast]"'
+    assert info.extra == "fast: not-a-real-package-riskdr not installed"
     with pytest.raises(riskdr_core.PluginLoadError, match=r'pip install "bad-plugins\[fast\]"'):
         riskdr_core.load("risk", "needsextra")
     res = CliRunner().invoke(app, ["list-plugins", "--group", "risk"])
@@ -258,3 +259,18 @@ def test_third_party_example_installs_and_loads(tmp_path):
     assert data["infos"][0]["distribution"] == "riskdr-mean-cvar"
     assert data["infos"][0]["version"] == "0.1.0"
     assert data["value"] == pytest.approx([6.5])  # CVaR_0.5 of [1, 2, 3, 10]
+
+
+def test_listing_names_each_plugins_extra_and_its_installed_versions():
+    """``extra``: the optional extra an entry point needs and the versions installed."""
+    from importlib.metadata import version
+
+    infos = {(i.group, i.name): i for i in riskdr_core.available()}
+    assert infos[("risk", "mean")].extra == ""
+    assert infos[("backends", "warp")].extra == (
+        f"warp: warp-lang {version('warp-lang')}, mujoco-warp {version('mujoco-warp')}")
+    assert infos[("spc", "cma_es")].extra == f"evosax: evosax {version('evosax')}"
+    assert infos[("executors", "ray")].extra.startswith("ray: ray ")
+    res = CliRunner().invoke(app, ["list-plugins", "--group", "spc", "--json"])
+    rows = {r["name"]: r for r in json.loads(res.output)}
+    assert rows["cma_es"]["extra"].startswith("evosax: evosax ") and rows["cem"]["extra"] == ""

@@ -15,7 +15,8 @@ def list_plugins(
         "--no-import", help="Read entry-point metadata only (no plugin is imported, so "
                             "summaries and broken plugins are not shown).")] = False,
 ) -> None:
-    """List registered plugins: group, name, distribution, version, status, summary."""
+    """List registered plugins: group, name, distribution, version, the optional extra it
+    needs (with its requirements' installed versions), status, summary."""
     from riskdr_core import registry
 
     infos = registry.available(group) if no_import else registry.inspect_plugins(group)
@@ -27,14 +28,15 @@ def list_plugins(
     from rich.table import Table
 
     table = Table(title="riskdr plugins")
-    for col in ("group", "name", "distribution", "version", "status", "summary"):
+    for col in ("group", "name", "distribution", "version", "extra", "status", "summary"):
         table.add_column(col, overflow="fold")
     styles = {"broken": "red", "not installed": "yellow", "shadowed": "yellow"}
     for i in infos:
         style = styles.get(i.status)
         status = f"[{style}]{i.status}[/{style}]" if style else escape(i.status)
         summary = i.summary if style is None else i.error  # the reason / the install hint
-        table.add_row(*(escape(x) for x in (i.group, i.name, i.distribution, i.version)),
+        table.add_row(*(escape(x) for x in (i.group, i.name, i.distribution, i.version,
+                                             i.extra)),
                       status, escape(summary))
     Console(width=160).print(table)
 
