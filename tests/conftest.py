@@ -6,7 +6,10 @@ lives under pytest's cache dir, so repeated runs and xdist workers reuse compile
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 
 import jax
 import pytest
@@ -43,6 +46,27 @@ def cli_main(capsys):
             sys.argv = old
         out = capsys.readouterr()
         return code, out.out, out.err
+
+    return run
+
+
+@pytest.fixture
+def two_host_devices():
+    """Run a Python ``child`` in a subprocess on two XLA host CPU devices (XLA reads the
+    device count when JAX starts its backends, so never in this process).
+
+    Returns ``run(child, *args, timeout=900) -> dict``: the child gets the compilation
+    cache dir as ``sys.argv[1]`` (``""`` for none) and ``args`` after it, prints
+    ``RESULT<json>``; the parsed JSON is returned (a non-zero exit fails with its stderr).
+    """
+    def run(child: str, *args: object, timeout: float = 900) -> dict:
+        env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+                   JAX_PLATFORMS="cpu")
+        cache = jax.config.jax_compilation_cache_dir or ""
+        r = subprocess.run([sys.executable, "-c", child, cache, *map(str, args)], env=env,
+                           capture_output=True, text=True, timeout=timeout)
+        assert r.returncode == 0, r.stderr[-3000:]
+        return json.loads(r.stdout.split("RESULT", 1)[1])
 
     return run
 

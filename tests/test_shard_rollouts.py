@@ -12,10 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 
-import jax
 import numpy as np
 import pytest
 from hypothesis import given
@@ -72,14 +69,8 @@ print("RESULT" + json.dumps(out))
 """
 
 
-def test_sharded_replan_agrees_with_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    cache = jax.config.jax_compilation_cache_dir or ""
-    r = subprocess.run([sys.executable, "-c", CHILD, cache], env=env, capture_output=True,
-                       text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
-    out = json.loads(r.stdout.split("RESULT", 1)[1])
+def test_sharded_replan_agrees_with_one_device(two_host_devices):
+    out = two_host_devices(CHILD, timeout=600)
     one, two = out["False"], out["True"]
     assert out["mesh"] == 2
     # the body's controls argument: (4 tapes per device, H = 20, nu = 2), vmap's seed axis
@@ -124,16 +115,10 @@ print("RESULT" + json.dumps(out))
 
 
 @pytest.mark.slow
-def test_sharded_warp_replan_agrees_with_one_device():
+def test_sharded_warp_replan_agrees_with_one_device(two_host_devices):
     """Warp's FFI call runs once per device on that device's worlds (CPU kernels here)."""
     pytest.importorskip("mujoco_warp")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    cache = jax.config.jax_compilation_cache_dir or ""
-    r = subprocess.run([sys.executable, "-c", WARP_CHILD, cache], env=env,
-                       capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
-    out = json.loads(r.stdout.split("RESULT", 1)[1])
+    out = two_host_devices(WARP_CHILD)
     # 2 seeds x 5 tapes x 2 domains = 20 worlds in one call; sharded: 2 x 3 x 2 = 12 per
     # device (5 tapes padded to 6)
     assert out["False"]["worlds"] == [20] and out["True"]["worlds"] == [12]

@@ -15,14 +15,13 @@ import os
 import subprocess
 import sys
 
-import jax
 import numpy as np
 import pytest
 
 CHILD = r"""
 import json, sys
 import jax
-jax.config.update("jax_compilation_cache_dir", sys.argv[2] or None)
+jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
 from riskdr_core import study as S
 assert len(jax.local_devices()) == 2, jax.local_devices()
 d = {"backend": {"name": "mjx"}, "planner": {"samples": 8, "horizon": 0.1},
@@ -31,7 +30,7 @@ out = {}
 for name, n, shard in (("one", 1, False), ("seeds", 2, False), ("rollouts", 2, True)):
     d["study"]["devices"] = n
     d["planner"]["shard_rollouts"] = shard
-    res = S.run_study(d, f"{sys.argv[1]}/{name}", log=lambda m: None, figures=False)
+    res = S.run_study(d, f"{sys.argv[2]}/{name}", log=lambda m: None, figures=False)
     (cell,) = res.cells
     t = res.timing[cell.id]
     out[name] = {"trials": res.trials, "devices": t["devices"], "split": t["split"],
@@ -41,14 +40,8 @@ print("RESULT" + json.dumps(out))
 
 
 @pytest.mark.slow
-def test_two_host_devices_agree_with_one(tmp_path):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    cache = jax.config.jax_compilation_cache_dir or ""
-    r = subprocess.run([sys.executable, "-c", CHILD, str(tmp_path), cache], env=env,
-                       capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-3000:]
-    out = json.loads(r.stdout.split("RESULT", 1)[1])
+def test_two_host_devices_agree_with_one(tmp_path, two_host_devices):
+    out = two_host_devices(CHILD, tmp_path)
     one = out["one"]
     assert len(one["devices"]) == 1 and one["split"] is None
     assert out["seeds"]["split"] == "seeds" and out["rollouts"]["split"] == "rollouts"
