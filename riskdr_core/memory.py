@@ -145,13 +145,9 @@ def device_available() -> int | None:
     return None if limit is None else int(limit) - int(stats.get("bytes_in_use", 0))
 
 
-def limit(backend: str) -> tuple[int, str] | None:
-    """``(bytes, where)``: the tighter of host and (for a GPU backend) device memory."""
-    out = _limits(backend)
-    return min(out) if out else None
-
-
-def _limits(backend: str) -> list[tuple[int, str]]:
+def limits(backend: str) -> list[tuple[int, str]]:
+    """``[(bytes, where)]``: the host's available memory and, for a GPU backend, the
+    accelerator's free memory (each where known)."""
     out: list[tuple[int, str]] = []
     host = host_available()
     if host is not None:
@@ -169,7 +165,7 @@ def check(est: Estimate, *, force: bool = False, what: str = "this run",
     the whole run against the host's memory, one device's share against the device's."""
     if force:
         return
-    for avail, where in sorted(_limits(est.backend)):
+    for avail, where in sorted(limits(est.backend)):
         device = where == "free accelerator memory"
         need = est.per_device if device else est.bytes
         if need > avail:
