@@ -102,15 +102,15 @@ def check_task_model(task: Task, timestep: float) -> Any:
     return model
 
 
-def check_spc(cfg: RunConfig, spc: SPCAlgorithm, nu: int) -> None:
-    """Trace the algorithm's ``init`` and ``ask`` at the run's sizes (shapes only, nothing is
-    computed), so that a plugin's own size checks (an even ``K``, a minimum population)
-    fail before any output is written."""
-    shape = jax.ShapeDtypeStruct((cfg.planner.knots, nu), jnp.float32)
+def check_spc(spc: SPCAlgorithm, samples: int, knots: int, nu: int) -> None:
+    """Trace the algorithm's ``init`` on a ``(knots, nu)`` tape and its ``ask`` for
+    ``samples`` tapes (shapes only, nothing is computed), so that a plugin's own size checks
+    (an even ``K``, a minimum population) fail before any output is written."""
+    shape = jax.ShapeDtypeStruct((knots, nu), jnp.float32)
 
     def first_ask(mean: Any) -> Any:
         state = spc.init(mean, spc.params)
-        return spc.ask(jax.random.PRNGKey(0), state, spc.params, cfg.planner.samples)
+        return spc.ask(jax.random.PRNGKey(0), state, spc.params, samples)
 
     jax.eval_shape(first_ask, shape)
 

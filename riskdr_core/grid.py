@@ -315,8 +315,7 @@ def _check_spc(algorithm: str, task: str, samples: int, knots: int, dt: float) -
     alg, tsk = PluginRef.model_validate_json(algorithm), PluginRef.model_validate_json(task)
     spc = registry.load("spc", alg.name, **alg.config)
     model = build.check_task_model(registry.load("tasks", tsk.name, **tsk.config), dt)
-    probe = RunConfig.model_validate({"planner": {"samples": samples, "knots": knots}})
-    build.check_spc(probe, spc, int(model.nu))
+    build.check_spc(spc, samples, knots, int(model.nu))
 
 
 def validate_plugins(cfg: RunConfig) -> None:

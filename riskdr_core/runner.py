@@ -52,7 +52,7 @@ def check_config(cfg: RunConfig) -> build.Components:
     build.planner_spec(cfg)
     build.episode_spec(cfg)
     model = build.check_task_model(comps.task, cfg.planner.dt)
-    build.check_spc(cfg, comps.spc, int(model.nu))
+    build.check_spc(comps.spc, cfg.planner.samples, cfg.planner.knots, int(model.nu))
     return comps
 
 
