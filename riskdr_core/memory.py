@@ -110,7 +110,7 @@ def estimate(cfg: Any, seeds_per_call: int = 1, dims: tuple[int, int, int] | Non
     B = S * R * K
     if D == 1:
         return Estimate(int(base + B * one), B, H, name)
-    shard = S * R * -(-K // D) if getattr(cfg.planner, "shard_rollouts", False) \
+    shard = S * R * -(-K // D) if cfg.planner.shard_rollouts \
         else -(-S // D) * R * K
     return Estimate(int(base + B * one), B, H, name, D, int(base + shard * one))
 
