@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# Reproduce the GPU figures of the docs (study.md, performance.md, algorithms.md, the task
+# pages), resumably and within a time budget. Each job writes to $RESULTS/<job>; a finished
+# job leaves $RESULTS/<job>/.done and is skipped on the next call, an interrupted study
+# resumes from its finished cells.
+#
+#   pip install -e ".[warp,evosax]"
+#   bash benchmarks/gpu_figures.sh [SECONDS] [JOB ...]
+#
+# SECONDS (default 3600) bounds the whole call; jobs that do not fit are left for the next
+# one. JOB names select jobs (default: all, in the order below). RISKDR overrides the CLI
+# (default: riskdr), RESULTS the output root (default: results/gpu).
+#
+# Jobs, in order:
+#   paper          riskdr study --preset paper (timed alone: performance.md's grid time)
+#   bench_pusht    warp fused vs unfused (MuJoCo Warp's kernels) and mjx on pusht, R 16/64
+#   per_step       the paper preset with planner.risk_mode = per_step
+#   s60            the paper preset with 60 seeds at R in {0, 16, 64}
+#   spc            examples/spc_comparison_study.toml with paired CIs against PS
+#   pivot          riskdr study --preset pivot
+#   cube_rotate    riskdr study --preset cube_rotate
+#   bench_tasks    warp fused vs unfused and mjx on pivot and cube_rotate
+# Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
+# times are then not comparable with a job run alone.
+set -u
+budget=${1:-3600}
+shift || true
+RISKDR=${RISKDR:-riskdr}
+RESULTS=${RESULTS:-results/gpu}
+PAIR=${PAIR:-1}
+mkdir -p "$RESULTS"
+t0=$(date +%s)
+left() { echo $(( budget - ($(date +%s) - t0) )); }
+unfused="--option warp.fused_tail=false --option warp.fused_velocity=false --option warp.fused_position=false"
+
+job_cmd() {
+  local out="$RESULTS/$1"
+  case $1 in
+    paper) echo "$RISKDR study --preset paper --out $out --no-progress" ;;
+    per_step) echo "$RISKDR study --preset paper --out $out --no-progress --set planner.risk_mode=per_step" ;;
+    s60) echo "$RISKDR study --preset paper --out $out --no-progress --set study.seeds=60 --set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'" ;;
+    spc) echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
+    pivot|cube_rotate) echo "$RISKDR study --preset $1 --out $out --no-progress" ;;
+    bench_pusht) echo "{ $RISKDR bench --task pusht --backend warp --backend mjx -R 16 -R 64 --json; $RISKDR bench --task pusht --backend warp -R 16 -R 64 --json $unfused; } > $out/bench.jsonl" ;;
+    bench_tasks) echo "for t in pivot cube_rotate; do $RISKDR bench --task \$t --backend warp --backend mjx -R 16 -R 64 --json; $RISKDR bench --task \$t --backend warp -R 16 -R 64 --json $unfused; done > $out/bench.jsonl" ;;
+    *) echo "unknown job $1 (see the header of $0)" >&2; return 2 ;;
+  esac
+}
+
+run_job() {  # run_job NAME SECONDS
+  local name=$1 limit=$2 out="$RESULTS/$1" cmd rc start
+  [ -f "$out/.done" ] && { echo "== $name: done before"; return 0; }
+  cmd=$(job_cmd "$name") || return 2
+  mkdir -p "$out"
+  echo "== $name: start, ${limit}s left: $cmd"
+  start=$(date +%s)
+  timeout --signal=INT --kill-after=20 "$limit" bash -c "$cmd" > "$out/log.txt" 2>&1
+  rc=$?
+  echo "$name rc=$rc wall=$(( $(date +%s) - start ))s" >> "$out/log.txt"
+  [ $rc -eq 0 ] && touch "$out/.done"
+  echo "== $name: rc=$rc after $(( $(date +%s) - start ))s"; tail -3 "$out/log.txt"
+}
+
+jobs=("$@")
+[ ${#jobs[@]} -eq 0 ] && jobs=(paper bench_pusht per_step s60 spc pivot cube_rotate bench_tasks)
+i=0
+while [ $i -lt ${#jobs[@]} ]; do
+  l=$(left)
+  [ "$l" -lt 60 ] && { echo "== out of time: ${jobs[*]:$i} left"; break; }
+  a=${jobs[$i]}
+  b=${jobs[$((i + 1))]:-}
+  if [ "$PAIR" = 1 ] && [ -n "$b" ] && [ "$a" != paper ] && [ "${a#bench}" = "$a" ] \
+      && [ "$b" != paper ] && [ "${b#bench}" = "$b" ]; then
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 run_job "$a" "$l" &
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 run_job "$b" "$l"
+    wait
+    i=$((i + 2))
+  else
+    run_job "$a" "$l"
+    i=$((i + 1))
+  fi
+done
+echo "== total $(( $(date +%s) - t0 ))s"
