@@ -330,7 +330,8 @@ def validate_plugins(cfg: RunConfig) -> None:
         try:
             model(**ref.config)
         except ValidationError as exc:
-            msg = registry.format_validation_error(f"{group} plugin {ref.name!r}", exc, model)
+            msg = registry.format_validation_error(
+                f"{registry.PREFIX}{group} plugin {ref.name!r}", exc, model)
             raise ConfigError(msg.replace("invalid config for", f"{fld}.config: invalid "
                                           "config for", 1)) from None
     build.planner_spec(cfg)

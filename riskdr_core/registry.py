@@ -113,12 +113,12 @@ def _find(group: str, name: str) -> tuple[md.EntryPoint, str, str]:
     if not matches:
         known = names(group)
         raise PluginNotFoundError(
-            f"no {group} plugin named {name!r}; available: {', '.join(known) or 'none'}"
+            f"no {PREFIX}{group} plugin named {name!r}; available: {', '.join(known) or 'none'}"
             + _suggest(name, known))
     if len({(ep.value, d) for ep, d, _ in matches}) > 1:
         who = "; ".join(f"{d} {v} ({ep.value})" for ep, d, v in matches)
         raise PluginLoadError(
-            f"{group} plugin {name!r} is registered by more than one distribution: {who}; "
+            f"{PREFIX}{group} plugin {name!r} is registered by more than one distribution: {who}; "
             "uninstall one of them (riskdr picks none silently)")
     return matches[0]
 
@@ -173,17 +173,17 @@ def load_plugin(group: str, name: str) -> Plugin:
     ep, dist, _ = _find(group, name)
     hint = missing_extra(ep)
     if hint is not None:
-        raise PluginLoadError(f"{group} plugin {name!r} is not installed: it needs optional "
-                              f"dependencies; install them with: {hint}")
+        raise PluginLoadError(f"{PREFIX}{group} plugin {name!r} is not installed: it needs "
+                              f"optional dependencies; install them with: {hint}")
     try:
         obj = ep.load()
     except Exception as exc:  # a plugin that fails to import must not crash riskdr
         raise PluginLoadError(
-            f"{group} plugin {name!r} from {dist} failed to import ({ep.value}): "
+            f"{PREFIX}{group} plugin {name!r} from {dist} failed to import ({ep.value}): "
             f"{type(exc).__name__}: {exc}") from exc
     if not isinstance(obj, Plugin):
         raise PluginLoadError(
-            f"{group} plugin {name!r} from {dist}: {ep.value} is a {type(obj).__name__}, "
+            f"{PREFIX}{group} plugin {name!r} from {dist}: {ep.value} is a {type(obj).__name__}, "
             "not a riskdr_core.Plugin (decorate its build function with @riskdr_core.plugin)")
     return obj
 
@@ -214,19 +214,19 @@ def load(group: str, name: str, **config: Any) -> Any:
     try:
         cfg = config_model(**config)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(f"{group} plugin {name!r}", exc,
+        raise ConfigError(format_validation_error(f"{PREFIX}{group} plugin {name!r}", exc,
                                                   config_model)) from None
     obj = spec.build(cfg)
     protocol = PROTOCOLS[group]
     if not isinstance(obj, protocol):
         raise PluginLoadError(
-            f"{group} plugin {name!r} built a {type(obj).__name__}, expected a "
+            f"{PREFIX}{group} plugin {name!r} built a {type(obj).__name__}, expected a "
             f"riskdr_core.{protocol.__name__}")
     from riskdr_core.probe import probe
 
     problem = probe(group, obj)
     if problem:
-        raise PluginLoadError(f"{group} plugin {name!r} breaks the "
+        raise PluginLoadError(f"{PREFIX}{group} plugin {name!r} breaks the "
                               f"riskdr_core.{protocol.__name__} contract: {problem}")
     return obj
 

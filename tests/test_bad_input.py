@@ -69,8 +69,8 @@ RUN = [
     (["--set", "planner.samples=many"], "planner.samples='many'"),
     (["--risk", "maxx"], "did you mean 'max'"),
     (["--task", "pushtt"], "did you mean 'pusht'"),
-    (["--algorithm", "ppi"], "no spc plugin named 'ppi'"),
-    (["--backend", "warpp"], "no backends plugin named 'warpp'"),
+    (["--algorithm", "ppi"], "no riskdr.spc plugin named 'ppi'"),
+    (["--backend", "warpp"], "no riskdr.backends plugin named 'warpp'"),
     (["--set", "risk.config.alhpa=0.1", "--risk", "cvar"], "alhpa: unknown key"),
     (["--set", "episode.replan_period=0.0015"], "multiple of exec_dt"),
     # seeds: PRNGKey takes a uint32
@@ -239,7 +239,7 @@ def test_study_needs_file_or_preset(out):
 
 # ------------------------------------------------------------------ bench, landscape
 @pytest.mark.parametrize(("args", "expected"), [
-    (["--backend", "nosuch"], "no backends plugin named 'nosuch'"),
+    (["--backend", "nosuch"], "no riskdr.backends plugin named 'nosuch'"),
     (["--backend", "mujoco", "--option", "mujoco.chunk_size=0"], "chunk_size=0"),
     (["--backend", "mujoco", "--option", "mujoco.chunksize=2"], "did you mean 'chunk_size'"),
     (["--backend", "mujoco", "--option", "warp.graph=false"], "not measured here"),
