@@ -217,17 +217,34 @@ def _slide_qpos(engine: object) -> list[int]:
     return _joint_qpos(engine, "SLIDE")
 
 
-def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) -> None:
-    """One JSON row: the rollout with the fused solver against MuJoCo Warp's solver."""
-    if engine.fused_solver_reason is not None:
-        raise SystemExit(f"the fused solver is off: {engine.fused_solver_reason}")
+def _fused_and_not(engine: object, b: object, W: int, H: int, device: object,
+                   unfuse: object, niter: bool = False) -> dict[bool, tuple]:
+    """``{fused: (niter or None, out_q, out_v)}`` of one rollout with the fused part on
+    and one with ``unfuse(group)`` applied to every group (MuJoCo Warp's kernels)."""
     runs = {}
     for fused in (True, False):
         s = _fresh(engine, b, W, H, device)
         if not fused:
-            for g in s.groups:  # the fused velocity stage runs only with the fused solver
-                g.solve = g.velocity = None
-        runs[fused] = _steps_niter(engine, s, W, H), s.out_q.numpy(), s.out_v.numpy()
+            for g in s.groups:
+                unfuse(g)
+        n = _steps_niter(engine, s, W, H) if niter else engine._steps(s)
+        runs[fused] = n, s.out_q.numpy(), s.out_v.numpy()
+    return runs
+
+
+def _unfuse_solver(g: object) -> None:
+    g.solve = g.velocity = None  # the fused velocity stage runs only with the fused solver
+
+
+def _unfuse_tail(g: object) -> None:
+    g.tail = None
+
+
+def _compare_solvers(engine: object, b: object, W: int, H: int, device: object) -> None:
+    """One JSON row: the rollout with the fused solver against MuJoCo Warp's solver."""
+    if engine.fused_solver_reason is not None:
+        raise SystemExit(f"the fused solver is off: {engine.fused_solver_reason}")
+    runs = _fused_and_not(engine, b, W, H, device, _unfuse_solver, niter=True)
     (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
     print(json.dumps({"worlds": W, "steps": H,
                       "max_abs_dqpos": float(np.abs(q1 - q0).max()),
@@ -246,15 +263,8 @@ def _compare_tail(engine: object, b: object, W: int, H: int, device: object) -> 
     """One JSON row: the rollout with the fused integration tail against MuJoCo Warp's."""
     if engine.fused_tail_reason is not None:
         raise SystemExit(f"the fused tail is off: {engine.fused_tail_reason}")
-    runs = {}
-    for fused in (True, False):
-        s = _fresh(engine, b, W, H, device)
-        if not fused:
-            for g in s.groups:
-                g.tail = None
-        engine._steps(s)
-        runs[fused] = s.out_q.numpy(), s.out_v.numpy()
-    (q1, v1), (q0, v0) = runs[True], runs[False]
+    runs = _fused_and_not(engine, b, W, H, device, _unfuse_tail)
+    (_, q1, v1), (_, q0, v0) = runs[True], runs[False]
     print(json.dumps({"worlds": W, "steps": H,
                       "max_abs_dqpos": float(np.abs(q1 - q0).max()),
                       "max_abs_dqvel": float(np.abs(v1 - v0).max()),
