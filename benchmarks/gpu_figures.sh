@@ -9,7 +9,8 @@
 #
 # SECONDS (default 3600) bounds the whole call; jobs that do not fit are left for the next
 # one. JOB names select jobs (default: all, in the order below). RISKDR overrides the CLI
-# (default: riskdr), RESULTS the output root (default: results/gpu).
+# (default: riskdr), RESULTS the output root (default: results/gpu); BACKEND=mjx runs every
+# job on that backend instead (no MuJoCo Warp needed; the bench jobs then time it alone).
 #
 # Jobs, in order:
 #   paper          riskdr study --preset paper (timed alone: performance.md's grid time)
@@ -28,21 +29,28 @@ shift || true
 RISKDR=${RISKDR:-riskdr}
 RESULTS=${RESULTS:-results/gpu}
 PAIR=${PAIR:-1}
+BACKEND=${BACKEND:-}
 mkdir -p "$RESULTS"
 t0=$(date +%s)
 left() { echo $(( budget - ($(date +%s) - t0) )); }
 unfused="--option warp.fused_tail=false --option warp.fused_velocity=false --option warp.fused_position=false"
 
 job_cmd() {
-  local out="$RESULTS/$1"
+  local out="$RESULTS/$1" set="" b1="--backend warp --backend mjx" b2="--backend warp"
+  if [ -n "$BACKEND" ]; then
+    set="--set backend.name=$BACKEND" b1="--backend $BACKEND" b2=""
+  fi
   case $1 in
-    paper) echo "$RISKDR study --preset paper --out $out --no-progress" ;;
-    per_step) echo "$RISKDR study --preset paper --out $out --no-progress --set planner.risk_mode=per_step" ;;
-    s60) echo "$RISKDR study --preset paper --out $out --no-progress --set study.seeds=60 --set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'" ;;
-    spc) echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
-    pivot|cube_rotate) echo "$RISKDR study --preset $1 --out $out --no-progress" ;;
-    bench_pusht) echo "{ $RISKDR bench --task pusht --backend warp --backend mjx -R 16 -R 64 --json; $RISKDR bench --task pusht --backend warp -R 16 -R 64 --json $unfused; } > $out/bench.jsonl" ;;
-    bench_tasks) echo "for t in pivot cube_rotate; do $RISKDR bench --task \$t --backend warp --backend mjx -R 16 -R 64 --json; $RISKDR bench --task \$t --backend warp -R 16 -R 64 --json $unfused; done > $out/bench.jsonl" ;;
+    paper) echo "$RISKDR study --preset paper --out $out --no-progress $set" ;;
+    per_step) echo "$RISKDR study --preset paper --out $out --no-progress $set --set planner.risk_mode=per_step" ;;
+    s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 --set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'" ;;
+    spc) echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
+    pivot|cube_rotate) echo "$RISKDR study --preset $1 --out $out --no-progress $set" ;;
+    bench_pusht|bench_tasks)
+      local tasks=pusht unf=":"
+      [ "$1" = bench_tasks ] && tasks="pivot cube_rotate"
+      [ -n "$b2" ] && unf="$RISKDR bench --task \$t $b2 -R 16 -R 64 --json $unfused"
+      echo "for t in $tasks; do $RISKDR bench --task \$t $b1 -R 16 -R 64 --json; $unf; done > $out/bench.jsonl" ;;
     *) echo "unknown job $1 (see the header of $0)" >&2; return 2 ;;
   esac
 }
