@@ -62,7 +62,7 @@ run_job() {  # run_job NAME SECONDS
   mkdir -p "$out"
   echo "== $name: start, ${limit}s left: $cmd"
   start=$(date +%s)
-  timeout --signal=INT --kill-after=20 "$limit" bash -c "$cmd" > "$out/log.txt" 2>&1
+  timeout --signal=TERM --kill-after=30 "$limit" bash -c "$cmd" > "$out/log.txt" 2>&1
   rc=$?
   echo "$name rc=$rc wall=$(( $(date +%s) - start ))s" >> "$out/log.txt"
   [ $rc -eq 0 ] && touch "$out/.done"
