@@ -14,6 +14,7 @@
 #
 # Jobs, in order:
 #   paper          riskdr study --preset paper (timed alone: performance.md's grid time)
+#   r0             the paper preset's R = 0 cell alone (20 seeds)
 #   bench_pusht    warp fused vs unfused (MuJoCo Warp's kernels) and mjx on pusht, R 16/64
 #   per_step       the paper preset with planner.risk_mode = per_step
 #   s60            the paper preset with 60 seeds at R in {0, 16, 64}
@@ -42,6 +43,7 @@ job_cmd() {
   fi
   case $1 in
     paper) echo "$RISKDR study --preset paper --out $out --no-progress $set" ;;
+    r0) echo "$RISKDR study --preset paper --out $out --no-progress $set --set 'study.grid={\"episode.domains\": [0], \"risk.name\": [\"mean\"]}' --set 'study.figure_domains=[0]'" ;;
     per_step) echo "$RISKDR study --preset paper --out $out --no-progress $set --set planner.risk_mode=per_step" ;;
     s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 --set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'" ;;
     spc) echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
