@@ -501,11 +501,66 @@ def test_tiny_study_outputs(tiny):
     assert math.isfinite(t["time_avg_cost"]) and t["planning_ms"] > 0
     assert t["planning_ms_per_seed"] == pytest.approx(t["planning_ms"] / 2)
     assert res.curves[res.cells[0].id]["position_error"].shape == (2, 50)
-    # R = 0 plans on the nominal model: every risk operator gives the same trajectory
+    # R = 0 plans on the nominal model: max is written from mean's trials
     r0 = [c.id for c in res.cells if c.config.episode.domains == 0]
-    np.testing.assert_allclose(res.curves[r0[0]]["cost"], res.curves[r0[1]]["cost"])
+    np.testing.assert_array_equal(res.curves[r0[0]]["cost"], res.curves[r0[1]]["cost"])
+    rec = json.loads((out / "cells" / f"{r0[1]}.json").read_text())
+    assert rec["timing"]["same_as"] == r0[0] and rec["timing"]["wall_s"] == 0.0
     loaded = S.load_results(out)
     assert loaded.trials == res.trials
+
+
+def _timeless(trials):
+    return [{k: v for k, v in t.items() if not k.startswith("planning_ms") and k != "cell"}
+            for t in trials]
+
+
+def test_r0_twin_equals_its_own_computation(tiny, tmp_path):
+    """The R = 0 max cell that the tiny study wrote from the mean cell's trials is what
+    computing it on its own gives, bit for bit."""
+    _, res, _ = tiny
+    alone = S.run_study(study_dict({"episode.domains": [0], "risk.name": ["max"]}),
+                        tmp_path / "max", log=lambda m: None, figures=False)
+    (cell,) = alone.cells
+    assert alone.computed == [cell.id] and cell.id in {c.id for c in res.cells}
+    twin = [t for t in res.trials if t["cell"] == cell.id]
+    assert _timeless(alone.trials) == _timeless(twin)
+    np.testing.assert_array_equal(alone.curves[cell.id]["cost"], res.curves[cell.id]["cost"])
+
+
+def test_nominal_twins_pair_only_single_domain_identities(monkeypatch):
+    from riskdr_core import build
+    from riskdr_core.protocols import RiskOperator
+    from riskdr_core.study import twins
+
+    grid = {"episode.domains": [0, 4],
+            "risk.name": ["mean", "max", "min", "cvar", "var", "entropic"]}
+    cells = cells_of(grid)
+    got = twins.nominal_twins(cells)
+    r0 = [c.id for c in cells if c.config.episode.domains == 0]
+    assert got == {i: r0[0] for i in r0[1:]}  # R = 4 cells are never twins
+    # an operator that does not return one domain's cost exactly keeps its own cell
+    load = build.load_risk
+
+    def rounding(ref):
+        if ref.name != "entropic":
+            return load(ref)
+        return RiskOperator("entropic", lambda c, p: c.mean(axis=1) * (1 + 2 ** -20))
+
+    monkeypatch.setattr(build, "load_risk", rounding)
+    twins._passes_one_domain_through.cache_clear()
+    try:
+        got = twins.nominal_twins(cells)
+    finally:
+        twins._passes_one_domain_through.cache_clear()
+    assert got == {i: r0[0] for i in r0[1:-1]}
+    # cells that differ in anything but the risk operator are not twins
+    algos = cells_of({"episode.domains": [0], "risk.name": ["mean", "min"],
+                      "algorithm.name": ["predictive_sampling", "cem"]})
+    got = twins.nominal_twins(algos)
+    assert len(got) == 2 and all(
+        {c.id: c for c in algos}[a].config.algorithm.name
+        == {c.id: c for c in algos}[b].config.algorithm.name for a, b in got.items())
 
 
 def test_resume_skips_finished_cells(tiny, tmp_path):

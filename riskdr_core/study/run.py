@@ -34,6 +34,7 @@ from riskdr_core.study.store import (
     write_cell,
 )
 from riskdr_core.study.summary import check_output_paths, write_outputs
+from riskdr_core.study.twins import nominal_twins, twin_timing
 
 
 @contextlib.contextmanager
@@ -203,10 +204,18 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         atomic_write_json(out / "environment.json", env)
 
         todo, skipped = _plan(out, cells, seeds, code, force=force, log=log)
-        units = [WorkUnit(gi, g, tuple(c for c in g.cells if todo[c.id]), tuple(seeds),
-                          study.study.seed_batch, study.study.cells_per_call,
-                          study.study.devices)
-                 for gi, g in enumerate(groups) if any(todo[c.id] for c in g.cells)]
+        # a twin is written from its source's trials when both are to be computed
+        by_id = {c.id: c for c in cells}
+        twins_of: dict[str, list[Cell]] = {}
+        for a, src in nominal_twins(cells).items():
+            if todo[a] and todo[src]:
+                twins_of.setdefault(src, []).append(by_id[a])
+        follows = {t.id for ts in twins_of.values() for t in ts}
+        units = [WorkUnit(gi, g, run_cells, tuple(seeds), study.study.seed_batch,
+                          study.study.cells_per_call, study.study.devices)
+                 for gi, g in enumerate(groups)
+                 if (run_cells := tuple(c for c in g.cells
+                                        if todo[c.id] and c.id not in follows))]
         computed: list[str] = []
         committed: set[str] = set()
         ctrl_c = threading.Event()
@@ -231,6 +240,16 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                         f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
                     if on_cell is not None:
                         on_cell(c, timing)
+                    for t in twins_of.get(c.id, []):
+                        write_cell(out, t, seeds, r.trials, r.curves, twin_timing(timing, c),
+                                   code)
+                        committed.add(t.id)
+                        computed.append(t.id)
+                        update(advance=1, description=t.name)
+                        say(f"cell {t.id}: the trials of {c.id} (at R = 0, "
+                            f"{t.config.risk.name} and {c.config.risk.name} score alike)")
+                        if on_cell is not None:
+                            on_cell(t, twin_timing(timing, c))
                     if ctrl_c.is_set():  # a Ctrl-C that Python swallowed (e.g. in a GC
                         raise KeyboardInterrupt  # callback) still stops after this cell
                     return True
