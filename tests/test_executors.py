@@ -102,7 +102,9 @@ def test_duplicate_results_are_dropped(local_run, tmp_path):
     res = S.run_study(tiny_dict(), tmp_path / "res", log=lambda m: None, figures=False,
                       executor=rd.Executor("twice", run),
                       on_cell=lambda c, t: seen.append(c.id))
-    assert answers == [(True, False)] * 4 and sorted(seen) == sorted(set(seen))
+    # R0-max is written from R0-mean's trials: the executor is handed 3 of the 4 cells
+    assert answers == [(True, False)] * 3 and sorted(seen) == sorted(set(seen))
+    assert len(seen) == 4
     assert rows(res) == rows(local_run[1])
 
 
