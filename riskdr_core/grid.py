@@ -331,7 +331,7 @@ def validate_plugins(cfg: RunConfig) -> None:
             model(**ref.config)
         except ValidationError as exc:
             msg = registry.format_validation_error(
-                f"{registry.PREFIX}{group} plugin {ref.name!r}", exc, model)
+                registry.plugin_label(group, ref.name), exc, model)
             raise ConfigError(msg.replace("invalid config for", f"{fld}.config: invalid "
                                           "config for", 1)) from None
     build.planner_spec(cfg)

@@ -64,6 +64,11 @@ def _group(group: str) -> str:
     return short
 
 
+def plugin_label(group: str, name: str) -> str:
+    """How messages name a plugin: ``riskdr.backends plugin 'warp'``."""
+    return f"{PREFIX}{group} plugin {name!r}"
+
+
 def _suggest(name: str, names: Any) -> str:
     close = difflib.get_close_matches(name, list(names), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -118,7 +123,7 @@ def _find(group: str, name: str) -> tuple[md.EntryPoint, str, str]:
     if len({(ep.value, d) for ep, d, _ in matches}) > 1:
         who = "; ".join(f"{d} {v} ({ep.value})" for ep, d, v in matches)
         raise PluginLoadError(
-            f"{PREFIX}{group} plugin {name!r} is registered by more than one distribution: {who}; "
+            f"{plugin_label(group, name)} is registered by more than one distribution: {who}; "
             "uninstall one of them (riskdr picks none silently)")
     return matches[0]
 
@@ -173,17 +178,17 @@ def load_plugin(group: str, name: str) -> Plugin:
     ep, dist, _ = _find(group, name)
     hint = missing_extra(ep)
     if hint is not None:
-        raise PluginLoadError(f"{PREFIX}{group} plugin {name!r} is not installed: it needs "
+        raise PluginLoadError(f"{plugin_label(group, name)} is not installed: it needs "
                               f"optional dependencies; install them with: {hint}")
     try:
         obj = ep.load()
     except Exception as exc:  # a plugin that fails to import must not crash riskdr
         raise PluginLoadError(
-            f"{PREFIX}{group} plugin {name!r} from {dist} failed to import ({ep.value}): "
+            f"{plugin_label(group, name)} from {dist} failed to import ({ep.value}): "
             f"{type(exc).__name__}: {exc}") from exc
     if not isinstance(obj, Plugin):
         raise PluginLoadError(
-            f"{PREFIX}{group} plugin {name!r} from {dist}: {ep.value} is a {type(obj).__name__}, "
+            f"{plugin_label(group, name)} from {dist}: {ep.value} is a {type(obj).__name__}, "
             "not a riskdr_core.Plugin (decorate its build function with @riskdr_core.plugin)")
     return obj
 
@@ -214,19 +219,19 @@ def load(group: str, name: str, **config: Any) -> Any:
     try:
         cfg = config_model(**config)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(f"{PREFIX}{group} plugin {name!r}", exc,
+        raise ConfigError(format_validation_error(plugin_label(group, name), exc,
                                                   config_model)) from None
     obj = spec.build(cfg)
     protocol = PROTOCOLS[group]
     if not isinstance(obj, protocol):
         raise PluginLoadError(
-            f"{PREFIX}{group} plugin {name!r} built a {type(obj).__name__}, expected a "
+            f"{plugin_label(group, name)} built a {type(obj).__name__}, expected a "
             f"riskdr_core.{protocol.__name__}")
     from riskdr_core.probe import probe
 
     problem = probe(group, obj)
     if problem:
-        raise PluginLoadError(f"{PREFIX}{group} plugin {name!r} breaks the "
+        raise PluginLoadError(f"{plugin_label(group, name)} breaks the "
                               f"riskdr_core.{protocol.__name__} contract: {problem}")
     return obj
 

@@ -241,15 +241,15 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                     if on_cell is not None:
                         on_cell(c, timing)
                     for t in twins_of.get(c.id, []):
-                        write_cell(out, t, seeds, r.trials, r.curves, twin_timing(timing, c),
-                                   code)
+                        t_timing = twin_timing(timing, c)
+                        write_cell(out, t, seeds, r.trials, r.curves, t_timing, code)
                         committed.add(t.id)
                         computed.append(t.id)
                         update(advance=1, description=t.name)
                         say(f"cell {t.id}: the trials of {c.id} (at R = 0, "
                             f"{t.config.risk.name} and {c.config.risk.name} score alike)")
                         if on_cell is not None:
-                            on_cell(t, twin_timing(timing, c))
+                            on_cell(t, t_timing)
                     if ctrl_c.is_set():  # a Ctrl-C that Python swallowed (e.g. in a GC
                         raise KeyboardInterrupt  # callback) still stops after this cell
                     return True
