@@ -53,6 +53,27 @@ def test_another_study_is_refused_unless_forced(fake_physics, tmp_path):  # noqa
         "risk.name": ["mean", "min"]}
 
 
+def test_a_study_that_grows_the_recorded_one_is_let_in(fake_physics, tmp_path):  # noqa: F811
+    out = tmp_path / "res"
+    S.run_study(FAKE, out, log=_quiet, figures=False)
+    finished = {p.name: p.read_bytes() for p in (out / "cells").iterdir()}
+    grown = study_dict({"risk.name": ["mean", "max", "min"]}, seeds=2, planner={"samples": 3})
+    notes = []
+    res = S.run_study(grown, out, log=notes.append, figures=False)
+    ids = [c.id for c in G.expand(G.load_study(grown))]
+    assert res.computed == [ids[2]] and sorted(res.skipped) == sorted(ids[:2])
+    assert any("growing it (1 new cell)" in n for n in notes), notes
+    assert all((out / "cells" / k).read_bytes() == v for k, v in finished.items())
+    assert json.loads((out / "study.json").read_text())["config"]["study"]["grid"] == {
+        "risk.name": ["mean", "max", "min"]}
+    assert len(res.trials) == 3 * 2
+    # shrinking it back would drop a cell from the tables: refused; so are other seeds
+    with pytest.raises(ConfigError, match="holds another study"):
+        S.run_study(FAKE, out, log=_quiet, figures=False)
+    with pytest.raises(ConfigError, match="holds another study"):
+        S.run_study(dict(grown, study=dict(grown["study"], seeds=3)), out, log=_quiet)
+
+
 def test_a_second_process_is_refused_naming_the_holder(tmp_path, capsys, cli_main):
     out = tmp_path / "res"
     out.mkdir()

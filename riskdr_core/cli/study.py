@@ -56,8 +56,9 @@ def study(
 
     Writes study.json, environment.json, cells/, trials.csv, paired.csv, curves.npz,
     summary.md and figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
-    OUT belongs to one study: another study there is refused without --force, and a study
-    that is running holds a lock on it.
+    OUT belongs to one study: another study there is refused without --force, unless it
+    grows the recorded one (same seeds, all its cells kept); a study that is running holds
+    a lock on it.
     """
     from riskdr_core import grid
 

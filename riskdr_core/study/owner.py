@@ -3,7 +3,9 @@ runs, one process (an exclusive lock).
 
 * :func:`check_owner` refuses to run a study into a directory that holds another study
   (another base config, grid or seeds), unless ``force``: its ``study.json``, tables and
-  figures would be replaced.
+  figures would be replaced. A study that *grows* the recorded one (the same seeds and
+  every recorded cell among its own, e.g. more values on a grid axis) is let in: its
+  tables hold every recorded cell, so nothing is replaced, and the finished cells are kept.
 * :func:`exclusive_lock` takes ``fcntl.flock`` on ``RESULTS/.riskdr-study.lock`` for the
   whole run and writes the holder's PID into it; a second process gets a one-line error
   naming that PID. The OS releases the lock when the holder exits, however it exits.
@@ -15,7 +17,7 @@ import contextlib
 import hashlib
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +46,29 @@ def _recorded_identity(path: Path) -> str | None:
         return None
 
 
-def check_owner(out: Path, study: StudyConfig, *, force: bool = False) -> bool:
+def grown_from(path: Path, cell_ids: list[str], seeds: list[int]) -> list[str] | None:
+    """The cell ids the ``study.json`` at ``path`` records, when a study of ``cell_ids`` and
+    ``seeds`` grows it (the same seeds, every recorded cell among ``cell_ids``); else None."""
+    try:
+        rec = json.loads(path.read_text())
+        old = [str(c["id"]) for c in rec["cells"]]
+        old_seeds = [int(s) for s in rec["seeds"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if old_seeds != list(seeds) or not set(old) <= set(cell_ids):
+        return None
+    return old
+
+
+def check_owner(out: Path, study: StudyConfig, *, force: bool = False,
+                cell_ids: list[str] | None = None,
+                log: Callable[[str], None] | None = None) -> bool:
     """Whether ``out`` already belongs to another study that ``force`` lets this one
-    replace (False: new or same study).
+    replace (False: new or same study, or one that grows it).
+
+    Args:
+      cell_ids: this study's cell ids; with them, a study that grows the recorded one
+        (:func:`grown_from`) is let in, with a note to ``log``.
 
     Raises:
       ConfigError: ``out/study.json`` records another study (or is unreadable) and
@@ -57,11 +79,18 @@ def check_owner(out: Path, study: StudyConfig, *, force: bool = False) -> bool:
         return False
     if _recorded_identity(sj) == study_identity(study):
         return False
+    if cell_ids is not None and (old := grown_from(sj, cell_ids, study.seed_list())) is not None:
+        if log is not None:
+            new = len(cell_ids) - len(old)
+            log(f"note: {out} holds a study with {len(old)} of these {len(cell_ids)} cells and "
+                f"the same seeds; growing it ({new} new cell{'s' if new != 1 else ''})")
+        return False
     if force:
         return True
     raise ConfigError(f"results directory {str(out)!r} holds another study (its study.json "
-                      "has another config, grid or seeds); use --force to replace it, or "
-                      "give a new --out directory")
+                      "has another config, grid or seeds, and this one does not hold all its cells "
+                      "with the same seeds); use --force to replace it, or give a new --out "
+                      "directory")
 
 
 def _holder(path: Path) -> str:

@@ -193,7 +193,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
     out = prepare_out_dir(out_dir)
     check_output_paths(out, study.axes(), figures=figures)
     with exclusive_lock(out):
-        if check_owner(out, study, force=force):
+        if check_owner(out, study, force=force, cell_ids=[c.id for c in cells], log=log):
             log(f"note: {out} held another study; replacing it (--force)")
         cells_dir = out / "cells"
         cells_dir.mkdir(exist_ok=True)
