@@ -528,17 +528,36 @@ def test_r0_twin_equals_its_own_computation(tiny, tmp_path):
     np.testing.assert_array_equal(alone.curves[cell.id]["cost"], res.curves[cell.id]["cost"])
 
 
+def test_r1_twin_equals_its_own_computation(tmp_path):
+    """At R = 1 (one randomized domain) max is written from mean's trials, and that is what
+    computing max on its own gives, bit for bit."""
+    quiet = lambda m: None  # noqa: E731
+    both = S.run_study(study_dict({"episode.domains": [1], "risk.name": ["mean", "max"]}),
+                       tmp_path / "both", log=quiet, figures=False)
+    mean, mx = both.cells
+    assert both.computed == [mean.id, mx.id]
+    rec = json.loads((tmp_path / "both" / "cells" / f"{mx.id}.json").read_text())
+    assert rec["timing"]["same_as"] == mean.id
+    alone = S.run_study(study_dict({"episode.domains": [1], "risk.name": ["max"]}),
+                        tmp_path / "max", log=quiet, figures=False)
+    assert alone.computed == [mx.id]
+    assert _timeless(alone.trials) == _timeless(both.cell_trials(mx.id))
+    np.testing.assert_array_equal(alone.curves[mx.id]["cost"], both.curves[mx.id]["cost"])
+
+
 def test_nominal_twins_pair_only_single_domain_identities(monkeypatch):
     from riskdr_core import build
     from riskdr_core.protocols import RiskOperator
     from riskdr_core.study import twins
 
-    grid = {"episode.domains": [0, 4],
+    grid = {"episode.domains": [0, 1, 4],
             "risk.name": ["mean", "max", "min", "cvar", "var", "entropic"]}
     cells = cells_of(grid)
     got = twins.nominal_twins(cells)
     r0 = [c.id for c in cells if c.config.episode.domains == 0]
-    assert got == {i: r0[0] for i in r0[1:]}  # R = 4 cells are never twins
+    r1 = [c.id for c in cells if c.config.episode.domains == 1]
+    # one domain at R = 0 and at R = 1 (never across them); R = 4 cells are never twins
+    assert got == {**{i: r0[0] for i in r0[1:]}, **{i: r1[0] for i in r1[1:]}}
     # an operator that does not return one domain's cost exactly keeps its own cell
     load = build.load_risk
 
@@ -553,7 +572,7 @@ def test_nominal_twins_pair_only_single_domain_identities(monkeypatch):
         got = twins.nominal_twins(cells)
     finally:
         twins._passes_one_domain_through.cache_clear()
-    assert got == {i: r0[0] for i in r0[1:-1]}
+    assert got == {**{i: r0[0] for i in r0[1:-1]}, **{i: r1[0] for i in r1[1:-1]}}
     # cells that differ in anything but the risk operator are not twins
     algos = cells_of({"episode.domains": [0], "risk.name": ["mean", "min"],
                       "algorithm.name": ["predictive_sampling", "cem"]})

@@ -204,7 +204,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         atomic_write_json(out / "environment.json", env)
 
         todo, skipped = _plan(out, cells, seeds, code, force=force, log=log)
-        # a twin is written from its source's trials when both are to be computed
+        # a twin (R = 0 or 1) is written from its source's trials when both are to be computed
         by_id = {c.id: c for c in cells}
         twins_of: dict[str, list[Cell]] = {}
         for a, src in nominal_twins(cells).items():
@@ -246,8 +246,9 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                         committed.add(t.id)
                         computed.append(t.id)
                         update(advance=1, description=t.name)
-                        say(f"cell {t.id}: the trials of {c.id} (at R = 0, "
-                            f"{t.config.risk.name} and {c.config.risk.name} score alike)")
+                        say(f"cell {t.id}: the trials of {c.id} (at R = "
+                            f"{c.config.episode.domains}, one domain, {t.config.risk.name} "
+                            f"and {c.config.risk.name} score alike)")
                         if on_cell is not None:
                             on_cell(t, t_timing)
                     if ctrl_c.is_set():  # a Ctrl-C that Python swallowed (e.g. in a GC

@@ -1,7 +1,9 @@
-"""Cells of a study that are computed once: the risk operators' cells at ``R = 0``.
+"""Cells of a study that are computed once: the risk operators' cells at ``R = 0`` and
+``R = 1``.
 
-At ``R = 0`` the planner plans on the nominal model alone, as one domain, so each tape's
-score is its risk operator applied to a single cost. ``mean``, ``max``, ``min``, ``var``,
+At ``R = 0`` the planner plans on the nominal model alone, as one domain, and at ``R = 1``
+on one randomized domain, so each tape's score is its risk operator applied to a single
+cost. ``mean``, ``max``, ``min``, ``var``,
 ``cvar`` and ``entropic`` return that cost unchanged, bit for bit, so cells that differ
 only in such an operator plan, act and score identically: the study computes the first of
 them and writes its trials for the others (their ``timing`` says ``same_as``). Whether an
@@ -57,14 +59,14 @@ def _without_risk(cell: Cell) -> str:
 def nominal_twins(cells: list[Cell]) -> dict[str, str]:
     """``{cell id: id of an earlier cell with the same trials}``.
 
-    Cells pair when both have ``episode.domains = 0``, their configs are equal but for
-    ``risk``, and both risk operators return a single domain's cost unchanged (see the
+    Cells pair when both have ``episode.domains`` 0 or 1 (the same), their configs are
+    equal but for ``risk``, and both risk operators return a single domain's cost unchanged (see the
     module docstring). Each maps to the first such cell in grid order.
     """
     first: dict[str, str] = {}
     out: dict[str, str] = {}
     for c in cells:
-        if c.config.episode.domains != 0:
+        if c.config.episode.domains > 1:
             continue
         ref = json.dumps(c.config.risk.model_dump(mode="json"), sort_keys=True)
         if not _passes_one_domain_through(ref):
