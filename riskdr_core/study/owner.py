@@ -38,22 +38,28 @@ def study_identity(study: StudyConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _recorded_identity(path: Path) -> str | None:
+def _read_record(path: Path) -> dict[str, Any] | None:
     try:
         rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) else None
+
+
+def _recorded_identity(rec: dict[str, Any]) -> str | None:
+    try:
         return study_identity(load_study(rec["config"]))
-    except (OSError, ValueError, KeyError, TypeError, RiskdrError):
+    except (KeyError, TypeError, ValueError, RiskdrError):
         return None
 
 
-def grown_from(path: Path, cell_ids: list[str], seeds: list[int]) -> list[str] | None:
-    """The cell ids the ``study.json`` at ``path`` records, when a study of ``cell_ids`` and
+def grown_from(rec: dict[str, Any], cell_ids: list[str], seeds: list[int]) -> list[str] | None:
+    """The cell ids a ``study.json`` record ``rec`` holds, when a study of ``cell_ids`` and
     ``seeds`` grows it (the same seeds, every recorded cell among ``cell_ids``); else None."""
     try:
-        rec = json.loads(path.read_text())
         old = [str(c["id"]) for c in rec["cells"]]
         old_seeds = [int(s) for s in rec["seeds"]]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (KeyError, TypeError, ValueError):
         return None
     if old_seeds != list(seeds) or not set(old) <= set(cell_ids):
         return None
@@ -77,9 +83,10 @@ def check_owner(out: Path, study: StudyConfig, *, force: bool = False,
     sj = out / "study.json"
     if not sj.exists():
         return False
-    if _recorded_identity(sj) == study_identity(study):
+    rec = _read_record(sj) or {}
+    if _recorded_identity(rec) == study_identity(study):
         return False
-    if cell_ids is not None and (old := grown_from(sj, cell_ids, study.seed_list())) is not None:
+    if cell_ids is not None and (old := grown_from(rec, cell_ids, study.seed_list())) is not None:
         if log is not None:
             new = len(cell_ids) - len(old)
             log(f"note: {out} holds a study with {len(old)} of these {len(cell_ids)} cells and "
