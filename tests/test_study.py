@@ -545,7 +545,7 @@ def test_r1_twin_equals_its_own_computation(tmp_path):
     np.testing.assert_array_equal(alone.curves[mx.id]["cost"], both.curves[mx.id]["cost"])
 
 
-def test_nominal_twins_pair_only_single_domain_identities(monkeypatch):
+def test_one_domain_twins_pair_only_single_domain_identities(monkeypatch):
     from riskdr_core import build
     from riskdr_core.protocols import RiskOperator
     from riskdr_core.study import twins
@@ -553,7 +553,7 @@ def test_nominal_twins_pair_only_single_domain_identities(monkeypatch):
     grid = {"episode.domains": [0, 1, 4],
             "risk.name": ["mean", "max", "min", "cvar", "var", "entropic"]}
     cells = cells_of(grid)
-    got = twins.nominal_twins(cells)
+    got = twins.one_domain_twins(cells)
     r0 = [c.id for c in cells if c.config.episode.domains == 0]
     r1 = [c.id for c in cells if c.config.episode.domains == 1]
     # one domain at R = 0 and at R = 1 (never across them); R = 4 cells are never twins
@@ -569,14 +569,14 @@ def test_nominal_twins_pair_only_single_domain_identities(monkeypatch):
     monkeypatch.setattr(build, "load_risk", rounding)
     twins._passes_one_domain_through.cache_clear()
     try:
-        got = twins.nominal_twins(cells)
+        got = twins.one_domain_twins(cells)
     finally:
         twins._passes_one_domain_through.cache_clear()
     assert got == {**{i: r0[0] for i in r0[1:-1]}, **{i: r1[0] for i in r1[1:-1]}}
     # cells that differ in anything but the risk operator are not twins
     algos = cells_of({"episode.domains": [0], "risk.name": ["mean", "min"],
                       "algorithm.name": ["predictive_sampling", "cem"]})
-    got = twins.nominal_twins(algos)
+    got = twins.one_domain_twins(algos)
     assert len(got) == 2 and all(
         {c.id: c for c in algos}[a].config.algorithm.name
         == {c.id: c for c in algos}[b].config.algorithm.name for a, b in got.items())

@@ -34,7 +34,7 @@ from riskdr_core.study.store import (
     write_cell,
 )
 from riskdr_core.study.summary import check_output_paths, write_outputs
-from riskdr_core.study.twins import nominal_twins, twin_timing
+from riskdr_core.study.twins import one_domain_twins, twin_timing
 
 
 @contextlib.contextmanager
@@ -207,7 +207,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         # a twin (R = 0 or 1) is written from its source's trials when both are to be computed
         by_id = {c.id: c for c in cells}
         twins_of: dict[str, list[Cell]] = {}
-        for a, src in nominal_twins(cells).items():
+        for a, src in one_domain_twins(cells).items():
             if todo[a] and todo[src]:
                 twins_of.setdefault(src, []).append(by_id[a])
         follows = {t.id for ts in twins_of.values() for t in ts}

@@ -3,13 +3,13 @@
 
 At ``R = 0`` the planner plans on the nominal model alone, as one domain, and at ``R = 1``
 on one randomized domain, so each tape's score is its risk operator applied to a single
-cost. ``mean``, ``max``, ``min``, ``var``,
-``cvar`` and ``entropic`` return that cost unchanged, bit for bit, so cells that differ
-only in such an operator plan, act and score identically: the study computes the first of
-them and writes its trials for the others (their ``timing`` says ``same_as``). Whether an
-operator returns a single cost unchanged is probed on the operator itself (with its
-configured params, jitted as the planner runs it), so an operator that does anything else
-(say, adds a penalty or rounds) keeps cells of its own.
+cost. ``mean``, ``max``, ``min``, ``var``, ``cvar`` and ``entropic`` return that cost
+unchanged, bit for bit, so cells that differ only in such an operator plan, act and score
+identically: the study computes the first of them and writes its trials for the others
+(their ``timing`` says ``same_as``). Whether an operator returns a single cost unchanged is
+probed on the operator itself (with its configured params, jitted as the planner runs it),
+so an operator that does anything else (say, adds a penalty or rounds) keeps cells of its
+own.
 """
 
 from __future__ import annotations
@@ -56,12 +56,12 @@ def _without_risk(cell: Cell) -> str:
     return json.dumps(d, sort_keys=True, default=str)
 
 
-def nominal_twins(cells: list[Cell]) -> dict[str, str]:
+def one_domain_twins(cells: list[Cell]) -> dict[str, str]:
     """``{cell id: id of an earlier cell with the same trials}``.
 
     Cells pair when both have ``episode.domains`` 0 or 1 (the same), their configs are
-    equal but for ``risk``, and both risk operators return a single domain's cost unchanged (see the
-    module docstring). Each maps to the first such cell in grid order.
+    equal but for ``risk``, and both risk operators return a single domain's cost unchanged
+    (see the module docstring). Each maps to the first such cell in grid order.
     """
     first: dict[str, str] = {}
     out: dict[str, str] = {}
