@@ -405,8 +405,10 @@ def cli_md() -> str:
 
 # ------------------------------------------------------------------------------ figures
 FIGURES_MARKER = "<!-- study-figures -->"
-FIGURES = (("fig2a_cost.png", "Fig. 2a: time-averaged cost ± SE, grouped by R"),
-           ("fig2b_position_error.png", "Fig. 2b: block position error over time ± SE"))
+FIGURES = (("fig2a_cost.png", "Fig. 2a of the quick preset (S = 3 seeds, 2 s, K = 32): "
+                              "time-averaged cost ± SE, grouped by R"),
+           ("fig2b_position_error.png", "Fig. 2b of the quick preset: block position error "
+                                        "over time ± SE"))
 
 
 def figures_md(docs_dir: Path, page_dir: Path) -> str:
@@ -419,7 +421,9 @@ def figures_md(docs_dir: Path, page_dir: Path) -> str:
     import os
 
     rel = Path(os.path.relpath(docs_dir / "img", page_dir)).as_posix()
-    return "\n\n".join(f"![{c}]({rel}/{f})" for f, c in have) + "\n"
+    head = ("What the two figures look like, from `riskdr study --preset quick` (3 seeds: a "
+            "smoke test of the pipeline, not a result; the paper grid's results follow):")
+    return head + "\n\n" + "\n\n".join(f"![{c}]({rel}/{f})" for f, c in have) + "\n"
 
 
 # ------------------------------------------------------------------------------ hooks

@@ -120,9 +120,23 @@ def test_ray_missing_exits_2_with_the_install_hint(tmp_path):
     assert not out.exists()
 
 
-def test_ray_options_need_the_ray_executor(capsys, cli_main):
-    code, _, err = cli_main(["study", "--preset", "quick", "--workers", "2"], capsys)
+@pytest.mark.parametrize("flag", [["--workers", "2"], ["--cpus-per-worker", "2"],
+                                  ["--max-retries", "1"]])
+def test_ray_options_need_the_ray_executor(capsys, cli_main, flag):
+    code, _, err = cli_main(["study", "--preset", "quick", *flag], capsys)
     assert code == 2 and "--executor ray" in err and len(err.strip().splitlines()) == 1
+
+
+def test_ray_flags_reach_the_plugin_config(capsys, cli_main, tmp_path):
+    """--cpus-per-worker is the ray plugin's cpus_per_worker: its bound is checked before
+    Ray starts, in one line naming the field; nothing is written."""
+    pytest.importorskip("ray")
+    out = tmp_path / "res"
+    code, _, err = cli_main(["study", "--preset", "quick", "--executor", "ray",
+                             "--cpus-per-worker", "0", "--out", str(out)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "'ray'" in err and "cpus_per_worker" in err
+    assert not out.exists()
 
 
 # ------------------------------------------------------------------------------ ray

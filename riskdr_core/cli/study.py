@@ -47,6 +47,11 @@ def study(
     gpus_per_worker: Annotated[float | None, typer.Option(
         min=0, help="With --executor ray: GPUs per worker (default: 1 where the cluster has "
                     "GPUs, else 0); 0.5 runs two workers on each GPU.")] = None,
+    cpus_per_worker: Annotated[float | None, typer.Option(
+        min=0, help="With --executor ray: CPUs reserved per worker (default: 1).")] = None,
+    max_retries: Annotated[int | None, typer.Option(
+        min=0, help="With --executor ray: resubmissions of a call whose worker died "
+                    "(default: 3).")] = None,
     force_memory: Annotated[bool, typer.Option(
         "--force-memory", help="Run even if the memory estimate of a cell exceeds the "
                                "available memory.")] = False,
@@ -91,10 +96,13 @@ def study(
 
     exe_name = executor or cfg.study.executor
     opts = {k: v for k, v in (("address", ray_address), ("workers", workers),
-                              ("gpus_per_worker", gpus_per_worker)) if v is not None}
+                              ("gpus_per_worker", gpus_per_worker),
+                              ("cpus_per_worker", cpus_per_worker),
+                              ("max_retries", max_retries)) if v is not None}
     if opts and exe_name != "ray":
-        raise ConfigError(f"--ray-address, --workers and --gpus-per-worker are options of "
-                          f"--executor ray, not of executor {exe_name!r}")
+        raise ConfigError("--ray-address, --workers, --gpus-per-worker, --cpus-per-worker and "
+                          f"--max-retries are options of --executor ray, not of executor "
+                          f"{exe_name!r}")
     exe = registry.load("executors", exe_name, **opts)
 
     import time
