@@ -18,7 +18,8 @@
 #   bench_pusht    warp fused vs unfused (MuJoCo Warp's kernels) and mjx on pusht, R 16/64
 #   per_step       the paper preset with planner.risk_mode = per_step
 #   s60            the paper preset with 60 seeds at R in {0, 16, 64}
-#   spc            examples/spc_comparison_study.toml with paired CIs against PS
+#   spc            examples/spc_comparison_study.toml with paired CIs against PS (its
+#                  predictive-sampling cells are reused from the paper job's, if there)
 #   pivot          riskdr study --preset pivot
 #   cube_rotate    riskdr study --preset cube_rotate
 #   bench_tasks    warp fused vs unfused and mjx on pivot and cube_rotate
@@ -46,7 +47,9 @@ job_cmd() {
     r0) echo "$RISKDR study --preset paper --out $out --no-progress $set --set 'study.grid={\"episode.domains\": [0], \"risk.name\": [\"mean\"]}' --set 'study.figure_domains=[0]'" ;;
     per_step) echo "$RISKDR study --preset paper --out $out --no-progress $set --set planner.risk_mode=per_step" ;;
     s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 --set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'" ;;
-    spc) echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
+    spc) local reuse=""  # predictive sampling's cells are the paper job's
+      [ -d "$RESULTS/paper/cells" ] && reuse="--reuse $RESULTS/paper"
+      echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set $reuse --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
     pivot|cube_rotate) echo "$RISKDR study --preset $1 --out $out --no-progress $set" ;;
     bench_pusht|bench_tasks)
       local tasks=pusht unf=":"

@@ -184,6 +184,42 @@ def test_cell_schema_and_record_hash(tmp_path):
     S.write_outputs(res, figures=False)
 
 
+def test_cells_of_another_study_are_reused(fake_physics, tmp_path):  # noqa: F811
+    """reuse copies a finished cell of the same resolved config and seeds from another
+    results directory, whatever the other grid called it; the rest is computed. The fake
+    cost depends on the risk operator's index in its group's bank, so a reused cell keeps
+    its source's trials where a computed one would not."""
+    src = tmp_path / "src"
+    a = S.run_study(FAKE, src, log=_quiet, figures=False)  # risk.name: mean, max
+    src_max = a.cell(name="max").id
+    other = study_dict({"planner.samples": [3, 5]}, seeds=2, planner={"samples": 3},
+                       risk={"name": "max"})
+    out = tmp_path / "res"
+    notes = []
+    res = S.run_study(other, out, log=notes.append, figures=False, reuse=[src])
+    (reused,) = res.reused
+    assert reused != src_max and reused.endswith(src_max.rsplit("-", 1)[1])
+    assert len(res.computed) == 1 and res.skipped == [] and res.complete
+    assert any(f"cell {reused}: reused from {src / 'cells' / src_max}.json" in n
+               for n in notes), notes
+    cost = {t["cell"]: t["time_avg_cost"] for t in res.trials if t["seed"] == 1}
+    src_cost = {t["cell"]: t["time_avg_cost"] for t in a.trials if t["seed"] == 1}
+    # computed here, max is its bank's operator 0 (cost = seed); in src it was 1 (seed + 10)
+    assert cost[reused] == src_cost[src_max] == 11.0 and cost[res.computed[0]] == 1.0
+    rec = json.loads((out / "cells" / f"{reused}.json").read_text())
+    assert rec["id"] == reused and rec["timing"]["reused_from"].endswith(f"{src_max}.json")
+    # a resume finds it finished; a damaged source is not reused; other seeds do not match
+    assert S.run_study(other, out, log=_quiet, figures=False).skipped == [c.id for c in
+                                                                          res.cells]
+    js = src / "cells" / f"{src_max}.json"
+    js.write_text(json.dumps(dict(json.loads(js.read_text()), trials=[])))
+    fresh = S.run_study(other, tmp_path / "res2", log=_quiet, figures=False, reuse=[src])
+    assert fresh.reused == [] and len(fresh.computed) == 2
+    with pytest.raises(ConfigError, match=r"reuse: .* is not a study results directory"):
+        S.run_study(other, tmp_path / "res3", log=_quiet, reuse=[tmp_path / "nowhere"])
+    assert not (tmp_path / "res3").exists() or not any((tmp_path / "res3").iterdir())
+
+
 def test_invalid_cells_are_recomputed_with_a_note(fake_physics, tmp_path):  # noqa: F811
     out = tmp_path / "res"
     res = S.run_study(FAKE, out, log=_quiet, figures=False)

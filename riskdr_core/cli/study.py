@@ -52,6 +52,10 @@ def study(
     max_retries: Annotated[int | None, typer.Option(
         min=0, help="With --executor ray: resubmissions of a call whose worker died "
                     "(default: 3).")] = None,
+    reuse: Annotated[list[Path] | None, typer.Option(
+        metavar="DIR",
+        help="Another study's results directory (repeatable): its finished cells of the "
+             "same resolved config and seeds are copied in instead of computed.")] = None,
     force_memory: Annotated[bool, typer.Option(
         "--force-memory", help="Run even if the memory estimate of a cell exceeds the "
                                "available memory.")] = False,
@@ -111,9 +115,10 @@ def study(
 
     t0 = time.perf_counter()
     res = run_study(cfg, out_dir, force=force, progress=progress, log=typer.echo,
-                    figures=figures, executor=exe)
+                    figures=figures, executor=exe, reuse=reuse)
     typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
-               f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
+               + (f"{len(res.reused)} reused, " if res.reused else "")
+               + f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, paired.csv"
                + (", figures)" if figures else ")"))
     if report:

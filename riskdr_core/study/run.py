@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from riskdr_core.errors import ConfigError
 from riskdr_core.grid import Cell, StudyConfig, expand, load_preset, load_study
 from riskdr_core.protocols import Executor
 from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
@@ -30,6 +31,7 @@ from riskdr_core.study.store import (
     clean_temp_files,
     code_version,
     collect,
+    find_reusable,
     read_cell,
     write_cell,
 )
@@ -96,8 +98,10 @@ def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
 
 
 def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], *,
-          force: bool, log: Callable[[str], None]) -> tuple[dict[str, bool], list[str]]:
-    """Which cells to run (cell id -> True) and which are finished (skipped), with notes."""
+          force: bool, log: Callable[[str], None], reuse: list[Path] | None = None
+          ) -> tuple[dict[str, bool], list[str], list[str]]:
+    """Which cells to run (cell id -> True), which are finished (skipped) and which were
+    copied from the ``reuse`` directories (:func:`find_reusable`), with notes."""
     cells_dir = out / "cells"
     ids = {c.id for c in cells}
     stale = sorted(p.stem for p in cells_dir.glob("*.json") if p.stem not in ids)
@@ -107,6 +111,7 @@ def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], 
             + (" ..." if len(stale) > 5 else ""))
     todo: dict[str, bool] = {}
     skipped: list[str] = []
+    reused: list[str] = []
     other_code: list[str] = []
     for c in cells:
         if force:
@@ -115,6 +120,14 @@ def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], 
         rec, why = read_cell(out, c, seeds)
         if rec is not None:
             skipped.append(c.id)
+        elif reuse and (found := find_reusable(reuse, c, seeds)) is not None:
+            src, rec = found
+            timing = {**rec["timing"], "reused_from": str(src)}
+            write_cell(out, c, seeds, rec["trials"], rec["curves"], timing,
+                       rec.get("code") or None)
+            log(f"cell {c.id}: reused from {src} (the same config and seeds)")
+            reused.append(c.id)
+        if rec is not None:
             if rec.get("code") and rec["code"] != code:
                 other_code.append(c.id)
             todo[c.id] = False
@@ -128,7 +141,19 @@ def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], 
             "recompute them")
     if skipped:
         log(f"resuming: {len(skipped)} of {len(cells)} cells already finished in {out}")
-    return todo, skipped
+    return todo, skipped, reused
+
+
+def _reuse_dirs(reuse: list[str | Path], out: Path) -> list[Path]:
+    dirs: list[Path] = []
+    for r in reuse:
+        d = Path(r)
+        if not (d / "cells").is_dir():
+            raise ConfigError(f"reuse: {str(d)!r} is not a study results directory (it has no "
+                              "cells/ folder)")
+        if d.resolve() != out.resolve():
+            dirs.append(d)
+    return dirs
 
 
 @contextlib.contextmanager
@@ -159,8 +184,8 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
               out_dir: str | Path = "results/study", *, force: bool = False,
               progress: bool = False, log: Callable[[str], None] = print,
               on_cell: Callable[[Cell, dict[str, Any]], None] | None = None,
-              figures: bool = True, executor: Executor | str | None = None
-              ) -> StudyResults:
+              figures: bool = True, executor: Executor | str | None = None,
+              reuse: list[str | Path] | None = None) -> StudyResults:
     """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
 
     Args:
@@ -177,10 +202,14 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         name of an executor plugin (``riskdr.executors``: ``local``, ``ray``); default:
         ``study.executor`` (``local``: this process, group after group). Whatever runs the
         cells, this process commits each one (a duplicate result is dropped).
+      reuse: other results directories whose finished cells of the same resolved config
+        and seeds are copied in instead of computed (another grid or study that shares
+        cells with this one; their ``timing`` records ``reused_from``). Not with ``force``.
 
     Raises:
-      ConfigError: invalid study config or executor, or ``out_dir`` holds another study or
-        is in use by another process (nothing runs).
+      ConfigError: invalid study config or executor, ``out_dir`` holds another study or
+        is in use by another process, or a ``reuse`` entry is not a results directory
+        (nothing runs).
       OutputError: an output path cannot be written (checked before anything runs; a
         write that fails at the end loses no committed cell).
     """
@@ -191,6 +220,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
     groups = group_cells(cells)
     seeds = study.seed_list()
     out = prepare_out_dir(out_dir)
+    reuse_dirs = _reuse_dirs(reuse or [], out)
     check_output_paths(out, study.axes(), figures=figures)
     with exclusive_lock(out):
         if check_owner(out, study, force=force, cell_ids=[c.id for c in cells], log=log):
@@ -203,7 +233,8 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         code = code_version(env)
         atomic_write_json(out / "environment.json", env)
 
-        todo, skipped = _plan(out, cells, seeds, code, force=force, log=log)
+        todo, skipped, reused = _plan(out, cells, seeds, code, force=force, log=log,
+                                      reuse=reuse_dirs)
         # a twin (R = 0 or 1) is written from its source's trials when both are to be computed
         by_id = {c.id: c for c in cells}
         twins_of: dict[str, list[Cell]] = {}
@@ -221,7 +252,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         ctrl_c = threading.Event()
         try:
             with _progress(progress, len(cells), log) as (update, say):
-                update(completed=len(skipped), description="study")
+                update(completed=len(skipped) + len(reused), description="study")
 
                 def commit(r: CellResult) -> bool:
                     c, timing = r.cell, r.timing
@@ -259,10 +290,11 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                     with _sigint_flag(ctrl_c):
                         exe.run(units, commit, say)
         except KeyboardInterrupt:
-            log(f"interrupted: {len(skipped) + len(computed)} of {len(cells)} cells are saved in "
+            log(f"interrupted: {len(skipped) + len(reused) + len(computed)} of {len(cells)} "
+                f"cells are saved in "
                 f"{out}; run the same command again to resume")
             raise
         results = collect(out, study, cells, seeds)
-        results.computed, results.skipped = computed, skipped
+        results.computed, results.skipped, results.reused = computed, skipped, reused
         write_outputs(results, figures=figures)
         return results

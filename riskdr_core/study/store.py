@@ -61,6 +61,8 @@ class StudyResults:
       timing: cell id -> ``{wall_s, compile_s, num_replans, planning_ms, ...}``.
       computed / skipped / missing: cell ids computed by this call, found finished, and
         not finished (a study interrupted or still running).
+      reused: cell ids this call copied from another results directory (``reuse`` of
+        :func:`~riskdr_core.study.run_study`).
     """
 
     out_dir: Path
@@ -72,6 +74,7 @@ class StudyResults:
     computed: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
@@ -209,13 +212,16 @@ def write_cell(out: Path, cell: Cell, seeds: list[int], trials: list[dict[str, A
     atomic_write_json(cell_json(out, cell.id), rec)
 
 
-def read_cell(out: Path, cell: Cell, seeds: list[int]
+def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = None
               ) -> tuple[dict[str, Any] | None, str | None]:
     """A finished cell's record (with its curves under ``"curves"``), or ``(None, why)``.
 
     ``why`` is None when there is no cell file at all, else the reason it is not trusted.
+    ``cell_id`` reads the file of another id that ``cell``'s config may have had in another
+    study (another grid names it differently); default ``cell.id``.
     """
-    path = cell_json(out, cell.id)
+    cell_id = cell.id if cell_id is None else cell_id
+    path = cell_json(out, cell_id)
     if not path.is_file():
         return None, None
     try:
@@ -228,7 +234,7 @@ def read_cell(out: Path, cell: Cell, seeds: list[int]
         CellRecord.model_validate(rec)
     except ValidationError as exc:
         return None, _schema_error(exc)
-    if rec["config_hash"] != cell.hash or rec["id"] != cell.id:
+    if rec["config_hash"] != cell.hash or rec["id"] != cell_id:
         return None, "it was made with another config (hash mismatch)"
     if rec["seeds"] != seeds:
         return None, f"it was made with seeds {rec['seeds']} (now {seeds})"
@@ -236,7 +242,7 @@ def read_cell(out: Path, cell: Cell, seeds: list[int]
         return None, "its record does not match its sha256 (edited or damaged)"
     if [t["seed"] for t in rec["trials"]] != seeds:
         return None, "it lacks trials for every seed"
-    npz = cell_npz(out, cell.id)
+    npz = cell_npz(out, cell_id)
     if not npz.is_file() or _sha256(npz) != rec.get("curves_sha256"):
         return None, "its curves file is missing or does not match"
     try:
@@ -249,6 +255,24 @@ def read_cell(out: Path, cell: Cell, seeds: list[int]
         return None, "its curves file lacks curves for every seed"
     rec["curves"] = curves
     return rec, None
+
+
+def find_reusable(dirs: list[Path], cell: Cell, seeds: list[int]
+                  ) -> tuple[Path, dict[str, Any]] | None:
+    """A finished cell of the same resolved config and seeds in another results directory.
+
+    Each directory's ``cells/*.json`` are matched on the config hash and then on the whole
+    recorded config (so a hash prefix collision cannot match), and the match must pass every
+    check of :func:`read_cell` (its seeds, sha256s and curves). Returns ``(its .json path,
+    its record with curves)`` from the first directory that has one, else None.
+    """
+    want = cell.config.model_dump(mode="json")
+    for d in dirs:
+        for path in sorted((d / "cells").glob(f"*-{cell.hash}.json")):
+            rec, _ = read_cell(d, cell, seeds, cell_id=path.stem)
+            if rec is not None and rec["config"] == json_safe(want):
+                return path, rec
+    return None
 
 
 def clean_temp_files(cells_dir: Path) -> None:
