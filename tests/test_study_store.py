@@ -208,16 +208,19 @@ def test_cells_of_another_study_are_reused(fake_physics, tmp_path):  # noqa: F81
     assert cost[reused] == src_cost[src_max] == 11.0 and cost[res.computed[0]] == 1.0
     rec = json.loads((out / "cells" / f"{reused}.json").read_text())
     assert rec["id"] == reused and rec["timing"]["reused_from"].endswith(f"{src_max}.json")
-    # a resume finds it finished; a damaged source is not reused; other seeds do not match
+    # a resume finds it finished; other seeds do not match; a damaged source is not reused
     assert S.run_study(other, out, log=_quiet, figures=False).skipped == [c.id for c in
                                                                           res.cells]
+    seeds3 = dict(other, study=dict(other["study"], seeds=3))
+    assert S.run_study(seeds3, tmp_path / "res4", log=_quiet, figures=False,
+                       reuse=[src]).reused == []
     js = src / "cells" / f"{src_max}.json"
     js.write_text(json.dumps(dict(json.loads(js.read_text()), trials=[])))
     fresh = S.run_study(other, tmp_path / "res2", log=_quiet, figures=False, reuse=[src])
     assert fresh.reused == [] and len(fresh.computed) == 2
     with pytest.raises(ConfigError, match=r"reuse: .* is not a study results directory"):
         S.run_study(other, tmp_path / "res3", log=_quiet, reuse=[tmp_path / "nowhere"])
-    assert not (tmp_path / "res3").exists() or not any((tmp_path / "res3").iterdir())
+    assert not (tmp_path / "res3").exists()
 
 
 def test_invalid_cells_are_recomputed_with_a_note(fake_physics, tmp_path):  # noqa: F811

@@ -219,8 +219,8 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
     reference_map(study, cells)  # validate study.reference before anything runs
     groups = group_cells(cells)
     seeds = study.seed_list()
+    reuse_dirs = _reuse_dirs(reuse or [], Path(out_dir))  # before out_dir is made
     out = prepare_out_dir(out_dir)
-    reuse_dirs = _reuse_dirs(reuse or [], out)
     check_output_paths(out, study.axes(), figures=figures)
     with exclusive_lock(out):
         if check_owner(out, study, force=force, cell_ids=[c.id for c in cells], log=log):

@@ -266,11 +266,11 @@ def find_reusable(dirs: list[Path], cell: Cell, seeds: list[int]
     check of :func:`read_cell` (its seeds, sha256s and curves). Returns ``(its .json path,
     its record with curves)`` from the first directory that has one, else None.
     """
-    want = cell.config.model_dump(mode="json")
+    want = json_safe(cell.config.model_dump(mode="json"))
     for d in dirs:
         for path in sorted((d / "cells").glob(f"*-{cell.hash}.json")):
             rec, _ = read_cell(d, cell, seeds, cell_id=path.stem)
-            if rec is not None and rec["config"] == json_safe(want):
+            if rec is not None and rec["config"] == want:
                 return path, rec
     return None
 
