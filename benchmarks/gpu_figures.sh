@@ -25,15 +25,34 @@
 #   bench_tasks    warp fused vs unfused and mjx on pivot and cube_rotate
 # Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
 # times are then not comparable with a job run alone.
+#
+# On a GPU machine without a package index: WHEELS="DIR_OR_WHEEL ..." installs those wheels
+# (riskdr's dependencies that the machine lacks) and this checkout with pip --no-index
+# --no-deps into SITE (default /tmp/riskdr-site), puts SITE on PYTHONPATH and runs the CLI as
+# `python3 -m riskdr_core.cli.main`; BACKEND then defaults to mjx if MuJoCo Warp is not there.
+# The install counts against SECONDS.
 set -u
 budget=${1:-3600}
 shift || true
-RISKDR=${RISKDR:-riskdr}
+t0=$(date +%s)
 RESULTS=${RESULTS:-results/gpu}
 PAIR=${PAIR:-1}
 BACKEND=${BACKEND:-}
+if [ -n "${WHEELS:-}" ]; then
+  SITE=${SITE:-/tmp/riskdr-site}
+  whl=()
+  for w in $WHEELS; do
+    if [ -d "$w" ]; then whl+=("$w"/*.whl); else whl+=("$w"); fi
+  done
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+    --no-build-isolation --target "$SITE" "${whl[@]}" . || { echo "== install failed" >&2; exit 3; }
+  export PYTHONPATH=$SITE${PYTHONPATH:+:$PYTHONPATH}
+  RISKDR=${RISKDR:-python3 -m riskdr_core.cli.main}
+  if [ -z "$BACKEND" ] && ! python3 -c "import mujoco_warp" 2>/dev/null; then BACKEND=mjx; fi
+fi
+RISKDR=${RISKDR:-riskdr}
+python3 -c "import jax, mujoco; print('== jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | tail -1
 mkdir -p "$RESULTS"
-t0=$(date +%s)
 left() { echo $(( budget - ($(date +%s) - t0) )); }
 unfused="--option warp.fused_tail=false --option warp.fused_velocity=false --option warp.fused_position=false"
 
