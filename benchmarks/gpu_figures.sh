@@ -30,7 +30,9 @@
 # (riskdr's dependencies that the machine lacks) and this checkout with pip --no-index
 # --no-deps into SITE (default /tmp/riskdr-site), puts SITE on PYTHONPATH and runs the CLI as
 # `python3 -m riskdr_core.cli.main`; BACKEND then defaults to mjx if MuJoCo Warp is not there.
-# The install counts against SECONDS.
+# A riskdr wheel among WHEELS (`pip wheel --no-deps . -w DIR`) is installed instead of
+# building the checkout there (which needs setuptools >= 77). The install counts against
+# SECONDS.
 set -u
 budget=${1:-3600}
 shift || true
@@ -44,8 +46,9 @@ if [ -n "${WHEELS:-}" ]; then
   for w in $WHEELS; do
     if [ -d "$w" ]; then whl+=("$w"/*.whl); else whl+=("$w"); fi
   done
+  case " ${whl[*]}" in */riskdr-[0-9]*.whl*) ;; *) whl+=(.) ;; esac
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-    --no-build-isolation --target "$SITE" "${whl[@]}" . || { echo "== install failed" >&2; exit 3; }
+    --no-build-isolation --target "$SITE" "${whl[@]}" || { echo "== install failed" >&2; exit 3; }
   export PYTHONPATH=$SITE${PYTHONPATH:+:$PYTHONPATH}
   RISKDR=${RISKDR:-python3 -m riskdr_core.cli.main}
   if [ -z "$BACKEND" ] && ! python3 -c "import mujoco_warp" 2>/dev/null; then BACKEND=mjx; fi
