@@ -29,7 +29,8 @@
 # On a GPU machine without a package index: WHEELS="DIR_OR_WHEEL ..." installs those wheels
 # (riskdr's dependencies that the machine lacks) and this checkout with pip --no-index
 # --no-deps into SITE (default /tmp/riskdr-site), puts SITE on PYTHONPATH and runs the CLI as
-# `python3 -m riskdr_core.cli.main`; BACKEND then defaults to mjx if MuJoCo Warp is not there.
+# `$PYTHON -m riskdr_core.cli.main` (PYTHON: default python3); BACKEND then defaults to mjx
+# if MuJoCo Warp is not there.
 # A riskdr wheel among WHEELS (`pip wheel --no-deps . -w DIR`) is installed instead of
 # building the checkout there (which needs setuptools >= 77). The install counts against
 # SECONDS.
@@ -40,6 +41,7 @@ t0=$(date +%s)
 RESULTS=${RESULTS:-results/gpu}
 PAIR=${PAIR:-1}
 BACKEND=${BACKEND:-}
+PYTHON=${PYTHON:-python3}
 if [ -n "${WHEELS:-}" ]; then
   SITE=${SITE:-/tmp/riskdr-site}
   whl=()
@@ -47,14 +49,14 @@ if [ -n "${WHEELS:-}" ]; then
     if [ -d "$w" ]; then whl+=("$w"/*.whl); else whl+=("$w"); fi
   done
   case " ${whl[*]}" in */riskdr-[0-9]*.whl*) ;; *) whl+=(.) ;; esac
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+  "$PYTHON" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
     --no-build-isolation --target "$SITE" "${whl[@]}" || { echo "== install failed" >&2; exit 3; }
   export PYTHONPATH=$SITE${PYTHONPATH:+:$PYTHONPATH}
-  RISKDR=${RISKDR:-python3 -m riskdr_core.cli.main}
-  if [ -z "$BACKEND" ] && ! python3 -c "import mujoco_warp" 2>/dev/null; then BACKEND=mjx; fi
+  RISKDR=${RISKDR:-$PYTHON -m riskdr_core.cli.main}
+  if [ -z "$BACKEND" ] && ! "$PYTHON" -c "import mujoco_warp" 2>/dev/null; then BACKEND=mjx; fi
 fi
 RISKDR=${RISKDR:-riskdr}
-python3 -c "import jax, mujoco; print('== jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | tail -1
+"$PYTHON" -c "import jax, mujoco; print('== jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)" 2>&1 | tail -1
 mkdir -p "$RESULTS"
 left() { echo $(( budget - ($(date +%s) - t0) )); }
 unfused="--option warp.fused_tail=false --option warp.fused_velocity=false --option warp.fused_position=false"

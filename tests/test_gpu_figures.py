@@ -1,0 +1,53 @@
+"""``benchmarks/gpu_figures.sh`` installing offline (``WHEELS=``) on a machine without an index.
+
+The jobs themselves are GPU-sized; with a budget under a minute the script installs, reports
+the versions it runs on and leaves every job for a later call, which is what is checked here.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "gpu_figures.sh"
+
+
+def _run(tmp_path: Path, wheels: Path, site: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "WHEELS": str(wheels), "SITE": str(site),
+           "RESULTS": str(tmp_path / "results"), "PYTHON": sys.executable,
+           "PIP_NO_INDEX": "1"}
+    return subprocess.run(["bash", str(SCRIPT), "30", "r0", "pivot"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_wheels_install_offline_with_entry_points(tmp_path: Path) -> None:
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
+                    "--no-build-isolation", str(ROOT), "-w", str(wheels)],
+                   check=True, capture_output=True, timeout=300)
+    (built,) = wheels.glob("riskdr-*.whl")
+    site = tmp_path / "site"
+    proc = _run(tmp_path, wheels, site)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    # the riskdr wheel was installed (not the checkout rebuilt), with its entry points
+    (dist,) = site.glob("riskdr-*.dist-info")
+    assert dist.name.startswith(built.name.split("-py3")[0])
+    entry_points = (dist / "entry_points.txt").read_text()
+    assert "pusht = riskdr_pusht.sampler:pusht" in entry_points
+    assert (site / "riskdr_core" / "cli" / "main.py").is_file()
+    assert "== jax " in proc.stdout
+    assert "== out of time: r0 pivot left" in proc.stdout
+    assert not (tmp_path / "results" / "r0").exists()
+
+
+def test_bad_wheel_stops_before_any_job(tmp_path: Path) -> None:
+    wheels = tmp_path / "wheels"
+    wheels.mkdir()
+    (wheels / "broken-1.0-py3-none-any.whl").write_bytes(b"not a zip")
+    proc = _run(tmp_path, wheels, tmp_path / "site")
+    assert proc.returncode == 3
+    assert "== install failed" in proc.stderr
+    assert not (tmp_path / "results").exists()
