@@ -32,7 +32,7 @@ def test_wheels_install_offline_with_entry_points(tmp_path: Path) -> None:
     site = tmp_path / "site"
     proc = _run(tmp_path, wheels, site)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    # the riskdr wheel was installed (not the checkout rebuilt), with its entry points
+    # riskdr was installed into SITE, with its entry points
     (dist,) = site.glob("riskdr-*.dist-info")
     assert dist.name.startswith(built.name.split("-py3")[0])
     entry_points = (dist / "entry_points.txt").read_text()
