@@ -7,6 +7,8 @@ the versions it runs on and leaves every job for a later call, which is what is 
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,18 +25,35 @@ def _run(tmp_path: Path, wheels: Path, site: Path) -> subprocess.CompletedProces
                           capture_output=True, text=True, timeout=300)
 
 
-def test_wheels_install_offline_with_entry_points(tmp_path: Path) -> None:
+def _wheel_with_version(tmp_path: Path, version: str) -> Path:
+    """A riskdr wheel of this checkout whose version tells it apart from a checkout build."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("riskdr_core", "plugins", "tasks"):
+        shutil.copytree(ROOT / name, src / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    shutil.copy(ROOT / "README.md", src / "README.md")
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert '\nversion = "' in pyproject
+    (src / "pyproject.toml").write_text(
+        re.sub(r'\nversion = "[^"]+"', f'\nversion = "{version}"', pyproject, count=1))
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
-                    "--no-build-isolation", str(ROOT), "-w", str(wheels)],
+                    "--no-build-isolation", str(src), "-w", str(wheels)],
                    check=True, capture_output=True, timeout=300)
     (built,) = wheels.glob("riskdr-*.whl")
+    assert built.name.startswith(f"riskdr-{version}-")
+    return wheels
+
+
+def test_wheels_install_offline_with_entry_points(tmp_path: Path) -> None:
+    # the wheel, not a build of the checkout (version 0.2.0 or so), is what lands in SITE
+    wheels = _wheel_with_version(tmp_path, "0.0.1.dev7")
     site = tmp_path / "site"
     proc = _run(tmp_path, wheels, site)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    # riskdr was installed into SITE, with its entry points
     (dist,) = site.glob("riskdr-*.dist-info")
-    assert dist.name.startswith(built.name.split("-py3")[0])
+    assert dist.name == "riskdr-0.0.1.dev7.dist-info"
     entry_points = (dist / "entry_points.txt").read_text()
     assert "pusht = riskdr_pusht.sampler:pusht" in entry_points
     assert (site / "riskdr_core" / "cli" / "main.py").is_file()
