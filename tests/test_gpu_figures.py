@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,11 +30,13 @@ def _wheel_with_version(tmp_path: Path, version: str) -> Path:
     """A riskdr wheel of this checkout whose version tells it apart from a checkout build."""
     src = tmp_path / "src"
     src.mkdir()
-    for name in ("riskdr_core", "plugins", "tasks"):
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    meta = tomllib.loads(pyproject)
+    # the folders the packages live in, as pyproject.toml maps them
+    for name in {Path(d).parts[0] for d in meta["tool"]["setuptools"]["package-dir"].values()}:
         shutil.copytree(ROOT / name, src / name,
                         ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
-    shutil.copy(ROOT / "README.md", src / "README.md")
-    pyproject = (ROOT / "pyproject.toml").read_text()
+    shutil.copy(ROOT / meta["project"]["readme"], src / meta["project"]["readme"])
     assert '\nversion = "' in pyproject
     (src / "pyproject.toml").write_text(
         re.sub(r'\nversion = "[^"]+"', f'\nversion = "{version}"', pyproject, count=1))
@@ -48,12 +51,13 @@ def _wheel_with_version(tmp_path: Path, version: str) -> Path:
 
 def test_wheels_install_offline_with_entry_points(tmp_path: Path) -> None:
     # the wheel, not a build of the checkout (version 0.2.0 or so), is what lands in SITE
-    wheels = _wheel_with_version(tmp_path, "0.0.1.dev7")
+    version = "0.0.1.dev7"
+    wheels = _wheel_with_version(tmp_path, version)
     site = tmp_path / "site"
     proc = _run(tmp_path, wheels, site)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (dist,) = site.glob("riskdr-*.dist-info")
-    assert dist.name == "riskdr-0.0.1.dev7.dist-info"
+    assert dist.name == f"riskdr-{version}.dist-info"
     entry_points = (dist / "entry_points.txt").read_text()
     assert "pusht = riskdr_pusht.sampler:pusht" in entry_points
     assert (site / "riskdr_core" / "cli" / "main.py").is_file()
