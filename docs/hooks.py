@@ -216,6 +216,16 @@ def _nested(models: list[type[BaseModel]], skip: set[type]) -> list[type[BaseMod
     return seen
 
 
+def _unresolved_defaults() -> dict[str, Any]:
+    """``RunConfig()``'s fields as a user writes them: ``backend = "auto"``, not the backend
+    ``auto`` picks on the machine that builds the docs."""
+    from riskdr_core import config as C  # noqa: N812
+
+    data = C.RunConfig().model_dump(mode="json")
+    data["backend"] = {**data["backend"], "name": "auto"}
+    return data
+
+
 def configuration_md() -> str:
     """The configuration reference page."""
     from riskdr_core import config as C  # noqa: N812
@@ -234,9 +244,10 @@ def configuration_md() -> str:
              "`[backend]`) is a [`PluginRef`](#pluginref): a registered `name` and that "
              "plugin's own `config`, validated by the plugin's model (see "
              "[Plugin configs](#plugin-configs)). A table that sets only `config` keeps the "
-             "default plugin name.", "",
+             "default plugin name; `[sampler]` needs its `name`, as its default is the "
+             "task's own sampler.", "",
              "## A run file with every default", "", "```toml",
-             toml_table("", C.RunConfig().model_dump(mode="json")), "```", ""]
+             toml_table("", _unresolved_defaults()), "```", ""]
     for m in run_models:
         lines += [f"## `{m.__name__}`", "", _doc(m), "", *field_table(m, links), ""]
     lines += ["## Study files", "",
@@ -359,16 +370,19 @@ def _command_md(cmd: Any, ctx: Any, path: str, level: int) -> list[str]:
 
 SET_SYNTAX = """## Overrides and plugin specs
 
-One syntax in every command (`run`, `study`, `landscape`):
+One syntax in every command that takes them (`--set` in `run`, `view` and `study`; plugin
+specs there and in `landscape --risk`):
 
 * `--set PATH=VALUE` sets a dotted config path: `--set planner.samples=64`,
   `--set risk.config.alpha=0.1`, `--set study.seeds=3`. A study's grid axis is
   `--set 'study.grid.PATH=[v1, v2]'`.
-* VALUE is a number (`0.5`, `1e12`), a bool (`true`), a string, a list (`[mean, max]`)
+* VALUE is a number (`64`, `0.5`, `1e-3`; a float where the field is an integer is
+  refused), a bool (`true`), a string, a list (`[mean, max]`)
   or a table, in YAML flow (`{alpha: 0.2}`) or TOML inline form (`{alpha = 0.2, tail =
   "lower"}`, `{temperature=0.5}`). Booleans are not numbers: `samples=true` is refused.
 * A plugin is `NAME` or `NAME:KEY=VALUE,...`: `run --risk cvar:alpha=0.2,tail=lower`,
-  `--set risk=...` with a table `{name = "cvar", config = {alpha = 0.2}}`, grid values
+  `--set risk=cvar:alpha=0.2` or a table `--set 'risk={name = "cvar", config = {alpha =
+  0.2}}'` (either way the plugin's other options are its defaults), grid values
   `"cvar:alpha=0.2"`, `landscape --risk entropic:gamma=2`.
 * A `--set` of a field that a study's grid axis sets in every cell (for example
   `--set risk.config.beta=2` with a `risk` axis) is refused: change the axis values

@@ -343,8 +343,17 @@ def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
     return {"name": name.strip(), "config": config}
 
 
+#: the run config's plugin fields: ``--set risk=cvar:alpha=0.2`` takes a plugin spec there
+PLUGIN_FIELDS = ("task", "sampler", "risk", "algorithm", "backend")
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Apply ``a.b.c=value`` overrides to nested dicts (copies ``data``)."""
+    """Apply ``a.b.c=value`` overrides to nested dicts (copies ``data``).
+
+    A plugin field set to a string (``risk=cvar:alpha=0.2``, ``backend=mjx``) takes the
+    plugin syntax of :func:`parse_plugin_spec`: the plugin with those options and its
+    defaults for the rest.
+    """
     out = json.loads(json.dumps(data))
     for item in overrides:
         if "=" not in item:
@@ -361,7 +370,10 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             if not isinstance(nxt, dict):
                 raise ConfigError(f"override {item!r}: {k!r} is not a table")
             node = nxt
-        node[keys[-1]] = parse_value(raw.strip())
+        value = parse_value(raw.strip())
+        if len(keys) == 1 and keys[0] in PLUGIN_FIELDS and isinstance(value, str):
+            value = parse_plugin_spec(value, f"--set {keys[0]}")  # risk=cvar:alpha=0.2
+        node[keys[-1]] = value
     return out
 
 
@@ -420,6 +432,11 @@ def fill_plugin_names(data: dict[str, Any]) -> dict[str, Any]:
     for key, name in DEFAULT_PLUGINS.items():
         if isinstance(out.get(key), dict) and "name" not in out[key]:
             out[key] = {"name": name, **out[key]}
+    if isinstance(out.get("sampler"), dict) and "name" not in out["sampler"]:
+        raise ConfigError("sampler: a [sampler] table needs sampler.name beside "
+                          "sampler.config: the default sampler is the task's own, which a "
+                          "config-only table cannot name (`riskdr list-plugins` lists the "
+                          "samplers)")
     return out
 
 

@@ -90,7 +90,10 @@ RUN = [
     (["--risk", "entropic:gamma=nan"], "gamma"),
     (["--algorithm", "mppi", "--set", "algorithm.config={temperature = -1}"],
      "temperature=-1"),
-    (["--set", "risk=cvar"], "risk='cvar'"),
+    (["--set", "risk=cvar:alpha=1.5"], "alpha=1.5"),
+    (["--set", "risk=:alpha=0.2"], "--set risk: ':alpha=0.2' has no plugin name"),
+    (["--set", "risk=3"], "risk=3"),
+    (["--set", "sampler.config.rules=[]"], "needs sampler.name beside sampler.config"),
     (["--set", "planner.interpolation=quadratic"], "planner.interpolation='quadratic'"),
     (["--set", "planner.risk_mode=avg"], "planner.risk_mode='avg'"),
     (["--set", "planner.iterations=0"], "planner.iterations=0"),
@@ -282,6 +285,19 @@ def test_run_plugin_spec_and_inline_tables_are_accepted():
                       plugin_flags("risk", "cvar:alpha=0.2,tail=lower"))
     assert cfg.risk.name == "cvar" and cfg.risk.config == {"alpha": 0.2, "tail": "lower"}
     assert cfg.algorithm.config == {"temperature": 0.5}
+
+
+def test_set_of_a_plugin_field_takes_the_plugin_syntax():
+    from riskdr_core.runner import load_config
+
+    cfg = load_config(None, ["risk.config.beta=2", "risk=cvar:alpha=0.2,tail=lower",
+                             "backend=mujoco", "sampler=uniform"], {})
+    # the string replaces the whole plugin table: the plugin's defaults for the rest
+    assert cfg.risk.name == "cvar" and cfg.risk.config == {"alpha": 0.2, "tail": "lower"}
+    assert cfg.backend.name == "mujoco" and cfg.backend.config == {}
+    assert cfg.sampler.name == "uniform"
+    cfg = load_config(None, ["risk=cvar", "risk.config.alpha=0.3"], {})
+    assert cfg.risk.name == "cvar" and cfg.risk.config == {"alpha": 0.3}
 
 
 @pytest.mark.parametrize(("text", "value"), [

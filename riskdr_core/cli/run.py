@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -134,9 +135,13 @@ def run(
 
         result = run_episode(cfg, out, video=video, progress=progress, log=bar.console.print)
     m = result.metrics
+    ms = m.get("planning_ms")
+    # one replan only: it compiled, so there is no warm replan to time
+    timing = (f"{ms:.1f} ms/replan" if ms is not None and math.isfinite(ms)
+              else "ms/replan not timed (one replan)")
     typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
                f"{m['final_position_error']:.3f} m | orientation {m['final_orientation_error']:.3f}"
-               f" rad | {m['planning_ms']:.1f} ms/replan | compile {m['compile_s']:.1f} s")
+               f" rad | {timing} | compile {m['compile_s']:.1f} s")
     if m.get("diverged"):
         typer.echo("diverged: the true model's physics became unstable; the trial is a "
                    "failure and its metrics are NaN")

@@ -48,7 +48,7 @@ def study(
         min=0, help="With --executor ray: GPUs per worker (default: 1 where the cluster has "
                     "GPUs, else 0); 0.5 runs two workers on each GPU.")] = None,
     cpus_per_worker: Annotated[float | None, typer.Option(
-        min=0, help="With --executor ray: CPUs reserved per worker (default: 1).")] = None,
+        help="With --executor ray: CPUs reserved per worker, > 0 (default: 1).")] = None,
     max_retries: Annotated[int | None, typer.Option(
         min=0, help="With --executor ray: resubmissions of a call whose worker died "
                     "(default: 3).")] = None,
