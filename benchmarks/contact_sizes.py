@@ -56,7 +56,8 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.01, help="timestep (planner.dt)")
     args = parser.parse_args()
     names = args.task or [info.name for info in rd.available("tasks")]
-    print("| task | nv | Newton iterations (ls) | contacts mean (max) | constraint rows mean (max) |")
+    print("| task | nv | Newton iterations (ls) | contacts mean (max) "
+          "| constraint rows mean (max) |")
     print("|---|---|---|---|---|")
     for name in names:
         s = contact_sizes(name, args.episodes, args.steps, args.hold, args.dt)

@@ -145,27 +145,51 @@ def device_available() -> int | None:
     return None if limit is None else int(limit) - int(stats.get("bytes_in_use", 0))
 
 
-def limits(backend: str) -> list[tuple[int, str]]:
+def nvidia_free() -> int | None:
+    """Free bytes of the first NVIDIA GPU from ``nvidia-smi``, without starting JAX (None
+    where there is no ``nvidia-smi`` or it fails)."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("nvidia-smi")
+    if exe is None:
+        return None
+    try:
+        out = subprocess.run([exe, "--query-gpu=memory.free", "--format=csv,noheader,nounits"],
+                             capture_output=True, text=True, timeout=20, check=True).stdout
+        return int(out.split()[0]) * 2**20  # MiB
+    except (OSError, subprocess.SubprocessError, ValueError, IndexError):
+        return None
+
+
+def limits(backend: str, start_jax: bool = True) -> list[tuple[int, str]]:
     """``[(bytes, where)]``: the host's available memory and, for a GPU backend, the
-    accelerator's free memory (each where known)."""
+    accelerator's free memory (each where known).
+
+    ``start_jax=False`` asks ``nvidia-smi`` instead of JAX: a process that only spawns the
+    measurements must not start JAX's GPU backend, which would preallocate most of the
+    GPU's memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``, 75 % by default) for itself and leave
+    the children too little (MuJoCo Warp's own allocations then fail).
+    """
     out: list[tuple[int, str]] = []
     host = host_available()
     if host is not None:
         out.append((host, "available host memory"))
     if backend in GPU_BACKENDS:
-        dev = device_available()
+        dev = device_available() if start_jax else nvidia_free()
         if dev is not None:
             out.append((dev, "free accelerator memory"))
     return out
 
 
 def check(est: Estimate, *, force: bool = False, what: str = "this run",
-          hint: str = "--force-memory") -> None:
+          hint: str = "--force-memory", start_jax: bool = True) -> None:
     """Raise :class:`ConfigError` when ``est`` exceeds the memory available (unless force):
-    the whole run against the host's memory, one device's share against the device's."""
+    the whole run against the host's memory, one device's share against the device's
+    (``start_jax`` as in :func:`limits`)."""
     if force:
         return
-    for avail, where in sorted(limits(est.backend)):
+    for avail, where in sorted(limits(est.backend, start_jax)):
         device = where == "free accelerator memory"
         need = est.per_device if device else est.bytes
         if need > avail:

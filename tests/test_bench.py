@@ -106,3 +106,24 @@ def test_bench_task_option_times_another_task(cli_main):
     assert row["task"] == "pivot" and row["domains"] == 1
     code, _, err = cli_main(["bench", "--task", "nosuch", "-R", "1"])
     assert code == 2 and "no such task" in err and len(err.strip().splitlines()) == 1
+
+
+def test_isolating_parent_keeps_jax_off_the_gpu():
+    """`riskdr bench` (isolated measurements) must not start JAX on a GPU in the parent:
+    building a task there runs JAX, which on a GPU would preallocate the memory the
+    measuring children need. The parent pins its own JAX to the CPU before any check."""
+    import subprocess
+    import sys
+
+    code = ("import contextlib, jax\n"
+            "from riskdr_core.cli.main import app\n"
+            "from riskdr_core.cli.bench import _check_memory\n"
+            "with contextlib.suppress(BaseException):\n"
+            "    app(['bench', '--backend', 'mujoco', '--task', 'nosuch'], "
+            "standalone_mode=False)\n"
+            "_check_memory(['mjx', 'mujoco'], 128, [4], 0.5, False, isolate=True)\n"
+            "from jax._src import xla_bridge\n"
+            "print('PLATFORMS', jax.config.jax_platforms, sorted(xla_bridge._backends))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, check=True).stdout
+    assert "PLATFORMS cpu ['cpu']" in out

@@ -54,6 +54,8 @@ def bench(
 
     from riskdr_core import bench as lib
 
+    if isolate:
+        keep_parent_off_gpu()
     if as_json and not isolate:  # keep stdout JSON: MJX prints import notes on stdout
         from riskdr_core.mjx_import import import_mjx
 
@@ -85,7 +87,7 @@ def bench(
         name, key, value = _option(opt)
         configs.setdefault(name, {})[key] = value
     _check_backends(backends, configs)
-    _check_memory(backends, samples, rs, horizon, force_memory)
+    _check_memory(backends, samples, rs, horizon, force_memory, isolate)
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
                            iterations=iterations, backend_configs=configs or None,
@@ -127,9 +129,25 @@ def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
                               .replace("config for", "--option: config for", 1)) from None
 
 
+def keep_parent_off_gpu() -> None:
+    """Run this process's own JAX work (tasks compute start-state checks when they are built)
+    on the CPU: it only spawns the measurements, and JAX starting on the GPU here would
+    preallocate most of its memory (75 % by default) and leave the measuring children too
+    little (MuJoCo Warp's allocations then fail). The children keep the environment's
+    platforms."""
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+
+
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,
-                  force: bool) -> None:
-    """Refuse sizes whose memory estimate exceeds the available memory (before any run)."""
+                  force: bool, isolate: bool = False) -> None:
+    """Refuse sizes whose memory estimate exceeds the available memory (before any run).
+
+    With ``isolate`` (measurements in child processes) the GPU's free memory comes from
+    ``nvidia-smi``: starting JAX here would preallocate the GPU for this process, and the
+    children would run out of memory.
+    """
     from riskdr_core import memory
     from riskdr_core.config import validate_run
 
@@ -138,7 +156,7 @@ def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: flo
             cfg = validate_run({"backend": {"name": name}, "episode": {"domains": r},
                                 "planner": {"samples": samples, "horizon": horizon}})
             memory.check(memory.estimate(cfg), force=force,
-                         what=f"bench {name} K={samples} R={r}")
+                         what=f"bench {name} K={samples} R={r}", start_jax=not isolate)
 
 
 def _jittable(name: str) -> bool:
