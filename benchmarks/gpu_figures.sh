@@ -34,6 +34,10 @@
 # A riskdr wheel among WHEELS (`pip wheel --no-deps . -w DIR`) is installed instead of
 # building the checkout there (which needs setuptools >= 77). The install counts against
 # SECONDS.
+#
+# ARCHIVE=FILE.tgz writes all of $RESULTS into one archive after every job (for machines
+# that hand back single files: results folders are several levels deep). Keep RESULTS on a
+# disk that outlives the call there, so that the next call resumes from it.
 set -u
 budget=${1:-3600}
 shift || true
@@ -98,6 +102,12 @@ run_job() {  # run_job NAME SECONDS
   echo "== $name: rc=$rc after $(( $(date +%s) - start ))s"; tail -3 "$out/log.txt"
 }
 
+archive() {  # all of $RESULTS into $ARCHIVE (atomically), if set
+  [ -n "${ARCHIVE:-}" ] || return 0
+  tar czf "$ARCHIVE.part" -C "$(dirname "$RESULTS")" "$(basename "$RESULTS")" \
+    && mv "$ARCHIVE.part" "$ARCHIVE" || echo "== archive failed" >&2
+}
+
 jobs=("$@")
 [ ${#jobs[@]} -eq 0 ] && jobs=(paper bench_pusht per_step s60 spc pivot cube_rotate bench_tasks)
 i=0
@@ -116,5 +126,7 @@ while [ $i -lt ${#jobs[@]} ]; do
     run_job "$a" "$l"
     i=$((i + 1))
   fi
+  archive
 done
+archive
 echo "== total $(( $(date +%s) - t0 ))s"

@@ -74,3 +74,24 @@ def test_bad_wheel_stops_before_any_job(tmp_path: Path) -> None:
     assert proc.returncode == 3
     assert "== install failed" in proc.stderr
     assert not (tmp_path / "results").exists()
+
+
+def test_archive_holds_every_finished_job(tmp_path: Path) -> None:
+    # a stand-in CLI that writes a results folder as deep as a study's
+    fake = tmp_path / "fake_riskdr.sh"
+    fake.write_text('while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; shift; done\n'
+                    'mkdir -p "$out/cells" && echo "{}" > "$out/cells/R0-mean.json"\n')
+    archive = tmp_path / "gpu.tgz"
+    env = {**os.environ, "RESULTS": str(tmp_path / "results"), "PYTHON": sys.executable,
+           "RISKDR": f"bash {fake}", "ARCHIVE": str(archive)}
+    proc = subprocess.run(["bash", str(SCRIPT), "90", "r0", "pivot"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    import tarfile
+
+    with tarfile.open(archive) as tar:
+        names = set(tar.getnames())
+    for job in ("r0", "pivot"):
+        assert f"results/{job}/cells/R0-mean.json" in names
+        assert f"results/{job}/.done" in names
+    assert not archive.with_name("gpu.tgz.part").exists()
