@@ -176,7 +176,12 @@ def limits(backend: str, start_jax: bool = True) -> list[tuple[int, str]]:
     if host is not None:
         out.append((host, "available host memory"))
     if backend in GPU_BACKENDS:
-        dev = device_available() if start_jax else nvidia_free()
+        if start_jax:
+            dev = device_available()
+        else:  # the GPU JAX would use, judged without starting it
+            from riskdr_core.bench import _cuda_likely
+
+            dev = nvidia_free() if _cuda_likely() else None
         if dev is not None:
             out.append((dev, "free accelerator memory"))
     return out
