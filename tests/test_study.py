@@ -508,6 +508,10 @@ def test_tiny_study_outputs(tiny):
     assert rec["timing"]["same_as"] == r0[0] and rec["timing"]["wall_s"] == 0.0
     loaded = S.load_results(out)
     assert loaded.trials == res.trials
+    from riskdr_core.cli.study import counts_line
+
+    assert counts_line(res) == ("3 cell(s) computed, 1 written from a twin's trials, "
+                                "0 already finished, 4 in all")
 
 
 def _timeless(trials):

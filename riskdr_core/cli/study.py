@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -116,9 +116,7 @@ def study(
     t0 = time.perf_counter()
     res = run_study(cfg, out_dir, force=force, progress=progress, log=typer.echo,
                     figures=figures, executor=exe, reuse=reuse)
-    typer.echo(f"{len(res.computed)} cell(s) computed, {len(res.skipped)} already finished, "
-               + (f"{len(res.reused)} reused, " if res.reused else "")
-               + f"{len(res.cells)} in all; {time.perf_counter() - t0:.1f} s")
+    typer.echo(f"{counts_line(res)}; {time.perf_counter() - t0:.1f} s")
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, paired.csv"
                + (", figures)" if figures else ")"))
     if report:
@@ -196,3 +194,15 @@ def register(app: typer.Typer) -> None:
     app.command("study")(study)
     app.command("plot")(plot)
     app.command("landscape")(landscape)
+
+
+def counts_line(res: Any) -> str:
+    """``"1 cell(s) computed, 2 written from a twin's trials, 0 already finished, 3 in all"``
+    for a :class:`~riskdr_core.study.StudyResults` (twins: cells written from another
+    cell's trials, ``timing.same_as``)."""
+    twins = [c for c in res.computed if (res.timing.get(c) or {}).get("same_as")]
+    return (f"{len(res.computed) - len(twins)} cell(s) computed, "
+            + (f"{len(twins)} written from a twin's trials, " if twins else "")
+            + f"{len(res.skipped)} already finished, "
+            + (f"{len(res.reused)} reused, " if res.reused else "")
+            + f"{len(res.cells)} in all")
