@@ -145,6 +145,20 @@ def device_available() -> int | None:
     return None if limit is None else int(limit) - int(stats.get("bytes_in_use", 0))
 
 
+def keep_jax_on_cpu() -> None:
+    """Run this process's own JAX work on the CPU (call it before anything starts JAX).
+
+    For a process that only drives others (``riskdr bench``'s isolated measurements, a
+    study on an out-of-process executor): building a task already runs JAX, and JAX
+    starting on a GPU preallocates most of its memory (75 % by default) for this process,
+    leaving too little to the processes that compute (MuJoCo Warp's allocations then
+    fail). Child processes keep the environment's platforms.
+    """
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+
+
 def nvidia_free() -> int | None:
     """Free bytes of the first NVIDIA GPU from ``nvidia-smi``, without starting JAX (None
     where there is no ``nvidia-smi`` or it fails)."""
@@ -204,9 +218,11 @@ def check(est: Estimate, *, force: bool = False, what: str = "this run",
                 f" (or study.seed_batch), or pass {hint} to run anyway")
 
 
-def check_study(study: Any, *, force: bool = False) -> Estimate | None:
+def check_study(study: Any, *, force: bool = False, start_jax: bool = True
+                ) -> Estimate | None:
     """The largest cell estimate of a study (seeds per call = ``study.seed_batch`` or all
-    seeds, times ``cells_per_call``); refused like :func:`check`."""
+    seeds, times ``cells_per_call``); refused like :func:`check` (``start_jax`` as in
+    :func:`limits`)."""
     from riskdr_core import grid
 
     spec = study.study
@@ -223,7 +239,7 @@ def check_study(study: Any, *, force: bool = False) -> Estimate | None:
         if worst is None or est.per_device > worst.per_device:
             worst = est
     if worst is not None:
-        check(worst, force=force, what="the study's largest cell")
+        check(worst, force=force, what="the study's largest cell", start_jax=start_jax)
     return worst
 
 

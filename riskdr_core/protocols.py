@@ -211,11 +211,16 @@ class Executor:
     and returns False for a cell that is already committed (a duplicate is dropped), so a
     unit may be retried. ``log(message)`` prints a note. ``run`` returns when every unit is
     done and raises if one cannot be done (the cells committed so far stay committed).
+
+    ``in_process`` says whether the cells are computed in the calling process. An executor
+    whose workers compute them elsewhere sets it False: the driver then keeps its own JAX on
+    the CPU, so that it does not preallocate the memory of a GPU its workers use.
     """
 
     name: str
     run: Callable[[Any, Callable[[Any], bool], Callable[[str], None]], None]
     summary: str = ""
+    in_process: bool = True
 
 
 PROTOCOLS: dict[str, type] = {

@@ -139,6 +139,32 @@ def test_ray_flags_reach_the_plugin_config(capsys, cli_main, tmp_path):
     assert not out.exists()
 
 
+def test_out_of_process_executor_keeps_the_driver_off_the_gpu():
+    """With ``--executor ray`` the driver computes no cell: it pins its own JAX to the CPU
+    before the memory check builds the task (which runs JAX), so that on a GPU machine it
+    does not preallocate the GPU its workers use. The local executor leaves JAX alone."""
+    pytest.importorskip("ray")
+    assert rd.load("executors", "ray").in_process is False
+    assert rd.load("executors", "local").in_process is True
+    code = ("import sys, jax\n"
+            "from riskdr_core.cli.main import app\n"
+            "try:\n"
+            "    app(['study', '--preset', 'quick', '--executor', sys.argv[1],\n"
+            "         '--set', 'planner.samples=100000', '--set',\n"
+            "         'study.grid.episode.domains=[4096]', '--set',\n"
+            "         'study.figure_domains=[4096]', '--out', sys.argv[2]],\n"
+            "        standalone_mode=False)\n"
+            "except Exception as exc:\n"
+            "    print('ERROR', exc)\n"
+            "print('PLATFORMS', jax.config.jax_platforms)\n")
+    for exe, platforms in (("ray", "cpu"), ("local", "None")):
+        proc = subprocess.run([sys.executable, "-c", code, exe, "/nonexistent/out"],
+                              capture_output=True, text=True, timeout=300)
+        # refused by the memory check (nothing ran), after the executor was chosen
+        assert "largest cell needs about" in proc.stdout, proc.stdout + proc.stderr
+        assert f"PLATFORMS {platforms}" in proc.stdout
+
+
 # ------------------------------------------------------------------------------ ray
 def _our_workers(method: str) -> list[int]:
     """PIDs of this session's Ray actor processes now running ``CellWorker.<method>``

@@ -197,4 +197,4 @@ def ray(config: RayConfig) -> rd.Executor:
     except ImportError:
         raise rd.ConfigError(INSTALL_HINT) from None
     return rd.Executor(name="ray", run=_make_run(config),
-                       summary="Ray actors, one GPU or CPU each")
+                       summary="Ray actors, one GPU or CPU each", in_process=False)

@@ -54,8 +54,10 @@ def bench(
 
     from riskdr_core import bench as lib
 
-    if isolate:
-        keep_parent_off_gpu()
+    if isolate:  # this process only spawns the measurements
+        from riskdr_core.memory import keep_jax_on_cpu
+
+        keep_jax_on_cpu()
     if as_json and not isolate:  # keep stdout JSON: MJX prints import notes on stdout
         from riskdr_core.mjx_import import import_mjx
 
@@ -127,17 +129,6 @@ def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
         except ValidationError as exc:
             raise ConfigError(format_validation_error(f"backends plugin {name!r}", exc, model)
                               .replace("config for", "--option: config for", 1)) from None
-
-
-def keep_parent_off_gpu() -> None:
-    """Run this process's own JAX work (tasks compute start-state checks when they are built)
-    on the CPU: it only spawns the measurements, and JAX starting on the GPU here would
-    preallocate most of its memory (75 % by default) and leave the measuring children too
-    little (MuJoCo Warp's allocations then fail). The children keep the environment's
-    platforms."""
-    import jax
-
-    jax.config.update("jax_platforms", "cpu")
 
 
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,

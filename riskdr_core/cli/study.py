@@ -90,13 +90,7 @@ def study(
     out_dir = out or Path("results") / name
     if cpu_devices is not None:  # before anything starts JAX (the memory check does)
         _set_cpu_devices(cpu_devices)
-    from riskdr_core import memory
-
-    memory.check_study(cfg, force=force_memory)
-    note = cfg.backend_note()
-    if note:  # information, not an error: stdout (stderr holds only the one error line)
-        typer.echo(note)
-    from riskdr_core import registry
+    from riskdr_core import memory, registry
 
     exe_name = executor or cfg.study.executor
     opts = {k: v for k, v in (("address", ray_address), ("workers", workers),
@@ -108,6 +102,12 @@ def study(
                           f"--max-retries are options of --executor ray, not of executor "
                           f"{exe_name!r}")
     exe = registry.load("executors", exe_name, **opts)
+    if not exe.in_process:  # the workers compute: keep this driver off their GPUs
+        memory.keep_jax_on_cpu()
+    memory.check_study(cfg, force=force_memory, start_jax=exe.in_process)
+    note = cfg.backend_note()
+    if note:  # information, not an error: stdout (stderr holds only the one error line)
+        typer.echo(note)
 
     import time
 
