@@ -131,7 +131,15 @@ def host_available() -> int | None:
 
 
 def device_available() -> int | None:
-    """Free bytes of JAX's default accelerator where it reports them (None on a CPU)."""
+    """Free bytes of JAX's default accelerator where it reports them (None on a CPU).
+
+    After :func:`keep_jax_on_cpu`: the free bytes of the GPU JAX would otherwise use, from
+    ``nvidia-smi``, without starting JAX on it.
+    """
+    if _JAX_KEPT_ON_CPU:
+        from riskdr_core.bench import _cuda_likely
+
+        return nvidia_free() if _cuda_likely() else None
     import jax
 
     try:
@@ -145,6 +153,9 @@ def device_available() -> int | None:
     return None if limit is None else int(limit) - int(stats.get("bytes_in_use", 0))
 
 
+_JAX_KEPT_ON_CPU = False  # set by keep_jax_on_cpu
+
+
 def keep_jax_on_cpu() -> None:
     """Run this process's own JAX work on the CPU (call it before anything starts JAX).
 
@@ -152,11 +163,14 @@ def keep_jax_on_cpu() -> None:
     study on an out-of-process executor): building a task already runs JAX, and JAX
     starting on a GPU preallocates most of its memory (75 % by default) for this process,
     leaving too little to the processes that compute (MuJoCo Warp's allocations then
-    fail). Child processes keep the environment's platforms.
+    fail). Child processes keep the environment's platforms. The memory checks of this
+    process then read the GPU's free memory from ``nvidia-smi`` (:func:`device_available`).
     """
+    global _JAX_KEPT_ON_CPU
     import jax
 
     jax.config.update("jax_platforms", "cpu")
+    _JAX_KEPT_ON_CPU = True
 
 
 def nvidia_free() -> int | None:
@@ -176,39 +190,27 @@ def nvidia_free() -> int | None:
         return None
 
 
-def limits(backend: str, start_jax: bool = True) -> list[tuple[int, str]]:
+def limits(backend: str) -> list[tuple[int, str]]:
     """``[(bytes, where)]``: the host's available memory and, for a GPU backend, the
-    accelerator's free memory (each where known).
-
-    ``start_jax=False`` asks ``nvidia-smi`` instead of JAX: a process that only spawns the
-    measurements must not start JAX's GPU backend, which would preallocate most of the
-    GPU's memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``, 75 % by default) for itself and leave
-    the children too little (MuJoCo Warp's own allocations then fail).
-    """
+    accelerator's free memory (each where known)."""
     out: list[tuple[int, str]] = []
     host = host_available()
     if host is not None:
         out.append((host, "available host memory"))
     if backend in GPU_BACKENDS:
-        if start_jax:
-            dev = device_available()
-        else:  # the GPU JAX would use, judged without starting it
-            from riskdr_core.bench import _cuda_likely
-
-            dev = nvidia_free() if _cuda_likely() else None
+        dev = device_available()
         if dev is not None:
             out.append((dev, "free accelerator memory"))
     return out
 
 
 def check(est: Estimate, *, force: bool = False, what: str = "this run",
-          hint: str = "--force-memory", start_jax: bool = True) -> None:
+          hint: str = "--force-memory") -> None:
     """Raise :class:`ConfigError` when ``est`` exceeds the memory available (unless force):
-    the whole run against the host's memory, one device's share against the device's
-    (``start_jax`` as in :func:`limits`)."""
+    the whole run against the host's memory, one device's share against the device's."""
     if force:
         return
-    for avail, where in sorted(limits(est.backend, start_jax)):
+    for avail, where in sorted(limits(est.backend)):
         device = where == "free accelerator memory"
         need = est.per_device if device else est.bytes
         if need > avail:
@@ -218,11 +220,9 @@ def check(est: Estimate, *, force: bool = False, what: str = "this run",
                 f" (or study.seed_batch), or pass {hint} to run anyway")
 
 
-def check_study(study: Any, *, force: bool = False, start_jax: bool = True
-                ) -> Estimate | None:
+def check_study(study: Any, *, force: bool = False) -> Estimate | None:
     """The largest cell estimate of a study (seeds per call = ``study.seed_batch`` or all
-    seeds, times ``cells_per_call``); refused like :func:`check` (``start_jax`` as in
-    :func:`limits`)."""
+    seeds, times ``cells_per_call``); refused like :func:`check`."""
     from riskdr_core import grid
 
     spec = study.study
@@ -239,7 +239,7 @@ def check_study(study: Any, *, force: bool = False, start_jax: bool = True
         if worst is None or est.per_device > worst.per_device:
             worst = est
     if worst is not None:
-        check(worst, force=force, what="the study's largest cell", start_jax=start_jax)
+        check(worst, force=force, what="the study's largest cell")
     return worst
 
 

@@ -121,7 +121,7 @@ def test_isolating_parent_keeps_jax_off_the_gpu():
             "with contextlib.suppress(BaseException):\n"
             "    app(['bench', '--backend', 'mujoco', '--task', 'nosuch'], "
             "standalone_mode=False)\n"
-            "_check_memory(['mjx', 'mujoco'], 128, [4], 0.5, False, isolate=True)\n"
+            "_check_memory(['mjx', 'mujoco'], 128, [4], 0.5, False)\n"
             "from jax._src import xla_bridge\n"
             "print('PLATFORMS', jax.config.jax_platforms, sorted(xla_bridge._backends))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

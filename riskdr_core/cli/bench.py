@@ -89,7 +89,7 @@ def bench(
         name, key, value = _option(opt)
         configs.setdefault(name, {})[key] = value
     _check_backends(backends, configs)
-    _check_memory(backends, samples, rs, horizon, force_memory, isolate)
+    _check_memory(backends, samples, rs, horizon, force_memory)
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
                            iterations=iterations, backend_configs=configs or None,
@@ -132,13 +132,8 @@ def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
 
 
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,
-                  force: bool, isolate: bool = False) -> None:
-    """Refuse sizes whose memory estimate exceeds the available memory (before any run).
-
-    With ``isolate`` (measurements in child processes) the GPU's free memory comes from
-    ``nvidia-smi``: starting JAX here would preallocate the GPU for this process, and the
-    children would run out of memory.
-    """
+                  force: bool) -> None:
+    """Refuse sizes whose memory estimate exceeds the available memory (before any run)."""
     from riskdr_core import memory
     from riskdr_core.config import validate_run
 
@@ -147,7 +142,7 @@ def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: flo
             cfg = validate_run({"backend": {"name": name}, "episode": {"domains": r},
                                 "planner": {"samples": samples, "horizon": horizon}})
             memory.check(memory.estimate(cfg), force=force,
-                         what=f"bench {name} K={samples} R={r}", start_jax=not isolate)
+                         what=f"bench {name} K={samples} R={r}")
 
 
 def _jittable(name: str) -> bool:

@@ -104,7 +104,7 @@ def study(
     exe = registry.load("executors", exe_name, **opts)
     if not exe.in_process:  # the workers compute: keep this driver off their GPUs
         memory.keep_jax_on_cpu()
-    memory.check_study(cfg, force=force_memory, start_jax=exe.in_process)
+    memory.check_study(cfg, force=force_memory)
     note = cfg.backend_note()
     if note:  # information, not an error: stdout (stderr holds only the one error line)
         typer.echo(note)
