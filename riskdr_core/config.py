@@ -343,8 +343,10 @@ def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
     return {"name": name.strip(), "config": config}
 
 
-#: the run config's plugin fields: ``--set risk=cvar:alpha=0.2`` takes a plugin spec there
-PLUGIN_FIELDS = ("task", "sampler", "risk", "algorithm", "backend")
+PLUGIN_GROUPS: dict[str, str] = {"task": "tasks", "sampler": "samplers", "risk": "risk",
+                                 "algorithm": "spc", "backend": "backends"}
+"""RunConfig fields that are plugin refs -> their registry group (``--set risk=cvar:alpha=0.2``
+takes a plugin spec there)."""
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
@@ -371,7 +373,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 raise ConfigError(f"override {item!r}: {k!r} is not a table")
             node = nxt
         value = parse_value(raw.strip())
-        if len(keys) == 1 and keys[0] in PLUGIN_FIELDS and isinstance(value, str):
+        if len(keys) == 1 and keys[0] in PLUGIN_GROUPS and isinstance(value, str):
             value = parse_plugin_spec(value, f"--set {keys[0]}")  # risk=cvar:alpha=0.2
         node[keys[-1]] = value
     return out

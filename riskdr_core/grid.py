@@ -53,9 +53,7 @@ from riskdr_core import config as cfgmod
 from riskdr_core.config import PluginRef, RunConfig, _Model
 from riskdr_core.errors import ConfigError, RiskdrError
 
-PLUGIN_GROUPS: dict[str, str] = {"task": "tasks", "sampler": "samplers", "risk": "risk",
-                                 "algorithm": "spc", "backend": "backends"}
-"""RunConfig fields that are plugin refs -> their registry group."""
+PLUGIN_GROUPS = cfgmod.PLUGIN_GROUPS
 
 DOMAINS_AXIS = "episode.domains"
 MAX_SEEDS = 1_000_000
