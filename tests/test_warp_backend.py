@@ -343,9 +343,9 @@ def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht4):
     from riskdr_backends.warp_backend import contact_capacity
 
     # the paper's Push-T, contacts by contype/conaffinity: two boxes on the floor plane
-    # (4 corners each), the sphere pusher against both boxes and the floor, all condim 3
-    # (4 pyramidal rows each): within the fused solver's njmax <= 128
-    assert contact_capacity(pusht4[2]) == (11, 44)
+    # (up to 8 corners each in MuJoCo Warp), the sphere pusher against both boxes and the
+    # floor, all condim 3 (4 pyramidal rows each): within the fused solver's njmax <= 128
+    assert contact_capacity(pusht4[2]) == (19, 76)
     # pusht_floor: two sphere feet on the floor (condim 3: 4 pyramidal rows each) and the
     # sphere pusher against two boxes (condim 1), all explicit pairs
     assert contact_capacity(registry.load("tasks", "pusht_floor").make_model(0.01)) == (4, 10)
@@ -354,6 +354,32 @@ def test_contact_capacity_counts_pairs_and_dynamic_contacts(pusht4):
         '<geom type="box" size=".1 .1 .1"/></body></worldbody></mujoco>')
     ncon, njmax = contact_capacity(box)
     assert ncon >= 4 and njmax >= 4 * ncon
+
+
+def test_contact_capacity_holds_a_box_sunk_into_a_plane():
+    """MuJoCo Warp writes every box corner under a plane (8 for a sunk box) where MuJoCo C
+    keeps 4: the capacity holds what MuJoCo Warp makes, so no row is dropped."""
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends.warp_backend import contact_capacity
+
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom name="p" type="plane" size="1 1 .1" contype="0" '
+        'conaffinity="0"/><body pos="0 0 -0.2"><freejoint/><geom name="b" type="box" '
+        'size=".05 .05 .05" contype="0" conaffinity="0"/></body></worldbody>'
+        '<contact><pair geom1="p" geom2="b" condim="3"/></contact></mujoco>')
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert d.ncon == 4  # MuJoCo C
+    nconmax, njmax = contact_capacity(m)
+    with wp.ScopedDevice("cpu"):
+        mw = mjw.put_model(m)
+        dw = mjw.put_data(m, d, nconmax=nconmax, njmax=njmax)
+        mjw.forward(mw, dw)
+        nacon, nefc = int(dw.nacon.numpy()[0]), int(dw.nefc.numpy()[0])
+    assert nacon == 8 and nefc == 32  # MuJoCo Warp: every corner
+    assert nacon <= nconmax and nefc <= njmax
 
 
 def test_warp_patches_guard_falls_back_on_untested_versions(pusht, rollouts, inputs,

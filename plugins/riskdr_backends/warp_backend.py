@@ -103,7 +103,6 @@ class WarpConfig(PluginConfig):
 _SPHERE, _CAPSULE = 2, 3
 
 
-_PLANE, _BOX = 0, 6
 # enumerate contype/conaffinity candidates one by one up to this many geoms
 _MAX_ENUMERATED_GEOMS = 64
 
@@ -113,8 +112,8 @@ def _pair_contacts(type1: int, type2: int) -> int:
         return 1
     if _CAPSULE in (type1, type2):
         return 2
-    if {type1, type2} == {_PLANE, _BOX}:
-        return 4  # plane-box keeps the 4 deepest corners (MuJoCo C, MJX, MuJoCo Warp)
+    # plane-box: MuJoCo C and MJX keep at most 4 corners, but MuJoCo Warp (4.0) writes every
+    # corner within the margin, up to 8 (a box sunk into the plane), so 8 are allocated
     return 8
 
 
@@ -157,8 +156,9 @@ def _rows(condim: int, elliptic: bool) -> int:
 def contact_capacity(mj_model: Any) -> tuple[int, int]:
     """``(nconmax, njmax)`` per world that always suffice for ``mj_model``.
 
-    Explicit ``<pair>``s are counted exactly by geom type (a sphere touches anything once,
-    a capsule at most twice, a box a plane at most 4 times, else at most 8); geoms that
+    Explicit ``<pair>``s are counted exactly by geom type as MuJoCo Warp writes contacts (a
+    sphere touches anything once, a capsule at most twice, anything else at most 8 times: a
+    box on a plane gets up to 8 corners there where MuJoCo C keeps 4); geoms that
     collide through ``contype``/``conaffinity`` are counted the same way pair by pair (up
     to 64 geoms; in bigger models MuJoCo Warp's own default for that part is added). Rows add
     joint limits, equality constraints (6 rows each at most) and friction loss.
