@@ -24,7 +24,9 @@
 #   cube_rotate    riskdr study --preset cube_rotate
 #   bench_tasks    warp fused vs unfused and mjx on pivot and cube_rotate
 # Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
-# times are then not comparable with a job run alone.
+# times are then not comparable with a job run alone. A pair's JAX processes get 30 % of the
+# GPU each (XLA_PYTHON_CLIENT_MEM_FRACTION=0.3): MuJoCo Warp allocates outside JAX's pool,
+# and two processes at 45 % left it too little for `pivot`'s R = 64 call (an H200).
 #
 # On a GPU machine without a package index: WHEELS="DIR_OR_WHEEL ..." installs those wheels
 # (riskdr's dependencies that the machine lacks) and this checkout with pip --no-index
@@ -118,8 +120,8 @@ while [ $i -lt ${#jobs[@]} ]; do
   b=${jobs[$((i + 1))]:-}
   if [ "$PAIR" = 1 ] && [ -n "$b" ] && [ "$a" != paper ] && [ "${a#bench}" = "$a" ] \
       && [ "$b" != paper ] && [ "${b#bench}" = "$b" ]; then
-    XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 run_job "$a" "$l" &
-    XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 run_job "$b" "$l"
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.3 run_job "$a" "$l" &
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.3 run_job "$b" "$l"
     wait
     i=$((i + 2))
   else

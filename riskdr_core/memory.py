@@ -261,3 +261,28 @@ def check_run(cfg: Any, *, force: bool = False, seeds_per_call: int = 1,
     est = estimate(cfg, seeds_per_call, devices=devices)
     check(est, force=force, what=what)
     return est
+
+
+_OOM_MARKS = ("resource_exhausted", "out of memory", "failed to allocate")
+OOM_ADVICE = ("a study keeps its finished cells and resumes with smaller calls "
+              "(--set study.cells_per_call=1, --set study.seed_batch=N); fewer tapes "
+              "(planner.samples) or domains (episode.domains) need less; on a shared GPU, "
+              "XLA_PYTHON_CLIENT_MEM_FRACTION bounds JAX's share")
+"""What :func:`out_of_memory`'s one-line error advises."""
+
+
+def out_of_memory(exc: BaseException) -> str | None:
+    """The line of ``exc`` that says memory ran out (XLA's ``RESOURCE_EXHAUSTED``, a Warp
+    allocation inside an FFI call, ``MemoryError``), at most 200 characters; None for any
+    other error (which keeps its traceback)."""
+    if isinstance(exc, MemoryError):
+        return str(exc).strip() or "MemoryError"
+    if not isinstance(exc, RuntimeError):
+        return None
+    for line in str(exc).splitlines():
+        low = line.lower()
+        if any(m in low for m in _OOM_MARKS):
+            i = min(low.find(m) for m in _OOM_MARKS if m in low)
+            part = line[i:].strip()
+            return part[:200]
+    return None

@@ -101,3 +101,35 @@ def test_task_whose_xml_fails(broken_tasks, tmp_path):
 def test_task_without_control_limits(broken_tasks, tmp_path):
     code, out = _cli(["run", "--task", "no_limits", "--out", str(tmp_path / "o")], tmp_path)
     assert code == 2 and "no control limits" in out
+
+
+def test_out_of_memory_is_one_line_with_what_to_lower(tmp_path, monkeypatch, capsys, cli_main):
+    """A real XLA allocation failure inside `riskdr study` (4 TiB on the CPU): one line
+    naming it and what to lower, exit status 1; any other RuntimeError keeps its traceback."""
+    import jax
+    import jax.numpy as jnp
+
+    import riskdr_core.study as study_pkg
+    from riskdr_core.memory import out_of_memory
+
+    def too_big(*_a, **_k):
+        jax.jit(lambda: jnp.ones((1 << 40,), jnp.float32))().block_until_ready()
+
+    monkeypatch.setattr(study_pkg, "run_study", too_big)
+    spec = tmp_path / "s.toml"
+    spec.write_text("[study]\nseeds = 1\n")
+    code, _, err = cli_main(["study", str(spec), "--out", str(tmp_path / "res")], capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert "out of memory (RESOURCE_EXHAUSTED" in err and "study.cells_per_call=1" in err
+
+    def bug(*_a, **_k):
+        raise RuntimeError("an internal error")
+
+    monkeypatch.setattr(study_pkg, "run_study", bug)
+    with pytest.raises(RuntimeError, match="an internal error"):
+        cli_main(["study", str(spec), "--out", str(tmp_path / "res")], capsys)
+    # MuJoCo Warp's allocation failure inside JAX's FFI call, as a study on an H200 raised it
+    msg = ("UNKNOWN: FFI callback error: RuntimeError: Failed to allocate 150732800 bytes on "
+           "device 'cuda:0' [executable_name='jit_run_cells']")
+    assert out_of_memory(RuntimeError(msg)).startswith("Failed to allocate 150732800 bytes")
+    assert out_of_memory(ValueError("out of memory")) is None

@@ -46,6 +46,11 @@ def test_another_study_is_refused_unless_forced(fake_physics, tmp_path):  # noqa
         S.run_study(dict(FAKE, study=dict(FAKE["study"], seeds=3)), out, log=_quiet)
     same = dict(FAKE, study=dict(FAKE["study"], description="same study, new words"))
     assert S.run_study(same, out, log=_quiet, figures=False).computed == []
+    # nor is smaller batching (a study cut short by a time limit or memory resumes so)
+    notes = []
+    smaller = dict(FAKE, study=dict(FAKE["study"], cells_per_call=2, seed_batch=1))
+    assert S.run_study(smaller, out, log=notes.append, figures=False).computed == []
+    assert not any("growing" in n for n in notes), notes
     notes = []
     res = S.run_study(other, out, log=notes.append, figures=False, force=True)
     assert len(res.computed) == 2 and any("replacing it" in n for n in notes)

@@ -1,7 +1,8 @@
 """The ``riskdr`` command: a thin typer shell over library functions.
 
 Each command group lives in its own module and is registered here. User errors
-(:class:`riskdr_core.RiskdrError`) print one line and exit with status 2, no traceback.
+(:class:`riskdr_core.RiskdrError`) print one line and exit with status 2, no traceback; running
+out of host or device memory prints one line (with what to lower) and exits with status 1.
 """
 
 from __future__ import annotations
@@ -83,6 +84,14 @@ def main() -> None:
     except RiskdrError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    except (MemoryError, RuntimeError) as exc:  # out of host or device memory: one line
+        from riskdr_core.memory import OOM_ADVICE, out_of_memory
+
+        reason = out_of_memory(exc)
+        if reason is None:
+            raise
+        typer.echo(f"error: out of memory ({reason}); {OOM_ADVICE}", err=True)
+        sys.exit(1)
     except (KeyboardInterrupt, typer.Abort):
         typer.echo("interrupted", err=True)
         sys.exit(130)

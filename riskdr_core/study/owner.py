@@ -2,7 +2,8 @@
 runs, one process (an exclusive lock).
 
 * :func:`check_owner` refuses to run a study into a directory that holds another study
-  (another base config, grid or seeds), unless ``force``: its ``study.json``, tables and
+  (another base config, grid or seeds; how the cells are batched does not count), unless
+  ``force``: its ``study.json``, tables and
   figures would be replaced. A study that *grows* the recorded one (the same seeds and
   every recorded cell among its own, e.g. more values on a grid axis) is let in: its
   tables hold every recorded cell, so nothing is replaced, and the finished cells are kept.
@@ -28,12 +29,18 @@ from riskdr_core.results import json_safe
 LOCK_FILE = ".riskdr-study.lock"
 OUTPUT_ONLY = ("description", "figure_domains", "reference")
 """``[study]`` keys that change only how results are shown, not the study's identity."""
+EXECUTION_ONLY = ("seed_batch", "cells_per_call", "devices", "executor")
+"""``[study]`` keys that change only how the cells are batched and where they run (results
+equal to float round-off), not the study's identity: a study cut short by a time limit or
+out of memory resumes with smaller calls."""
 
 
 def study_identity(study: StudyConfig) -> str:
-    """sha256 of the study config without its output-only keys (:data:`OUTPUT_ONLY`)."""
+    """sha256 of the study config without its output-only and execution-only keys
+    (:data:`OUTPUT_ONLY`, :data:`EXECUTION_ONLY`)."""
     d: dict[str, Any] = study.file_dict()
-    d["study"] = {k: v for k, v in d.get("study", {}).items() if k not in OUTPUT_ONLY}
+    d["study"] = {k: v for k, v in d.get("study", {}).items()
+                  if k not in OUTPUT_ONLY + EXECUTION_ONLY}
     text = json.dumps(json_safe(d), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
