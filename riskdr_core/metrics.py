@@ -6,8 +6,14 @@ Per trial:
   model: the paper's "time-averaged total cost";
 * ``final_position_error`` [m], ``final_orientation_error`` [rad]: at the episode's end;
 * ``time_to_goal`` [s]: the first replan time at which the task's goal region is reached
-  (``task.goal_reached``; Push-T: block within 2 cm and 0.1 rad of the goal), ``NaN`` if never;
-* ``success``: whether the goal region was reached at all;
+  (``task.goal_reached``; Push-T: block within 2 cm and 0.1 rad of the goal), ``NaN`` if never
+  (or if the trial failed or diverged);
+* ``success``: whether the goal region was reached at all (and the trial neither failed
+  nor diverged);
+* ``failed``: whether the errors entered the task's failure region (``task.failed``, e.g.
+  a cube dropped out of the hand) at any replan or at the end; always False for a task
+  without a failure test. A failed trial is never a success and has no ``time_to_goal``;
+  its costs and errors stay;
 * ``nonfinite_rollouts``: non-finite planner rollouts over the episode (diagnostics);
 * ``diverged``: whether the true model's physics diverged (a non-finite executed state, or
   MuJoCo's instability warnings and resets). A diverged trial is never a success, and its
@@ -44,6 +50,11 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
         lambda p, o: task.goal_reached({"position": p, "orientation": o})))(pos, ori), bool)
     final_p = np.asarray(result.final_position_error)
     final_o = np.asarray(result.final_orientation_error)
+    failed = np.zeros(cost.shape[0], bool)
+    if task.failed is not None:
+        fail = jax.vmap(lambda p, o: task.failed({"position": p, "orientation": o}))
+        failed = (np.asarray(jax.vmap(fail)(pos, ori), bool).any(axis=1)
+                  | np.asarray(fail(final_p, final_o), bool))
     nonfinite = np.asarray(r.nonfinite).sum(axis=1)
     diverged = np.broadcast_to(np.asarray(r.diverged, bool), cost.shape).any(axis=1)
     planning = np.broadcast_to(np.asarray(planning_ms, float), (cost.shape[0],))
@@ -56,8 +67,10 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
             "time_avg_cost": nan if bad else float(cost[s].mean()),
             "final_position_error": nan if bad else float(final_p[s]),
             "final_orientation_error": nan if bad else float(final_o[s]),
-            "time_to_goal": float(hit[0] * replan_period) if hit.size and not bad else nan,
-            "success": bool(hit.size) and not bad,
+            "time_to_goal": (float(hit[0] * replan_period)
+                             if hit.size and not bad and not failed[s] else nan),
+            "success": bool(hit.size) and not bad and not bool(failed[s]),
+            "failed": bool(failed[s]),
             "nonfinite_rollouts": int(nonfinite[s]),
             "diverged": bad,
             "planning_ms": float(planning[s]),

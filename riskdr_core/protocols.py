@@ -158,6 +158,10 @@ class Task:
     * ``errors(qpos, qvel) -> dict[str, ()]``: task-space errors (e.g. ``position``,
       ``orientation``), used for metrics and plots,
     * ``goal_reached(errors: dict) -> bool ()``: the goal region (see the task's docs).
+    * ``failed(errors: dict) -> bool ()`` or None: the failure region (e.g. an object
+      dropped out of reach). A trial whose errors enter it at any replan, or at the end,
+      has ``failed`` and is never a success, even if it reached the goal before. None (the
+      default): the task has no failure test.
     * ``trace_sites``: names of bodies or sites whose paths ``riskdr view`` draws for every
       sampled tape in every domain; empty (the default) means every body but the world.
 
@@ -172,6 +176,7 @@ class Task:
     errors: Callable[[Array, Array], dict[str, Array]]
     goal_reached: Callable[[dict[str, Array]], Array]
     params: Params = field(default_factory=dict)
+    failed: Callable[[dict[str, Array]], Array] | None = None
     default_sampler: str = "uniform"
     summary: str = ""
     render_camera: str | None = None

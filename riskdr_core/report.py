@@ -105,11 +105,14 @@ def _summary_table(results: Any) -> str:
 
 
 def _outcomes_table(results: Any) -> str:
-    """Per cell: successes, time to goal (successful trials), diverged / non-finite counts."""
+    """Per cell: successes, time to goal (successful trials), diverged / failed / non-finite
+    counts."""
     has_div = any("diverged" in t for t in results.trials)
+    has_fail = any(t.get("failed") for t in results.trials)
     head = ["cell", "seeds", "successes", "time to goal [s] (mean)", "time to goal [s] (min)",
             "time to goal [s] (max)"]
     head += ["diverged"] if has_div else []
+    head += ["failed"] if has_fail else []
     head += ["trials with non-finite rollouts", "non-finite rollouts"]
     rows = []
     for c in results.cells:
@@ -123,6 +126,8 @@ def _outcomes_table(results: Any) -> str:
                           max(ttg) if ttg else None]
         if has_div:
             row.append(sum(bool(t.get("diverged")) for t in ts))
+        if has_fail:
+            row.append(sum(bool(t.get("failed")) for t in ts))
         row += [sum(v > 0 for v in nonf), int(sum(nonf))]
         rows.append(row)
     return html_table(head, rows, "outcomes")

@@ -109,6 +109,32 @@ def test_cube_drop_test(cube):
     assert not bool(dropped({"position": jnp.asarray(0.01), "orientation": jnp.asarray(3.0)}))
     assert not bool(cube.goal_reached({"position": jnp.asarray(0.06),
                                        "orientation": jnp.asarray(0.0)}))
+    assert cube.failed is not None and bool(cube.failed({"position": jnp.asarray(0.06),
+                                                          "orientation": jnp.asarray(0.0)}))
+
+
+@pytest.mark.parametrize("drop_radius", [0.05, 1e-4])
+def test_a_dropped_cube_fails_the_trial(drop_radius):
+    """A real episode's metrics: the drop test fails the trial (never a success, no time to
+    goal). The cube starts up to 5 mm off home, so a 0.1 mm drop radius always fails."""
+    import riskdr_core as rd
+    from riskdr_core import metrics
+
+    tol = min(0.02, drop_radius / 2)  # the drop radius must exceed the goal's tolerance
+    cfg = rd.validate_run({"task": {"name": "cube_rotate",
+                                    "config": {"drop_radius": drop_radius,
+                                               "position_tolerance": tol}},
+                           "backend": {"name": "mujoco"},
+                           "planner": {"samples": 4, "horizon": 0.05, "knots": 2},
+                           "episode": {"domains": 0, "seconds": 0.04}, "seed": 1})
+    episode = rd.build_episode(cfg)
+    result = episode.run(rd.seed_keys([1]), episode.planner.default_params())
+    (m,) = metrics.trial_metrics(result, episode.planner.task, episode.spec.replan_period)
+    drift = float(np.asarray(result.records.position_error).max())
+    assert m["failed"] is (drift > drop_radius) and m["diverged"] is False
+    if m["failed"]:
+        assert m["success"] is False and math.isnan(m["time_to_goal"])
+        assert math.isfinite(m["time_avg_cost"])  # a failed trial keeps its costs
 
 
 unit = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(

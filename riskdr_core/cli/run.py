@@ -145,6 +145,9 @@ def run(
     if m.get("diverged"):
         typer.echo("diverged: the true model's physics became unstable; the trial is a "
                    "failure and its metrics are NaN")
+    elif m.get("failed"):
+        typer.echo("failed: the task's failure test held (e.g. the object was dropped); the "
+                   "trial is not a success")
     typer.echo(f"wrote {out}")
 
 

@@ -35,11 +35,11 @@ STUDY_FORMAT = "riskdr-study/1"
 CURVES = ("cost", "position_error", "orientation_error")
 METRICS = ("time_avg_cost", "final_position_error", "final_orientation_error",
            "time_to_goal", "success", "planning_ms", "planning_ms_per_seed", "nonfinite",
-           "diverged")
+           "diverged", "failed")
 """The metric columns of ``trials.csv``, after ``cell``, the grid axes and ``seed``."""
 _TRIAL_KEYS = {"nonfinite": "nonfinite_rollouts"}  # trials.csv column -> cell record key
 _NAN = float("nan")  # one object, as json's NaN: rows with a missing value compare equal
-_FLAGS = ("success", "diverged")  # booleans; a record without ``diverged`` did not diverge
+_FLAGS = ("success", "diverged", "failed")  # booleans; a record without one is False
 
 
 # ------------------------------------------------------------------------------ results
@@ -55,7 +55,8 @@ class StudyResults:
         per grid axis (its path), ``seed`` and the metrics (``time_avg_cost``,
         ``final_position_error``, ``final_orientation_error``, ``time_to_goal``, ``success``,
         ``planning_ms``, ``planning_ms_per_seed``, ``nonfinite``: non-finite planner
-        rollouts, ``diverged``: the true-model simulation diverged).
+        rollouts, ``diverged``: the true-model simulation diverged, ``failed``: the task's
+        failure test held at some replan).
       curves: cell id -> ``{"time": (N,), "cost" | "position_error" | "orientation_error":
         (S, N)}``.
       timing: cell id -> ``{wall_s, compile_s, num_replans, planning_ms, ...}``.
@@ -120,6 +121,7 @@ class _Trial(BaseModel):
     time_to_goal: float | None
     success: StrictBool
     diverged: StrictBool = False
+    failed: StrictBool = False
 
 
 class CellRecord(BaseModel):

@@ -27,8 +27,8 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
 
     ``success`` is the success rate (mean of 0/1 over seeds, SE with ddof = 1);
     ``time_to_goal`` averages the trials that reached the goal only. Counts: ``successes``,
-    ``diverged`` (trials whose true-model simulation diverged; never successes),
-    ``nonfinite_total`` (non-finite planner rollouts over all trials); ``includes_jit``:
+    ``diverged`` (trials whose true-model simulation diverged; never successes), ``failed``
+    (trials that met the task's failure test; never successes), ``nonfinite_total`` (non-finite planner rollouts over all trials); ``includes_jit``:
     the cell's ``planning_ms`` includes JIT compilation (see :mod:`riskdr_core.study`).
     """
     out = []
@@ -45,6 +45,7 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
         d["success"] = mean_se([1.0 if r["success"] else 0.0 for r in rows])
         d["successes"] = sum(bool(r["success"]) for r in rows)
         d["diverged"] = sum(bool(r.get("diverged", False)) for r in rows)
+        d["failed"] = sum(bool(r.get("failed", False)) for r in rows)
         d["nonfinite_total"] = int(sum(r["nonfinite"] for r in rows
                                        if isinstance(r["nonfinite"], int | float)
                                        and math.isfinite(r["nonfinite"])))
@@ -77,22 +78,27 @@ def summary_markdown(results: StudyResults,
               f"- grid: {', '.join(f'`{p}` ({len(v)})' for p, v in results.axes) or 'none'}",
               "- mean ± standard error over seeds; time to goal over successful trials only; "
               "diverged: trials whose true-model simulation diverged (never a success, "
-              "metrics NaN); non-finite: planner rollouts with a non-finite cost, summed "
-              "over trials",
+              "metrics NaN); failed (where a trial failed): trials that met the task's "
+              "failure test (never a success); non-finite: planner rollouts with a "
+              "non-finite cost, summed over trials",
               "- ms/replan: wall time per replan with all S seeds batched, excluding "
               "compilation; † marks a cell whose time includes JIT compilation (the first "
               "cell of a compile group on a host backend)", ""]
+    rows = summarize(results)
+    show_failed = any(d["failed"] for d in rows)  # only tasks with a failure test fail
     head = ["cell", *axes, "time-avg cost", "final pos. err [m]", "final ori. err [rad]",
-            "success", "time to goal [s]", "diverged", "non-finite", "ms/replan"]
+            "success", "time to goal [s]", "diverged", *(["failed"] if show_failed else []),
+            "non-finite", "ms/replan"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join("---" for _ in head) + "|")
-    for d in summarize(results):
+    for d in rows:
         rate = d["success"][0]
         ms = d["planning_ms"][0]
         row = [f"`{d['cell']}`", *[str(d["values"][p]) for p in axes], _fmt(d["time_avg_cost"]),
                _fmt(d["final_position_error"], 3), _fmt(d["final_orientation_error"], 3),
                f"{rate:.0%} ({d['successes']}/{d['n']})", _fmt(d["time_to_goal"], 3),
-               f"{d['diverged']}/{d['n']}", str(d["nonfinite_total"]),
+               f"{d['diverged']}/{d['n']}",
+               *([f"{d['failed']}/{d['n']}"] if show_failed else []), str(d["nonfinite_total"]),
                (f"{ms:.1f}" if math.isfinite(ms) else "—") + (" †" if d["includes_jit"] else "")]
         lines.append("| " + " | ".join(row) + " |")
     if results.missing:

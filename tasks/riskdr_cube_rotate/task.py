@@ -241,6 +241,7 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
         initial_state=make_initial_state(config),
         errors=errors,
         goal_reached=rd.goal_region(orientation=ori_tol, position=pos_tol),
+        failed=make_dropped(config.drop_radius),
         params=rd.config_params(config, ("w_q", "w_p", "w_e", "w_c", "w_terminal")),
         default_sampler="cube_rotate",
         summary=("Cube rotation (qpos = [cube pos, quat, 6 finger joints, target quat]); goal "
