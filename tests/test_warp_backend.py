@@ -409,3 +409,44 @@ def test_warp_patches_guard_falls_back_on_untested_versions(pusht, rollouts, inp
     np.testing.assert_array_equal(np.asarray(q0), np.asarray(q1))
     np.testing.assert_array_equal(np.asarray(v0), np.asarray(v1))
     assert bool(jnp.isfinite(q0).all())
+
+
+@pytest.mark.parametrize("warm", [True, False])
+def test_kernels_compile_when_the_rollout_is_built(warm):
+    """``warm`` (the default) compiles the model's kernels in make_warp_rollout, so that
+    the first (timed) rollout loads none but the world-count-dependent broadphase. Each
+    case uses a solver iteration count no other test uses: its fused solver kernel is new
+    in this process."""
+    from warp._src import context as wctx
+
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
+    from riskdr_core.episode import theta_fields
+
+    loads: list[str] = []
+    load = wctx.Module.load
+
+    def spy(self, device, *args, **kwargs):
+        ctx = wctx.runtime.get_device(device).context
+        if not any(key[0] == ctx for key in self.execs):
+            loads.append(self.name)
+        return load(self, device, *args, **kwargs)
+
+    task = registry.load("tasks", "pusht", solver_iterations=7 if warm else 8)
+    sampler = registry.load("samplers", "pusht")
+    model = task.make_model(0.01)
+    fields = theta_fields(sampler, model)
+    wctx.Module.load = spy
+    try:
+        ro = make_warp_rollout(task, model, fields, WarpConfig(warm=warm))
+        built = list(loads)
+        theta = sampler.sample(jax.random.PRNGKey(3), model, 2)
+        u = jnp.zeros((3, 4, model.nu))
+        qpos, qvel = task.initial_state(jax.random.PRNGKey(0))
+        jax.block_until_ready(jax.jit(ro.run)(ro.prepare(theta), qpos, qvel, u, task.params))
+    finally:
+        wctx.Module.load = load
+    in_run = [n for n in loads[len(built):] if not n.startswith("_nxn_broadphase")]
+    if warm:
+        assert built and in_run == []
+    else:
+        assert built == [] and in_run

@@ -53,6 +53,9 @@ class WarpConfig(PluginConfig):
         "constraint rows allocated per world; default: the most the model can make"))
     graph: bool = Field(True, description=(
         "capture each rollout's steps in one CUDA graph (CUDA only; ignored on CPU)"))
+    warm: bool = Field(True, description=(
+        "compile the model's kernels when the rollout is built (one step of one world), so "
+        "that the first timed rollout does not include Warp's compilation"))
     max_cached: int = Field(4, ge=1, le=64, description=(
         "rollout sizes (worlds x horizon) whose buffers and graphs are kept"))
     streams: int = Field(1, ge=1, le=32, description=(
@@ -214,6 +217,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                fused_tail=config.fused_tail,
                                fused_velocity=config.fused_velocity,
                                fused_position=config.fused_position)  # the engine checks opt
+    if config.warm:
+        engine.warm()  # Warp compiles here, in the build, not in the first timed rollout
     model = mjx.put_model(mj_model, impl="jax")  # nominal fields for samplers, like MJX
     nq, nv = mj_model.nq, mj_model.nv
 

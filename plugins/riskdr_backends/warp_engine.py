@@ -611,6 +611,25 @@ class WarpEngine:
             self._cache.move_to_end(key)
             return buf
 
+    def warm(self, device: Any = None) -> None:
+        """Compile this model's step kernels on ``device`` (default: JAX's first device), or
+        load them from Warp's kernel cache, by stepping one world once from ``qpos0``.
+
+        MuJoCo Warp compiles a module the first time one of its kernels launches; without
+        this, that first launch happens inside the first timed rollout (65 s of the fused
+        kernels of ``cube_rotate`` on an H200). The fused kernels and nearly all of MuJoCo
+        Warp's depend on the model only, not on the number of worlds; the few that do are
+        compiled at their first launch as before.
+        """
+        if device is None:
+            import jax
+
+            device = wp.device_from_jax(jax.devices()[0])
+        b = self._allocate(1, 1, device)
+        b.qpos0.assign(np.asarray(self.mj_model.qpos0, np.float32)[None])
+        self._steps(b)
+        wp.synchronize_device(device)
+
     def clear(self) -> None:
         """Free every cached model, data, staging buffer and graph."""
         with self._lock:
