@@ -417,9 +417,9 @@ def test_kernels_compile_when_the_rollout_is_built(warm):
     the first (timed) rollout loads none but the world-count-dependent broadphase. Each
     case uses a solver iteration count no other test uses: its fused solver kernel is new
     in this process."""
+    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
     from warp._src import context as wctx
 
-    from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
     from riskdr_core.episode import theta_fields
 
     loads: list[str] = []

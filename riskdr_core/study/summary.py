@@ -28,7 +28,8 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
     ``success`` is the success rate (mean of 0/1 over seeds, SE with ddof = 1);
     ``time_to_goal`` averages the trials that reached the goal only. Counts: ``successes``,
     ``diverged`` (trials whose true-model simulation diverged; never successes), ``failed``
-    (trials that met the task's failure test; never successes), ``nonfinite_total`` (non-finite planner rollouts over all trials); ``includes_jit``:
+    (trials that met the task's failure test; never successes), ``nonfinite_total``
+    (non-finite planner rollouts over all trials); ``includes_jit``:
     the cell's ``planning_ms`` includes JIT compilation (see :mod:`riskdr_core.study`).
     """
     out = []
