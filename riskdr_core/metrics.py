@@ -51,8 +51,9 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
     final_p = np.asarray(result.final_position_error)
     final_o = np.asarray(result.final_orientation_error)
     failed = np.zeros(cost.shape[0], bool)
-    if task.failed is not None:
-        fail = jax.vmap(lambda p, o: task.failed({"position": p, "orientation": o}))
+    test = getattr(task, "failed", None)  # a Task without the field has no failure test
+    if test is not None:
+        fail = jax.vmap(lambda p, o: test({"position": p, "orientation": o}))
         failed = (np.asarray(jax.vmap(fail)(pos, ori), bool).any(axis=1)
                   | np.asarray(fail(final_p, final_o), bool))
     nonfinite = np.asarray(r.nonfinite).sum(axis=1)

@@ -136,7 +136,7 @@ def check_protocol(name: str, config: Mapping[str, Any] | None = None) -> dict[s
              f"{np.asarray(reached).shape}")
     zero = {"position": jnp.zeros(()), "orientation": jnp.zeros(())}
     _require(bool(task.goal_reached(zero)), name, "goal_reached must hold at zero errors")
-    if task.failed is not None:
+    if getattr(task, "failed", None) is not None:
         failed = np.asarray(jax.jit(task.failed)(zero))
         _require(failed.shape == () and failed.dtype == np.bool_, name,
                  f"failed must return a boolean scalar, got {failed.dtype} {failed.shape}")

@@ -453,7 +453,9 @@ TINY = float(np.float32(1e-30))
 huge_costs_st = hnp.arrays(
     np.float32,
     st.tuples(st.integers(1, 2), st.integers(1, 8)),
-    elements=st.floats(-F32_MAX, F32_MAX, width=32, allow_nan=False, allow_infinity=False),
+    # no subnormals: XLA flushes them to zero on the CPU (a 1e-45 cost comes back as 0)
+    elements=st.floats(-F32_MAX, F32_MAX, width=32, allow_nan=False, allow_infinity=False,
+                       allow_subnormal=False),
 )
 
 

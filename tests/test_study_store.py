@@ -253,12 +253,26 @@ def test_diverged_trials_are_counted_and_jit_is_marked(tmp_path):
     assert res.complete
     assert [t["diverged"] for t in res.trials] == [False] * 5 + [True]  # missing -> False
     rows = S.trials_csv(res).splitlines()
-    assert rows[0].endswith(",nonfinite,diverged") and rows[-1].endswith(",True")
+    assert rows[0].endswith(",nonfinite,diverged,failed") and rows[-1].endswith(",True,False")
     d = {x["cell"]: x for x in S.summarize(res)}
     assert (d[cells[0].id]["diverged"], d[cells[1].id]["diverged"]) == (0, 1)
     assert not d[cells[0].id]["includes_jit"] and d[cells[1].id]["includes_jit"]
     md = S.summary_markdown(res)
     assert "| 1/3 |" in md and "5.0 †" in md and "excluding compilation" in md
+    assert "| failed |" not in md  # no trial failed: no column
+    # a trial that met the task's failure test: counted in a column of its own
+    js0 = out / "cells" / f"{cells[0].id}.json"
+    rec0 = json.loads(js0.read_text())
+    rec0["trials"][0].update(failed=True, success=False)
+    rec0["record_sha256"] = store.record_digest(rec0)
+    js0.write_text(json.dumps(rec0))
+    res = S.load_results(out)
+    assert [t["failed"] for t in res.trials] == [True] + [False] * 5
+    d = {x["cell"]: x for x in S.summarize(res)}
+    rest = sum(bool(t["success"]) for t in rec0["trials"][1:])
+    assert (d[cells[0].id]["failed"], d[cells[0].id]["successes"]) == (1, rest)
+    md = S.summary_markdown(res)
+    assert "| diverged | failed | non-finite |" in md and "| 0/3 | 1/3 |" in md
     # the diverged trial's NaN cost is left out of the paired difference
     S.write_outputs(res, figures=False)
     (row,) = (out / "paired.csv").read_text().splitlines()[1:]
