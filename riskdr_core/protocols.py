@@ -176,11 +176,11 @@ class Task:
     errors: Callable[[Array, Array], dict[str, Array]]
     goal_reached: Callable[[dict[str, Array]], Array]
     params: Params = field(default_factory=dict)
-    failed: Callable[[dict[str, Array]], Array] | None = None
     default_sampler: str = "uniform"
     summary: str = ""
     render_camera: str | None = None
     trace_sites: tuple[str, ...] = ()
+    failed: Callable[[dict[str, Array]], Array] | None = None
 
 
 # ---------------------------------------------------------------------------- backends

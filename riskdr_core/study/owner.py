@@ -3,10 +3,10 @@ runs, one process (an exclusive lock).
 
 * :func:`check_owner` refuses to run a study into a directory that holds another study
   (another base config, grid or seeds; how the cells are batched does not count), unless
-  ``force``: its ``study.json``, tables and
-  figures would be replaced. A study that *grows* the recorded one (the same seeds and
-  every recorded cell among its own, e.g. more values on a grid axis) is let in: its
-  tables hold every recorded cell, so nothing is replaced, and the finished cells are kept.
+  ``force``: its ``study.json``, tables and figures would be replaced. A study that
+  *grows* the recorded one (the same seeds and every recorded cell among its own, e.g.
+  more values on a grid axis) is let in: its tables hold every recorded cell, so nothing
+  is replaced, and the finished cells are kept.
 * :func:`exclusive_lock` takes ``fcntl.flock`` on ``RESULTS/.riskdr-study.lock`` for the
   whole run and writes the holder's PID into it; a second process gets a one-line error
   naming that PID. The OS releases the lock when the holder exits, however it exits.
