@@ -161,8 +161,9 @@ def _sigint_flag(flag: threading.Event) -> Iterator[None]:
     """While running, a Ctrl-C also sets ``flag`` before raising ``KeyboardInterrupt``.
 
     Python drops a ``KeyboardInterrupt`` raised while a garbage-collection callback runs
-    (JAX registers one), so the study would carry on; the flag makes the next committed cell
-    stop it. Only installed over Python's own handler, in the main thread; restored after.
+    (JAX registers one) and prints a traceback for it, so the study would carry on; the flag
+    makes the next committed cell stop it, and inside JAX's callback the handler only sets
+    the flag. Only installed over Python's own handler, in the main thread; restored after.
     """
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
@@ -171,6 +172,13 @@ def _sigint_flag(flag: threading.Event) -> Iterator[None]:
 
     def handler(signum: int, frame: Any) -> None:
         flag.set()
+        f = frame
+        for _ in range(4):  # inside JAX's gc callback Python would drop it, printing a
+            if f is None:   # traceback ("Exception ignored in ..."): the flag stops instead
+                break
+            if f.f_code.co_name == "_xla_gc_callback":
+                return
+            f = f.f_back
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, handler)
