@@ -43,6 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from riskdr_core.config import gpu_present
+
 DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
 MJX_CPU_MAX_BATCH = 2048
 """Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU: with jax 0.10.1
@@ -52,34 +54,13 @@ DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 """Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
 
 
-def _cuda_likely() -> bool:
-    """Whether JAX will find an NVIDIA GPU, decided *without* starting JAX's backend (which
-    would preallocate GPU memory in a parent process that only spawns measurements)."""
-    import glob
-    import importlib.util
-
-    platforms = os.environ.get("JAX_PLATFORMS", "")
-    if platforms and not any(p in platforms for p in ("cuda", "gpu")):
-        return False
-    plugins = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_plugins.xla_cuda12",
-               "jax_plugins.xla_cuda13")
-
-    def found(name: str) -> bool:
-        try:
-            return importlib.util.find_spec(name) is not None
-        except ModuleNotFoundError:
-            return False
-
-    return bool(glob.glob("/dev/nvidia[0-9]*")) and any(found(p) for p in plugins)
-
-
 def default_backends() -> tuple[str, ...]:
     """:data:`DEFAULT_BACKENDS`, plus ``warp`` where MuJoCo Warp is installed and a CUDA
     GPU is present (on CPU Warp's kernels run serially: correct, but no benchmark)."""
     import importlib.util
 
     has_warp = importlib.util.find_spec("mujoco_warp") is not None
-    return (*DEFAULT_BACKENDS, "warp") if has_warp and _cuda_likely() else DEFAULT_BACKENDS
+    return (*DEFAULT_BACKENDS, "warp") if has_warp and gpu_present() else DEFAULT_BACKENDS
 
 
 def cpu_name() -> str:
@@ -356,8 +337,8 @@ def failed(backend: str, samples: int, domains: int, error: str) -> dict[str, An
               "steps_per_s", "floor_ms_median", "floor_ms_p10", "floor_ms_p90",
               "floor_ratio", "jax_peak_mb", "warp_peak_mb"):
         row[k] = None
-    # the parent process never starts JAX's backend (see _cuda_likely): name the host only
-    where = "a CUDA GPU host" if _cuda_likely() else "cpu"
+    # the parent process never starts JAX's backend (see gpu_present): name the host only
+    where = "a CUDA GPU host" if gpu_present() else "cpu"
     row.update(device=f"{where}: {cpu_name()}", jax=jax.__version__, error=error)
     return row
 

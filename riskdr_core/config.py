@@ -164,22 +164,33 @@ class RunConfig(_Model):
 _AUTO: tuple[str, str] | None = None
 
 
-def _gpu_present() -> bool:
-    """An NVIDIA GPU JAX can use, judged without starting JAX (so XLA flags can still change).
+_CUDA_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_plugins.xla_cuda12",
+                 "jax_plugins.xla_cuda13")
+
+
+def gpu_present() -> bool:
+    """An NVIDIA GPU JAX can use, judged without starting JAX: XLA flags can still change,
+    and a process that only spawns GPU work does not preallocate the GPU's memory.
 
     True when ``JAX_PLATFORMS`` allows a GPU, a CUDA plugin of jaxlib is installed and the
     driver exposes a device.
     """
+    import glob
     import importlib.util
     import os
 
     platforms = os.environ.get("JAX_PLATFORMS", "").lower()
     if platforms and not any(p in platforms for p in ("cuda", "gpu")):
         return False
-    has_plugin = any(importlib.util.find_spec(m) is not None
-                     for m in ("jax_cuda12_plugin", "jax_cuda13_plugin"))
-    return has_plugin and (Path("/dev/nvidia0").exists()
-                           or Path("/proc/driver/nvidia/gpus").is_dir())
+
+    def found(name: str) -> bool:
+        try:
+            return importlib.util.find_spec(name) is not None
+        except ModuleNotFoundError:  # a dotted name whose parent package is absent
+            return False
+
+    return any(found(m) for m in _CUDA_PLUGINS) and (
+        bool(glob.glob("/dev/nvidia[0-9]*")) or Path("/proc/driver/nvidia/gpus").is_dir())
 
 
 def auto_backend() -> tuple[str, str]:
@@ -192,7 +203,7 @@ def auto_backend() -> tuple[str, str]:
     if _AUTO is None:
         import importlib.util
 
-        if not _gpu_present():
+        if not gpu_present():
             _AUTO = ("mujoco", "CPU")
         elif importlib.util.find_spec("mujoco_warp") is not None:
             _AUTO = ("warp", "GPU with MuJoCo Warp")

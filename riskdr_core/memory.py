@@ -137,9 +137,9 @@ def device_available() -> int | None:
     ``nvidia-smi``, without starting JAX on it.
     """
     if _JAX_KEPT_ON_CPU:
-        from riskdr_core.bench import _cuda_likely
+        from riskdr_core.config import gpu_present
 
-        return nvidia_free() if _cuda_likely() else None
+        return nvidia_free() if gpu_present() else None
     import jax
 
     try:
