@@ -644,6 +644,45 @@ def test_plot_cli_regenerates(tiny, tmp_path):
     assert (out / "trials.csv").read_text() == (tiny[0] / "trials.csv").read_text()
 
 
+def test_ctrl_c_inside_a_callback_from_c_stops_later(monkeypatch, capsys):
+    """Inside a callback from C (Warp's FFI callback, JAX's GC callback), a Ctrl-C raises
+    nothing there: it sets the stop flag and says so; elsewhere it raises."""
+    import threading
+
+    from riskdr_core.study.run import _sigint_flag
+
+    monkeypatch.setattr(signal, "getsignal", lambda s: signal.default_int_handler)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    flag = threading.Event()
+
+    def platform_callback():  # the name of Warp's XLA FFI callback
+        signal.raise_signal(signal.SIGINT)
+        return "returned"
+
+    try:
+        with _sigint_flag(flag):
+            assert platform_callback() == "returned" and flag.is_set()
+            assert "stopping once the running cells are saved" in capsys.readouterr().err
+            with pytest.raises(KeyboardInterrupt):
+                signal.raise_signal(signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_second_ctrl_c_inside_a_callback_from_c_quits():
+    child = ("import signal, threading; from riskdr_core.study.run import _sigint_flag\n"
+             "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+             "def _xla_gc_callback(): signal.raise_signal(signal.SIGINT)\n"
+             "with _sigint_flag(threading.Event()):\n"
+             "    _xla_gc_callback(); print('first one passed', flush=True)\n"
+             "    _xla_gc_callback(); print('not reached')\n")
+    r = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 130, r.stderr
+    assert "first one passed" in r.stdout and "not reached" not in r.stdout
+    assert "finished cells are saved" in r.stderr and "Traceback" not in r.stderr
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
 def test_kill_resume_subprocess(tiny, tmp_path, sig, wait_for_first_cell):
     """Kill a real `riskdr study` after its first cell, then resume and finish."""

@@ -11,7 +11,9 @@ committed with the same config hash and seeds, hands the rest to an executor
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -156,14 +158,31 @@ def _reuse_dirs(reuse: list[str | Path], out: Path) -> list[Path]:
     return dirs
 
 
+# Python functions that C code calls back (a garbage-collection callback of JAX's, Warp's
+# XLA FFI callbacks): an exception raised in them does not reach the study. Python drops it
+# with a traceback ("Exception ignored ..."), and through ctypes the C caller gets garbage
+# (on a GPU, a Ctrl-C in Warp's FFI callback ended the process in "free(): invalid size").
+_FOREIGN_CALLBACKS = frozenset({"_xla_gc_callback", "platform_callback", "ffi_callback"})
+
+
+def _in_foreign_callback(frame: Any) -> bool:
+    """Whether ``frame`` or a caller of it is one of :data:`_FOREIGN_CALLBACKS`."""
+    while frame is not None:
+        if frame.f_code.co_name in _FOREIGN_CALLBACKS:
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextlib.contextmanager
 def _sigint_flag(flag: threading.Event) -> Iterator[None]:
     """While running, a Ctrl-C also sets ``flag`` before raising ``KeyboardInterrupt``.
 
-    Python drops a ``KeyboardInterrupt`` raised while a garbage-collection callback runs
-    (JAX registers one) and prints a traceback for it, so the study would carry on; the flag
-    makes the next committed cell stop it, and inside JAX's callback the handler only sets
-    the flag. Only installed over Python's own handler, in the main thread; restored after.
+    Inside a callback from C (:data:`_FOREIGN_CALLBACKS`) the handler raises nothing: it
+    sets the flag, which stops the study once the running call's cells are committed, and
+    says so. A second Ctrl-C there quits at once (exit status 130): finished cells are on
+    disk already. Only installed over Python's own handler, in the main thread; restored
+    after.
     """
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
@@ -171,15 +190,18 @@ def _sigint_flag(flag: threading.Event) -> Iterator[None]:
         return
 
     def handler(signum: int, frame: Any) -> None:
+        if not _in_foreign_callback(frame):
+            flag.set()
+            raise KeyboardInterrupt
+        if flag.is_set():
+            sys.stderr.write("interrupted: the finished cells are saved; run the same "
+                             "command again to resume\n")
+            sys.stderr.flush()
+            os._exit(130)
         flag.set()
-        f = frame
-        for _ in range(4):  # inside JAX's gc callback Python would drop it, printing a
-            if f is None:   # traceback ("Exception ignored in ..."): the flag stops instead
-                break
-            if f.f_code.co_name == "_xla_gc_callback":
-                return
-            f = f.f_back
-        raise KeyboardInterrupt
+        sys.stderr.write("stopping once the running cells are saved (Ctrl-C again quits "
+                         "now, keeping the finished cells)\n")
+        sys.stderr.flush()
 
     signal.signal(signal.SIGINT, handler)
     try:
