@@ -418,12 +418,45 @@ def _unknown_key(loc: tuple[Any, ...], model: type | None) -> str:
     return f"{text}: unknown key ({hint}allowed: {', '.join(allowed)})"
 
 
+def _merge_union_branches(errors: list[Any]) -> list[Any]:
+    """A value that fails every branch of a union (``bool | Literal["auto"]``) gives one
+    error per branch, located at ``field.<branch tag>``: merge them into one at ``field``
+    ("Input should be a valid boolean or 'auto'")."""
+    out: list[Any] = []
+    for err in errors:
+        prev = out[-1] if out else None
+        loc, msg = tuple(err["loc"]), str(err["msg"])
+        if (prev is not None and prev.get("union") and len(loc) > 1
+                and tuple(prev["loc"]) == loc[:-1] and prev["input"] is err.get("input")
+                and msg.startswith("Input should be ")):
+            prev["msg"] += " or " + _should_be(msg)
+            continue
+        nxt = {**err, "loc": loc}
+        tag = loc[-1] if len(loc) > 1 else None
+        if (isinstance(tag, str) and msg.startswith("Input should be ")
+                and (tag in _BRANCH_TAGS or tag.startswith("literal["))):
+            nxt = {**err, "loc": loc[:-1], "msg": "Input should be " + _should_be(msg),
+                   "union": True}
+        out.append(nxt)
+    return out
+
+
+# pydantic's tags of a union's scalar branches (a literal's tag is "literal[...]")
+_BRANCH_TAGS = frozenset({"bool", "int", "float", "str", "none"})
+
+
+def _should_be(msg: str) -> str:
+    """``"Input should be a valid boolean, unable to interpret input"`` -> ``"a valid
+    boolean"``."""
+    return msg.removeprefix("Input should be ").split(", unable to")[0]
+
+
 def format_errors(exc: ValidationError, where: str = "config",
                   model: type | None = None) -> str:
     """One line naming each bad field, its value and what is allowed (``model``, the pydantic
     model validated, lets an unknown key list the allowed ones)."""
     parts = []
-    for err in exc.errors():
+    for err in _merge_union_branches(exc.errors()):
         loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
         if err["type"] == "extra_forbidden":
             parts.append(_unknown_key(tuple(err["loc"]), model))

@@ -186,7 +186,7 @@ STUDY = [
     (["--set", "study.seeds=0"], "study.seeds=0"),
     (["--set", "study.seeds=[]"], "at least one seed"),
     (["--set", "study.seeds=[1, 1]"], "duplicate seeds"),
-    (["--set", "study.seeds=true"], "study.seeds.int=True"),
+    (["--set", "study.seeds=true"], "study.seeds=True: Input should be a valid integer or a valid list"),
     (["--set", "study.grid.seed=[1, 2]"], "'seed' cannot be a grid axis"),
     (["--set", "study.grid.episode.domainz=[1]"], "did you mean 'episode.domains'"),
     (["--set", "study.grid.planner.knots=[]"], "empty list"),
@@ -246,6 +246,8 @@ def test_study_needs_file_or_preset(out):
     (["--backend", "mujoco", "--option", "mujoco.chunk_size=0"], "chunk_size=0"),
     (["--backend", "mujoco", "--option", "mujoco.chunksize=2"], "did you mean 'chunk_size'"),
     (["--backend", "mujoco", "--option", "warp.graph=false"], "not measured here"),
+    (["--backend", "warp", "--option", "warp.fused_tail=maybe"],  # a union: one message
+     "fused_tail='maybe': Input should be a valid boolean or 'auto'"),
 ])
 def test_bench_backends_and_options_checked_before_measuring(args, expected):
     """Also without --in-process: nothing is measured (no process started per R)."""

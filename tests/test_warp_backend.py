@@ -450,3 +450,44 @@ def test_kernels_compile_when_the_rollout_is_built(warm):
         assert built and in_run == []
     else:
         assert built == [] and in_run
+
+
+def test_auto_turns_the_fused_smooth_stages_off_for_larger_models(monkeypatch):
+    """``"auto"`` (the default of fused_position / velocity / tail) keeps them on up to
+    AUTO_FUSED_MAX_NV dofs (pusht, nv = 5) and off above (cube_rotate, nv = 15), saying why
+    once; ``true`` forces them on, ``false`` off."""
+    import warnings
+
+    from riskdr_backends import warp_engine
+    from riskdr_backends.warp_backend import AUTO_FUSED_MAX_NV, WarpConfig, make_warp_rollout
+    from riskdr_backends.warp_engine import WarpEngine
+
+    monkeypatch.setattr(warp_engine, "_WARNED", set())  # notes print once per process
+
+    stages = ("fused_position", "fused_velocity", "fused_tail")
+    cube = registry.load("tasks", "cube_rotate")
+    big = cube.make_model()
+    assert WarpConfig().fused_tail == "auto" and big.nv > AUTO_FUSED_MAX_NV
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        auto = make_warp_rollout(cube, big, (), WarpConfig(warm=False)).run.engine
+        again = WarpEngine(big, (), 8, 64, graph=False, fused_tail="auto")
+    notes = [str(w.message) for w in caught if "stage(s) are off" in str(w.message)]
+    assert len(notes) == 2 and f"nv = {big.nv} > {AUTO_FUSED_MAX_NV}" in notes[0], notes
+    assert "fused position, velocity, tail stage(s)" in notes[0]
+    assert "--option warp.fused_position=true" in notes[0]
+    assert "fused tail stage(s)" in notes[1]
+    assert not any(getattr(auto, s) for s in stages) and auto.fused_solver
+    assert all(getattr(auto, s + "_reason") == auto.auto_reason for s in stages)
+    assert again.fused_tail_reason == again.auto_reason and again.fused_position
+    forced = make_warp_rollout(cube, big, (), WarpConfig(
+        warm=False, fused_position=True, fused_velocity=True, fused_tail=True)).run.engine
+    assert all(getattr(forced, s) for s in stages) and forced.auto_reason is None
+    pusht = registry.load("tasks", "pusht")
+    small = make_warp_rollout(pusht, pusht.make_model(), (), WarpConfig(warm=False)).run.engine
+    assert all(getattr(small, s) for s in stages) and small.auto_reason is None
+    off = make_warp_rollout(pusht, pusht.make_model(), (), WarpConfig(
+        warm=False, fused_tail=False)).run.engine
+    assert off.fused_tail_reason == "turned off" and off.fused_position
+    with pytest.raises(ValueError, match="fused_tail must be true, false or 'auto'"):
+        WarpEngine(big, (), 8, 64, fused_tail="sometimes")

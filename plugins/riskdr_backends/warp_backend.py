@@ -17,7 +17,7 @@ carries its own copy of the randomized fields, so batching over seeds is a resha
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -41,6 +41,15 @@ def _engine_module() -> Any:
                           f"({exc}); install it with: {INSTALL_HINT}, or plan with "
                           "another backend: --set backend.name=mjx (or mujoco)") from None
     return warp_engine
+
+
+#: ``"auto"`` turns the fused smooth-dynamics stages (position, velocity, tail) on up to this
+#: many dofs. Each runs one thread per world through the model's bodies and dofs in
+#: sequence, where MuJoCo Warp's kernels spread them over more threads. On an H200 they
+#: are faster at nv = 5 (pusht: 13.9 against 14.9 ms per R = 16 replan; pivot: 15.8
+#: against 18.6 ms) and slower at nv = 15 (cube_rotate: 47.4 against 38.2 ms; R = 64: 55.0
+#: against 45.8 ms). Between the two sizes it is not measured.
+AUTO_FUSED_MAX_NV = 8
 
 
 class WarpConfig(PluginConfig):
@@ -73,28 +82,30 @@ class WarpConfig(PluginConfig):
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
         "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
         "reason is printed once)"))
-    fused_tail: bool = Field(True, description=(
+    fused_tail: bool | Literal["auto"] = Field("auto", description=(
         "integrate with riskdr's fused integration tail (one kernel launch per step "
         "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "
         "derivative, its factor-solve, the velocity, position and time updates; the same "
         "integrator, states equal to float32 rounding) where the model allows it: Euler "
         "or implicitfast, nv <= 24, no activations, tendons, fluids or flex, joint "
         "actuators with affine gain/bias; otherwise MuJoCo Warp's own (the reason is "
-        "printed once)"))
-    fused_velocity: bool = Field(True, description=(
+        f"printed once). 'auto': on for models of at most {AUTO_FUSED_MAX_NV} dofs, where it "
+        "is faster (one thread per world runs it)"))
+    fused_velocity: bool | Literal["auto"] = Field("auto", description=(
         "run each step's velocity, actuation and smooth-acceleration stages (actuator "
         "velocities, body velocities, passive forces, Newton-Euler bias forces, actuator "
         "forces, qfrc_smooth and its solve) as one riskdr kernel instead of MuJoCo Warp's "
         "~15 launches; the same quantities to float32 rounding; where the model allows it "
         "(the fused tail's conditions, no sensors, springs or adhesion) and the fused "
-        "solver is on; otherwise MuJoCo Warp's own (the reason is printed once)"))
-    fused_position: bool = Field(True, description=(
+        "solver is on; otherwise MuJoCo Warp's own (the reason is printed once). 'auto': "
+        "as fused_tail"))
+    fused_position: bool | Literal["auto"] = Field("auto", description=(
         "compute each step's kinematics, centres of mass, com-based and composite "
         "inertias, motion axes and mass matrix as one riskdr kernel instead of MuJoCo "
         "Warp's ~11 launches; the same quantities to float32 rounding; where the model "
         "allows it (the fused velocity stage's conditions, no mocap bodies, sites, "
         "cameras, lights or actuator armature); otherwise MuJoCo Warp's own (the reason "
-        "is printed once)"))
+        "is printed once). 'auto': as fused_tail"))
     opt: dict[str, int | bool] = Field(default_factory=dict, description=(
         "overrides of the planner rollouts' MuJoCo Warp Model.opt integer/flag fields, "
         "e.g. {graph_conditional = false} or {ls_iterations = 4}; solver settings change "

@@ -39,12 +39,14 @@ import contextlib
 import threading
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import mujoco
 import mujoco_warp as mjw
 import numpy as np
 import warp as wp
+
+from riskdr_backends.warp_backend import AUTO_FUSED_MAX_NV
 
 wp.config.quiet = True
 
@@ -468,15 +470,41 @@ class WarpEngine:
         per step instead of MuJoCo Warp's ~11) where the model allows it
         (:attr:`fused_position_reason` says why not); the same quantities to float32
         rounding.
+
+    ``fused_tail``, ``fused_velocity`` and ``fused_position`` may be ``"auto"``: on where the
+    model has at most :data:`~riskdr_backends.warp_backend.AUTO_FUSED_MAX_NV` dofs
+    (:attr:`auto_reason` says why not).
     """
 
     def __init__(self, mj_model: Any, fields: tuple[str, ...], nconmax: int, njmax: int,
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
-                 prune: bool = True, fused_solver: bool = True, fused_tail: bool = True,
-                 fused_velocity: bool = True, fused_position: bool = True):
+                 prune: bool = True, fused_solver: bool = True,
+                 fused_tail: bool | Literal["auto"] = True,
+                 fused_velocity: bool | Literal["auto"] = True,
+                 fused_position: bool | Literal["auto"] = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
+        #: why ``"auto"`` turned fused smooth-dynamics stages off (None: it did not)
+        self.auto_reason: str | None = None
+        stages = {"fused_position": fused_position, "fused_velocity": fused_velocity,
+                  "fused_tail": fused_tail}
+        auto = [k for k, v in stages.items() if isinstance(v, str)]
+        for k in auto:
+            if stages[k] != "auto":
+                raise ValueError(f"{k} must be true, false or 'auto', got {stages[k]!r}")
+        if auto and mj_model.nv > AUTO_FUSED_MAX_NV:
+            self.auto_reason = (f"auto: nv = {mj_model.nv} > {AUTO_FUSED_MAX_NV}, where "
+                                "MuJoCo Warp's own kernels are faster")
+            names = ", ".join(k.removeprefix("fused_") for k in auto)
+            _warn_fallback(f"riskdr warp backend: the fused {names} stage(s) are off for "
+                           f"this model ({self.auto_reason}); --option warp.{auto[0]}=true "
+                           "turns one on")
+        fused_position, fused_velocity, fused_tail = (
+            (self.auto_reason is None) if isinstance(v, str) else bool(v)
+            for v in stages.values())
+        off = {k: (self.auto_reason if k in auto and self.auto_reason else "turned off")
+               for k in stages}
         self.streams = int(streams)
         self.opt = check_opt(dict(opt or {}))
         self.mj_model = mj_model
@@ -499,15 +527,15 @@ class WarpEngine:
         #: why the fused integration tail is not used (None: it is; set once a model is
         #: built)
         self.fused_tail_reason: str | None = (
-            None if fused_tail else self.patches_reason or "turned off")
+            None if fused_tail else self.patches_reason or off["fused_tail"])
         self.fused_velocity = bool(fused_velocity)
         #: why the fused velocity stage is not used (None: it is; set once a model is built)
         self.fused_velocity_reason: str | None = (
-            None if fused_velocity else self.patches_reason or "turned off")
+            None if fused_velocity else self.patches_reason or off["fused_velocity"])
         self.fused_position = bool(fused_position)
         #: why the fused position stage is not used (None: it is; set once a model is built)
         self.fused_position_reason: str | None = (
-            None if fused_position else self.patches_reason or "turned off")
+            None if fused_position else self.patches_reason or off["fused_position"])
         self.sizes = tuple(int(np.prod(np.shape(getattr(mj_model, f)))) for f in fields)
         self.offsets = tuple(int(o) for o in np.cumsum((0, *self.sizes))[:-1])
         self.width = max(1, sum(self.sizes))  # warp arrays need a non-empty row
