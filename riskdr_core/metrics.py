@@ -39,6 +39,25 @@ def curves(result: EpisodeResult) -> dict[str, np.ndarray]:
             "orientation_error": np.asarray(r.orientation_error)}
 
 
+def failed_trials(task: Task, position_error: Any, orientation_error: Any,
+                  final_position_error: Any, final_orientation_error: Any) -> np.ndarray:
+    """Which trials met ``task.failed`` at some replan or at the end: ``(S,)`` bool.
+
+    Args:
+      task: the task (one without a failure test fails no trial).
+      position_error, orientation_error: per-replan errors ``(S, N)``.
+      final_position_error, final_orientation_error: the errors at the end ``(S,)``.
+    """
+    pos = np.asarray(position_error)
+    test = getattr(task, "failed", None)  # a Task without the field has no failure test
+    if test is None:
+        return np.zeros(pos.shape[0], bool)
+    fail = jax.vmap(lambda p, o: test({"position": p, "orientation": o}))
+    return (np.asarray(jax.vmap(fail)(pos, np.asarray(orientation_error)), bool).any(axis=1)
+            | np.asarray(fail(np.asarray(final_position_error),
+                              np.asarray(final_orientation_error)), bool))
+
+
 def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
                   planning_ms: float | np.ndarray = float("nan")) -> list[dict[str, Any]]:
     """One dict of metrics per seed (see the module docstring)."""
@@ -50,12 +69,7 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
         lambda p, o: task.goal_reached({"position": p, "orientation": o})))(pos, ori), bool)
     final_p = np.asarray(result.final_position_error)
     final_o = np.asarray(result.final_orientation_error)
-    failed = np.zeros(cost.shape[0], bool)
-    test = getattr(task, "failed", None)  # a Task without the field has no failure test
-    if test is not None:
-        fail = jax.vmap(lambda p, o: test({"position": p, "orientation": o}))
-        failed = (np.asarray(jax.vmap(fail)(pos, ori), bool).any(axis=1)
-                  | np.asarray(fail(final_p, final_o), bool))
+    failed = failed_trials(task, pos, ori, final_p, final_o)
     nonfinite = np.asarray(r.nonfinite).sum(axis=1)
     diverged = np.broadcast_to(np.asarray(r.diverged, bool), cost.shape).any(axis=1)
     planning = np.broadcast_to(np.asarray(planning_ms, float), (cost.shape[0],))

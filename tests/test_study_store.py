@@ -291,3 +291,31 @@ def test_cli_no_figures_says_no_figures(fake_physics, tmp_path, capsys, cli_main
     assert lines[-1] == "wrote TMP/r/report.html"  # the report (--no-report skips it)
     assert not list((tmp_path / "r").glob("fig*"))
     assert G.load_study(spec).seed_list() == [1, 2]
+
+
+def test_cells_from_before_failure_tests_get_them_from_their_curves():
+    """A cell record whose trials have no ``failed`` (computed before riskdr had failure
+    tests) is read with the task's failure test applied to its stored per-replan errors,
+    as the metrics compute it now; a record that has the field is read as stored."""
+    from riskdr_core.config import RunConfig
+
+    cfg = RunConfig.model_validate({"task": {"name": "cube_rotate"}})
+    cell = G.Cell(id="c", name="c", hash="h", values={}, labels={}, config=cfg)
+    pos = np.array([[0.01, 0.08, 0.01],     # dropped (beyond 5 cm) mid-episode, came back
+                    [0.01, 0.01, 0.01],     # never dropped
+                    [0.01, 0.01, 0.01]])    # dropped at the end only
+    ori = np.full((3, 3), 0.05)
+    old = [{"seed": s, "time_avg_cost": 0.1, "final_position_error": fp,
+            "final_orientation_error": 0.05, "time_to_goal": 0.1, "success": True}
+           for s, fp in ((1, 0.01), (2, 0.01), (3, 0.2))]
+    rec = {"trials": old, "curves": {"position_error": pos, "orientation_error": ori}}
+    tasks: dict = {}
+    got = store._with_failure_test(cell, rec, tasks)
+    assert [t["failed"] for t in got] == [True, False, True]
+    assert [t["success"] for t in got] == [False, True, False]
+    assert math.isnan(got[0]["time_to_goal"]) and got[1]["time_to_goal"] == 0.1
+    assert "failed" not in old[0]  # the record itself is not changed
+    new = [{**t, "failed": False} for t in old]
+    assert store._with_failure_test(cell, {**rec, "trials": new}, tasks) is new
+    push = G.Cell(id="p", name="p", hash="h", values={}, labels={}, config=RunConfig())
+    assert store._with_failure_test(push, rec, {}) is old  # pusht has no failure test

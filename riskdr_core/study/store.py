@@ -295,6 +295,40 @@ def row_value(path: str, value: Any, label: str) -> Any:
     return json.dumps(value, sort_keys=True)
 
 
+def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any]
+                       ) -> list[dict[str, Any]]:
+    """The record's trials; a cell computed before riskdr had failure tests (its trials have
+    no ``failed``) gets them from its stored per-replan errors and the task's failure test,
+    as :func:`riskdr_core.metrics.trial_metrics` computes them now: a failed trial is no
+    success and has no time to goal. ``tasks`` caches the tasks built (by config); a task
+    that cannot be built (its plugin is not installed here) leaves the trials as stored."""
+    trials = rec["trials"]
+    if not trials or all("failed" in t for t in trials):
+        return trials
+    ref = cell.config.task
+    key = json.dumps([ref.name, ref.config], sort_keys=True, default=str)
+    if key not in tasks:
+        try:
+            from riskdr_core import registry
+
+            tasks[key] = registry.load("tasks", ref.name, **ref.config)
+        except Exception:  # not installed here, or its config is no longer valid
+            tasks[key] = None
+    task, curves = tasks[key], rec["curves"]
+    if (getattr(task, "failed", None) is None or "position_error" not in curves
+            or "orientation_error" not in curves):
+        return trials
+    from riskdr_core.metrics import failed_trials
+
+    final = [[_NAN if t.get(k) is None else t[k] for t in trials]
+             for k in ("final_position_error", "final_orientation_error")]
+    failed = failed_trials(task, curves["position_error"], curves["orientation_error"],
+                           *final)
+    return [{**t, "failed": bool(f), "success": bool(t.get("success")) and not f,
+             "time_to_goal": _NAN if f else t.get("time_to_goal")}
+            for t, f in zip(trials, failed, strict=True)]
+
+
 def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
             ) -> StudyResults:
     """The finished cells of ``cells`` in ``out`` as :class:`StudyResults`."""
@@ -302,6 +336,7 @@ def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
     curves: dict[str, dict[str, np.ndarray]] = {}
     timing: dict[str, dict[str, Any]] = {}
     missing: list[str] = []
+    tasks: dict[str, Any] = {}
     for c in cells:
         rec, _ = read_cell(out, c, seeds)
         if rec is None:
@@ -309,7 +344,7 @@ def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
             continue
         curves[c.id] = rec["curves"]
         timing[c.id] = rec.get("timing", {})
-        for t in rec["trials"]:
+        for t in _with_failure_test(c, rec, tasks):
             row: dict[str, Any] = {"cell": c.id}
             for path, v in c.values.items():
                 row[path] = row_value(path, v, c.labels[path])
