@@ -320,6 +320,8 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
                                      else jax.devices()[:1])],
         **peak_memory_mb(),
         "jax": jax.__version__, "backend_config": dict(backend_config or {}),
+        "backend_choices": (planner.rollout.describe() if planner.rollout.describe
+                            else {}),
     }
 
 

@@ -68,6 +68,9 @@ class Rollout:
         ``physics(models, qpos, qvel, controls)`` attribute, the same call without costs,
         which ``riskdr bench`` times as the physics floor.
       jittable: whether ``run`` can be traced by JAX.
+      describe: optional ``() -> dict``: what the backend chose for this model (e.g. which
+        of its kernels run, and why not), JSON-able; ``riskdr bench`` records it as
+        ``backend_choices`` after measuring.
     """
 
     model: Any
@@ -75,3 +78,4 @@ class Rollout:
     in_axes: Any
     run: Callable[..., tuple[jax.Array, jax.Array]]
     jittable: bool = True
+    describe: Callable[[], dict[str, Any]] | None = None

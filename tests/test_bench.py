@@ -61,6 +61,18 @@ def test_bench_library_call():
                                 backend_configs={"mujoco": {"nthread": 0}}))
     assert len(rows) == 1 and rows[0]["backend_config"] == {"nthread": 0}
     assert "0 threads" in rows[0]["device"]
+    assert rows[0]["backend_choices"] == {}  # the backend describes nothing
+
+
+def test_bench_records_what_the_warp_backend_chose():
+    """``backend_choices``: each fused part True where it ran, else why not."""
+    pytest.importorskip("mujoco_warp")
+    from riskdr_core import bench
+
+    row = bench.measure(backend="warp", samples=2, domains=1, repeats=1, horizon=0.02,
+                        backend_config={"fused_tail": False})
+    assert row["backend_choices"] == {"fused_solver": True, "fused_position": True,
+                                      "fused_velocity": True, "fused_tail": "turned off"}
 
 
 def test_bench_isolated_timeout_gives_an_error_row():

@@ -266,7 +266,14 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
 
     run.physics = physics  # type: ignore[attr-defined]
     run.engine = engine  # type: ignore[attr-defined]
-    return Rollout(model=model, prepare=prepare, in_axes=None, run=run, jittable=True)
+    def describe() -> dict[str, Any]:
+        """Each fused part: True where it runs, else why not (set once a rollout ran or
+        was warmed)."""
+        return {part: getattr(engine, part + "_reason") or True
+                for part in ("fused_solver", "fused_position", "fused_velocity", "fused_tail")}
+
+    return Rollout(model=model, prepare=prepare, in_axes=None, run=run, jittable=True,
+                   describe=describe)
 
 
 @plugin(WarpConfig, summary="MuJoCo Warp: jittable rollouts, one CUDA graph per rollout "
