@@ -47,7 +47,7 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape",
          # rollout records (the backend contract)
          "Rollout": "riskdr_core.rollout", "costs_from_states": "riskdr_core.rollout",
-         "full_state": "riskdr_core.rollout",
+         "full_state": "riskdr_core.rollout", "cpu_world_batch": "riskdr_core.rollout",
          # randomized domains
          "batch_model": "riskdr_core.domains", "apply_theta": "riskdr_core.domains",
          "apply_to_mjmodel": "riskdr_core.domains", "select": "riskdr_core.domains",
@@ -117,6 +117,7 @@ __all__ = [
     "config_params",
     "control_limits",
     "costs_from_states",
+    "cpu_world_batch",
     "default_tx",
     "full_state",
     "goal_region",

@@ -44,12 +44,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.config import gpu_present
+from riskdr_core.rollout import cpu_world_batch
 
 DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
 MJX_CPU_MAX_BATCH = 2048
-"""Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU: with jax 0.10.1
-on a 2-core CPU, XLA's CPU runtime intermittently deadlocked (all threads idle in
-``block_until_ready``) on batches of 4096; larger floors map over batches of domains."""
+"""Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU, and at most
+:func:`~riskdr_core.rollout.cpu_world_batch` of the model's nv: with jax 0.10.1 on a 2-core
+CPU, larger batches deadlocked (all threads idle in ``block_until_ready``; ``pusht_floor``
+at 4096 states), as jaxlib's LAPACK kernels wait on each other's threads
+(:data:`~riskdr_core.rollout.LAPACK_MIN_WORK`); larger floors map over batches of worlds."""
 DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 """Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
 
@@ -213,14 +216,17 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
     K = int(tapes[0].shape[0])
     R = int(next(iter(w["theta"].values())).shape[0])
     local_k = K if mesh is None else -(-K // mesh.size)  # tapes per device
-    domain_batch = max(1, MJX_CPU_MAX_BATCH // local_k)
-    if dev.platform != "cpu" or domain_batch >= R:
+    max_worlds = min(MJX_CPU_MAX_BATCH, cpu_world_batch(model.nv))
+    if dev.platform != "cpu" or local_k * R <= max_worlds:
         def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:  # (K, R, nq)
             return jnp.swapaxes(jax.vmap(over_tapes, in_axes=(0, None))(th, u), 0, 1)
-    else:  # XLA CPU batches above MJX_CPU_MAX_BATCH can deadlock: map over domain batches
+    else:  # larger CPU batches can deadlock (MJX_CPU_MAX_BATCH): map over batches of worlds
         def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:
-            return jnp.swapaxes(jax.lax.map(lambda theta_r: over_tapes(theta_r, u), th,
-                                            batch_size=domain_batch), 0, 1)
+            k, r = u.shape[0], next(iter(th.values())).shape[0]
+            flat = {f: jnp.repeat(v, k, axis=0) for f, v in th.items()}  # world r·k + tape
+            q = jax.lax.map(lambda a: one(*a), (flat, jnp.tile(u, (r, 1, 1))),
+                            batch_size=max_worlds)
+            return jnp.swapaxes(q.reshape(r, k, -1), 0, 1)
 
     physics = jax.jit(batched if mesh is None else shard_tapes(batched, mesh, (1,)))
 

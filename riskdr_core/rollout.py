@@ -53,6 +53,22 @@ def full_state(mj_model: Any, qpos: Any, qvel: Any) -> np.ndarray:
     return out
 
 
+LAPACK_MIN_WORK = 200_000
+"""jaxlib's CPU LAPACK kernels (e.g. the batched Cholesky factorization) split a batch over
+XLA's intra-op thread pool once it holds more than this many FLOPs, and the calling pool
+thread then waits for the pieces. Two such calls that XLA runs at once (MJX's step
+factorizes ``M`` for the smooth dynamics, the implicit integrator and the Newton solver)
+can each wait for the other's threads: on a 2-core CPU, a batch of 179 ``cube_rotate``
+worlds (nv = 15) deadlocked with every thread idle (jax 0.10.1); 178 never did."""
+
+
+def cpu_world_batch(nv: int) -> int:
+    """The most worlds of ``nv`` dofs one CPU call should step together: their ``nv x nv``
+    factorizations (``nv^3 / 3`` FLOPs each) stay under :data:`LAPACK_MIN_WORK`, which
+    jaxlib runs on the calling thread (178 worlds at nv = 15, 2,778 at nv = 6)."""
+    return max(1, -(-LAPACK_MIN_WORK // max(1, int(nv) ** 3 // 3)))
+
+
 @dataclass(frozen=True, eq=False)
 class Rollout:
     """A backend's rollout for one planner model and one set of randomized fields.

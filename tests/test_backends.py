@@ -93,6 +93,28 @@ def test_mujoco_matches_mjx_on_randomized_domains(converged, rollouts):
     _check_agreement(ra, ta, rb, tb)
 
 
+def test_mjx_on_cpu_steps_large_batches_in_pieces(converged, rollouts, monkeypatch):
+    """Above ``cpu_world_batch(nv)`` worlds the MJX rollout maps over batches of worlds on
+    the CPU (jaxlib's LAPACK can deadlock on larger ones): the same costs in the same
+    ``(K, R)`` order as one vmap over all of them."""
+    from riskdr_backends import mjx_backend
+
+    from riskdr_core import cpu_world_batch
+
+    assert cpu_world_batch(15) == 178 and cpu_world_batch(6) == 2778  # measured thresholds
+    task, sampler, model, fields = converged
+    whole = rollouts[0]
+    monkeypatch.setattr(mjx_backend, "cpu_world_batch", lambda nv: 5)  # 24 worlds: 5 pieces
+    pieces = mjx_backend.make_mjx_rollout(task, model, fields)
+    qpos, qvel, u = _inputs()
+    models = whole.prepare(sampler.sample(jax.random.PRNGKey(4), model, R))
+    ra, ta = jax.jit(whole.run)(models, qpos, qvel, u, task.params)
+    rb, tb = jax.jit(pieces.run)(models, qpos, qvel, u, task.params)
+    assert rb.shape == (K, R, H) and tb.shape == (K, R)
+    np.testing.assert_allclose(np.asarray(rb), np.asarray(ra), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(tb), np.asarray(ta), rtol=1e-5, atol=1e-7)
+
+
 def test_mujoco_matches_mjx_nominal(converged, rollouts):
     from riskdr_core.domains import nominal_theta
 
