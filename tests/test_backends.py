@@ -375,3 +375,33 @@ def test_warp_backend_without_mujoco_warp_says_how_to_install(monkeypatch, cli_m
     assert code != 0 and "backend.name=mjx" in err and "Traceback" not in err
     assert not (tmp_path / "paper" / "cells").exists() or not any(
         (tmp_path / "paper" / "cells").iterdir())
+
+
+@pytest.mark.slow
+def test_mjx_cube_rotate_beyond_the_lapack_bound_finishes_on_cpu():
+    """256 ``cube_rotate`` worlds (above ``cpu_world_batch(15)`` = 178) on MJX: one flat
+    ``vmap`` deadlocked on a 2-core CPU in jaxlib's batched Cholesky (every thread idle);
+    the rollout's batches of worlds finish. A subprocess, so that a hang fails the test."""
+    import subprocess
+    import sys
+
+    code = (
+        "import jax, jax.numpy as jnp\n"
+        "from riskdr_core import registry\n"
+        "from riskdr_core.episode import theta_fields\n"
+        "from riskdr_backends.mjx_backend import make_mjx_rollout\n"
+        "task = registry.load('tasks', 'cube_rotate')\n"
+        "sampler = registry.load('samplers', 'cube_rotate')\n"
+        "model = task.make_model()\n"
+        "ro = make_mjx_rollout(task, model, theta_fields(sampler, model))\n"
+        "models = ro.prepare(sampler.sample(jax.random.PRNGKey(0), model, 2))\n"
+        "qpos, qvel = task.initial_state(jax.random.PRNGKey(1))\n"
+        "run = jax.jit(ro.run)\n"
+        "for i in range(5):\n"
+        "    u = 0.3 * jax.random.normal(jax.random.PRNGKey(i), (128, 50, model.nu))\n"
+        "    r, t = jax.block_until_ready(run(models, qpos, qvel, u, task.params))\n"
+        "print('done', r.shape, t.shape)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "done (128, 2, 50) (128, 2)" in out.stdout
