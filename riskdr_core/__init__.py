@@ -48,6 +48,7 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          # rollout records (the backend contract)
          "Rollout": "riskdr_core.rollout", "costs_from_states": "riskdr_core.rollout",
          "full_state": "riskdr_core.rollout", "cpu_world_batch": "riskdr_core.rollout",
+         "over_worlds": "riskdr_core.rollout",
          # randomized domains
          "batch_model": "riskdr_core.domains", "apply_theta": "riskdr_core.domains",
          "apply_to_mjmodel": "riskdr_core.domains", "select": "riskdr_core.domains",
@@ -129,6 +130,7 @@ __all__ = [
     "make_weighted",
     "masked_scores",
     "names",
+    "over_worlds",
     "package_model",
     "paired_difference",
     "plugin",

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.config import gpu_present
-from riskdr_core.rollout import cpu_world_batch
+from riskdr_core.rollout import cpu_world_batch, over_worlds
 
 DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
 MJX_CPU_MAX_BATCH = 2048
@@ -212,21 +212,11 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
         d, _ = jax.lax.scan(body, data0.replace(qpos=qpos, qvel=qvel), u)
         return d.qpos
 
-    over_tapes = jax.vmap(one, in_axes=(None, 0))
-    K = int(tapes[0].shape[0])
-    R = int(next(iter(w["theta"].values())).shape[0])
-    local_k = K if mesh is None else -(-K // mesh.size)  # tapes per device
-    max_worlds = min(MJX_CPU_MAX_BATCH, cpu_world_batch(model.nv))
-    if dev.platform != "cpu" or local_k * R <= max_worlds:
-        def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:  # (K, R, nq)
-            return jnp.swapaxes(jax.vmap(over_tapes, in_axes=(0, None))(th, u), 0, 1)
-    else:  # larger CPU batches can deadlock (MJX_CPU_MAX_BATCH): map over batches of worlds
-        def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:
-            k, r = u.shape[0], next(iter(th.values())).shape[0]
-            flat = {f: jnp.repeat(v, k, axis=0) for f, v in th.items()}  # world r·k + tape
-            q = jax.lax.map(lambda a: one(*a), (flat, jnp.tile(u, (r, 1, 1))),
-                            batch_size=max_worlds)
-            return jnp.swapaxes(q.reshape(r, k, -1), 0, 1)
+    max_worlds = (min(MJX_CPU_MAX_BATCH, cpu_world_batch(model.nv))
+                  if dev.platform == "cpu" else None)  # larger CPU batches can deadlock
+
+    def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:  # (K, R, nq)
+        return over_worlds(one, th, u, max_worlds)
 
     physics = jax.jit(batched if mesh is None else shard_tapes(batched, mesh, (1,)))
 

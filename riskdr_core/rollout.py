@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -67,6 +68,31 @@ def cpu_world_batch(nv: int) -> int:
     factorizations (``nv^3 / 3`` FLOPs each) stay under :data:`LAPACK_MIN_WORK`, which
     jaxlib runs on the calling thread (178 worlds at nv = 15, 2,778 at nv = 6)."""
     return max(1, -(-LAPACK_MIN_WORK // max(1, int(nv) ** 3 // 3)))
+
+
+def over_worlds(f: Callable[[dict[str, jax.Array], jax.Array], Any],
+                theta: dict[str, jax.Array], controls: jax.Array,
+                max_worlds: int | None = None) -> Any:
+    """``f(theta_r, u)`` for every domain ``r`` and tape ``k``: leaves ``(K, R, ...)``.
+
+    Args:
+      f: one world: a domain's fields and one tape ``(H, nu)`` to a pytree.
+      theta: the randomized fields, leaves ``(R, ...)``.
+      controls: the tapes ``(K, H, nu)``.
+      max_worlds: where given and ``K·R`` is above it, the ``K·R`` worlds (world
+        ``r·K + k``) run at most ``max_worlds`` at a time, in sequence (``lax.map``), with
+        the same results: :func:`cpu_world_batch` on a CPU. Else one nested ``vmap``.
+    """
+    tapes = controls.shape[0]
+    domains = next(iter(theta.values())).shape[0] if theta else 1
+    if not theta or max_worlds is None or tapes * domains <= max_worlds:
+        out = jax.vmap(jax.vmap(f, in_axes=(None, 0)), in_axes=(0, None))(theta, controls)
+    else:
+        flat = {k: jnp.repeat(v, tapes, axis=0) for k, v in theta.items()}
+        out = jax.lax.map(lambda a: f(*a), (flat, jnp.tile(controls, (domains, 1, 1))),
+                          batch_size=max_worlds)
+        out = jax.tree.map(lambda x: x.reshape(domains, tapes, *x.shape[1:]), out)
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), out)
 
 
 @dataclass(frozen=True, eq=False)

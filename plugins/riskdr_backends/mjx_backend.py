@@ -13,7 +13,6 @@ import functools
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
@@ -24,6 +23,7 @@ from riskdr_core import (
     batch_model,
     cpu_world_batch,
     import_mjx,
+    over_worlds,
     plugin,
 )
 
@@ -88,23 +88,10 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
     def run(models: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
             task_params: Any) -> tuple[jax.Array, jax.Array]:
         theta = {k: getattr(models, k) for k in fields}
-        K, H = controls.shape[0], controls.shape[1]
-        R = next(iter(theta.values())).shape[0] if theta else 1
-        worlds = K * R
-        if theta and worlds > max_worlds and jax.default_backend() == "cpu":
-            # jaxlib's CPU LAPACK can deadlock on larger batches (riskdr_core.rollout.
-            # LAPACK_MIN_WORK): step the K·R worlds max_worlds at a time, in sequence
-            th = {k: jnp.repeat(v, K, axis=0) for k, v in theta.items()}  # world r·K + k
-            u = jnp.tile(controls, (R, 1, 1))
-            running, terminal = jax.lax.map(
-                lambda a: single(a[0], qpos, qvel, a[1], task_params), (th, u),
-                batch_size=max_worlds)
-            return (jnp.swapaxes(running.reshape(R, K, H), 0, 1),
-                    jnp.swapaxes(terminal.reshape(R, K), 0, 1))
-        over_tapes = jax.vmap(single, in_axes=(None, None, None, 0, None))
-        over_domains = jax.vmap(over_tapes, in_axes=(0, None, None, None, None))
-        running, terminal = over_domains(theta, qpos, qvel, controls, task_params)
-        return jnp.swapaxes(running, 0, 1), jnp.swapaxes(terminal, 0, 1)
+        # on a CPU, jaxlib's LAPACK can deadlock on larger batches (riskdr_core.rollout.
+        # LAPACK_MIN_WORK): at most max_worlds worlds at a time
+        return over_worlds(lambda th, u: single(th, qpos, qvel, u, task_params), theta,
+                           controls, max_worlds if jax.default_backend() == "cpu" else None)
 
     return Rollout(model=model, prepare=prepare, in_axes=axes, run=run, jittable=True)
 
