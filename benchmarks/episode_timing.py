@@ -15,9 +15,9 @@ import time
 import jax
 import numpy as np
 
-from riskdr_core import build
-from riskdr_core.config import validate_run
-from riskdr_core.episode import seed_keys
+from riskdr_core.episode.core import seed_keys
+from riskdr_core.experiment import build
+from riskdr_core.experiment.config import validate_run
 
 
 def main(domains: list[int], seeds: int | None) -> None:

@@ -10,7 +10,7 @@ On a GPU (the same command; JAX picks the device)::
 
     python benchmarks/mjx_profile.py -R 16 -R 64 --repeats 20 --variants --stages --hlo
 
-The workload is ``riskdr bench``'s (:func:`riskdr_core.bench.workload`): predictive sampling
+The workload is ``riskdr bench``'s (:func:`riskdr_core.tools.bench.workload`): predictive sampling
 (σ = 0.4), ``K`` tapes, 0.5 s horizon (``H = 50`` planner steps), 6 zero-order knots, ``R``
 domains of the task's sampler, seed 1's state and domains. Per ``R`` it prints one JSON
 object with the median wall times (ms, ``*_ms``) of these jitted calls, timed in turn in
@@ -73,7 +73,9 @@ import jax.extend
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core import bench, build, import_mjx
+from riskdr_core import import_mjx
+from riskdr_core.experiment import build
+from riskdr_core.tools import bench
 
 
 def reference_planner(mjx: Any, mj_model: Any, task: Any, K: int, H: int, dt: float,

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import riskdr_core as rd
-from riskdr_core.episode import theta_fields
+from riskdr_core.episode.core import theta_fields
 
 R, STARTS = 4, 3
 

@@ -86,8 +86,8 @@ import time
 
 import numpy as np
 
-from riskdr_core import bench
-from riskdr_core.config import parse_value
+from riskdr_core.experiment.config import parse_value
+from riskdr_core.tools import bench
 
 
 def _ffi_call(engine: object, b: object) -> tuple[object, list]:

@@ -18,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import riskdr_core as rd
-from riskdr_core import metrics
 
 ap = argparse.ArgumentParser(description="riskdr as a library")
 ap.add_argument("--out", type=Path, default=Path("results/library_usage"))
@@ -105,9 +104,9 @@ print("  geom friction: true", np.round(true_mu, 3).tolist(),
 task = episode.planner.task
 period = cfg.episode.replan_period
 for name, res in results.items():
-    trials = metrics.trial_metrics(res, task, period)
-    cost = metrics.mean_se([t["time_avg_cost"] for t in trials])
-    err = metrics.mean_se([t["final_position_error"] for t in trials])
+    trials = rd.trial_metrics(res, task, period)
+    cost = rd.mean_se([t["time_avg_cost"] for t in trials])
+    err = rd.mean_se([t["final_position_error"] for t in trials])
     print(f"{name:5s}: time-averaged cost {cost[0]:.4f} ± {cost[1]:.4f}, "
           f"final position error {err[0]:.3f} ± {err[1]:.3f} m")
 

@@ -44,40 +44,66 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 # Imported on first use (these pull in optax, mujoco or the study machinery).
 _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
-         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.landscape",
+         "StudyResults": "riskdr_core.study", "landscape": "riskdr_core.tools.landscape",
          # rollout records (the backend contract)
-         "Rollout": "riskdr_core.rollout", "costs_from_states": "riskdr_core.rollout",
-         "full_state": "riskdr_core.rollout", "cpu_world_batch": "riskdr_core.rollout",
-         "over_worlds": "riskdr_core.rollout",
+         "Rollout": "riskdr_core.spc.rollout", "costs_from_states": "riskdr_core.spc.rollout",
+         "full_state": "riskdr_core.spc.rollout", "cpu_world_batch": "riskdr_core.spc.rollout",
+         "over_worlds": "riskdr_core.spc.rollout",
          # randomized domains
-         "batch_model": "riskdr_core.domains", "apply_theta": "riskdr_core.domains",
-         "apply_to_mjmodel": "riskdr_core.domains", "select": "riskdr_core.domains",
-         "INERTIA_FIELDS": "riskdr_core.domains",
+         "batch_model": "riskdr_core.spc.domains", "apply_theta": "riskdr_core.spc.domains",
+         "apply_to_mjmodel": "riskdr_core.spc.domains", "select": "riskdr_core.spc.domains",
+         "INERTIA_FIELDS": "riskdr_core.spc.domains",
          # SPC building blocks
-         "make_weighted": "riskdr_core.spc", "default_tx": "riskdr_core.spc",
-         "masked_scores": "riskdr_core.spc", "ranks": "riskdr_core.spc",
+         "make_weighted": "riskdr_core.spc.blocks", "default_tx": "riskdr_core.spc.blocks",
+         "masked_scores": "riskdr_core.spc.blocks", "ranks": "riskdr_core.spc.blocks",
          # task-authoring helpers
-         "wrap_angle": "riskdr_core.angles", "goal_region": "riskdr_core.goals",
-         "rules_sampler": "riskdr_core.task_sampler",
-         "package_model": "riskdr_core.task_model", "check_joints": "riskdr_core.task_model",
-         "control_limits": "riskdr_core.planner",
+         "wrap_angle": "riskdr_core.spc.angles", "goal_region": "riskdr_core.spc.goals",
+         "rules_sampler": "riskdr_core.spc.task_sampler",
+         "package_model": "riskdr_core.spc.task_model",
+         "check_joints": "riskdr_core.spc.task_model",
+         "control_limits": "riskdr_core.spc.planner",
          # statistics for study results
          "bootstrap_ci": "riskdr_core.study.stats",
          "paired_difference": "riskdr_core.study.stats",
+         # trial metrics of an episode's results
+         "trial_metrics": "riskdr_core.episode.metrics", "mean_se": "riskdr_core.episode.metrics",
          # episodes
-         "Episode": "riskdr_core.episode", "build_episode": "riskdr_core.build",
-         "seed_keys": "riskdr_core.episode", "validate_run": "riskdr_core.config",
-         "import_mjx": "riskdr_core.mjx_import",
+         "Episode": "riskdr_core.episode.core", "build_episode": "riskdr_core.experiment.build",
+         "seed_keys": "riskdr_core.episode.core", "validate_run": "riskdr_core.experiment.config",
+         "import_mjx": "riskdr_core.spc.mjx_import",
          # study executors
          "WorkUnit": "riskdr_core.study.executor", "CellResult": "riskdr_core.study.executor",
          "run_unit": "riskdr_core.study.executor"}
 
 
-def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
-    if name in _LAZY:
-        import importlib
+# Modules that moved into the layer subpackages in 0.3: ``from riskdr_core import metrics``
+# still works, with a DeprecationWarning naming the new path.
+_MOVED = {"planner": "spc.planner", "spline": "spc.spline", "rollout": "spc.rollout",
+          "domains": "spc.domains", "sharding": "spc.sharding", "angles": "spc.angles",
+          "goals": "spc.goals", "task_model": "spc.task_model",
+          "task_sampler": "spc.task_sampler", "mjx_import": "spc.mjx_import",
+          "host_episode": "episode.host", "metrics": "episode.metrics",
+          "config": "experiment.config", "grid": "experiment.grid",
+          "build": "experiment.build", "runner": "experiment.runner",
+          "results": "experiment.results", "plots": "experiment.plots",
+          "render": "experiment.render", "memory": "experiment.memory",
+          "bench": "tools.bench", "viewer": "tools.viewer", "traces": "tools.traces",
+          "report": "tools.report",
+          "scaffold": "tools.scaffold", "testing": "tools.testing"}
 
+
+def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) light
+    import importlib
+
+    if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
+    if name in _MOVED:
+        import warnings
+
+        new = f"riskdr_core.{_MOVED[name]}"
+        warnings.warn(f"riskdr_core.{name} moved to {new} in riskdr 0.3; import it from "
+                      "there", DeprecationWarning, stacklevel=2)
+        return importlib.import_module(new)
     raise AttributeError(f"module 'riskdr_core' has no attribute {name!r}")
 
 
@@ -129,6 +155,7 @@ __all__ = [
     "load_results",
     "make_weighted",
     "masked_scores",
+    "mean_se",
     "names",
     "over_worlds",
     "package_model",
@@ -140,6 +167,7 @@ __all__ = [
     "run_unit",
     "seed_keys",
     "select",
+    "trial_metrics",
     "validate_run",
     "wrap_angle",
 ]

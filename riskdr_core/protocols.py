@@ -136,7 +136,7 @@ class DomainSampler:
     ``sample(key, model, num) -> theta`` where ``model`` is the nominal ``mjx.Model`` and
     ``theta`` maps model field names (e.g. ``"geom_friction"``) to arrays of shape
     ``(num, *field.shape)``. Only randomized fields appear in ``theta``; see
-    :func:`riskdr_core.domains.batch_model` for turning it into a batched model with
+    :func:`riskdr_core.spc.domains.batch_model` for turning it into a batched model with
     ``in_axes``. The same ``theta`` applies to any timestep of the same model.
     """
 
@@ -186,9 +186,9 @@ class Task:
 # ---------------------------------------------------------------------------- backends
 @dataclass(frozen=True, eq=False)
 class Backend:
-    """A rollout engine. See :mod:`riskdr_core.rollout` for the semantics both share.
+    """A rollout engine. See :mod:`riskdr_core.spc.rollout` for the semantics both share.
 
-    ``make_rollout(task, mj_model, fields) -> riskdr_core.rollout.Rollout`` for the planner's
+    ``make_rollout(task, mj_model, fields) -> riskdr_core.spc.rollout.Rollout`` for the planner's
     model ``mj_model`` whose domains randomize the model fields ``fields``. The rollout's
     ``run(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params)`` returns
     ``(running (K, R, H), terminal (K, R))``: step ``t`` costs ``running_cost(x_t, u_t)``

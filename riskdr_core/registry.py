@@ -197,7 +197,7 @@ def format_validation_error(where: str, exc: ValidationError, model: type | None
                             ) -> str:
     """One line per problem: field, value given and what is allowed (an unknown key lists
     ``model``'s fields)."""
-    from riskdr_core.config import format_errors
+    from riskdr_core.experiment.config import format_errors
 
     return format_errors(exc, f"config for {where}", model)
 

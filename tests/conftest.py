@@ -92,7 +92,7 @@ def wait_for_first_cell():
 def pusht():
     """Push-T's task, default sampler, planner ``MjModel`` (10 ms) and randomized fields."""
     from riskdr_core import registry
-    from riskdr_core.episode import theta_fields
+    from riskdr_core.episode.core import theta_fields
 
     task = registry.load("tasks", "pusht")
     sampler = registry.load("samplers", "pusht")

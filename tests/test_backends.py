@@ -1,4 +1,4 @@
-"""Backends agree on the rollout contract (riskdr_core.rollout), and the host episode runs.
+"""Backends agree on the rollout contract (riskdr_core.spc.rollout), and the host episode runs.
 
 The MJX backend (float32, JAX) and the native MuJoCo backend (float64, C) roll out the same
 tapes in the same domains; their costs agree to float32 / contact-solver tolerance.
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from riskdr_core import registry
-from riskdr_core.episode import seed_keys
+from riskdr_core.episode.core import seed_keys
 
 K, H, R = 8, 20, 3
 
@@ -28,7 +28,7 @@ def converged():
     (which re-solves for qacc) departs from MuJoCo C's: see test_one_solver_iteration_*,
     test_skip_zero_damping_* and docs/pusht.md.
     """
-    from riskdr_core.episode import theta_fields
+    from riskdr_core.episode.core import theta_fields
 
     task = registry.load("tasks", "pusht", solver_iterations=4)
     sampler = registry.load("samplers", "pusht")
@@ -116,7 +116,7 @@ def test_mjx_on_cpu_steps_large_batches_in_pieces(converged, rollouts, monkeypat
 
 
 def test_mujoco_matches_mjx_nominal(converged, rollouts):
-    from riskdr_core.domains import nominal_theta
+    from riskdr_core.spc.domains import nominal_theta
 
     task, _, model, fields = converged
     mjx_ro, mj_ro = rollouts
@@ -264,7 +264,7 @@ def test_plugin_loads_and_config_is_checked():
 
 # ------------------------------------------------------------------------ host episode
 def _cfg(backend: str, seconds: float = 0.1, domains: int = 2, iterations: int = 1):
-    from riskdr_core.config import validate_run
+    from riskdr_core.experiment.config import validate_run
 
     return validate_run({"backend": {"name": backend}, "planner": {"samples": 16},
                          "task": {"config": {"solver_iterations": iterations}},
@@ -273,14 +273,13 @@ def _cfg(backend: str, seconds: float = 0.1, domains: int = 2, iterations: int =
 
 @pytest.fixture(scope="module")
 def host_episode():
-    from riskdr_core.host_episode import build_host_episode
+    from riskdr_core.episode.host import build_host_episode
 
     return build_host_episode(_cfg("mujoco"))
 
 
 def test_host_episode_runs_and_is_deterministic(host_episode):
-    from riskdr_core import metrics
-
+    from riskdr_core.episode import metrics
     ep = host_episode
     params = ep.planner.default_params()
     keys = seed_keys([1, 2])
@@ -302,7 +301,7 @@ def test_host_episode_runs_and_is_deterministic(host_episode):
 
 def test_host_episode_seed_tree_and_chunk(host_episode):
     """setup() is the jitted episode's seed tree; chunk() by chunk gives run()'s records."""
-    from riskdr_core.episode import JaxEpisode
+    from riskdr_core.episode.core import JaxEpisode
 
     ep = host_episode
     params = ep.planner.default_params()
@@ -328,8 +327,8 @@ def test_host_episode_seed_tree_and_chunk(host_episode):
 
 @pytest.mark.slow
 def test_host_episode_close_to_mjx_episode():
-    from riskdr_core import build
-    from riskdr_core.host_episode import build_host_episode
+    from riskdr_core.episode.host import build_host_episode
+    from riskdr_core.experiment import build
 
     # a converged solve: at one iteration the backends' Newton steps differ (docs/pusht.md)
     host = build_host_episode(_cfg("mujoco", seconds=0.2, iterations=4))
@@ -344,7 +343,7 @@ def test_host_episode_close_to_mjx_episode():
 
 
 def test_runner_simulate_uses_host_episode():
-    from riskdr_core.runner import simulate
+    from riskdr_core.experiment.runner import simulate
 
     result, times, compile_s, _ = simulate(_cfg("mujoco", seconds=0.06, domains=0))
     assert np.asarray(result.records.cost).shape == (1, 3)
@@ -388,7 +387,7 @@ def test_mjx_cube_rotate_beyond_the_lapack_bound_finishes_on_cpu():
     code = (
         "import jax, jax.numpy as jnp\n"
         "from riskdr_core import registry\n"
-        "from riskdr_core.episode import theta_fields\n"
+        "from riskdr_core.episode.core import theta_fields\n"
         "from riskdr_backends.mjx_backend import make_mjx_rollout\n"
         "task = registry.load('tasks', 'cube_rotate')\n"
         "sampler = registry.load('samplers', 'cube_rotate')\n"

@@ -282,7 +282,7 @@ def test_landscape(args, expected, out):
 # ------------------------------------------------------------- the same syntax, accepted
 def test_run_plugin_spec_and_inline_tables_are_accepted():
     from riskdr_core.cli.run import plugin_flags
-    from riskdr_core.runner import load_config
+    from riskdr_core.experiment.runner import load_config
 
     cfg = load_config(None, ["algorithm.config={temperature=0.5}", "algorithm.name=mppi"],
                       plugin_flags("risk", "cvar:alpha=0.2,tail=lower"))
@@ -291,7 +291,7 @@ def test_run_plugin_spec_and_inline_tables_are_accepted():
 
 
 def test_set_of_a_plugin_field_takes_the_plugin_syntax():
-    from riskdr_core.runner import load_config
+    from riskdr_core.experiment.runner import load_config
 
     cfg = load_config(None, ["risk.config.beta=2", "risk=cvar:alpha=0.2,tail=lower",
                              "backend=mujoco", "sampler=uniform"], {})
@@ -309,14 +309,13 @@ def test_set_of_a_plugin_field_takes_the_plugin_syntax():
     ('{name = "cvar", config = {alpha = 0.2}}', {"name": "cvar", "config": {"alpha": 0.2}}),
     ("cvar:alpha=0.2", "cvar:alpha=0.2"), ("2024-01-01", "2024-01-01")])
 def test_parse_value(text, value):
-    from riskdr_core.config import parse_value
+    from riskdr_core.experiment.config import parse_value
 
     assert parse_value(text) == value
 
 
 def test_auto_backend_is_printed_and_explicit_names_kept(monkeypatch):
-    from riskdr_core import config
-
+    from riskdr_core.experiment import config
     monkeypatch.setattr(config, "_AUTO", None)
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
     cfg = config.validate_run({})

@@ -55,8 +55,7 @@ def test_bench_table_and_persistent_cache(tmp_path):
 
 
 def test_bench_library_call():
-    from riskdr_core import bench
-
+    from riskdr_core.tools import bench
     rows = list(bench.run_bench(["mujoco"], samples=4, domains=[1], repeats=1, horizon=0.02,
                                 backend_configs={"mujoco": {"nthread": 0}}))
     assert len(rows) == 1 and rows[0]["backend_config"] == {"nthread": 0}
@@ -67,8 +66,7 @@ def test_bench_library_call():
 def test_bench_records_what_the_warp_backend_chose():
     """``backend_choices``: each fused part True where it ran, else why not."""
     pytest.importorskip("mujoco_warp")
-    from riskdr_core import bench
-
+    from riskdr_core.tools import bench
     row = bench.measure(backend="warp", samples=2, domains=1, repeats=1, horizon=0.02,
                         backend_config={"fused_tail": False})
     assert row["backend_choices"] == {"fused_solver": True, "fused_position": True,
@@ -76,8 +74,7 @@ def test_bench_records_what_the_warp_backend_chose():
 
 
 def test_bench_isolated_timeout_gives_an_error_row():
-    from riskdr_core import bench
-
+    from riskdr_core.tools import bench
     row = bench.measure_isolated(timeout=1.0, backend="mujoco", samples=4, domains=1,
                                  repeats=1, horizon=0.02)
     assert row["error"].startswith("timed out") and row["replan_ms_median"] is None
@@ -98,8 +95,7 @@ def test_bench_backend_option_reaches_the_plugin(cli_main):
 def test_peak_memory_is_measured_where_the_platform_reports_it():
     import jax
 
-    from riskdr_core import bench
-
+    from riskdr_core.tools import bench
     mem = bench.peak_memory_mb()
     assert set(mem) == {"jax_peak_mb", "warp_peak_mb"}
     stats = jax.devices()[0].memory_stats()

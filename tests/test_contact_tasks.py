@@ -118,8 +118,7 @@ def test_a_dropped_cube_fails_the_trial(drop_radius):
     """A real episode's metrics: the drop test fails the trial (never a success, no time to
     goal). The cube starts up to 5 mm off home, so a 0.1 mm drop radius always fails."""
     import riskdr_core as rd
-    from riskdr_core import metrics
-
+    from riskdr_core.episode import metrics
     tol = min(0.02, drop_radius / 2)  # the drop radius must exceed the goal's tolerance
     cfg = rd.validate_run({"task": {"name": "cube_rotate",
                                     "config": {"drop_radius": drop_radius,
@@ -159,8 +158,7 @@ def test_quat_angle_is_a_rotation_metric(a, b, yaw):
 @pytest.mark.parametrize("task", ["pivot", "cube_rotate"])
 def test_task_presets_ship_through_the_entry_point_group(task):
     """Each package's *.toml files are presets (entry-point group riskdr.presets)."""
-    from riskdr_core import grid
-
+    from riskdr_core.experiment import grid
     assert {task, f"{task}-quick"} <= set(grid.preset_names())
     quick = grid.expand(grid.load_preset(f"{task}-quick"))
     assert {c.config.task.name for c in quick} == {task}

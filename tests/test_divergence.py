@@ -18,9 +18,9 @@ import pytest
 from typer.testing import CliRunner
 
 import riskdr_core as rd
-from riskdr_core import metrics
 from riskdr_core.cli.main import app
-from riskdr_core.host_episode import diverged_data
+from riskdr_core.episode import metrics
+from riskdr_core.episode.host import diverged_data
 
 STIFF = "sampler.config.rules=[{field: jnt_stiffness, mode: set, low: 1.0e12, high: 1.0e12}]"
 

@@ -24,8 +24,8 @@ def hooks():
 
 
 def test_configuration_page_covers_models_and_plugins(hooks):
-    from riskdr_core import config, grid, registry
-
+    from riskdr_core import registry
+    from riskdr_core.experiment import config, grid
     page = hooks.configuration_md()
     for model in (config.RunConfig, config.PlannerConfig, config.EpisodeConfig,
                   config.PluginRef, grid.StudySpec):

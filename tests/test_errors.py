@@ -110,7 +110,7 @@ def test_out_of_memory_is_one_line_with_what_to_lower(tmp_path, monkeypatch, cap
     import jax.numpy as jnp
 
     import riskdr_core.study as study_pkg
-    from riskdr_core.memory import out_of_memory
+    from riskdr_core.experiment.memory import out_of_memory
 
     def too_big(*_a, **_k):
         jax.jit(lambda: jnp.ones((1 << 40,), jnp.float32))().block_until_ready()

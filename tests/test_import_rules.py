@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 import riskdr_core
-from riskdr_core import scaffold
+from riskdr_core.tools import scaffold
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE = "riskdr_core"
@@ -102,8 +102,10 @@ def _core_aliases(tree: ast.AST, public: set[str]) -> set[str]:
             for a in node.names:
                 if a.name.split(".")[0] == CORE:
                     names.add(a.asname or a.name.split(".")[0])
-        elif isinstance(node, ast.ImportFrom) and node.module == CORE and node.level == 0:
-            names |= {a.asname or a.name for a in node.names if f"{CORE}.{a.name}" in public}
+        elif (isinstance(node, ast.ImportFrom) and node.level == 0 and node.module
+              and node.module.split(".")[0] == CORE):
+            names |= {a.asname or a.name for a in node.names
+                      if f"{node.module}.{a.name}" in public}
     return names
 
 
@@ -120,7 +122,8 @@ def check_source(source: str, where: str, *, own: str | None, plugins: set[str],
             bad.append(Violation(where, line, f"{who} imports plugin package {module!r}"))
         if core or not private_rule or root != CORE:
             continue
-        if module != CORE and module not in public:
+        submodules = names and all(f"{module}.{n}" in public for n in names)
+        if module != CORE and module not in public and not submodules:
             bad.append(Violation(where, line, f"imports non-public module {module!r}"))
         for name in names:
             if name.startswith("_"):
@@ -163,7 +166,8 @@ def _owner(path: Path, dirs: dict[str, Path]) -> str | None:
 def test_discovery_finds_the_built_ins_and_examples(rules):
     assert {"riskdr_risk", "riskdr_spc", "riskdr_backends", "riskdr_pusht",
             "riskdr_cartpole", "riskdr_rank_spc", "riskdr_mean_cvar"} <= rules["plugins"]
-    assert {"riskdr_core.rollout", "riskdr_core.domains", "riskdr_core.spc"} <= rules["public"]
+    assert {"riskdr_core.spc.rollout", "riskdr_core.spc.domains",
+            "riskdr_core.spc.blocks"} <= rules["public"]
     for name in ("Rollout", "costs_from_states", "batch_model", "apply_theta", "full_state",
                  "as_params", "Params", "PRNGKey", "make_weighted", "masked_scores", "ranks"):
         assert name in rules["exported"] and hasattr(riskdr_core, name), name
@@ -227,7 +231,7 @@ def test_tutorial_code_uses_only_the_public_api(rules):
     ("from riskdr_core.cli.main import main", False, "non-public module"),
     ("from riskdr_core import nonexistent_thing", False, "does not export"),
     ("import riskdr_core as rd\nrd._LAZY", False, "private rd._LAZY"),
-    ("from riskdr_core import build\nbuild._model(1, 2)", False, "private build._model"),
+    ("from riskdr_core.experiment import build\nbuild._model(1, 2)", False, "private build._model"),
 ])
 def test_the_checker_catches_violations(rules, source, core, expect):
     bad = check_source(source, "probe.py", own="riskdr_probe", core=core, **_kw(rules))
@@ -236,6 +240,6 @@ def test_the_checker_catches_violations(rules, source, core, expect):
 
 def test_the_checker_allows_the_public_api(rules):
     ok = ("import riskdr_core as rd\nfrom riskdr_core import Rollout, load, make_weighted\n"
-          "from riskdr_core.config import validate_run\nfrom riskdr_probe.x import y\n"
+          "from riskdr_core.experiment.config import validate_run\nfrom riskdr_probe.x import y\n"
           "rd.load('risk', 'mean')\nrd.__version__\n")
     assert check_source(ok, "probe.py", own="riskdr_probe", **_kw(rules)) == []

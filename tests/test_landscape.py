@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from riskdr_core import ConfigError, PluginNotFoundError
 from riskdr_core.cli.main import app
-from riskdr_core.landscape import DoubleWell, basin_width, landscape
+from riskdr_core.tools.landscape import DoubleWell, basin_width, landscape
 
 
 @pytest.fixture(scope="module")

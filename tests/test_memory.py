@@ -1,12 +1,12 @@
-"""The up-front memory estimate (riskdr_core.memory): formula, calibration, refusal."""
+"""The up-front memory estimate (riskdr_core.experiment.memory): formula, calibration, refusal."""
 
 from __future__ import annotations
 
 import pytest
 
-from riskdr_core import memory
-from riskdr_core.config import validate_run
 from riskdr_core.errors import ConfigError
+from riskdr_core.experiment import memory
+from riskdr_core.experiment.config import validate_run
 
 # nstate, nu, MjData bytes of the planner model (dt = 0.01). The calibration runs below were
 # measured on the model that is now `pusht_floor`.

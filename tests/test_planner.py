@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import riskdr_core
-from riskdr_core import build
-from riskdr_core.config import validate_run
-from riskdr_core.episode import seed_keys
-from riskdr_core.planner import aggregate
+from riskdr_core.episode.core import seed_keys
+from riskdr_core.experiment import build
+from riskdr_core.experiment.config import validate_run
+from riskdr_core.spc.planner import aggregate
 
 K, R = 8, 3
 SMALL = {

@@ -24,7 +24,7 @@ from riskdr_pusht.geometry import TGeometry, wrap_angle
 from riskdr_pusht.task import PUSHT, PUSHT_FLOOR
 
 import riskdr_core as rd
-from riskdr_core.domains import apply_theta, apply_to_mjmodel, batch_model, select
+from riskdr_core.spc.domains import apply_theta, apply_to_mjmodel, batch_model, select
 
 BAR, STEM, PUSHER, FLOOR = "bar", "stem", "pusher", "floor"
 STEPS = 200
@@ -660,8 +660,7 @@ def test_paper_scripted_push_moves_the_block_in_the_plane(paper_mj):
 
 # ---------------------------------------------------------------------------- presets
 def test_paper_presets_run_the_two_models(cli_main):
-    from riskdr_core import grid
-
+    from riskdr_core.experiment import grid
     paper, floor = grid.load_preset("paper"), grid.load_preset("paper-floor")
     assert paper.base.task.name == "pusht" and floor.base.task.name == "pusht_floor"
     assert grid.load_preset("quick").base.task.name == "pusht"

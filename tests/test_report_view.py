@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from riskdr_core.viewer import convex_hull
+from riskdr_core.tools.viewer import convex_hull
 
 CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome")
                  if shutil.which(n)), None)
@@ -72,8 +72,8 @@ def tiny_results(tmp_path_factory):
 @pytest.fixture(scope="session")
 def live_run(tmp_path_factory):
     """A live viewer session: the episode runs while the server serves it."""
-    from riskdr_core.runner import load_config
-    from riskdr_core.viewer import LiveEpisode, ViewerServer
+    from riskdr_core.experiment.runner import load_config
+    from riskdr_core.tools.viewer import LiveEpisode, ViewerServer
 
     cfg = load_config(None, [], {"backend.name": "mujoco", "planner.samples": 4,
                                  "episode.domains": 2, "episode.seconds": 0.2,
@@ -94,7 +94,7 @@ def test_convex_hull_of_a_square_with_inner_points():
 
 def test_report_is_self_contained(tiny_results, tmp_path):
     from riskdr_core import load_results
-    from riskdr_core.report import write_report
+    from riskdr_core.tools.report import write_report
 
     path = write_report(tiny_results, tmp_path / "r.html", log=lambda m: None)
     text = path.read_text()
@@ -134,7 +134,7 @@ def test_report_cli_and_bad_input(tiny_results, tmp_path, cli_main):
 @needs_chromium
 def test_report_in_chromium(tiny_results, tmp_path):
     from riskdr_core import load_results
-    from riskdr_core.report import write_report
+    from riskdr_core.tools.report import write_report
 
     path = write_report(tiny_results, log=lambda m: None)
     shot = tmp_path / "report.png"
@@ -166,7 +166,7 @@ def test_tracer_agrees_with_the_episode(live_run):
 
 
 def test_viewer_api_and_replay(live_run):
-    from riskdr_core.viewer import replay
+    from riskdr_core.tools.viewer import replay
 
     _live, server, out, _ = live_run
     with urllib.request.urlopen(server.url + "api/status", timeout=10) as r:
@@ -196,7 +196,7 @@ def test_viewer_in_chromium(live_run, tmp_path):
 def test_report_videos(tiny_results, tmp_path):
     """--videos: each cell's best and worst seed, re-simulated and rendered headless (or one
     line saying why not)."""
-    from riskdr_core.report import write_report
+    from riskdr_core.tools.report import write_report
 
     notes = []
     text = write_report(tiny_results, tmp_path / "v.html", videos=True,

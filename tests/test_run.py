@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from riskdr_core import render
 from riskdr_core.cli.main import app
+from riskdr_core.experiment import render
 
 TINY = ["--samples", "4", "--set", "planner.horizon=0.1", "--set", "planner.knots=2",
         "--seconds", "0.1"]
@@ -67,7 +67,7 @@ def test_write_video_is_atomic(tmp_path, monkeypatch):
     import imageio.v2 as imageio
     import numpy as np
 
-    from riskdr_core.render import write_video
+    from riskdr_core.experiment.render import write_video
 
     frames = [np.full((16, 16, 3), i * 40, np.uint8) for i in range(3)]
     path = write_video(frames, tmp_path / "v.mp4", fps=10)

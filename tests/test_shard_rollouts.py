@@ -18,15 +18,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from riskdr_core.sharding import padded_size
+from riskdr_core.spc.sharding import padded_size
 
 CHILD = r"""
 import json, sys
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
-from riskdr_core import build
-from riskdr_core.config import validate_run
-from riskdr_core.sharding import replicate, rollout_mesh
+from riskdr_core.experiment import build
+from riskdr_core.experiment.config import validate_run
+from riskdr_core.spc.sharding import replicate, rollout_mesh
 assert len(jax.local_devices()) == 2, jax.local_devices()
 K, R = 7, 2
 out = {}
@@ -89,9 +89,9 @@ WARP_CHILD = r"""
 import json, sys
 import jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
-from riskdr_core import build
-from riskdr_core.config import validate_run
-from riskdr_core.sharding import replicate, rollout_mesh
+from riskdr_core.experiment import build
+from riskdr_core.experiment.config import validate_run
+from riskdr_core.spc.sharding import replicate, rollout_mesh
 K, R = 5, 2
 out = {}
 for shard in (False, True):
@@ -148,8 +148,8 @@ def test_bench_refuses_a_host_backend(cli_main):
 
 
 def test_one_device_mesh_leaves_the_rollout_alone():
-    from riskdr_core.rollout import Rollout
-    from riskdr_core.sharding import rollout_mesh, shard_rollout, tape_mesh
+    from riskdr_core.spc.rollout import Rollout
+    from riskdr_core.spc.sharding import rollout_mesh, shard_rollout, tape_mesh
 
     ro = Rollout(model=None, prepare=lambda t: t, in_axes=None, run=lambda *a: a)
     assert shard_rollout(ro, tape_mesh(1)) is ro and rollout_mesh(ro) is None
@@ -174,8 +174,8 @@ def test_cell_ids_ignore_the_option_at_its_default():
     """Results computed before the option existed keep their cell ids."""
     import hashlib
 
-    from riskdr_core.config import validate_run
-    from riskdr_core.grid import config_hash
+    from riskdr_core.experiment.config import validate_run
+    from riskdr_core.experiment.grid import config_hash
 
     cfg = validate_run({"backend": {"name": "mjx"}})
     d = cfg.model_dump(mode="json")

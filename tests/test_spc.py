@@ -637,7 +637,7 @@ def test_cem_without_replan_reset_collapses_in_closed_loop():
 
 
 def test_planner_shift_applies_the_warm_start():
-    from riskdr_core.planner import Planner, PlannerParams, PlannerSpec
+    from riskdr_core.spc.planner import Planner, PlannerParams, PlannerSpec
 
     algo = rd.load("spc", "cem")
     state = algo.init(jnp.zeros((N, NU)), algo.params)._replace(std=jnp.full((N, NU), 0.05))

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from riskdr_core import spline
+from riskdr_core.spc import spline
 
 KINDS = ["zero", "linear", "cubic"]
 

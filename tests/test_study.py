@@ -218,7 +218,7 @@ def synthetic(tmp_path, grid, base=None, seeds=3, n=5):
     (out / "cells").mkdir()
     seeds_l = st.seed_list()
     json_path = out / "study.json"
-    from riskdr_core.results import atomic_write_json
+    from riskdr_core.experiment.results import atomic_write_json
 
     atomic_write_json(json_path, S.study_record(st, cells, S.group_cells(cells)))
     for i, c in enumerate(cells):
@@ -244,7 +244,7 @@ def test_statistics_against_hand_values(tmp_path):
     assert d["success"] == (pytest.approx(1 / 3), pytest.approx(math.sqrt(1 / 3) / math.sqrt(3)))
     assert d["time_to_goal"] == (1.0, 0.0)  # successful trials only
     assert d["successes"] == 1 and d["n"] == 3
-    from riskdr_core.metrics import mean_se
+    from riskdr_core.episode.metrics import mean_se
 
     assert mean_se([1.0, 2.0, 3.0, 4.0]) == (2.5, pytest.approx(math.sqrt(5 / 3) / 2))
     m, se = study_stats.curve_mean_se(np.array([[1.0, 2.0], [3.0, np.nan]]))
@@ -350,7 +350,7 @@ def _fake_result(seeds, offset):
     """An EpisodeResult whose cost is seed + offset (shapes (..., S, 3))."""
     import jax.numpy as jnp
 
-    from riskdr_core.episode import EpisodeResult, StepRecord
+    from riskdr_core.episode.core import EpisodeResult, StepRecord
 
     cost = (jnp.asarray(seeds)[None, :] + jnp.asarray(offset).reshape(-1, 1))[..., None]
     cost = cost * jnp.ones(3)
@@ -550,7 +550,7 @@ def test_r1_twin_equals_its_own_computation(tmp_path):
 
 
 def test_one_domain_twins_pair_only_single_domain_identities(monkeypatch):
-    from riskdr_core import build
+    from riskdr_core.experiment import build
     from riskdr_core.protocols import RiskOperator
     from riskdr_core.study import twins
 

@@ -22,7 +22,7 @@ from riskdr_core import ConfigError
 from riskdr_core import grid as G  # noqa: N812
 from riskdr_core import study as S  # noqa: N812
 from riskdr_core.errors import OutputError
-from riskdr_core.results import atomic_write_json, atomic_write_text
+from riskdr_core.experiment.results import atomic_write_json, atomic_write_text
 from riskdr_core.study import owner, store
 
 FAKE = study_dict({"risk.name": ["mean", "max"]}, seeds=2, planner={"samples": 3})
@@ -297,7 +297,7 @@ def test_cells_from_before_failure_tests_get_them_from_their_curves():
     """A cell record whose trials have no ``failed`` (computed before riskdr had failure
     tests) is read with the task's failure test applied to its stored per-replan errors,
     as the metrics compute it now; a record that has the field is read as stored."""
-    from riskdr_core.config import RunConfig
+    from riskdr_core.experiment.config import RunConfig
 
     cfg = RunConfig.model_validate({"task": {"name": "cube_rotate"}})
     cell = G.Cell(id="c", name="c", hash="h", values={}, labels={}, config=cfg)

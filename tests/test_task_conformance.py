@@ -1,6 +1,6 @@
-"""Every registered task passes riskdr_core.testing's conformance checks.
+"""Every registered task passes riskdr_core.tools.testing's conformance checks.
 
-The same checks are public (``riskdr_core.testing``), so a third-party package runs them on
+The same checks are public (``riskdr_core.tools.testing``), so a third-party package runs them on
 its own task (docs/tutorials/new-task.md). Here they run on every task the registry finds,
 plus MJX-vs-MuJoCo agreement from states in contact for the contact-rich built-ins.
 """
@@ -11,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from riskdr_core import names, testing
+from riskdr_core import names
 from riskdr_core.errors import ConfigError
+from riskdr_core.tools import testing
 
 TASKS = names("tasks")
 

@@ -26,7 +26,7 @@ def pusht4():
     """The paper's Push-T with a converged solve (4 Newton iterations), like conftest's
     ``pusht``: at the paper's single iteration the backends' unconverged Newton steps
     differ after impacts (docs/pusht.md), so backend comparisons use 4."""
-    from riskdr_core.episode import theta_fields
+    from riskdr_core.episode.core import theta_fields
 
     task = registry.load("tasks", "pusht", solver_iterations=4)
     sampler = registry.load("samplers", "pusht")
@@ -94,7 +94,7 @@ def test_warp_physics_records_states_before_each_step(pusht4, rollouts, inputs):
     assert qs.shape == (K, R, H + 1, model.nq) and vs.shape == (K, R, H + 1, model.nv)
     np.testing.assert_allclose(qs[:, :, 0], np.broadcast_to(qpos, (K, R, model.nq)))
     # nominal domain against MuJoCo C, step by step (float32 vs float64)
-    from riskdr_core.domains import nominal_theta
+    from riskdr_core.spc.domains import nominal_theta
 
     nominal = warp_ro.prepare(nominal_theta(model, pusht4[3]))
     q1, _ = jax.jit(warp_ro.run.physics)(nominal, qpos, qvel, u[:1])
@@ -318,9 +318,9 @@ def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht4, rollouts, in
 
 def test_warp_episode_runs_like_mjx():
     """A short closed-loop episode with the warp planner: same seed tree, close costs."""
-    from riskdr_core import build
-    from riskdr_core.config import RunConfig
-    from riskdr_core.episode import seed_keys
+    from riskdr_core.episode.core import seed_keys
+    from riskdr_core.experiment import build
+    from riskdr_core.experiment.config import RunConfig
 
     def episode(backend):
         cfg = RunConfig.model_validate({
@@ -420,7 +420,7 @@ def test_kernels_compile_when_the_rollout_is_built(warm):
     from riskdr_backends.warp_backend import WarpConfig, make_warp_rollout
     from warp._src import context as wctx
 
-    from riskdr_core.episode import theta_fields
+    from riskdr_core.episode.core import theta_fields
 
     loads: list[str] = []
     load = wctx.Module.load

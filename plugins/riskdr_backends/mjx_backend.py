@@ -51,7 +51,7 @@ def planner_mj_model(mj_model: Any, fields: tuple[str, ...], skip_zero_damping: 
 
 def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
                      skip_zero_damping: bool = False) -> Rollout:
-    """A :class:`~riskdr_core.rollout.Rollout` on MJX for ``mj_model`` (the planner's model).
+    """A :class:`~riskdr_core.spc.rollout.Rollout` on MJX for ``mj_model`` (the planner's model).
 
     ``run(models, qpos, qvel, controls (K, H, nu), task_params)`` returns running costs
     ``(K, R, H)`` and terminal costs ``(K, R)``; ``models`` is the batched model made by
@@ -88,7 +88,7 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
     def run(models: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array,
             task_params: Any) -> tuple[jax.Array, jax.Array]:
         theta = {k: getattr(models, k) for k in fields}
-        # on a CPU, jaxlib's LAPACK can deadlock on larger batches (riskdr_core.rollout.
+        # on a CPU, jaxlib's LAPACK can deadlock on larger batches (riskdr_core.spc.rollout.
         # LAPACK_MIN_WORK): at most max_worlds worlds at a time
         return over_worlds(lambda th, u: single(th, qpos, qvel, u, task_params), theta,
                            controls, max_worlds if jax.default_backend() == "cpu" else None)

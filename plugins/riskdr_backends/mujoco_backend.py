@@ -5,7 +5,7 @@ on a persistent thread pool, with one ``MjModel`` per domain (θ applied by
 :func:`riskdr_core.apply_theta`) and one reusable ``MjData`` per thread. The
 costs are evaluated afterwards from the returned states by the task's (jnp) cost functions,
 ``vmap``-ed and jitted once per batch size, with exactly the semantics of
-:mod:`riskdr_core.rollout` (running cost on ``x_0 .. x_{H-1}``, terminal on ``x_H``).
+:mod:`riskdr_core.spc.rollout` (running cost on ``x_0 .. x_{H-1}``, terminal on ``x_H``).
 
 Rollouts that diverge (MuJoCo resets the data and warns; ``mujoco.rollout`` then stops
 advancing time) get NaN costs from the first bad step on, like MJX's NaNs, so the planner
@@ -241,7 +241,7 @@ class HostRun:
 
 def make_mujoco_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
                         nthread: int | None = None, chunk_size: int | None = None) -> Rollout:
-    """A host :class:`~riskdr_core.rollout.Rollout` on native MuJoCo for ``mj_model``.
+    """A host :class:`~riskdr_core.spc.rollout.Rollout` on native MuJoCo for ``mj_model``.
 
     ``prepare(theta)`` returns :class:`HostModels` (``R`` model copies); ``run`` is a
     :class:`HostRun`. ``fields`` are the randomized model fields (checked to exist).

@@ -206,7 +206,7 @@ def contact_capacity(mj_model: Any) -> tuple[int, int]:
 
 def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                       config: WarpConfig | None = None) -> Rollout:
-    """A :class:`~riskdr_core.rollout.Rollout` on MuJoCo Warp for ``mj_model``.
+    """A :class:`~riskdr_core.spc.rollout.Rollout` on MuJoCo Warp for ``mj_model``.
 
     ``prepare(theta)`` packs the ``R`` domains into ``(R, P)`` float32; ``run(models, qpos,
     qvel, controls (K, H, nu), task_params)`` returns running costs ``(K, R, H)`` and

@@ -52,14 +52,13 @@ def bench(
     import contextlib
     import sys
 
-    from riskdr_core import bench as lib
-
+    from riskdr_core.tools import bench as lib
     if isolate:  # this process only spawns the measurements
-        from riskdr_core.memory import keep_jax_on_cpu
+        from riskdr_core.experiment.memory import keep_jax_on_cpu
 
         keep_jax_on_cpu()
     if as_json and not isolate:  # keep stdout JSON: MJX prints import notes on stdout
-        from riskdr_core.mjx_import import import_mjx
+        from riskdr_core.spc.mjx_import import import_mjx
 
         with contextlib.redirect_stdout(sys.stderr), contextlib.suppress(ImportError):
             import_mjx()
@@ -134,8 +133,8 @@ def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,
                   force: bool) -> None:
     """Refuse sizes whose memory estimate exceeds the available memory (before any run)."""
-    from riskdr_core import memory
-    from riskdr_core.config import validate_run
+    from riskdr_core.experiment import memory
+    from riskdr_core.experiment.config import validate_run
 
     for name in backends:
         for r in rs:
@@ -164,7 +163,7 @@ def _check_jittable(backends: list[str]) -> None:
 
 def _option(text: str) -> tuple[str, str, object]:
     """``BACKEND.KEY=VALUE`` → ``(backend, key, value)``; VALUE parsed like ``--set``'s."""
-    from riskdr_core.config import parse_value
+    from riskdr_core.experiment.config import parse_value
 
     head, sep, raw = text.partition("=")
     name, dot, key = head.partition(".")

@@ -85,7 +85,7 @@ def main() -> None:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
     except (MemoryError, RuntimeError) as exc:  # out of host or device memory: one line
-        from riskdr_core.memory import OOM_ADVICE, out_of_memory
+        from riskdr_core.experiment.memory import OOM_ADVICE, out_of_memory
 
         reason = out_of_memory(exc)
         if reason is None:

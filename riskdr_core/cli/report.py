@@ -19,7 +19,7 @@ def report(
 ) -> None:
     """Write one self-contained report.html (figures embedded, no network fetches): config,
     environment, figures, summary, paired differences, per-cell outcomes, trials."""
-    from riskdr_core.report import write_report
+    from riskdr_core.tools.report import write_report
 
     path = write_report(results, out, videos=videos, log=typer.echo)
     typer.echo(f"wrote {path}")

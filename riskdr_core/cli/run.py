@@ -70,13 +70,13 @@ def run_config(config: Path | None, task: str | None, sampler: str | None, risk:
                sigma: float | None, backend: str | None, domains: int | None,
                samples: int | None, seconds: float | None, seed: int | None,
                overrides: list[str] | None, force_memory: bool = False) -> Any:
-    """The checked :class:`~riskdr_core.config.RunConfig` of ``riskdr run``'s options.
+    """The checked :class:`~riskdr_core.experiment.config.RunConfig` of ``riskdr run``'s options.
 
     Refuses (one line, exit 2) bad names and configs and a run whose memory estimate exceeds
     the available memory (unless ``force_memory``); prints the backend choice of ``auto``.
     """
-    from riskdr_core import memory
-    from riskdr_core.runner import check_config, load_config
+    from riskdr_core.experiment import memory
+    from riskdr_core.experiment.runner import check_config, load_config
 
     flags: dict[str, object] = {}
     for field, spec in (("task", task), ("sampler", sampler), ("risk", risk),
@@ -119,8 +119,8 @@ def run(
     an error plot and a video to OUT."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from riskdr_core.results import prepare_out_dir
-    from riskdr_core.runner import run_episode
+    from riskdr_core.experiment.results import prepare_out_dir
+    from riskdr_core.experiment.runner import run_episode
 
     cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
                      domains, samples, seconds, seed, overrides, force_memory)
@@ -155,7 +155,7 @@ def plugin_flags(field: str, spec: str | None) -> dict[str, object]:
     """``--risk cvar:alpha=0.2`` -> ``{"risk.name": "cvar", "risk.config.alpha": 0.2}``."""
     if spec is None:
         return {}
-    from riskdr_core.config import parse_plugin_spec
+    from riskdr_core.experiment.config import parse_plugin_spec
 
     ref = parse_plugin_spec(spec, f"--{field}")
     out: dict[str, object] = {f"{field}.name": ref["name"]}

@@ -19,8 +19,7 @@ def new_plugin(
 ) -> None:
     """Create a plugin package: pyproject.toml with its entry point, a minimal real
     implementation, a README and a passing pytest file."""
-    from riskdr_core import scaffold
-
+    from riskdr_core.tools import scaffold
     root = scaffold.new_plugin(kind, name, out)
     for path in sorted(p for p in root.rglob("*") if p.is_file()):
         typer.echo(f"  {path}")

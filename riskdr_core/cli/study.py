@@ -69,8 +69,7 @@ def study(
     grows the recorded one (same seeds, all its cells kept); a study that is running holds
     a lock on it.
     """
-    from riskdr_core import grid
-
+    from riskdr_core.experiment import grid
     if list_presets:
         presets = grid.list_presets()
         width = max((len(name) for name, _ in presets), default=0)
@@ -90,8 +89,8 @@ def study(
     out_dir = out or Path("results") / name
     if cpu_devices is not None:  # before anything starts JAX (the memory check does)
         _set_cpu_devices(cpu_devices)
-    from riskdr_core import memory, registry
-
+    from riskdr_core import registry
+    from riskdr_core.experiment import memory
     exe_name = executor or cfg.study.executor
     opts = {k: v for k, v in (("address", ray_address), ("workers", workers),
                               ("gpus_per_worker", gpus_per_worker),
@@ -120,7 +119,7 @@ def study(
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, paired.csv"
                + (", figures)" if figures else ")"))
     if report:
-        from riskdr_core.report import write_report
+        from riskdr_core.tools.report import write_report
 
         typer.echo(f"wrote {write_report(out_dir, log=typer.echo)}")
 
@@ -172,8 +171,8 @@ def landscape(
 
     Writes landscape.png/pdf, landscape.csv, landscape.npz and landscape.json to OUT.
     """
-    from riskdr_core.landscape import landscape as make
-    from riskdr_core.landscape import write_landscape
+    from riskdr_core.tools.landscape import landscape as make
+    from riskdr_core.tools.landscape import write_landscape
 
     try:
         ds = [float(x) for x in deltas.split(",") if x.strip()]

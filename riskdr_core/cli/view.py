@@ -57,8 +57,7 @@ def view(
     """Serve a browser viewer on 127.0.0.1 of an episode while it runs (riskdr run's options)
     or of a finished run directory (--replay): the true model's scene, the K tapes' rollouts
     in each of the R domains coloured by cost, the chosen tape and its per-domain costs."""
-    from riskdr_core import viewer
-
+    from riskdr_core.tools import viewer
     if replay is not None:
         rec = viewer.replay(replay)
         server = viewer.ViewerServer(rec, port=port).start()
@@ -67,7 +66,7 @@ def view(
         return
     cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
                      domains, samples, seconds, seed, overrides, force_memory)
-    from riskdr_core.results import prepare_out_dir
+    from riskdr_core.experiment.results import prepare_out_dir
 
     prepare_out_dir(out)
     live = viewer.LiveEpisode(cfg)

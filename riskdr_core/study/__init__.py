@@ -1,8 +1,10 @@
 """Studies: a grid of run configs × S seeds, resumable, into one results directory.
 
-``run_study(config, out_dir)`` expands the grid (:mod:`riskdr_core.grid`), sorts the cells
+``run_study(config, out_dir)`` expands the grid (:mod:`riskdr_core.experiment.grid`), sorts
+the cells
 into *compile groups* (cells that share one compiled episode,
-:func:`riskdr_core.build.static_key`: same static sizes, any risk operator via the planner's
+:func:`riskdr_core.experiment.build.static_key`: same static sizes, any risk operator via
+the planner's
 risk bank, any float options of the algorithm / task), compiles one episode per group and
 runs each cell's seeds in one ``vmap``-ed call, cell after cell. Each finished cell is
 committed at once, atomically::
@@ -57,7 +59,7 @@ The package holds one concept per module:
 * :mod:`riskdr_core.study.figures`: the figures.
 """
 
-from riskdr_core.grid import Cell, StudyConfig, load_preset, load_study
+from riskdr_core.experiment.grid import Cell, StudyConfig, load_preset, load_study
 from riskdr_core.study.figures import default_figure_domains, make_figures
 from riskdr_core.study.groups import (
     Group,

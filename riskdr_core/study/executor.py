@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from riskdr_core.grid import Cell
+from riskdr_core.experiment.grid import Cell
 from riskdr_core.plugin import plugin
 from riskdr_core.protocols import Executor
 from riskdr_core.study.groups import Group, GroupRunner
@@ -62,8 +62,7 @@ class WorkUnit:
         backends run one cell per call), decided from the group's config without building
         anything.
         """
-        from riskdr_core import build
-
+        from riskdr_core.experiment import build
         cfg = self.group.cells[0].config
         jittable = build.load_components(cfg).backend.jittable
         n = max(1, min(self.cells_per_call, len(self.group.cells))) if jittable else 1

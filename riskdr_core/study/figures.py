@@ -1,6 +1,6 @@
 """Study figures: ``fig2a_cost``, ``fig2b_position_error`` and ``cost_vs_<param>``.
 
-Each figure is written as PNG and PDF by :mod:`riskdr_core.plots` from a study's
+Each figure is written as PNG and PDF by :mod:`riskdr_core.experiment.plots` from a study's
 :class:`~riskdr_core.study.store.StudyResults`.
 """
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from riskdr_core.grid import DOMAINS_AXIS, Cell, plugin_field
+from riskdr_core.experiment.grid import DOMAINS_AXIS, Cell, plugin_field
 from riskdr_core.study.stats import curve_mean_se
 from riskdr_core.study.store import StudyResults
 from riskdr_core.study.summary import summarize
@@ -83,8 +83,7 @@ def default_figure_domains(values: list[int]) -> list[int]:
 
 def make_figures(results: StudyResults) -> list[Path]:
     """fig2a_cost, fig2b_position_error and cost_vs_<param> (PNG + PDF), from results."""
-    from riskdr_core import plots
-
+    from riskdr_core.experiment import plots
     out = results.out_dir
     stats = {d["cell"]: d for d in summarize(results)}
     done = [c for c in results.cells if c.id in stats]

@@ -1,7 +1,8 @@
 """Compile groups and their runner.
 
 A *compile group* (:class:`Group`) is the set of cells of a study that share one compiled
-episode: same :func:`riskdr_core.build.static_key` (static sizes and static plugin options),
+episode: same :func:`riskdr_core.experiment.build.static_key` (static sizes and static plugin
+options),
 with every risk operator of the group in one risk bank and every float option as traced
 params. :class:`GroupRunner` builds the group's episode once and runs its cells' seeds:
 all ``S`` seeds of a cell in one ``vmap``-ed call, or ``study.seed_batch`` seeds per call
@@ -18,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from riskdr_core.config import PluginRef
 from riskdr_core.errors import ConfigError
-from riskdr_core.grid import Cell
+from riskdr_core.experiment.config import PluginRef
+from riskdr_core.experiment.grid import Cell
 
 
 @dataclass(frozen=True)
@@ -28,7 +29,7 @@ class Group:
     """Cells that share one compiled episode.
 
     Attributes:
-      key: :func:`riskdr_core.build.static_key` of its cells.
+      key: :func:`riskdr_core.experiment.build.static_key` of its cells.
       cells: in grid order.
       bank: the risk bank (one plugin ref per distinct risk static key, in the order of
         first appearance among *all* cells of the group, so a resumed run compiles the
@@ -44,8 +45,7 @@ class Group:
 
 def group_cells(cells: list[Cell]) -> list[Group]:
     """Group cells by static key (first appearance order)."""
-    from riskdr_core import build
-
+    from riskdr_core.experiment import build
     by_key: dict[str, list[Cell]] = {}
     for c in cells:
         by_key.setdefault(build.static_key(c.config), []).append(c)
@@ -73,10 +73,10 @@ def _cast(tree: Any) -> Any:
 
 
 def cell_planner_params(planner: Any, cell: Cell, risk_index: int) -> Any:
-    """The :class:`~riskdr_core.planner.PlannerParams` of one cell: its risk operator's
+    """The :class:`~riskdr_core.spc.planner.PlannerParams` of one cell: its risk operator's
     params at ``risk_index`` and its own SPC and task float params."""
-    from riskdr_core import build, registry
-
+    from riskdr_core import registry
+    from riskdr_core.experiment import build
     cfg = cell.config
     params = build.cell_params(planner, build.load_risk(cfg.risk), risk_index)
     spc = registry.load("spc", cfg.algorithm.name, **cfg.algorithm.config)
@@ -103,10 +103,10 @@ class GroupRunner:
     :class:`~jax.sharding.NamedSharding` of the keys: XLA partitions the whole episode
     along the seed axis. ``devices`` uses the first ``devices`` local devices only
     (``study.devices``; None: all). With ``planner.shard_rollouts`` the devices split
-    each replan's tapes instead (:mod:`riskdr_core.sharding`) and the seeds are not split:
+    each replan's tapes instead (:mod:`riskdr_core.spc.sharding`) and the seeds are not split:
     one axis of parallelism per call, the rollouts'. With ``cells_per_call > 1``
     (jittable backends) several cells of the group run in one call
-    (:meth:`~riskdr_core.episode.Episode.run_cells`, the last call padded by repeating a
+    (:meth:`~riskdr_core.episode.core.Episode.run_cells`, the last call padded by repeating a
     cell); each cell's ``wall_s`` is then the call's wall time divided by its cells.
 
     Compiled episodes are kept in a small in-process cache keyed by the group's static key,
@@ -117,8 +117,8 @@ class GroupRunner:
 
     def __init__(self, group: Group, seeds: list[int], seed_batch: int | None,
                  cells_per_call: int = 1, devices: int | None = None):
-        from riskdr_core import build
-        from riskdr_core.sharding import local_devices
+        from riskdr_core.experiment import build
+        from riskdr_core.spc.sharding import local_devices
 
         self.group = group
         self.seeds = seeds
@@ -150,7 +150,7 @@ class GroupRunner:
         over the local devices along the seed axis when there are several."""
         import jax
 
-        from riskdr_core.episode import seed_keys
+        from riskdr_core.episode.core import seed_keys
 
         padded = seeds + [seeds[-1]] * (self.call_size - len(seeds))
         keys = seed_keys(padded)
@@ -172,8 +172,7 @@ class GroupRunner:
         return jax.tree.map(lambda *xs: jnp.stack(xs), *ps)
 
     def _build(self, cells: list[Cell]) -> None:
-        from riskdr_core import build
-
+        from riskdr_core.experiment import build
         cfg = self.group.cells[0].config
         comps = build.load_components(cfg)
         risks = tuple(build.load_risk(r) for r in self.group.bank)
@@ -193,10 +192,10 @@ class GroupRunner:
             self.fn = run.lower(keys, params).compile()
         else:
             try:
-                from riskdr_core.host_episode import build_host_episode
+                from riskdr_core.episode.host import build_host_episode
             except ImportError as exc:
                 raise ConfigError(f"backend {cfg.backend.name!r} runs on the host, but "
-                                  f"riskdr_core.host_episode is unavailable: {exc}") from None
+                                  f"riskdr_core.episode.host is unavailable: {exc}") from None
             self.episode = build_host_episode(cfg, comps=comps, risks=risks)
             self.fn = self.episode.run
         self.compile_s = time.perf_counter() - t0
@@ -209,7 +208,7 @@ class GroupRunner:
     def _split(self) -> str | None:
         """What the devices split: ``"seeds"``, ``"rollouts"`` (planner.shard_rollouts)
         or None (one device)."""
-        from riskdr_core.sharding import rollout_mesh
+        from riskdr_core.spc.sharding import rollout_mesh
 
         if self.sharded:
             return "seeds"
@@ -238,8 +237,7 @@ class GroupRunner:
         ``(trials, curves, timing)`` per cell run."""
         import jax
 
-        from riskdr_core import metrics
-
+        from riskdr_core.episode import metrics
         compile_s = 0.0
         first = self.fn is None
         if first:

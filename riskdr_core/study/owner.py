@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from riskdr_core.errors import ConfigError, OutputError, RiskdrError
-from riskdr_core.grid import StudyConfig, load_study
-from riskdr_core.results import json_safe
+from riskdr_core.experiment.grid import StudyConfig, load_study
+from riskdr_core.experiment.results import json_safe
 
 LOCK_FILE = ".riskdr-study.lock"
 OUTPUT_ONLY = ("description", "figure_domains", "reference")

@@ -26,7 +26,7 @@ import math
 from typing import Any
 
 from riskdr_core.errors import ConfigError
-from riskdr_core.grid import Cell, StudyConfig, normalize_values
+from riskdr_core.experiment.grid import Cell, StudyConfig, normalize_values
 from riskdr_core.study import stats
 from riskdr_core.study.store import StudyResults
 
@@ -76,7 +76,7 @@ def reference_spec(study: StudyConfig) -> dict[str, Any]:
             if path in axes:
                 return {path: axes[path][0]}
         return {}
-    from riskdr_core.grid import value_label
+    from riskdr_core.experiment.grid import value_label
 
     out: dict[str, Any] = {}
     for path, want in _flatten(given, axes).items():
@@ -116,7 +116,7 @@ def reference_map(study: StudyConfig, cells: list[Cell]) -> dict[str, str]:
 
 
 def _describe(spec: dict[str, Any], study: StudyConfig) -> str:
-    from riskdr_core.grid import value_label
+    from riskdr_core.experiment.grid import value_label
 
     return ", ".join(f"`{p}` = {value_label(p, v) if isinstance(v, dict) else v}"
                      for p, v in spec.items())

@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from riskdr_core.errors import ConfigError
-from riskdr_core.grid import Cell, StudyConfig, expand, load_preset, load_study
+from riskdr_core.experiment.grid import Cell, StudyConfig, expand, load_preset, load_study
+from riskdr_core.experiment.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.protocols import Executor
-from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.study.executor import CellResult, WorkUnit
 from riskdr_core.study.groups import Group, group_cells
 from riskdr_core.study.owner import check_owner, exclusive_lock
@@ -219,7 +219,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
     """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
 
     Args:
-      config: a :class:`~riskdr_core.grid.StudyConfig`, a study file path, a dict, or a
+      config: a :class:`~riskdr_core.experiment.grid.StudyConfig`, a study file path, a dict, or a
         preset name.
       out_dir: the results directory (created; an existing file there is an error).
       force: recompute every cell, even finished ones, and replace another study found in

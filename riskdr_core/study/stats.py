@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from riskdr_core.metrics import mean_se
+from riskdr_core.episode.metrics import mean_se
 
 __all__ = [
     "BOOTSTRAP_LEVEL",

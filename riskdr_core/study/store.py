@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
-from riskdr_core.config import RunConfig
 from riskdr_core.errors import ConfigError
-from riskdr_core.grid import Cell, StudyConfig, load_study, plugin_field
-from riskdr_core.results import atomic_write_bytes, atomic_write_json, json_safe
+from riskdr_core.experiment.config import RunConfig
+from riskdr_core.experiment.grid import Cell, StudyConfig, load_study, plugin_field
+from riskdr_core.experiment.results import atomic_write_bytes, atomic_write_json, json_safe
 
 CELL_FORMAT = "riskdr-study-cell/1"
 STUDY_FORMAT = "riskdr-study/1"
@@ -190,7 +190,7 @@ def atomic_write_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
 
 
 def code_version(env: dict[str, Any]) -> dict[str, Any]:
-    """The parts of :func:`~riskdr_core.results.environment` that can change results."""
+    """The parts of :func:`~riskdr_core.experiment.results.environment` that can change results."""
     return {"git_revision": env.get("git_revision"), "versions": env.get("versions", {})}
 
 
@@ -299,7 +299,7 @@ def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any]
                        ) -> list[dict[str, Any]]:
     """The record's trials; a cell computed before riskdr had failure tests (its trials have
     no ``failed``) gets them from its stored per-replan errors and the task's failure test,
-    as :func:`riskdr_core.metrics.trial_metrics` computes them now: a failed trial is no
+    as :func:`riskdr_core.episode.metrics.trial_metrics` computes them now: a failed trial is no
     success and has no time to goal. ``tasks`` caches the tasks built (by config); a task
     that cannot be built (its plugin is not installed here) leaves the trials as stored."""
     trials = rec["trials"]
@@ -318,7 +318,7 @@ def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any]
     if (getattr(task, "failed", None) is None or "position_error" not in curves
             or "orientation_error" not in curves):
         return trials
-    from riskdr_core.metrics import failed_trials
+    from riskdr_core.episode.metrics import failed_trials
 
     final = [[_NAN if t.get(k) is None else t[k] for t in trials]
              for k in ("final_position_error", "final_orientation_error")]

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from riskdr_core.errors import OutputError
-from riskdr_core.results import atomic_write_bytes, atomic_write_text
+from riskdr_core.experiment.results import atomic_write_bytes, atomic_write_text
 from riskdr_core.study.stats import mean_se
 from riskdr_core.study.store import METRICS, StudyResults, atomic_write_npz, row_value
 

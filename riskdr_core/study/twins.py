@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from riskdr_core.config import PluginRef
-from riskdr_core.grid import Cell
+from riskdr_core.experiment.config import PluginRef
+from riskdr_core.experiment.grid import Cell
 
 _PROBE_K = 64
 
@@ -33,8 +33,7 @@ def _passes_one_domain_through(ref_json: str) -> bool:
     import jax
     import jax.numpy as jnp
 
-    from riskdr_core import build
-
+    from riskdr_core.experiment import build
     try:
         op = build.load_risk(PluginRef.model_validate(json.loads(ref_json)))
         fn = jax.jit(lambda c, p: op(c, p))

@@ -85,8 +85,8 @@ def _dims(cfg: Any) -> tuple[int, int, int]:
     """``(nstate, nu, world bytes)`` of the task's planner model."""
     import mujoco
 
-    from riskdr_core import build, registry
-
+    from riskdr_core import registry
+    from riskdr_core.experiment import build
     task = registry.load("tasks", cfg.task.name, **cfg.task.config)
     model = build.check_task_model(task, cfg.planner.dt)
     nstate = int(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value))
@@ -137,7 +137,7 @@ def device_available() -> int | None:
     ``nvidia-smi``, without starting JAX on it.
     """
     if _JAX_KEPT_ON_CPU:
-        from riskdr_core.config import gpu_present
+        from riskdr_core.experiment.config import gpu_present
 
         return nvidia_free() if gpu_present() else None
     import jax
@@ -223,8 +223,7 @@ def check(est: Estimate, *, force: bool = False, what: str = "this run",
 def check_study(study: Any, *, force: bool = False) -> Estimate | None:
     """The largest cell estimate of a study (seeds per call = ``study.seed_batch`` or all
     seeds, times ``cells_per_call``); refused like :func:`check`."""
-    from riskdr_core import grid
-
+    from riskdr_core.experiment import grid
     spec = study.study
     per_call = (spec.seed_batch or len(study.seed_list())) * spec.cells_per_call
     dims: dict[str, tuple[int, int, int]] = {}
@@ -248,7 +247,7 @@ def _device_count(cfg: Any, devices: int | None) -> int:
     jittable backend, one for a host backend (JAX is only imported for a GPU backend)."""
     if cfg.backend.name not in GPU_BACKENDS:
         return 1
-    from riskdr_core.sharding import local_devices
+    from riskdr_core.spc.sharding import local_devices
 
     return len(local_devices(devices))
 

@@ -1,10 +1,10 @@
 """Closed-loop episodes for host backends (native MuJoCo on CPU threads).
 
-:class:`HostEpisode` is an :class:`riskdr_core.episode.Episode` (the protocol every episode
+:class:`HostEpisode` is an :class:`riskdr_core.episode.core.Episode` (the protocol every episode
 follows); :func:`riskdr_core.build_episode` builds it for host backends. It shares the
-jitted path's seed tree (:func:`~riskdr_core.episode.seed_setup`: same initial states, true
+jitted path's seed tree (:func:`~riskdr_core.episode.core.seed_setup`: same initial states, true
 model and domains for a seed), replan schedule and per-replan step
-(:func:`~riskdr_core.episode.after_plan`), but runs the physics on the host:
+(:func:`~riskdr_core.episode.core.after_plan`), but runs the physics on the host:
 
 * each planner iteration is jitted ``planner.propose`` → one ``mujoco.rollout`` call for all
   ``K × R`` rollouts → jitted ``planner.update`` (:func:`host_plan_step`, which mirrors
@@ -33,8 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core import domains
-from riskdr_core.episode import (
+from riskdr_core.episode.core import (
     MAX_STATE,
     Carry,
     EpisodeResult,
@@ -47,8 +46,9 @@ from riskdr_core.episode import (
     step_record,
     theta_fields,
 )
-from riskdr_core.planner import Planner, PlannerInfo, PlannerParams
 from riskdr_core.protocols import DomainSampler, RiskOperator, SPCState
+from riskdr_core.spc import domains
+from riskdr_core.spc.planner import Planner, PlannerInfo, PlannerParams
 
 # ---------------------------------------------------------------------- jitted planner parts
 _PLANNER_FNS: dict[int, tuple[Planner, dict[str, Any]]] = {}
@@ -308,7 +308,7 @@ class HostEpisode:
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
-        """The seed tree of every episode (:func:`~riskdr_core.episode.seed_setup`)."""
+        """The seed tree of every episode (:func:`~riskdr_core.episode.core.seed_setup`)."""
         return seed_setup(self.planner, self.sampler, self.spec, self.planner_model,
                           self.fields, key)
 
@@ -407,7 +407,7 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
     spec.validate()
     if planner.rollout.jittable:
         raise ValueError("make_host_episode needs a host backend; use "
-                         "riskdr_core.episode.make_episode for jittable ones")
+                         "riskdr_core.episode.core.make_episode for jittable ones")
     fields = theta_fields(sampler, planner_model)
     grid = execution_grid(planner, spec)
     return HostEpisode(planner=planner, sampler=sampler, spec=spec,
@@ -418,8 +418,7 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
 def build_host_episode(cfg: Any, risks: Sequence[RiskOperator] | None = None,
                        comps: Any = None) -> HostEpisode:
     """:func:`riskdr_core.build_episode` for a config whose backend is a host backend."""
-    from riskdr_core import build
-
+    from riskdr_core.experiment import build
     episode = build.build_episode(cfg, risks=risks, comps=comps)
     if not isinstance(episode, HostEpisode):
         raise ValueError("build_host_episode needs a host backend (e.g. mujoco); "

@@ -22,7 +22,7 @@ new tape is executed for one period.
 
 * :class:`JaxEpisode` (jittable backends: ``mjx``, ``warp``): the whole episode is a
   ``lax.scan`` over replans, and :meth:`JaxEpisode.run` ``vmap``-s it over seeds;
-* :class:`riskdr_core.host_episode.HostEpisode` (host backends: ``mujoco``): the same seed
+* :class:`riskdr_core.episode.host.HostEpisode` (host backends: ``mujoco``): the same seed
   tree, replan schedule and per-replan step, with the physics on the host.
 
 Both share :func:`seed_setup` (the seed tree), :attr:`EpisodeSpec.num_replans` /
@@ -33,7 +33,7 @@ does after the planner iterations: errors, the period's controls, the time shift
 **Divergence.** A trial whose true-model physics diverges is never a success: a non-finite
 executed state (every backend) or MuJoCo's instability warnings and automatic resets (host
 backends, ``mjWARN_BADQACC`` and friends) set :attr:`StepRecord.diverged`; the trial's
-metrics are then NaN (:mod:`riskdr_core.metrics`).
+metrics are then NaN (:mod:`riskdr_core.episode.metrics`).
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core import domains, spline
-from riskdr_core.planner import Planner, PlannerParams
 from riskdr_core.protocols import DomainSampler, SPCState
+from riskdr_core.spc import domains, spline
+from riskdr_core.spc.planner import Planner, PlannerParams
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ One replan (``Planner.step``), for each of ``iterations`` iterations:
    the nominal (sample 0 is the nominal), clipped to the actuator limits;
 2. ``controls = M @ samples``: the tapes on the planner's ``dt`` grid, ``(K, H, nu)``;
 3. roll each tape out in each of the ``R`` domains: running costs ``(K, R, H)`` and
-   terminal costs ``(K, R)`` (:mod:`riskdr_core.rollout`);
+   terminal costs ``(K, R)`` (:mod:`riskdr_core.spc.rollout`);
 4. reduce with the risk operator: ``scores (K,)``. Mode ``"total"`` (default, the paper's
    equations) applies it to per-domain totals ``J (K, R)``; mode ``"per_step"`` applies it
    to the ``R`` costs of each time step (terminal cost as one more step) and sums over time,
@@ -32,9 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core import spline
 from riskdr_core.protocols import RiskOperator, SPCAlgorithm, SPCState, Task
-from riskdr_core.rollout import Rollout
+from riskdr_core.spc import spline
+from riskdr_core.spc.rollout import Rollout
 
 RiskMode = Literal["total", "per_step"]
 

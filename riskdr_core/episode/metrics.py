@@ -28,7 +28,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from riskdr_core.episode import EpisodeResult
+from riskdr_core.episode.core import EpisodeResult
 from riskdr_core.protocols import Task
 
 

@@ -95,7 +95,7 @@ def domain_mjmodels(mj_model: Any, theta: dict[str, Any]) -> list[Any]:
     sees it: the "simple body" mass diagonal ``dof_M0`` follows changed inertial fields)."""
     import mujoco
 
-    from riskdr_core.domains import apply_to_mjmodel
+    from riskdr_core.spc.domains import apply_to_mjmodel
 
     arrays = {k: np.asarray(v, np.float64) for k, v in theta.items()}
     R = next(iter(arrays.values())).shape[0] if arrays else 1

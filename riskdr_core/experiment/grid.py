@@ -1,4 +1,4 @@
-"""Study files: a base :class:`~riskdr_core.config.RunConfig` plus a ``[study]`` table.
+"""Study files: a base :class:`~riskdr_core.experiment.config.RunConfig` plus a ``[study]`` table.
 
 A study file has every key of a run config (the *base* experiment) and a ``[study]`` table
 that says which fields to sweep and over which seeds::
@@ -49,9 +49,9 @@ from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError
 
-from riskdr_core import config as cfgmod
-from riskdr_core.config import PluginRef, RunConfig, _Model
 from riskdr_core.errors import ConfigError, RiskdrError
+from riskdr_core.experiment import config as cfgmod
+from riskdr_core.experiment.config import PluginRef, RunConfig, _Model
 
 PLUGIN_GROUPS = cfgmod.PLUGIN_GROUPS
 
@@ -307,9 +307,9 @@ def _config_model(group: str, name: str) -> type:
 
 @functools.lru_cache(maxsize=256)
 def _check_spc(algorithm: str, task: str, samples: int, knots: int, dt: float) -> None:
-    """:func:`riskdr_core.build.check_spc` once per (algorithm, task, K, knots, dt)."""
-    from riskdr_core import build, registry
-
+    """:func:`riskdr_core.experiment.build.check_spc` once per (algorithm, task, K, knots, dt)."""
+    from riskdr_core import registry
+    from riskdr_core.experiment import build
     alg, tsk = PluginRef.model_validate_json(algorithm), PluginRef.model_validate_json(task)
     spc = registry.load("spc", alg.name, **alg.config)
     model = build.check_task_model(registry.load("tasks", tsk.name, **tsk.config), dt)
@@ -318,8 +318,8 @@ def _check_spc(algorithm: str, task: str, samples: int, knots: int, dt: float) -
 
 def validate_plugins(cfg: RunConfig) -> None:
     """Validate each plugin's own config and the planner / episode sizes of ``cfg``."""
-    from riskdr_core import build, registry
-
+    from riskdr_core import registry
+    from riskdr_core.experiment import build
     for fld, group in PLUGIN_GROUPS.items():
         ref = getattr(cfg, fld)
         if ref is None:

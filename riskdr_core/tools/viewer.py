@@ -13,7 +13,7 @@ on a 2D canvas:
 * a time slider over replans and a selector for one domain or all.
 
 Live (``riskdr view`` with ``riskdr run``'s options), each replan's candidate tapes are
-re-evaluated by :class:`riskdr_core.traces.Tracer` (outside the timed planner calls), the
+re-evaluated by :class:`riskdr_core.tools.traces.Tracer` (outside the timed planner calls), the
 page polls for new replans, and at the end the run directory is written as by ``riskdr run``
 plus ``traces.npz``. ``riskdr view --replay RUN_DIR`` serves a finished run directory; the
 traces are shown when it holds ``traces.npz`` (a run written by ``riskdr view``).
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from riskdr_core.errors import ConfigError
-from riskdr_core.traces import ReplanTraces
+from riskdr_core.tools.traces import ReplanTraces
 
 # ------------------------------------------------------------------------------ the scene
 _GEOM_PLANE, _GEOM_SPHERE, _GEOM_CAPSULE, _GEOM_ELLIPSOID, _GEOM_CYLINDER, _GEOM_BOX = (
@@ -253,7 +253,7 @@ def _meta(cfg: Any, scene: Scene, sites: Sequence[str], K: int, R: int, H: int,
 def true_scene(cfg: Any, setup: Any | None = None) -> Scene:
     """The scene of the true model (θ* of the seed applied when ``setup`` is given)."""
     from riskdr_core import registry
-    from riskdr_core.traces import domain_mjmodels
+    from riskdr_core.tools.traces import domain_mjmodels
 
     task = registry.load("tasks", cfg.task.name, **cfg.task.config)
     m = task.make_model(cfg.episode.exec_dt)
@@ -263,7 +263,8 @@ def true_scene(cfg: Any, setup: Any | None = None) -> Scene:
 
 
 class LiveEpisode:
-    """Runs one episode (``riskdr run``'s :func:`~riskdr_core.runner.run_episode`) and feeds
+    """Runs one episode (``riskdr run``'s
+    :func:`~riskdr_core.experiment.runner.run_episode`) and feeds
     each replan's scene and candidate tapes to a :class:`Recording`."""
 
     def __init__(self, cfg: Any) -> None:
@@ -272,7 +273,7 @@ class LiveEpisode:
         R = max(1, cfg.episode.domains)
         H = round(cfg.planner.horizon / cfg.planner.dt)
         from riskdr_core import registry
-        from riskdr_core.traces import resolve_sites, site_names
+        from riskdr_core.tools.traces import resolve_sites, site_names
 
         task = registry.load("tasks", cfg.task.name, **cfg.task.config)
         m = task.make_model(cfg.planner.dt)
@@ -283,7 +284,7 @@ class LiveEpisode:
         self.saved: list[ReplanTraces] = []
 
     def on_replan(self, i: int, episode: Any, carry: Any, params: Any, setup: Any) -> None:
-        from riskdr_core.traces import Tracer
+        from riskdr_core.tools.traces import Tracer
 
         if self.tracer is None:
             self.tracer = Tracer(episode)
@@ -299,7 +300,7 @@ class LiveEpisode:
             progress: Callable[[int, int], None] | None = None,
             log: Callable[[str], None] = print) -> Any:
         """Run the episode; with ``out``, write the run directory plus ``traces.npz``."""
-        from riskdr_core.runner import run_episode
+        from riskdr_core.experiment.runner import run_episode
 
         try:
             run = run_episode(self.cfg, out, video=video, progress=progress, log=log,
@@ -332,7 +333,7 @@ def write_traces(path: Path, traces: Sequence[ReplanTraces]) -> None:
 def replay(run_dir: str | Path) -> Recording:
     """A finished run directory (``config.json``, ``trajectory.npz``, optional
     ``traces.npz``) as a :class:`Recording`."""
-    from riskdr_core.config import RunConfig
+    from riskdr_core.experiment.config import RunConfig
 
     d = Path(run_dir)
     if not (d / "config.json").is_file() or not (d / "trajectory.npz").is_file():
@@ -341,15 +342,14 @@ def replay(run_dir: str | Path) -> Recording:
     cfg = RunConfig.model_validate(json.loads((d / "config.json").read_text())["config"])
     import jax
 
-    from riskdr_core import build
-
+    from riskdr_core.experiment import build
     comps = build.load_components(cfg)
     ep = build.build_episode(cfg, comps=comps) if comps.backend.jittable else None
     setup = None
     if ep is not None:  # the seed's true model (θ*), as the episode drew it
         setup = ep.setup(jax.random.PRNGKey(cfg.seed))
     else:
-        from riskdr_core.host_episode import build_host_episode
+        from riskdr_core.episode.host import build_host_episode
 
         setup = build_host_episode(cfg, comps=comps).setup(jax.random.PRNGKey(cfg.seed))
     scene = true_scene(cfg, setup)

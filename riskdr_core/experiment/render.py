@@ -5,7 +5,7 @@ GL present ``import mujoco`` itself fails, so rendering runs in a subprocess wit
 ``MUJOCO_GL`` (default ``egl``, falling back to ``osmesa``). When no backend works, the caller
 gets one line saying so and everything else of the run is still written.
 
-Run directly: ``python -m riskdr_core.render TASK QPOS.npy OUT.mp4 [--fps N]``.
+Run directly: ``python -m riskdr_core.experiment.render TASK QPOS.npy OUT.mp4 [--fps N]``.
 """
 
 from __future__ import annotations
@@ -80,7 +80,8 @@ def render_video(task_name: str, task_config: dict[str, Any], qpos: np.ndarray, 
         last = ""
         for gl in backends:
             env = dict(os.environ, MUJOCO_GL=gl, PYOPENGL_PLATFORM=gl)
-            cmd = [sys.executable, "-m", "riskdr_core.render", task_name, str(qfile), str(out),
+            cmd = [sys.executable, "-m", "riskdr_core.experiment.render", task_name,
+                   str(qfile), str(out),
                    "--fps", str(fps), "--config", json.dumps(task_config)]
             try:
                 proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
@@ -98,7 +99,7 @@ def render_video(task_name: str, task_config: dict[str, Any], qpos: np.ndarray, 
 def _main(argv: list[str]) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m riskdr_core.render")
+    ap = argparse.ArgumentParser(prog="python -m riskdr_core.experiment.render")
     ap.add_argument("task")
     ap.add_argument("qpos")
     ap.add_argument("out")

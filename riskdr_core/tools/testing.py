@@ -7,8 +7,7 @@ registered task; a third-party package runs them on its task in its own tests::
 
     # tests/test_conformance.py of the package that registers task "cartpole"
     import pytest
-    from riskdr_core import testing
-
+    from riskdr_core.tools import testing
     @pytest.mark.parametrize("check", testing.CHECKS)
     def test_conformance(check):
         check("cartpole")
@@ -41,10 +40,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core.episode import theta_fields
-from riskdr_core.planner import control_limits
+from riskdr_core.episode.core import theta_fields
 from riskdr_core.protocols import Task
 from riskdr_core.registry import load
+from riskdr_core.spc.planner import control_limits
 
 __all__ = ["CHECKS", "check_backend_agreement", "check_determinism", "check_protocol",
            "check_task", "random_controls"]

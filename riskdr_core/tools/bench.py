@@ -43,16 +43,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core.config import gpu_present
-from riskdr_core.rollout import cpu_world_batch, over_worlds
+from riskdr_core.experiment.config import gpu_present
+from riskdr_core.spc.rollout import cpu_world_batch, over_worlds
 
 DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
 MJX_CPU_MAX_BATCH = 2048
 """Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU, and at most
-:func:`~riskdr_core.rollout.cpu_world_batch` of the model's nv: with jax 0.10.1 on a 2-core
+:func:`~riskdr_core.spc.rollout.cpu_world_batch` of the model's nv: with jax 0.10.1 on a 2-core
 CPU, larger batches deadlocked (all threads idle in ``block_until_ready``; ``pusht_floor``
 at 4096 states), as jaxlib's LAPACK kernels wait on each other's threads
-(:data:`~riskdr_core.rollout.LAPACK_MIN_WORK`); larger floors map over batches of worlds."""
+(:data:`~riskdr_core.spc.rollout.LAPACK_MIN_WORK`); larger floors map over batches of worlds."""
 DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 """Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
 
@@ -117,9 +117,9 @@ def workload(backend: str, samples: int, domains: int, horizon: float, knots: in
     ``task`` is a registered task name; its default sampler draws the domains;
     ``shard_rollouts`` splits the tapes over the first ``devices`` local devices.
     """
-    from riskdr_core import build
-    from riskdr_core import domains as dom
-    from riskdr_core.config import validate_run
+    from riskdr_core.experiment import build
+    from riskdr_core.experiment.config import validate_run
+    from riskdr_core.spc import domains as dom
 
     cfg = validate_run({
         "task": {"name": task},
@@ -132,7 +132,7 @@ def workload(backend: str, samples: int, domains: int, horizon: float, knots: in
     comps = build.load_components(cfg)
     planner, mj_model = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps,
                                             devices)
-    # seed 1's initial state and domains (the seed tree of riskdr_core.episode)
+    # seed 1's initial state and domains (the seed tree of riskdr_core.episode.core)
     k_init, _, k_dom, k_plan = jax.random.split(jax.random.PRNGKey(1), 4)
     qpos, qvel = comps.task.initial_state(k_init)
     fields = tuple(sorted(jax.eval_shape(lambda k: comps.sampler.sample(k, mj_model, 1),
@@ -156,7 +156,7 @@ def replan_tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]
     """The controls ``(K, H, nu)`` that the first iteration of replan ``i`` rolls out
     (``Planner.step``'s first key): the floor of call ``i`` steps exactly these tapes, so
     both see the same contacts."""
-    from riskdr_core.host_episode import planner_fns
+    from riskdr_core.episode.host import planner_fns
 
     propose_nth = planner_fns(planner)["propose_nth"]
     return [jax.block_until_ready(propose_nth(state, params, k, np.int32(0))[1])
@@ -166,7 +166,7 @@ def replan_tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]
 def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
     from mujoco import mjx
 
-    from riskdr_core.sharding import replicate, rollout_mesh, shard_tapes
+    from riskdr_core.spc.sharding import replicate, rollout_mesh, shard_tapes
 
     planner = w["planner"]
     rollout = planner.rollout
@@ -227,7 +227,7 @@ def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int],
 
 
 def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
-    from riskdr_core.host_episode import host_plan_step
+    from riskdr_core.episode.host import host_plan_step
 
     planner = w["planner"]
     rollout = planner.rollout
@@ -250,7 +250,7 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
         def floor(i: int) -> Any:
             return jax.block_until_ready(run(models, qpos, qvel, tapes[i], params.task))
     else:
-        from riskdr_core.rollout import full_state
+        from riskdr_core.spc.rollout import full_state
 
         init = full_state(w["mj_model"], qpos, qvel)[None]
         ctrls = [np.asarray(u, np.float64)[None] for u in tapes]
@@ -268,7 +268,7 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
             backend_config: dict[str, Any] | None = None, task: str = "pusht",
             shard_rollouts: bool = False, devices: int | None = None) -> dict[str, Any]:
     """One measurement (see the module docstring); returns a JSON-ready dict."""
-    from riskdr_core.sharding import rollout_mesh
+    from riskdr_core.spc.sharding import rollout_mesh
 
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
@@ -323,7 +323,7 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
 
 _MARK = "@@riskdr-bench@@"
 _CHILD = ("import json, sys\n"
-          "from riskdr_core.bench import measure\n"
+          "from riskdr_core.tools.bench import measure\n"
           "kw = json.loads(sys.argv[1])\n"
           f"print({_MARK!r} + json.dumps(measure(**kw)), flush=True)\n")
 

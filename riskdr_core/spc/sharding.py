@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from riskdr_core.rollout import Rollout
+from riskdr_core.spc.rollout import Rollout
 
 TAPE_AXIS = "tapes"
 """The mesh axis the tapes are split over."""

@@ -164,8 +164,8 @@ def _paired_table(out: Path) -> tuple[str | None, str]:
 def _videos(results: Any, log: Callable[[str], None]) -> tuple[list[dict[str, Any]], str]:
     """Best and worst seed (by time-averaged cost) of each cell, re-simulated and rendered
     headless to an animated GIF; ``([], note)`` when no GL is available."""
-    from riskdr_core import render
-    from riskdr_core.runner import run_episode
+    from riskdr_core.experiment import render
+    from riskdr_core.experiment.runner import run_episode
 
     strips: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -238,7 +238,7 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     Raises:
       ConfigError: not a study results directory, or ``out`` is a directory.
     """
-    from riskdr_core.results import atomic_write_text
+    from riskdr_core.experiment.results import atomic_write_text
 
     path = Path(out) if out is not None else Path(results_dir) / "report.html"
     if path.is_dir():

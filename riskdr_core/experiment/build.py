@@ -1,7 +1,7 @@
-"""From a :class:`~riskdr_core.config.RunConfig` to a ready planner / episode.
+"""From a :class:`~riskdr_core.experiment.config.RunConfig` to a ready planner / episode.
 
 Only the plugins a config names are imported. Plugins are built once per distinct config;
-float hyper-parameters end up in :class:`~riskdr_core.planner.PlannerParams`, so configs that
+float hyper-parameters end up in :class:`~riskdr_core.spc.planner.PlannerParams`, so configs that
 differ only in floats (and in the risk operator, via the planner's risk bank) share one
 compiled episode: see :func:`static_key`.
 """
@@ -17,17 +17,17 @@ import jax
 import jax.numpy as jnp
 
 from riskdr_core import registry
-from riskdr_core.config import PluginRef, RunConfig
-from riskdr_core.episode import Episode, EpisodeSpec, make_episode, theta_fields
+from riskdr_core.episode.core import Episode, EpisodeSpec, make_episode, theta_fields
 from riskdr_core.errors import ConfigError
-from riskdr_core.planner import (
+from riskdr_core.experiment.config import PluginRef, RunConfig
+from riskdr_core.protocols import Backend, DomainSampler, RiskOperator, SPCAlgorithm, Task
+from riskdr_core.spc.planner import (
     Planner,
     PlannerParams,
     PlannerSpec,
     control_limits,
     make_planner,
 )
-from riskdr_core.protocols import Backend, DomainSampler, RiskOperator, SPCAlgorithm, Task
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,7 +129,7 @@ def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Componen
     """The planner and its native planner ``MjModel``.
 
     With ``planner.shard_rollouts`` the rollouts of each replan are split over the first
-    ``devices`` local devices (None: all; :func:`riskdr_core.sharding.shard_rollout`).
+    ``devices`` local devices (None: all; :func:`riskdr_core.spc.sharding.shard_rollout`).
     """
     check_shard_rollouts(cfg, comps.backend)
     spec = planner_spec(cfg)
@@ -139,7 +139,7 @@ def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Componen
     fields = theta_fields(comps.sampler, mj_model)
     rollout = comps.backend.make_rollout(comps.task, mj_model, fields)
     if cfg.planner.shard_rollouts:
-        from riskdr_core.sharding import shard_rollout, tape_mesh
+        from riskdr_core.spc.sharding import shard_rollout, tape_mesh
 
         rollout = shard_rollout(rollout, tape_mesh(devices))
     try:
@@ -151,11 +151,11 @@ def build_planner(cfg: RunConfig, risks: Sequence[RiskOperator], comps: Componen
 
 def build_episode(cfg: RunConfig, risks: Sequence[RiskOperator] | None = None,
                   comps: Components | None = None, devices: int | None = None) -> Episode:
-    """The :class:`~riskdr_core.episode.Episode` of ``cfg``, for any backend.
+    """The :class:`~riskdr_core.episode.core.Episode` of ``cfg``, for any backend.
 
     The backend picks the path: a jittable one (``mjx``, ``warp``) gives a
-    :class:`~riskdr_core.episode.JaxEpisode` (``compiled_run()`` is ``jax.jit(run)``), a host
-    one (``mujoco``) a :class:`~riskdr_core.host_episode.HostEpisode`. The risk bank
+    :class:`~riskdr_core.episode.core.JaxEpisode` (``compiled_run()`` is ``jax.jit(run)``), a host
+    one (``mujoco``) a :class:`~riskdr_core.episode.host.HostEpisode`. The risk bank
     defaults to ``(cfg.risk,)``; ``comps`` reuses already loaded plugins; ``devices``: how
     many local devices ``planner.shard_rollouts`` splits the rollouts over (None: all).
     """
@@ -165,7 +165,7 @@ def build_episode(cfg: RunConfig, risks: Sequence[RiskOperator] | None = None,
     espec = episode_spec(cfg)
     exec_mj = _model(comps.task, espec.exec_dt)
     if not planner.rollout.jittable:
-        from riskdr_core.host_episode import make_host_episode
+        from riskdr_core.episode.host import make_host_episode
 
         return make_host_episode(planner, comps.sampler, espec, mj_model, exec_mj)
     from mujoco import mjx

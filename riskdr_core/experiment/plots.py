@@ -25,7 +25,7 @@ def save(fig, stem: Path) -> list[Path]:
     """
     import io
 
-    from riskdr_core.results import atomic_write_bytes
+    from riskdr_core.experiment.results import atomic_write_bytes
 
     stem = Path(stem)
     out = []

@@ -78,7 +78,7 @@ class Landscape:
 
 def _risk(spec: Any) -> tuple[str, Any]:
     from riskdr_core import registry
-    from riskdr_core.grid import format_plugin_spec, parse_plugin_spec
+    from riskdr_core.experiment.grid import format_plugin_spec, parse_plugin_spec
     from riskdr_core.protocols import RiskOperator
 
     if isinstance(spec, RiskOperator):
@@ -180,8 +180,8 @@ def write_landscape(result: Landscape, out_dir: str | Path) -> list[Path]:
     import csv
     import io
 
-    from riskdr_core import plots
-    from riskdr_core.results import atomic_write_json, atomic_write_text, prepare_out_dir
+    from riskdr_core.experiment import plots
+    from riskdr_core.experiment.results import atomic_write_json, atomic_write_text, prepare_out_dir
 
     out = prepare_out_dir(out_dir)
     names = list(result.aggregates)

@@ -4,7 +4,7 @@ The run directory holds::
 
     config.json        resolved config (every default filled in) + plugin versions
     trajectory.npz     per replan: time, qpos, ctrl, cost, errors, planner diagnostics
-    metrics.json       trial metrics (riskdr_core.metrics) and planning time per replan
+    metrics.json       trial metrics (riskdr_core.episode.metrics) and planning time per replan
     errors.png/.pdf    block position / orientation error over time
     episode.mp4        headless rendering (skipped with a one-line note if no GL)
 """
@@ -22,10 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from riskdr_core import build, metrics
-from riskdr_core.config import RunConfig
-from riskdr_core.episode import EpisodeResult, StepRecord
-from riskdr_core.results import atomic_write_json, environment, prepare_out_dir
+from riskdr_core.episode import metrics
+from riskdr_core.episode.core import EpisodeResult, StepRecord
+from riskdr_core.experiment import build
+from riskdr_core.experiment.config import RunConfig
+from riskdr_core.experiment.results import atomic_write_json, environment, prepare_out_dir
 
 
 @dataclass
@@ -74,7 +75,7 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     setup = episode.setup(key)
     carry = episode.init_carry(setup, params)
     if episode.jittable:  # planner.shard_rollouts: inputs on every device of its mesh
-        from riskdr_core.sharding import replicate, rollout_mesh
+        from riskdr_core.spc.sharding import replicate, rollout_mesh
 
         mesh = rollout_mesh(episode.planner.rollout)
         params, setup, carry = replicate((params, setup, carry), mesh)
@@ -131,8 +132,7 @@ def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: boo
 def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
                   log: Callable[[str], None] = print) -> None:
     """Write config, trajectory, metrics, the error plot and (optionally) the video."""
-    from riskdr_core import plots
-
+    from riskdr_core.experiment import plots
     out = run.out_dir
     assert out is not None
     cfg = run.config
@@ -156,8 +156,7 @@ def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
     plots.error_plot(traj["time"], traj["position_error"], traj["orientation_error"],
                      out / "errors")
     if video:
-        from riskdr_core import render
-
+        from riskdr_core.experiment import render
         fps = round(1.0 / period)
         msg = render.render_video(cfg.task.name, cfg.task.config, traj["qpos"],
                                   out / "episode.mp4", fps=fps)
@@ -167,7 +166,7 @@ def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
 
 def load_config(path: str | None, overrides: list[str], flags: dict[str, Any]) -> RunConfig:
     """A :class:`RunConfig` from an optional file, CLI flags (non-None) and ``--set`` items."""
-    from riskdr_core.config import apply_overrides, read_file, validate_run
+    from riskdr_core.experiment.config import apply_overrides, read_file, validate_run
 
     data: dict[str, Any] = read_file(path) if path else {}
     flag_items = [f"{k}={json.dumps(v) if not isinstance(v, str) else v}"
