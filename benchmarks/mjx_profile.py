@@ -245,7 +245,7 @@ def profile(samples: int, domains: int, repeats: int, horizon: float, knots: int
     tapes = bench.replan_tapes(planner, state, params, keys)
     fields = tuple(theta)
 
-    step = jax.jit(planner.step)
+    step = bench.jitted_replan(planner)
     run = jax.jit(rollout.run)
     propose = jax.jit(planner.propose)
     update = jax.jit(planner.update)
@@ -307,7 +307,7 @@ def profile(samples: int, domains: int, repeats: int, horizon: float, knots: int
         out["stages_ms"] = _stages(mjx, rollout, models, qpos, qvel, tapes[0], repeats)
     if hlo:
         out["hlo"] = {
-            "replan": _hlo_size(planner.step, state, params, models, qpos, qvel, keys[0]),
+            "replan": _hlo_size(step, state, params, models, qpos, qvel, keys[0]),
             "reference": _hlo_size(ref, mean0, theta, qpos, qvel, keys[0], tp),
             "floor": _hlo_size(floor, theta, tapes[0]),
             "rollout": _hlo_size(rollout.run, models, qpos, qvel, tapes[0], tp),

@@ -412,7 +412,7 @@ def main() -> None:
                          "fused_velocity": not args.no_fused_velocity,
                          "fused_position": not args.no_fused_position}, 1, task=args.task)
     planner = w["planner"]
-    engine = planner.rollout.run.engine
+    engine = planner.rollout.handle
     models = np.asarray(planner.rollout.prepare(w["theta"]))  # (R, P)
     state = planner.init(w["params"])
     keys = bench.call_keys(w["key"], 1)

@@ -273,9 +273,12 @@ def _cfg(backend: str, seconds: float = 0.1, domains: int = 2, iterations: int =
 
 @pytest.fixture(scope="module")
 def host_episode():
-    from riskdr_core.episode.host import build_host_episode
+    from riskdr_core.episode.host import HostEpisode
+    from riskdr_core.experiment import build
 
-    return build_host_episode(_cfg("mujoco"))
+    episode = build.build_episode(_cfg("mujoco"))
+    assert isinstance(episode, HostEpisode)
+    return episode
 
 
 def test_host_episode_runs_and_is_deterministic(host_episode):
@@ -327,11 +330,10 @@ def test_host_episode_seed_tree_and_chunk(host_episode):
 
 @pytest.mark.slow
 def test_host_episode_close_to_mjx_episode():
-    from riskdr_core.episode.host import build_host_episode
     from riskdr_core.experiment import build
 
     # a converged solve: at one iteration the backends' Newton steps differ (docs/pusht.md)
-    host = build_host_episode(_cfg("mujoco", seconds=0.2, iterations=4))
+    host = build.build_episode(_cfg("mujoco", seconds=0.2, iterations=4))
     mjx_ep = build.build_episode(_cfg("mjx", seconds=0.2, iterations=4))
     params = host.planner.default_params()
     keys = seed_keys([1])

@@ -11,7 +11,7 @@ import riskdr_core
 from riskdr_core.episode.core import seed_keys
 from riskdr_core.experiment import build
 from riskdr_core.experiment.config import validate_run
-from riskdr_core.spc.planner import aggregate
+from riskdr_core.spc.planner import aggregate, iteration_keys, replan_keys
 
 K, R = 8, 3
 SMALL = {
@@ -35,7 +35,9 @@ def jitted_step(episode):
 
     def step(state, params, models, qpos, qvel, key):
         traces.append(1)
-        return episode.planner.step(state, params, models, qpos, qvel, key)
+        planner = episode.planner
+        keys = iteration_keys(key, planner.spec.iterations)
+        return planner.step(state, params, planner.evaluator(models, qpos, qvel, params), keys)
 
     fn = jax.jit(step)
     fn.traces = traces
@@ -179,3 +181,58 @@ def test_nominal_planning_r0():
     model = ep.planner_model
     for k, v in setup.theta_domains.items():
         np.testing.assert_array_equal(v[0], np.asarray(getattr(model, k)))
+
+
+def test_one_replan_loop_jitted_host_and_traced_paths_agree(episode, setup):
+    """The jitted path (the backend's rollout traced inside jit), the host path (jitted
+    stages around a host call) and the viewer's traced path (a recording rollout stage) run
+    the one loop, Planner.step, with one key schedule: same samples, same tape."""
+    from dataclasses import replace
+
+    from riskdr_core.episode.core import Carry
+    from riskdr_core.episode.host import host_plan_step
+    from riskdr_core.tools.traces import Tracer
+
+    planner = replace(episode.planner, spec=replace(episode.planner.spec, iterations=2))
+    params = planner.default_params(risk_index=1)
+    state0 = planner.init(params)
+    models = planner.rollout.prepare(setup.theta_domains)
+    carry_key = jax.random.PRNGKey(7)
+    _, keys = replan_keys(carry_key, planner.spec.iterations)
+
+    def jitted(state, params, models, qpos, qvel, keys):
+        return planner.step(state, params, planner.evaluator(models, qpos, qvel, params), keys)
+
+    s_jit, i_jit = jax.jit(jitted)(state0, params, models, setup.qpos0, setup.qvel0, keys)
+
+    run = jax.jit(planner.rollout.run)  # the same physics, called from the host
+    host_rollout = riskdr_core.Rollout(model=planner.rollout.model,
+                                       prepare=planner.rollout.prepare,
+                                       run=lambda *a: run(*a), jittable=False)
+    host_planner = replace(planner, rollout=host_rollout)
+    s_host, i_host = host_plan_step(host_planner, state0, params, models,
+                                    np.asarray(setup.qpos0), np.asarray(setup.qvel0), keys)
+
+    traced_episode = replace(episode, planner=planner)
+    data = traced_episode.init_carry(setup, params).data
+    traces = Tracer(traced_episode)(Carry(data, state0, carry_key), params, setup)
+
+    np.testing.assert_allclose(s_host.mean, s_jit.mean, rtol=1e-6, atol=1e-7)
+    assert int(i_host.best_index) == int(i_jit.best_index) == traces.chosen
+    np.testing.assert_allclose(i_host.costs, i_jit.costs, rtol=1e-5)
+    np.testing.assert_allclose(traces.costs, np.asarray(i_jit.costs), rtol=1e-5)
+    assert int(i_host.nonfinite) == int(i_jit.nonfinite)
+
+
+def test_step_keeps_the_0_2_signature_with_a_warning(episode, setup):
+    planner = episode.planner
+    params = planner.default_params()
+    models = planner.rollout.prepare(setup.theta_domains)
+    state0 = planner.init(params)
+    key = jax.random.PRNGKey(3)
+    with pytest.warns(DeprecationWarning, match="Planner.step"):
+        old = planner.step(state0, params, models, setup.qpos0, setup.qvel0, key)
+    new = planner.step(state0, params, planner.evaluator(models, setup.qpos0, setup.qvel0,
+                                                         params),
+                       iteration_keys(key, planner.spec.iterations))
+    np.testing.assert_array_equal(old[0].mean, new[0].mean)

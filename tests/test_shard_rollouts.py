@@ -107,7 +107,7 @@ for shard in (False, True):
     step = jax.vmap(planner.step, in_axes=(None, None, None, None, None, 0))
     _, info = jax.jit(step)(state, params, models, qpos, qvel,
                             jax.random.split(jax.random.PRNGKey(3), 2))
-    engine = planner.rollout.run.engine
+    engine = planner.rollout.handle
     out[str(shard)] = {"costs": np.asarray(info.costs).tolist(),
                        "worlds": sorted({w for _, w, _ in engine._cache})}
 print("RESULT" + json.dumps(out))

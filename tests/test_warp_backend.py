@@ -90,14 +90,14 @@ def test_warp_physics_records_states_before_each_step(pusht4, rollouts, inputs):
     model = pusht4[2]
     warp_ro = rollouts[1]
     qpos, qvel, u, theta = inputs
-    qs, vs = jax.jit(warp_ro.run.physics)(warp_ro.prepare(theta), qpos, qvel, u)
+    qs, vs = jax.jit(warp_ro.physics)(warp_ro.prepare(theta), qpos, qvel, u)
     assert qs.shape == (K, R, H + 1, model.nq) and vs.shape == (K, R, H + 1, model.nv)
     np.testing.assert_allclose(qs[:, :, 0], np.broadcast_to(qpos, (K, R, model.nq)))
     # nominal domain against MuJoCo C, step by step (float32 vs float64)
     from riskdr_core.spc.domains import nominal_theta
 
     nominal = warp_ro.prepare(nominal_theta(model, pusht4[3]))
-    q1, _ = jax.jit(warp_ro.run.physics)(nominal, qpos, qvel, u[:1])
+    q1, _ = jax.jit(warp_ro.physics)(nominal, qpos, qvel, u[:1])
     d = mujoco.MjData(model)
     d.qpos[:] = np.asarray(qpos)
     for t in range(H):
@@ -141,8 +141,8 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht4, rollouts, inputs):
     fixed = make_warp_rollout(task, model, fields, WarpConfig(
         opt={"graph_conditional": False, "ls_iterations": 5}))
     models = fixed.prepare(theta)
-    q1, v1 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)
-    mjw_model = fixed.run.engine.buffers(K * R, H, "cpu").model
+    q1, v1 = jax.jit(fixed.physics)(models, qpos, qvel, u)
+    mjw_model = fixed.handle.buffers(K * R, H, "cpu").model
     opt = mjw_model.opt
     assert opt.graph_conditional is False and opt.ls_iterations == 5
     # camera and light poses are skipped (they never reach the recorded states)
@@ -152,12 +152,12 @@ def test_warp_opt_overrides_reach_the_rollout_model(pusht4, rollouts, inputs):
 
     assert not model.dof_frictionloss.any()
     assert opt.disableflags & int(mjw.DisableBit.FRICTIONLOSS)
-    fixed.run.engine.clear()  # frees every cached size; the next call rebuilds it
-    assert not fixed.run.engine._cache
-    q2, _v2 = jax.jit(fixed.run.physics)(models, qpos, qvel, u)
+    fixed.handle.clear()  # frees every cached size; the next call rebuilds it
+    assert not fixed.handle._cache
+    q2, _v2 = jax.jit(fixed.physics)(models, qpos, qvel, u)
     np.testing.assert_array_equal(q2, q1)
     # converged worlds skip the remaining iterations either way: the same physics
-    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    q0, v0 = jax.jit(rollouts[1].physics)(rollouts[1].prepare(theta), qpos, qvel, u)
     assert float(jnp.max(jnp.abs(q1 - q0))) < 1e-3
     assert float(jnp.max(jnp.abs(v1 - v0))) < 1e-2
     for bad, match in (({"nope": 1}, "opt.nope.*allowed: .*iterations"),
@@ -175,10 +175,10 @@ def test_warp_streams_split_worlds_without_changing_physics(pusht4, rollouts, in
     task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
     split = make_warp_rollout(task, model, fields, WarpConfig(streams=4))
-    q1, v1 = jax.jit(split.run.physics)(split.prepare(theta), qpos, qvel, u)
-    groups = split.run.engine.buffers(K * R, H, "cpu").groups
+    q1, v1 = jax.jit(split.physics)(split.prepare(theta), qpos, qvel, u)
+    groups = split.handle.buffers(K * R, H, "cpu").groups
     assert [g.rows.stop - g.rows.start for g in groups] == [5, 5, 4, 4]  # 18 worlds
-    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    q0, v0 = jax.jit(rollouts[1].physics)(rollouts[1].prepare(theta), qpos, qvel, u)
     np.testing.assert_array_equal(q1, q0)  # worlds never interact: bit-identical
     np.testing.assert_array_equal(v1, v0)
     for W in (1, 5, 18, 2048):
@@ -201,9 +201,9 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht4, rollouts, inputs):
     task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
     full = make_warp_rollout(task, model, fields, WarpConfig(prune=False))
-    assert not full.run.engine.pruned
-    q1, v1 = jax.jit(full.run.physics)(full.prepare(theta), qpos, qvel, u)
-    pruned = rollouts[1].run.engine.pruned
+    assert not full.handle.pruned
+    q1, v1 = jax.jit(full.physics)(full.prepare(theta), qpos, qvel, u)
+    pruned = rollouts[1].handle.pruned
     keys = {key for _, key in pruned}
     assert keys == {"_gravity_force__locals__kernel", "_apply_ft",
                     "_qfrc_actuator_gravcomp_limits", "_next_activation",
@@ -214,12 +214,12 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht4, rollouts, inputs):
     floor = rd.load("tasks", "pusht_floor").make_model(0.01)
     assert ("mujoco_warp._src.derivative", "_qderiv_tendon_damping") in prunable_kernels(
         floor, ())
-    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    q0, v0 = jax.jit(rollouts[1].physics)(rollouts[1].prepare(theta), qpos, qvel, u)
     np.testing.assert_array_equal(q0, q1)  # skipped launches change nothing, bit for bit
     np.testing.assert_array_equal(v0, v1)
     # every pruned key names a kernel that MuJoCo Warp really launches once per step (an
     # upstream rename would otherwise make pruning silently do nothing)
-    engine = rollouts[1].run.engine
+    engine = rollouts[1].handle
     b = engine.buffers(K * R, H, "cpu")
     g = b.groups[0]
     # the memsets of arrays nothing writes any more are skipped too, each once per step
@@ -234,7 +234,7 @@ def test_warp_pruned_kernels_do_nothing_for_the_model(pusht4, rollouts, inputs):
 
     assert wp.launch is f._launch  # the filter is gone after the call
     assert wp.array.zero_ is f._zero
-    assert not full.run.engine.buffers(K * R, H, "cpu").groups[0].zeroed
+    assert not full.handle.buffers(K * R, H, "cpu").groups[0].zeroed
     # a model that has the term keeps its kernel; so does one that randomizes it
     import copy
 
@@ -265,12 +265,12 @@ def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht4, rollouts, in
 
     task, _, model, fields = pusht4
     qpos, qvel, u, theta = inputs
-    engine = rollouts[1].run.engine  # the default: fused where the model allows it
+    engine = rollouts[1].handle  # the default: fused where the model allows it
     upstream = make_warp_rollout(task, model, fields, WarpConfig(fused_solver=False))
-    q1, v1 = jax.jit(upstream.run.physics)(upstream.prepare(theta), qpos, qvel, u)
-    q0, v0 = jax.jit(rollouts[1].run.physics)(rollouts[1].prepare(theta), qpos, qvel, u)
+    q1, v1 = jax.jit(upstream.physics)(upstream.prepare(theta), qpos, qvel, u)
+    q0, v0 = jax.jit(rollouts[1].physics)(rollouts[1].prepare(theta), qpos, qvel, u)
     assert engine.fused_solver_reason is None
-    assert upstream.run.engine.fused_solver_reason == "turned off"
+    assert upstream.handle.fused_solver_reason == "turned off"
     # the same Newton method to the same tolerance: the states agree far below the
     # planner's noise (observed at 4 iterations over 15 steps of pushing: qpos ~1e-6,
     # qvel up to 1.4e-3 in one yaw rate, where the two stop iterating differently)
@@ -279,9 +279,9 @@ def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht4, rollouts, in
     # the paper's single iteration: the fused solver applies and takes the same step
     one = {f: make_warp_rollout(pusht[0], pusht[2], pusht[3], WarpConfig(fused_solver=f))
            for f in (True, False)}
-    assert one[True].run.engine.fused_solver_reason is None
+    assert one[True].handle.fused_solver_reason is None
     th1 = pusht[1].sample(jax.random.PRNGKey(3), pusht[2], R)
-    (qa, va), (qb, vb) = (jax.jit(r.run.physics)(r.prepare(th1), qpos, qvel, u)
+    (qa, va), (qb, vb) = (jax.jit(r.physics)(r.prepare(th1), qpos, qvel, u)
                           for r in one.values())
     assert float(jnp.max(jnp.abs(qa - qb))) < 1e-4
     assert float(jnp.max(jnp.abs(va - vb))) < 1e-3
@@ -310,9 +310,9 @@ def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht4, rollouts, in
     assert mjw_solver.solve is f._solve  # restored on exit
     # a model it does not support keeps MuJoCo Warp's solver, with the reason
     cg = make_warp_rollout(task, model, fields, WarpConfig(opt={"solver": 1}))
-    q2, _ = jax.jit(cg.run.physics)(cg.prepare(theta), qpos, qvel, u)
-    assert "Newton" in cg.run.engine.fused_solver_reason
-    assert cg.run.engine.buffers(K * R, H, "cpu").groups[0].solve is None
+    q2, _ = jax.jit(cg.physics)(cg.prepare(theta), qpos, qvel, u)
+    assert "Newton" in cg.handle.fused_solver_reason
+    assert cg.handle.buffers(K * R, H, "cpu").groups[0].solve is None
     assert bool(jnp.isfinite(q2).all())  # CG's own physics (6 iterations: not Newton's)
 
 
@@ -393,19 +393,19 @@ def test_warp_patches_guard_falls_back_on_untested_versions(pusht, rollouts, inp
     qpos, qvel, u, theta = inputs
     assert warp_engine.installed_version() in warp_engine.TESTED_MUJOCO_WARP
     assert warp_engine.patches_unsupported() is None
-    assert rollouts[1].run.engine.pruned  # the tested version: patches on
+    assert rollouts[1].handle.pruned  # the tested version: patches on
     monkeypatch.setattr(warp_engine, "installed_version", lambda: "99.0.0")
     monkeypatch.setattr(warp_engine, "_WARNED", set())
     with pytest.warns(RuntimeWarning, match=r"mujoco-warp 99\.0\.0 is not a version"):
         guarded = make_warp_rollout(task, model, fields)
-    engine = guarded.run.engine
+    engine = guarded.handle
     assert not engine.pruned and not engine.prune and not engine.fused_solver
     assert "99.0.0" in engine.fused_solver_reason
     b = engine.buffers(K * R, H, "cpu")
     assert all(g.solve is None and not g.zeroed for g in b.groups)
     plain = make_warp_rollout(task, model, fields, WarpConfig(prune=False, fused_solver=False))
-    q0, v0 = jax.jit(guarded.run.physics)(guarded.prepare(theta), qpos, qvel, u)
-    q1, v1 = jax.jit(plain.run.physics)(plain.prepare(theta), qpos, qvel, u)
+    q0, v0 = jax.jit(guarded.physics)(guarded.prepare(theta), qpos, qvel, u)
+    q1, v1 = jax.jit(plain.physics)(plain.prepare(theta), qpos, qvel, u)
     np.testing.assert_array_equal(np.asarray(q0), np.asarray(q1))
     np.testing.assert_array_equal(np.asarray(v0), np.asarray(v1))
     assert bool(jnp.isfinite(q0).all())
@@ -470,7 +470,7 @@ def test_auto_turns_the_fused_smooth_stages_off_for_larger_models(monkeypatch):
     assert WarpConfig().fused_tail == "auto" and big.nv > AUTO_FUSED_MAX_NV
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        auto = make_warp_rollout(cube, big, (), WarpConfig(warm=False)).run.engine
+        auto = make_warp_rollout(cube, big, (), WarpConfig(warm=False)).handle
         again = WarpEngine(big, (), 8, 64, graph=False, fused_tail="auto")
     notes = [str(w.message) for w in caught if "stage(s) are off" in str(w.message)]
     assert len(notes) == 2 and f"nv = {big.nv} > {AUTO_FUSED_MAX_NV}" in notes[0], notes
@@ -481,13 +481,13 @@ def test_auto_turns_the_fused_smooth_stages_off_for_larger_models(monkeypatch):
     assert all(getattr(auto, s + "_reason") == auto.auto_reason for s in stages)
     assert again.fused_tail_reason == again.auto_reason and again.fused_position
     forced = make_warp_rollout(cube, big, (), WarpConfig(
-        warm=False, fused_position=True, fused_velocity=True, fused_tail=True)).run.engine
+        warm=False, fused_position=True, fused_velocity=True, fused_tail=True)).handle
     assert all(getattr(forced, s) for s in stages) and forced.auto_reason is None
     pusht = registry.load("tasks", "pusht")
-    small = make_warp_rollout(pusht, pusht.make_model(), (), WarpConfig(warm=False)).run.engine
+    small = make_warp_rollout(pusht, pusht.make_model(), (), WarpConfig(warm=False)).handle
     assert all(getattr(small, s) for s in stages) and small.auto_reason is None
     off = make_warp_rollout(pusht, pusht.make_model(), (), WarpConfig(
-        warm=False, fused_tail=False)).run.engine
+        warm=False, fused_tail=False)).handle
     assert off.fused_tail_reason == "turned off" and off.fused_position
     with pytest.raises(ValueError, match="fused_tail must be true, false or 'auto'"):
         WarpEngine(big, (), 8, 64, fused_tail="sometimes")

@@ -68,8 +68,6 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
         batched, _ = batch_model(model, theta)
         return batched
 
-    axes = jax.tree.map(lambda _: None, model).replace(**{k: 0 for k in fields})
-
     def single(theta_r: dict[str, jax.Array], qpos: jax.Array, qvel: jax.Array,
                controls: jax.Array, task_params: Any) -> tuple[jax.Array, jax.Array]:
         m = model.replace(**theta_r)  # the nominal model's constants, one domain's fields
@@ -93,7 +91,24 @@ def make_mjx_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
         return over_worlds(lambda th, u: single(th, qpos, qvel, u, task_params), theta,
                            controls, max_worlds if jax.default_backend() == "cpu" else None)
 
-    return Rollout(model=model, prepare=prepare, in_axes=axes, run=run, jittable=True)
+    def final_qpos(theta_r: dict[str, jax.Array], qpos: jax.Array, qvel: jax.Array,
+                   controls: jax.Array) -> jax.Array:
+        m = model.replace(**theta_r)
+
+        def body(d: Any, u: jax.Array) -> tuple[Any, None]:
+            return mjx.step(m, d.replace(ctrl=u)), None
+
+        d, _ = jax.lax.scan(body, data0.replace(qpos=qpos, qvel=qvel), controls)
+        return d.qpos
+
+    def physics(models: Any, qpos: jax.Array, qvel: jax.Array, controls: jax.Array
+                ) -> jax.Array:
+        """``run``'s physics without the costs: the final ``qpos`` ``(K, R, nq)``."""
+        theta = {k: getattr(models, k) for k in fields}
+        return over_worlds(lambda th, u: final_qpos(th, qpos, qvel, u), theta, controls,
+                           max_worlds if jax.default_backend() == "cpu" else None)
+
+    return Rollout(model=model, prepare=prepare, run=run, jittable=True, physics=physics)
 
 
 class MJXConfig(PluginConfig):

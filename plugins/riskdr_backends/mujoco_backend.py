@@ -11,10 +11,11 @@ Rollouts that diverge (MuJoCo resets the data and warns; ``mujoco.rollout`` then
 advancing time) get NaN costs from the first bad step on, like MJX's NaNs, so the planner
 ranks them last.
 
-The rollout's ``run`` is a :class:`HostRun` object; besides the protocol's
-``run(models, qpos, qvel, controls, task_params)`` it offers :meth:`HostRun.run_many`,
-which rolls out several seeds' batches in one call (used by the host episode), and
-:meth:`HostRun.physics`, the bare physics of one call without costs (the benchmark's floor).
+The rollout's stepper is a :class:`HostRun` (a :class:`riskdr_core.HostStepper`): besides
+the protocol's ``run(models, qpos, qvel, controls, task_params)`` it offers
+:meth:`HostRun.run_many`, which rolls out several seeds' batches in one call (used by the
+host episode), and :meth:`HostRun.physics`, the bare physics of one call without costs (the
+benchmark's floor); :meth:`riskdr_core.Rollout.host` puts them in the rollout's record.
 """
 
 from __future__ import annotations
@@ -250,8 +251,7 @@ def make_mujoco_rollout(task: Any, mj_model: Any, fields: tuple[str, ...], *,
         if not hasattr(mj_model, f):
             raise KeyError(f"model has no field {f!r}")
     run = HostRun(task, mj_model, nthread=nthread, chunk_size=chunk_size)
-    return Rollout(model=mj_model, prepare=run.prepare, in_axes=None, run=run,
-                   jittable=False)
+    return Rollout.host(mj_model, run.prepare, run)
 
 
 class MujocoConfig(PluginConfig):

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
+from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV
 from riskdr_core import Backend, ConfigError, PluginConfig, Rollout, costs_from_states, plugin
 
 INSTALL_HINT = 'pip install "riskdr[warp]"  (warp-lang and mujoco-warp)'
@@ -43,13 +44,6 @@ def _engine_module() -> Any:
     return warp_engine
 
 
-#: ``"auto"`` turns the fused smooth-dynamics stages (position, velocity, tail) on up to this
-#: many dofs. Each runs one thread per world through the model's bodies and dofs in
-#: sequence, where MuJoCo Warp's kernels spread them over more threads. On an H200 they
-#: are faster at nv = 5 (pusht: 13.9 against 14.9 ms per R = 16 replan; pivot: 15.8
-#: against 18.6 ms) and slower at nv = 15 (cube_rotate: 47.4 against 38.2 ms; R = 64: 55.0
-#: against 45.8 ms). Between the two sizes it is not measured.
-AUTO_FUSED_MAX_NV = 8
 
 
 class WarpConfig(PluginConfig):
@@ -210,9 +204,9 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
 
     ``prepare(theta)`` packs the ``R`` domains into ``(R, P)`` float32; ``run(models, qpos,
     qvel, controls (K, H, nu), task_params)`` returns running costs ``(K, R, H)`` and
-    terminal costs ``(K, R)``. ``run.physics(models, qpos, qvel, controls)`` is the bare
+    terminal costs ``(K, R)``. ``physics(models, qpos, qvel, controls)`` is the bare
     physics of the same call (states ``(K, R, H + 1, nq)``, ``(K, R, H + 1, nv)``), the
-    benchmark's floor.
+    benchmark's floor; ``handle`` is the :class:`~riskdr_backends.warp_engine.WarpEngine`.
     """
     from mujoco import mjx
 
@@ -264,16 +258,14 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
         R = models.shape[0]
         return running.reshape(K, R, H), terminal.reshape(K, R)
 
-    run.physics = physics  # type: ignore[attr-defined]
-    run.engine = engine  # type: ignore[attr-defined]
     def describe() -> dict[str, Any]:
         """Each fused part: True where it runs, else why not (set once a rollout ran or
         was warmed)."""
         return {part: getattr(engine, part + "_reason") or True
                 for part in ("fused_solver", "fused_position", "fused_velocity", "fused_tail")}
 
-    return Rollout(model=model, prepare=prepare, in_axes=None, run=run, jittable=True,
-                   describe=describe)
+    return Rollout(model=model, prepare=prepare, run=run, jittable=True, physics=physics,
+                   describe=describe, handle=engine)
 
 
 @plugin(WarpConfig, summary="MuJoCo Warp: jittable rollouts, one CUDA graph per rollout "

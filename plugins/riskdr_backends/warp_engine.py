@@ -46,7 +46,7 @@ import mujoco_warp as mjw
 import numpy as np
 import warp as wp
 
-from riskdr_backends.warp_backend import AUTO_FUSED_MAX_NV
+from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV
 
 wp.config.quiet = True
 
@@ -472,7 +472,7 @@ class WarpEngine:
         rounding.
 
     ``fused_tail``, ``fused_velocity`` and ``fused_position`` may be ``"auto"``: on where the
-    model has at most :data:`~riskdr_backends.warp_backend.AUTO_FUSED_MAX_NV` dofs
+    model has at most :data:`~riskdr_backends.warp_auto.AUTO_FUSED_MAX_NV` dofs
     (:attr:`auto_reason` says why not).
     """
 

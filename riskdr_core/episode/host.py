@@ -6,9 +6,10 @@ jitted path's seed tree (:func:`~riskdr_core.episode.core.seed_setup`: same init
 model and domains for a seed), replan schedule and per-replan step
 (:func:`~riskdr_core.episode.core.after_plan`), but runs the physics on the host:
 
-* each planner iteration is jitted ``planner.propose`` → one ``mujoco.rollout`` call for all
-  ``K × R`` rollouts → jitted ``planner.update`` (:func:`host_plan_step`, which mirrors
-  ``Planner.step``, keys included);
+* each replan is :meth:`~riskdr_core.spc.planner.Planner.step`, the one replan loop, with
+  jitted stages (:func:`host_stages`) and a host call as its rollout stage
+  (:func:`host_evaluate`: one ``mujoco.rollout`` call for all ``K × R`` rollouts), with the
+  same key schedule (:func:`~riskdr_core.spc.planner.replan_keys`);
 * one replan period runs on the true model (the exec-timestep ``MjModel`` with θ* applied)
   with ``mujoco.mj_step``, controls from the tape on the exec grid as in the jitted path;
   MuJoCo's instability warnings (it resets the data on a bad acceleration, position or
@@ -46,133 +47,71 @@ from riskdr_core.episode.core import (
     step_record,
     theta_fields,
 )
-from riskdr_core.protocols import DomainSampler, RiskOperator, SPCState
+from riskdr_core.protocols import DomainSampler, SPCState
 from riskdr_core.spc import domains
-from riskdr_core.spc.planner import Planner, PlannerInfo, PlannerParams
+from riskdr_core.spc.planner import (
+    Evaluate,
+    Planner,
+    PlannerInfo,
+    PlannerParams,
+    PlannerStages,
+    replan_keys,
+)
+from riskdr_core.spc.rollout import Rollout
 
 # ---------------------------------------------------------------------- jitted planner parts
-_PLANNER_FNS: dict[int, tuple[Planner, dict[str, Any]]] = {}
+_STAGES: dict[int, tuple[Planner, dict[str, Any]]] = {}
 
 
-def planner_fns(planner: Planner) -> dict[str, Any]:
-    """Jitted pieces of a planner, built once per planner object.
+def host_stages(planner: Planner) -> dict[str, Any]:
+    """The jitted pieces a host loop runs :meth:`Planner.step` with, built once per planner.
 
-    * ``keys(key) -> (key, keys (iterations, 2))``: ``Episode.chunk``'s split followed by
-      ``Planner.step``'s; ``split(key) -> (iterations, 2)``: ``Planner.step``'s alone;
-    * ``propose``: the planner's;
-    * ``update(state, params, samples, running, terminal, nonfinite, all_bad)``: the
-      planner's, with the diagnostics of earlier iterations accumulated as in
-      ``Planner.step``;
-    * ``finish(state, params, samples, controls, q0, v0, traj, ok, nonfinite, all_bad)``:
-      for rollouts that offer ``states`` / ``cost_fn`` (the ``mujoco`` backend), costs and
-      update fused in one call;
-    * ``*_s``: the same ``vmap``-ed over seeds (params shared; ``finish_s`` computes all
-      seeds' costs at once).
+    * ``one``: :class:`~riskdr_core.spc.planner.PlannerStages` of jitted ``propose`` and
+      ``update``; ``seeds``: the same ``vmap``-ed over a leading seed axis (params shared);
+    * ``keys`` / ``keys_s``: :func:`~riskdr_core.spc.planner.replan_keys`, jitted (and
+      ``vmap``-ed over seeds).
     """
-    hit = _PLANNER_FNS.get(id(planner))
+    hit = _STAGES.get(id(planner))
     if hit is not None and hit[0] is planner:
         return hit[1]
     iters = planner.spec.iterations
 
-    def split(key: jax.Array) -> jax.Array:
-        return jax.random.split(key, iters)
-
     def keys(key: jax.Array) -> tuple[jax.Array, jax.Array]:
-        key, k_step = jax.random.split(key)
-        return key, split(k_step)
+        return replan_keys(key, iters)
 
-    def update(state: SPCState, params: PlannerParams, samples: jax.Array,
-               running: jax.Array, terminal: jax.Array, nonfinite: jax.Array,
-               all_bad: jax.Array) -> tuple[SPCState, PlannerInfo]:
-        state, info = planner.update(state, params, samples, running, terminal)
-        return state, info._replace(nonfinite=nonfinite + info.nonfinite,
-                                    all_nonfinite=all_bad | info.all_nonfinite)
-
-    def propose_nth(state: SPCState, params: PlannerParams, key: jax.Array, i: jax.Array
-                    ) -> tuple[jax.Array, jax.Array]:
-        # Planner.step's i-th iteration key, split inside the same call (one dispatch less)
-        return planner.propose(state, params, split(key)[i])
-
-    update_s = jax.vmap(update, in_axes=(0, None, 0, 0, 0, 0, 0))
-    fns = {"split": jax.jit(split), "keys": jax.jit(keys), "propose": jax.jit(planner.propose),
-           "propose_nth": jax.jit(propose_nth),
-           "update": jax.jit(update), "keys_s": jax.jit(jax.vmap(keys)),
-           "propose_s": jax.jit(jax.vmap(planner.propose, in_axes=(0, None, 0))),
-           "update_s": jax.jit(update_s)}
-    run = planner.rollout.run
-    cost_fn = getattr(run, "cost_fn", None)
-    if cost_fn is not None and hasattr(run, "states"):
-        def finish_s(state: SPCState, params: PlannerParams, samples: jax.Array,
-                     controls: jax.Array, q0: jax.Array, v0: jax.Array, traj: jax.Array,
-                     ok: jax.Array, nonfinite: jax.Array, all_bad: jax.Array
-                     ) -> tuple[SPCState, PlannerInfo]:
-            running, terminal = cost_fn(q0, v0, traj, ok, controls, params.task)
-            return update_s(state, params, samples, running, terminal, nonfinite, all_bad)
-
-        def finish(state: SPCState, params: PlannerParams, samples: jax.Array,
-                   controls: jax.Array, q0: jax.Array, v0: jax.Array, traj: jax.Array,
-                   ok: jax.Array, nonfinite: jax.Array, all_bad: jax.Array
-                   ) -> tuple[SPCState, PlannerInfo]:
-            running, terminal = cost_fn(q0[None], v0[None], traj, ok, controls[None],
-                                        params.task)
-            return update(state, params, samples, running[0], terminal[0], nonfinite,
-                          all_bad)
-
-        fns["finish"] = jax.jit(finish)
-        fns["finish_s"] = jax.jit(finish_s)
-    if len(_PLANNER_FNS) > 16:
-        _PLANNER_FNS.clear()
-    _PLANNER_FNS[id(planner)] = (planner, fns)  # keeps the planner alive: its id stays valid
+    fns = {"one": PlannerStages(jax.jit(planner.propose), jax.jit(planner.update)),
+           "seeds": PlannerStages(jax.jit(jax.vmap(planner.propose, in_axes=(0, None, 0))),
+                                  jax.jit(jax.vmap(planner.update,
+                                                   in_axes=(0, None, 0, 0, 0)))),
+           "keys": jax.jit(keys), "keys_s": jax.jit(jax.vmap(keys))}
+    if len(_STAGES) > 16:
+        _STAGES.clear()
+    _STAGES[id(planner)] = (planner, fns)  # keeps the planner alive: its id stays valid
     return fns
 
 
-def plan_iterations(planner: Planner, state: SPCState, params: PlannerParams,
-                    groups: Sequence[Any], qpos: np.ndarray, qvel: np.ndarray,
-                    keys: jax.Array, batched: bool, split: bool = False
-                    ) -> tuple[SPCState, PlannerInfo]:
-    """The iterations of one replan on a host rollout (``Planner.step``'s loop).
+def host_evaluate(rollout: Rollout, groups: Sequence[Any], qpos: np.ndarray,
+                  qvel: np.ndarray, task_params: Any, batched: bool) -> Evaluate:
+    """The host path's :class:`~riskdr_core.spc.planner.Evaluate`: one host call for the
+    tapes of one seed (``groups = [models]``, ``qpos (nq,)``, ``qvel (nv,)``), or, with
+    ``batched``, of every seed at once (``groups[s]``, ``qpos (S, nq)``, ``qvel (S, nv)``,
+    float64; :meth:`~riskdr_core.spc.rollout.Rollout.run_seeds`)."""
+    if not batched:
+        return lambda controls: rollout.run(groups[0], qpos, qvel, np.asarray(controls),
+                                            task_params)
+    return lambda controls: rollout.run_seeds(groups, qpos, qvel, np.asarray(controls),
+                                              task_params)
 
-    ``batched``: ``state`` and ``keys (S, iterations, 2)`` have a seed axis, ``groups`` holds
-    each seed's domain models and ``qpos (S, nq)`` / ``qvel (S, nv)`` (float64) the seeds'
-    states; all seeds' rollouts go into one call. Otherwise ``groups = [models]`` and
-    ``qpos (nq,)``, ``qvel (nv,)``, ``keys (iterations, 2)``, or, with ``split``, the key
-    that ``Planner.step`` would split into them (unbatched only).
-    """
-    fns = planner_fns(planner)
-    run = planner.rollout.run
-    sfx = "_s" if batched else ""
-    shape = (len(groups),) if batched else ()
-    nonfinite = np.zeros(shape, np.int32)
-    all_bad = np.zeros(shape, bool)
-    q32, v32 = np.asarray(qpos, np.float32), np.asarray(qvel, np.float32)
-    qs = np.asarray(qpos, np.float64).reshape(len(groups), -1)
-    vs = np.asarray(qvel, np.float64).reshape(len(groups), -1)
-    info = None
-    for i in range(planner.spec.iterations):
-        if split:
-            samples, controls = fns["propose_nth"](state, params, keys, np.int32(i))
-        else:
-            samples, controls = fns["propose" + sfx](state, params, keys[:, i] if batched
-                                                     else keys[i])
-        if "finish" in fns:
-            c = np.asarray(controls)
-            traj, ok = run.states(groups, qs, vs, c if batched else c[None])
-            state, info = fns["finish" + sfx](state, params, samples, controls, q32, v32,
-                                              traj, ok, nonfinite, all_bad)
-        else:
-            if not batched:
-                running, terminal = run(groups[0], qpos, qvel, controls, params.task)
-            elif hasattr(run, "run_many"):
-                running, terminal = run.run_many(groups, qs, vs, controls, params.task)
-            else:
-                outs = [run(groups[s], qs[s], vs[s], controls[s], params.task)
-                        for s in range(len(groups))]
-                running = jnp.stack([o[0] for o in outs])
-                terminal = jnp.stack([o[1] for o in outs])
-            state, info = fns["update" + sfx](state, params, samples, running, terminal,
-                                              nonfinite, all_bad)
-        nonfinite, all_bad = info.nonfinite, info.all_nonfinite
-    return state, info
+
+def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, models: Any,
+                   qpos: Any, qvel: Any, keys: jax.Array) -> tuple[SPCState, PlannerInfo]:
+    """:meth:`Planner.step` on a host rollout from ``(qpos, qvel)`` (float64) in the
+    domains ``models``, with jitted stages; ``keys (iterations, 2)`` as from
+    :func:`~riskdr_core.spc.planner.replan_keys`, so a jittable and a host backend see the
+    same samples."""
+    evaluate = host_evaluate(planner.rollout, [models], np.asarray(qpos, np.float64),
+                             np.asarray(qvel, np.float64), params.task, batched=False)
+    return planner.step(state, params, evaluate, keys, stages=host_stages(planner)["one"])
 
 
 def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[str, Any]:
@@ -192,17 +131,6 @@ def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict
     return {"post": jax.jit(post), "exec_cost": jax.jit(exec_cost),
             "post_s": jax.jit(jax.vmap(post, in_axes=(0, 0, 0, 0, None))),
             "exec_cost_s": jax.jit(jax.vmap(exec_cost, in_axes=(0, 0, 0, None)))}
-
-
-def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, models: Any,
-                   qpos: Any, qvel: Any, key: jax.Array) -> tuple[SPCState, PlannerInfo]:
-    """``Planner.step`` for a host rollout: jitted propose → host rollout → jitted update.
-
-    Same keys as ``Planner.step`` (``split(key, iterations)``), so a jittable and a host
-    backend see the same samples.
-    """
-    return plan_iterations(planner, state, params, [models], np.asarray(qpos, np.float64),
-                           np.asarray(qvel, np.float64), key, batched=False, split=True)
 
 
 # ----------------------------------------------------------------------------- divergence
@@ -240,7 +168,7 @@ class HostEpisode:
     def _fns(self) -> dict[str, Any]:
         fns = self._cache.get("fns")
         if fns is None:
-            fns = {**planner_fns(self.planner),
+            fns = {**host_stages(self.planner),
                    **_episode_fns(self.planner, self.exec_grid, self.spec.replan_period)}
             self._cache["fns"] = fns
         return fns
@@ -332,9 +260,8 @@ class HostEpisode:
         key, keys = fns["keys"](carry.key)
         qpos64, qvel64 = self._qpos_qvel(carry.data)
         qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
-        state, info = plan_iterations(self.planner, carry.state, params,
-                                      [self.domain_models(setup)], qpos64, qvel64, keys,
-                                      batched=False)
+        state, info = host_plan_step(self.planner, carry.state, params,
+                                     self.domain_models(setup), qpos64, qvel64, keys)
         new_state, u, errors, best = fns["post"](state, info, qpos, qvel, params)
         u64 = np.asarray(u, np.float64)
         data, qs, vs, bad = self._execute(setup, carry.data, u64)
@@ -342,6 +269,11 @@ class HostEpisode:
                                 u, params.task)
         record = step_record(cost, errors, qpos, u, best, info, np.bool_(bad))
         return Carry(data, new_state, key), record
+
+    def executed_state(self, carry: Carry) -> tuple[np.ndarray, np.ndarray]:
+        """The executed state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
+        qpos, qvel = self._qpos_qvel(carry.data)
+        return np.array(qpos), np.array(qvel)
 
     def final_qpos(self, carry: Carry) -> jax.Array:
         """The executed state's positions at the end of a carry ``(nq,)`` (float32)."""
@@ -371,8 +303,9 @@ class HostEpisode:
             qpos64 = np.stack([q for q, _ in qv])
             qvel64 = np.stack([v for _, v in qv])
             qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
-            state, info = plan_iterations(self.planner, state, params, groups, qpos64,
-                                          qvel64, ks, batched=True)
+            evaluate = host_evaluate(self.planner.rollout, groups, qpos64, qvel64,
+                                     params.task, batched=True)
+            state, info = self.planner.step(state, params, evaluate, ks, stages=fns["seeds"])
             state, u, errors, best = fns["post_s"](state, info, qpos, qvel, params)
             u64 = np.asarray(u, np.float64)
             ex = [self._execute(setups[s], data[s], u64[s]) for s in range(S)]
@@ -387,7 +320,7 @@ class HostEpisode:
                                 for d in data])
         nv = self.exec_model.nv
         err = jax.vmap(lambda q: self.planner.task.errors(q, jnp.zeros(nv)))(final_qpos)
-        return EpisodeResult(recs, final_qpos, err["position"], err["orientation"])
+        return EpisodeResult(recs, final_qpos, dict(err))
 
     def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
         """Several cells, ``params`` stacked with a leading cell axis ``C``: results
@@ -415,16 +348,5 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
                        exec_grid=grid)
 
 
-def build_host_episode(cfg: Any, risks: Sequence[RiskOperator] | None = None,
-                       comps: Any = None) -> HostEpisode:
-    """:func:`riskdr_core.build_episode` for a config whose backend is a host backend."""
-    from riskdr_core.experiment import build
-    episode = build.build_episode(cfg, risks=risks, comps=comps)
-    if not isinstance(episode, HostEpisode):
-        raise ValueError("build_host_episode needs a host backend (e.g. mujoco); "
-                         "riskdr_core.build_episode builds any episode")
-    return episode
-
-
-__all__ = ["HostEpisode", "build_host_episode", "diverged_data", "host_plan_step",
-           "make_host_episode", "plan_iterations", "planner_fns"]
+__all__ = ["HostEpisode", "diverged_data", "host_evaluate", "host_plan_step", "host_stages",
+           "make_host_episode"]

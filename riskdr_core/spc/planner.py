@@ -26,7 +26,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -34,14 +34,22 @@ import numpy as np
 
 from riskdr_core.protocols import RiskOperator, SPCAlgorithm, SPCState, Task
 from riskdr_core.spc import spline
+from riskdr_core.spc.config import PlannerConfig
 from riskdr_core.spc.rollout import Rollout
 
 RiskMode = Literal["total", "per_step"]
 
 
+_PLANNER = PlannerConfig()  # the defaults of PlannerSpec are PlannerConfig's
+
+
 @dataclass(frozen=True)
 class PlannerSpec:
     """Static planner sizes (changing them recompiles).
+
+    Made from a validated ``[planner]`` table with :meth:`from_config`; its defaults are
+    :class:`~riskdr_core.spc.config.PlannerConfig`'s (one set of defaults), so
+    ``PlannerSpec(num_samples=32, horizon=0.3)`` works for library code too.
 
     Attributes:
       num_samples: K, tapes per iteration.
@@ -53,31 +61,43 @@ class PlannerSpec:
       risk_mode: ``"total"`` or ``"per_step"``.
     """
 
-    num_samples: int = 128
-    horizon: float = 0.5
-    dt: float = 0.01
-    num_knots: int = 6
-    interpolation: spline.Interpolation = "zero"
-    iterations: int = 1
-    risk_mode: RiskMode = "total"
+    num_samples: int = _PLANNER.samples
+    horizon: float = _PLANNER.horizon
+    dt: float = _PLANNER.dt
+    num_knots: int = _PLANNER.knots
+    interpolation: spline.Interpolation = _PLANNER.interpolation
+    iterations: int = _PLANNER.iterations
+    risk_mode: RiskMode = _PLANNER.risk_mode
+
+    @classmethod
+    def from_config(cls, config: PlannerConfig) -> PlannerSpec:
+        """The spec of a (validated) ``[planner]`` table."""
+        return cls(num_samples=config.samples, horizon=config.horizon, dt=config.dt,
+                   num_knots=config.knots, interpolation=config.interpolation,
+                   iterations=config.iterations, risk_mode=config.risk_mode)
 
     @property
     def num_steps(self) -> int:
         return round(self.horizon / self.dt)
 
     def validate(self) -> None:
-        if self.num_samples < 1:
-            raise ValueError(f"num_samples must be >= 1, got {self.num_samples}")
-        if self.dt <= 0:
-            raise ValueError(f"dt must be positive, got {self.dt}")
-        if self.num_steps < 1:
-            raise ValueError(f"horizon {self.horizon} s is shorter than one planner step "
-                             f"(dt = {self.dt} s)")
-        if self.iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
-        if self.risk_mode not in ("total", "per_step"):
-            raise ValueError(f"risk_mode must be 'total' or 'per_step', got {self.risk_mode!r}")
-        spline.knot_times(self.num_knots, self.horizon, self.interpolation)
+        """Check a spec made by hand against :class:`~riskdr_core.spc.config.PlannerConfig`
+        (the one set of rules; a spec made by :meth:`from_config` passes).
+
+        Raises:
+          ValueError: one line naming the field (by its ``[planner]`` key) and the rule.
+        """
+        from pydantic import ValidationError
+
+        from riskdr_core.validation import format_errors
+
+        try:
+            PlannerConfig.model_validate(
+                {"samples": self.num_samples, "horizon": self.horizon, "dt": self.dt,
+                 "knots": self.num_knots, "interpolation": self.interpolation,
+                 "iterations": self.iterations, "risk_mode": self.risk_mode}, strict=False)
+        except ValidationError as exc:
+            raise ValueError(format_errors(exc, "planner spec", PlannerConfig)) from None
 
 
 class PlannerParams(NamedTuple):
@@ -115,6 +135,36 @@ class PlannerInfo(NamedTuple):
     best_index: jax.Array
     nonfinite: jax.Array
     all_nonfinite: jax.Array
+
+
+class Evaluate(Protocol):
+    """The rollout stage of the replan loop: ``controls (..., K, H, nu) -> (running (..., K,
+    R, H), terminal (..., K, R))``, the per-domain costs of each tape (leading seed axes as
+    the caller's stages have them)."""
+
+    def __call__(self, controls: jax.Array) -> tuple[jax.Array, jax.Array]: ...
+
+
+class ProposeFn(Protocol):
+    """``propose(state, params, key) -> (samples (K, n, nu), controls (K, H, nu))``."""
+
+    def __call__(self, state: SPCState, params: PlannerParams, key: jax.Array
+                 ) -> tuple[jax.Array, jax.Array]: ...
+
+
+class UpdateFn(Protocol):
+    """``update(state, params, samples, running, terminal) -> (state, PlannerInfo)``."""
+
+    def __call__(self, state: SPCState, params: PlannerParams, samples: jax.Array,
+                 running: jax.Array, terminal: jax.Array) -> tuple[SPCState, PlannerInfo]: ...
+
+
+class PlannerStages(NamedTuple):
+    """How the loop's two JAX stages run: as they are (inside a caller's ``jit``), jitted
+    for a host loop, or jitted and ``vmap``-ed over seeds."""
+
+    propose: ProposeFn
+    update: UpdateFn
 
 
 def aggregate(risks: Sequence[RiskOperator], index: jax.Array, params: Sequence[Any],
@@ -226,19 +276,86 @@ class Planner:
                            nonfinite=jnp.sum(~finite), all_nonfinite=~jnp.any(finite))
         return new_state, info
 
-    def step(self, state: SPCState, params: PlannerParams, models: Any, qpos: jax.Array,
-             qvel: jax.Array, key: jax.Array) -> tuple[SPCState, PlannerInfo]:
-        """One replan from ``(qpos, qvel)`` over the domains ``models`` (jittable backends)."""
-        nonfinite = jnp.zeros((), jnp.int32)
-        all_bad = jnp.zeros((), bool)
-        info = None
-        for key_i in jax.random.split(key, self.spec.iterations):
-            samples, controls = self.propose(state, params, key_i)
-            running, terminal = self.rollout.run(models, qpos, qvel, controls, params.task)
-            state, info = self.update(state, params, samples, running, terminal)
+    def stages(self) -> PlannerStages:
+        """The loop's two JAX stages, as they are (traced inside a caller's ``jit``)."""
+        return PlannerStages(propose=self.propose, update=self.update)
+
+    def step(self, state: SPCState, params: PlannerParams, evaluate: Evaluate | Any,
+             *args: Any, stages: PlannerStages | None = None
+             ) -> tuple[SPCState, PlannerInfo]:
+        """One replan: ``iterations`` rounds of propose → ``evaluate`` → update.
+
+        This is the only replan loop: the jitted episode passes the backend's rollout
+        (:meth:`evaluator`), the host episode a host call and jitted ``stages``
+        (:func:`riskdr_core.episode.host.host_stages`), the viewer's tracer a recording
+        wrapper; a real-time loop may pass its own.
+
+        Args:
+          state: the SPC state (leading axes allowed where ``stages`` are vmapped).
+          params: the planner params.
+          evaluate: :class:`Evaluate`, ``controls (..., K, H, nu) -> (running (..., K, R,
+            H), terminal (..., K, R))``.
+          keys: ``(..., iterations, 2)`` from :func:`replan_keys` (the one key schedule).
+          stages: how propose and update run (default: as they are, for tracing inside a
+            caller's ``jit``; a host loop passes jitted ones).
+
+        Returns:
+          the updated state and the last iteration's :class:`PlannerInfo`, with
+          ``nonfinite`` summed and ``all_nonfinite`` or-ed over the iterations.
+
+        The 0.2 form ``step(state, params, models, qpos, qvel, key)`` (a jittable rollout,
+        ``key`` split into the iterations) still works, with a DeprecationWarning.
+        """
+        if len(args) == 3:
+            warnings.warn("Planner.step(state, params, models, qpos, qvel, key) is "
+                          "deprecated: pass planner.evaluator(models, qpos, qvel, params) "
+                          "and replan_keys(key, iterations)[1] (riskdr 0.3)",
+                          DeprecationWarning, stacklevel=2)
+            models, qpos, qvel_key = evaluate, args[0], args[1:]
+            evaluate = self.evaluator(models, qpos, qvel_key[0], params)
+            keys = iteration_keys(qvel_key[1], self.spec.iterations)
+        elif len(args) == 1:
+            keys = args[0]
+        else:
+            raise TypeError("Planner.step(state, params, evaluate, keys, stages=None)")
+        stages = stages or self.stages()
+        nonfinite, all_bad, info = 0, False, None
+        for i in range(self.spec.iterations):
+            samples, controls = stages.propose(state, params, keys[..., i, :])
+            running, terminal = evaluate(controls)
+            state, info = stages.update(state, params, samples, running, terminal)
             nonfinite = nonfinite + info.nonfinite
             all_bad = all_bad | info.all_nonfinite
+        assert info is not None
         return state, info._replace(nonfinite=nonfinite, all_nonfinite=all_bad)
+
+    def evaluator(self, models: Any, qpos: jax.Array, qvel: jax.Array,
+                  params: PlannerParams) -> Evaluate:
+        """The jitted path's :class:`Evaluate`: the rollout's ``run`` in ``models`` from
+        ``(qpos (nq,), qvel (nv,))`` with the task's params."""
+        run = self.rollout.run
+
+        def evaluate(controls: jax.Array) -> tuple[jax.Array, jax.Array]:
+            return run(models, qpos, qvel, controls, params.task)
+
+        return evaluate
+
+
+# --------------------------------------------------------------------------- the key schedule
+def iteration_keys(key: jax.Array, iterations: int) -> jax.Array:
+    """A replan's key split into one key per SPC iteration: ``(iterations, 2)``."""
+    return jax.random.split(key, iterations)
+
+
+def replan_keys(key: jax.Array, iterations: int) -> tuple[jax.Array, jax.Array]:
+    """The key schedule of every replan loop (jitted, host, traced, real time).
+
+    An episode's carry key becomes the next replan's carry key and this replan's iteration
+    keys ``(iterations, 2)``, which :meth:`Planner.step` takes: ``key, k = split(key)``, then
+    ``split(k, iterations)``. Vmap it for several seeds.
+    """
+    key, k_step = jax.random.split(key)
+    return key, iteration_keys(k_step, iterations)
 
 
 def control_limits(mj_model: Any) -> tuple[np.ndarray, np.ndarray]:

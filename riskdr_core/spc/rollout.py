@@ -10,9 +10,10 @@ is ``task.terminal_cost(x_H)``. The total cost of a tape in a domain is
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import InitVar, dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -95,29 +96,132 @@ def over_worlds(f: Callable[[dict[str, jax.Array], jax.Array], Any],
     return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), out)
 
 
+# --------------------------------------------------------------------- the contract's parts
+class PrepareFn(Protocol):
+    """``prepare(theta) -> models``: the backend's representation of ``R`` domains, from the
+    randomized fields ``theta`` (leaves ``(R, ...)``)."""
+
+    def __call__(self, theta: Mapping[str, jax.Array]) -> Any: ...
+
+
+class RunFn(Protocol):
+    """``run(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params) ->
+    (running (K, R, H), terminal (K, R))``: one seed's ``K`` tapes in its ``R`` domains."""
+
+    def __call__(self, models: Any, qpos: Any, qvel: Any, controls: Any, task_params: Any
+                 ) -> tuple[jax.Array, jax.Array]: ...
+
+
+class RunManyFn(Protocol):
+    """``run_many(groups, qpos (S, nq), qvel (S, nv), controls (S, K, H, nu), task_params)
+    -> (running (S, K, R, H), terminal (S, K, R))``: ``S`` seeds in one call, ``groups[s]``
+    the ``models`` of seed ``s`` (host backends: one thread-pool call for every seed)."""
+
+    def __call__(self, groups: Sequence[Any], qpos: Any, qvel: Any, controls: Any,
+                 task_params: Any) -> tuple[jax.Array, jax.Array]: ...
+
+
+class PhysicsFn(Protocol):
+    """The bare physics of one ``run`` without costs, ``riskdr bench``'s floor: for a
+    jittable rollout ``physics(models, qpos, qvel, controls) -> states``; for a host one
+    ``physics(groups, init (S, nstate), controls (S, K, H, nu)) -> states``."""
+
+    def __call__(self, *args: Any) -> Any: ...
+
+
+class DescribeFn(Protocol):
+    """``describe() -> dict``: what the backend chose for this model (JSON-able)."""
+
+    def __call__(self) -> dict[str, Any]: ...
+
+
+@runtime_checkable
+class HostStepper(Protocol):
+    """What a host backend steps with (native physics outside JAX, e.g. ``mujoco``'s
+    thread pool): :meth:`Rollout.host` builds the rollout's record from one."""
+
+    def __call__(self, models: Any, qpos: Any, qvel: Any, controls: Any, task_params: Any
+                 ) -> tuple[jax.Array, jax.Array]: ...
+
+    def run_many(self, groups: Sequence[Any], qpos: Any, qvel: Any, controls: Any,
+                 task_params: Any) -> tuple[jax.Array, jax.Array]: ...
+
+    def physics(self, groups: Sequence[Any], init: Any, controls: Any) -> Any: ...
+
+    def close(self) -> None: ...
+
+    @property
+    def nthread(self) -> int: ...
+
+
 @dataclass(frozen=True, eq=False)
 class Rollout:
     """A backend's rollout for one planner model and one set of randomized fields.
 
+    Everything the core reads of a rollout is a field here; what a backend may leave out
+    has a default.
+
     Attributes:
       model: the backend's nominal model (an ``mjx.Model`` for MJX and Warp, whose episode
         executes in MJX; an ``MjModel`` for host backends).
-      prepare: ``theta -> models``: the backend's batched representation of ``R`` domains.
-      in_axes: where ``models`` is a batched ``mjx.Model`` (MJX), its ``vmap`` axes (0 on
-        randomized fields); ``None`` otherwise (host backends; Warp's packed ``(R, P)``).
-      run: ``(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params) ->
-        (running (K, R, H), terminal (K, R))``. A jittable ``run`` may carry a
-        ``physics(models, qpos, qvel, controls)`` attribute, the same call without costs,
-        which ``riskdr bench`` times as the physics floor.
-      jittable: whether ``run`` can be traced by JAX.
-      describe: optional ``() -> dict``: what the backend chose for this model (e.g. which
-        of its kernels run, and why not), JSON-able; ``riskdr bench`` records it as
-        ``backend_choices`` after measuring.
+      prepare: :class:`PrepareFn`, ``theta -> models``.
+      run: :class:`RunFn`, the costs of one seed's tapes in its domains.
+      jittable: whether ``run`` can be traced by JAX (else it runs on the host).
+      run_many: :class:`RunManyFn`, several seeds in one call; None: :meth:`run_seeds`
+        loops over the seeds with ``run``.
+      physics: :class:`PhysicsFn`, the bare physics (the benchmark's floor); None: the
+        benchmark builds MJX's own floor for a jittable backend, or has none.
+      describe: :class:`DescribeFn`; None: :meth:`choices` is ``{}``.
+      close: releases the backend's resources (threads, buffers); None: nothing to release.
+      threads: host threads the rollout runs on (None: not a host rollout, or unknown).
+      handle: an optional backend object that tools may inspect (e.g. Warp's engine, for
+        its profile); the core never calls it.
+      mesh: the ``jax.sharding.Mesh`` the tapes are split over
+        (:func:`riskdr_core.spc.sharding.shard_rollout` sets it), None for one device.
     """
 
     model: Any
-    prepare: Callable[[dict[str, jax.Array]], Any]
-    in_axes: Any
-    run: Callable[..., tuple[jax.Array, jax.Array]]
+    prepare: PrepareFn
+    run: RunFn
     jittable: bool = True
-    describe: Callable[[], dict[str, Any]] | None = None
+    run_many: RunManyFn | None = None
+    physics: PhysicsFn | None = None
+    describe: DescribeFn | None = None
+    close: Callable[[], None] | None = None
+    threads: int | None = None
+    handle: Any = None
+    mesh: Any = None
+    in_axes: InitVar[Any] = None
+
+    def __post_init__(self, in_axes: Any) -> None:
+        if in_axes is not None:
+            warnings.warn("Rollout(in_axes=...) is ignored since riskdr 0.3 (nothing read "
+                          "it); leave it out", DeprecationWarning, stacklevel=3)
+
+    @classmethod
+    def host(cls, model: Any, prepare: PrepareFn, stepper: HostStepper, **fields: Any
+             ) -> Rollout:
+        """The rollout of a host backend whose physics is ``stepper``: ``run`` is the
+        stepper, and ``run_many``, ``physics``, ``close`` and ``threads`` are its own."""
+        return cls(model=model, prepare=prepare, run=stepper, jittable=False,
+                   run_many=stepper.run_many, physics=stepper.physics, close=stepper.close,
+                   threads=stepper.nthread, **fields)
+
+    def run_seeds(self, groups: Sequence[Any], qpos: Any, qvel: Any, controls: Any,
+                  task_params: Any) -> tuple[jax.Array, jax.Array]:
+        """``run`` for ``S`` seeds (shapes of :class:`RunManyFn`): ``run_many`` where the
+        backend has it, else one ``run`` per seed, stacked."""
+        if self.run_many is not None:
+            return self.run_many(groups, qpos, qvel, controls, task_params)
+        outs = [self.run(groups[s], qpos[s], qvel[s], controls[s], task_params)
+                for s in range(len(groups))]
+        return jnp.stack([o[0] for o in outs]), jnp.stack([o[1] for o in outs])
+
+    def choices(self) -> dict[str, Any]:
+        """What the backend chose for this model (``describe()``), ``{}`` if it says not."""
+        return {} if self.describe is None else dict(self.describe())
+
+    def release(self) -> None:
+        """Release the backend's resources (``close``), if it holds any."""
+        if self.close is not None:
+            self.close()

@@ -95,9 +95,10 @@ def shard_tapes(fn: Callable[..., Any], mesh: Mesh,
 
 
 def shard_rollout(rollout: Rollout, mesh: Mesh) -> Rollout:
-    """``rollout`` with ``run`` (and its ``physics`` attribute, if any) sharded over the
-    tapes with :func:`shard_tapes`; ``models``, ``qpos``, ``qvel`` and the task params are
-    replicated. A one-device mesh returns ``rollout`` unchanged.
+    """A copy of the ``rollout`` record whose ``run`` (and ``physics``, if any) is sharded
+    over the tapes with :func:`shard_tapes`, and whose ``mesh`` is ``mesh``; ``models``,
+    ``qpos``, ``qvel`` and the task params are replicated. A one-device mesh returns
+    ``rollout`` unchanged.
 
     Raises ValueError for a rollout that is not jittable (its physics runs on the host).
     """
@@ -105,21 +106,13 @@ def shard_rollout(rollout: Rollout, mesh: Mesh) -> Rollout:
         raise ValueError("its rollouts run on the host, outside JAX")
     if mesh.size == 1:
         return rollout
-    base = rollout.run
-    run = shard_tapes(base, mesh)
-    physics = getattr(base, "physics", None)
-    if physics is not None:
-        run.physics = shard_tapes(physics, mesh)  # type: ignore[attr-defined]
-    for name in ("engine",):  # backend handles that tools read (e.g. Warp's engine)
-        if hasattr(base, name):
-            setattr(run, name, getattr(base, name))
-    run.mesh = mesh  # type: ignore[attr-defined]
-    return replace(rollout, run=run)
+    physics = None if rollout.physics is None else shard_tapes(rollout.physics, mesh)
+    return replace(rollout, run=shard_tapes(rollout.run, mesh), physics=physics, mesh=mesh)
 
 
 def rollout_mesh(rollout: Rollout) -> Mesh | None:
     """The mesh a rollout's tapes are sharded over, or None (one device, not sharded)."""
-    return getattr(rollout.run, "mesh", None)
+    return rollout.mesh
 
 
 def replicate(tree: Any, mesh: Mesh | None) -> Any:

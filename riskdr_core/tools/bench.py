@@ -11,10 +11,10 @@ Per measurement (one backend, ``K``, ``R``):
   ``planner.step`` for jittable backends; jitted propose → host rollout → jitted update for
   host backends), fresh sampling key each call;
 * ``floor_ms_median``: the **physics floor**: the same ``K·R`` rollouts of ``H`` steps with
-  no sampling and no costs (MJX: a jitted ``vmap`` over domains × tapes of a ``lax.scan`` of
-  ``mjx.step``, the randomized fields as the domain axis, the rest of the model a
-  constant; MuJoCo: one ``mujoco.rollout`` call; backends whose ``run`` has a ``physics``
-  attribute, e.g. ``warp``: that, the bare physics of the same call);
+  no sampling and no costs: the rollout's own ``physics``
+  (:attr:`riskdr_core.Rollout.physics`; MJX: a jitted ``vmap`` over domains × tapes of a
+  ``lax.scan`` of ``mjx.step``; MuJoCo: one ``mujoco.rollout`` call; Warp: the same FFI
+  call); a backend without one is its own floor (``run``, costs included);
 * ``floor_ratio = replan / floor`` (1 = no planning overhead; per iteration when
   ``iterations > 1``), the median over the timed repeats of the ratio of each replan to the
   floor call right after it, which cancels most of a shared machine's load changes;
@@ -44,15 +44,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.experiment.config import gpu_present
-from riskdr_core.spc.rollout import cpu_world_batch, over_worlds
+from riskdr_core.spc.planner import iteration_keys
 
 DEFAULT_DOMAINS: tuple[int, ...] = (1, 4, 16, 32)
-MJX_CPU_MAX_BATCH = 2048
-"""Largest MJX batch (states stepped by one ``vmap``) of the floor on CPU, and at most
-:func:`~riskdr_core.spc.rollout.cpu_world_batch` of the model's nv: with jax 0.10.1 on a 2-core
-CPU, larger batches deadlocked (all threads idle in ``block_until_ready``; ``pusht_floor``
-at 4096 states), as jaxlib's LAPACK kernels wait on each other's threads
-(:data:`~riskdr_core.spc.rollout.LAPACK_MIN_WORK`); larger floors map over batches of worlds."""
 DEFAULT_BACKENDS: tuple[str, ...] = ("mjx", "mujoco")
 """Backends measured by default; :func:`default_backends` adds ``warp`` on a GPU."""
 
@@ -154,79 +148,74 @@ def call_keys(key: jax.Array, n: int) -> list[jax.Array]:
 def replan_tapes(planner: Any, state: Any, params: Any, keys: list[jax.Array]
                  ) -> list[jax.Array]:
     """The controls ``(K, H, nu)`` that the first iteration of replan ``i`` rolls out
-    (``Planner.step``'s first key): the floor of call ``i`` steps exactly these tapes, so
-    both see the same contacts."""
-    from riskdr_core.episode.host import planner_fns
-
-    propose_nth = planner_fns(planner)["propose_nth"]
-    return [jax.block_until_ready(propose_nth(state, params, k, np.int32(0))[1])
-            for k in keys]
+    (:func:`jitted_replan`'s first iteration key of ``keys[i]``): the floor of call ``i``
+    steps exactly these tapes, so both see the same contacts."""
+    iters = planner.spec.iterations
+    propose = jax.jit(lambda s, p, k: planner.propose(s, p, iteration_keys(k, iters)[0]))
+    return [jax.block_until_ready(propose(state, params, k)[1]) for k in keys]
 
 
-def _mjx_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
-    from mujoco import mjx
+def jitted_replan(planner: Any) -> Callable[..., Any]:
+    """``replan(state, params, models, qpos, qvel, key)``: one jitted :meth:`Planner.step`
+    of a jittable backend's rollout, ``key`` split into the iteration keys."""
+    iters = planner.spec.iterations
 
-    from riskdr_core.spc.sharding import replicate, rollout_mesh, shard_tapes
+    def one_replan(state: Any, params: Any, models: Any, qpos: Any, qvel: Any, key: Any
+                   ) -> Any:
+        return planner.step(state, params, planner.evaluator(models, qpos, qvel, params),
+                            iteration_keys(key, iters))
 
-    planner = w["planner"]
-    rollout = planner.rollout
-    mesh = rollout_mesh(rollout)
-    models = rollout.prepare(w["theta"])
-    params = w["params"]
-    state = planner.init(params)
-    step = jax.jit(planner.step)
-    qpos, qvel = jnp.asarray(w["qpos"]), jnp.asarray(w["qvel"])
-    keys = w["keys"]
-    # every input replicated over the mesh the tapes are split over (if sharded)
-    models, params, state, qpos, qvel, keys = replicate(
-        (models, params, state, qpos, qvel, keys), mesh)
+    return jax.jit(one_replan)
 
-    def replan(i: int) -> Any:
-        return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))
 
-    tapes = replan_tapes(planner, state, params, keys)
+def _device(mesh: Any) -> str:
     dev = jax.devices()[0]
     device = f"{dev.platform}: {cpu_name()}" if dev.platform == "cpu" else \
         f"{dev.platform}: {dev.device_kind}"
     if mesh is not None:
         device += f", tapes split over {mesh.size} devices"
-    own = getattr(rollout.run, "physics", None)
-    if own is not None:  # the backend's bare physics of the same call (e.g. warp)
-        bare = jax.jit(own)
+    return device
 
-        def floor_own(i: int) -> Any:
+
+def _jit_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
+    """A jittable backend: the jitted replan, and its rollout's ``physics`` as the floor
+    (a backend without one is its own floor: ``run``, costs included)."""
+    from riskdr_core.spc.sharding import replicate
+
+    planner = w["planner"]
+    rollout = planner.rollout
+    models = rollout.prepare(w["theta"])
+    params = w["params"]
+    state = planner.init(params)
+    qpos, qvel = jnp.asarray(w["qpos"]), jnp.asarray(w["qvel"])
+    keys = w["keys"]
+    # every input replicated over the mesh the tapes are split over (if sharded)
+    models, params, state, qpos, qvel, keys = replicate(
+        (models, params, state, qpos, qvel, keys), rollout.mesh)
+
+    step = jitted_replan(planner)
+
+    def replan(i: int) -> Any:
+        return jax.block_until_ready(step(state, params, models, qpos, qvel, keys[i]))
+
+    tapes = replan_tapes(planner, state, params, keys)
+    if rollout.physics is not None:
+        bare = jax.jit(rollout.physics)
+
+        def floor(i: int) -> Any:
             return jax.block_until_ready(bare(models, qpos, qvel, tapes[i]))
+    else:
+        run = jax.jit(rollout.run)
 
-        return replan, floor_own, device
-    model = rollout.model
-    data0 = mjx.make_data(model)
-    fields = tuple(w["theta"])
-    theta = {f: getattr(models, f) for f in fields}
+        def floor(i: int) -> Any:
+            return jax.block_until_ready(run(models, qpos, qvel, tapes[i], params.task))
 
-    def one(theta_r: dict[str, jax.Array], u: jax.Array) -> jax.Array:
-        m = model.replace(**theta_r)  # constants but the randomized fields
-
-        def body(d: Any, u_t: jax.Array) -> tuple[Any, None]:
-            return mjx.step(m, d.replace(ctrl=u_t)), None
-
-        d, _ = jax.lax.scan(body, data0.replace(qpos=qpos, qvel=qvel), u)
-        return d.qpos
-
-    max_worlds = (min(MJX_CPU_MAX_BATCH, cpu_world_batch(model.nv))
-                  if dev.platform == "cpu" else None)  # larger CPU batches can deadlock
-
-    def batched(th: dict[str, jax.Array], u: jax.Array) -> jax.Array:  # (K, R, nq)
-        return over_worlds(one, th, u, max_worlds)
-
-    physics = jax.jit(batched if mesh is None else shard_tapes(batched, mesh, (1,)))
-
-    def floor(i: int) -> Any:
-        return jax.block_until_ready(physics(theta, tapes[i]))
-
-    return replan, floor, device
+    return replan, floor, _device(rollout.mesh)
 
 
 def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
+    """A host backend: the replan with jitted stages, and its stepper's ``physics`` as the
+    floor (without one, ``run`` is)."""
     from riskdr_core.episode.host import host_plan_step
 
     planner = w["planner"]
@@ -239,13 +228,14 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
 
     keys = w["keys"]
 
+    iters = [iteration_keys(k, planner.spec.iterations) for k in keys]
+
     def replan(i: int) -> Any:
         return jax.block_until_ready(host_plan_step(planner, state, params, models, qpos,
-                                                    qvel, keys[i]))
+                                                    qvel, iters[i]))
 
     tapes = replan_tapes(planner, state, params, keys)
-    run = rollout.run
-    physics = getattr(run, "physics", None)
+    run, physics = rollout.run, rollout.physics
     if physics is None:  # a third-party host backend: its run is the floor
         def floor(i: int) -> Any:
             return jax.block_until_ready(run(models, qpos, qvel, tapes[i], params.task))
@@ -258,7 +248,7 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
         def floor(i: int) -> Any:
             return physics([models], init, ctrls[i])
 
-    threads = getattr(run, "nthread", None)
+    threads = rollout.threads
     device = f"cpu: {cpu_name()}" + (f", {threads} threads" if threads is not None else "")
     return replan, floor, device
 
@@ -278,7 +268,7 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     planner = w["planner"]
     jittable = planner.rollout.jittable
     mesh = rollout_mesh(planner.rollout)
-    replan, floor, device = (_mjx_calls if jittable else _host_calls)(w)
+    replan, floor, device = (_jit_calls if jittable else _host_calls)(w)
     t0 = time.perf_counter()
     replan(0)
     compile_s = time.perf_counter() - t0
@@ -316,7 +306,7 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
                                      else jax.devices()[:1])],
         **peak_memory_mb(),
         "jax": jax.__version__, "backend_config": dict(backend_config or {}),
-        "backend_choices": (planner.rollout.describe() if planner.rollout.describe
+        "backend_choices": (planner.rollout.choices() if planner.rollout.describe
                             else {}),
     }
 
@@ -344,8 +334,9 @@ def failed(backend: str, samples: int, domains: int, error: str) -> dict[str, An
 def measure_isolated(timeout: float | None = None, **kwargs: Any) -> dict[str, Any]:
     """:func:`measure` in a fresh Python process, killed after ``timeout`` seconds.
 
-    Isolates compiles and memory between measurements and survives a hung runtime (see
-    :data:`MJX_CPU_MAX_BATCH`); a measurement that fails or times out gives :func:`failed`.
+    Isolates compiles and memory between measurements and survives a hung runtime (e.g.
+    :data:`~riskdr_core.spc.rollout.LAPACK_MIN_WORK`); a measurement that fails or times out
+    gives :func:`failed`.
     """
     import json
     import subprocess
@@ -391,6 +382,15 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
             yield measure_isolated(timeout, **kw) if isolate else measure(**kw)
 
 
-__all__ = ["DEFAULT_BACKENDS", "DEFAULT_DOMAINS", "MJX_CPU_MAX_BATCH", "cpu_name",
-           "default_backends", "failed",
-           "measure", "measure_isolated", "peak_memory_mb", "run_bench"]
+__all__ = [
+    "DEFAULT_BACKENDS",
+    "DEFAULT_DOMAINS",
+    "cpu_name",
+    "default_backends",
+    "failed",
+    "jitted_replan",
+    "measure",
+    "measure_isolated",
+    "peak_memory_mb",
+    "run_bench",
+]

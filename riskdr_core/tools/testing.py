@@ -18,8 +18,9 @@ The checks:
 
 * :func:`check_protocol`: the model builds at two timesteps; ``initial_state`` is jittable,
   vmappable and gives finite ``(nq,)`` / ``(nv,)`` arrays, collision-free (no contact
-  deeper than 1 mm in MuJoCo); costs are finite scalars; ``errors`` has the ``position`` and
-  ``orientation`` scalars the metrics read; ``goal_reached`` is a boolean scalar; ``params``
+  deeper than 1 mm in MuJoCo); costs are finite scalars; ``errors`` returns exactly the
+  declared errors (``error_specs``), non-negative scalars; ``goal_reached`` is a boolean
+  scalar that holds at zero errors and not beyond any declared ``goal`` bound; ``params``
   are float arrays; the default sampler randomizes existing model fields with their shapes.
 * :func:`check_determinism`: the same key gives the same initial state and domains, other
   keys give others, and a host rollout repeated gives identical costs.
@@ -125,17 +126,26 @@ def check_protocol(name: str, config: Mapping[str, Any] | None = None) -> dict[s
     terminal = _finite_scalar(term_c, name, "terminal_cost")
     errs = jax.jit(task.errors)(qpos[0], qvel[0])
     _require(isinstance(errs, dict), name, "errors must return a dict")
-    for key in ("position", "orientation"):
-        _require(key in errs, name, f"errors must have a {key!r} entry (metrics read it)")
+    declared = task.error_names
+    _require(sorted(errs) == sorted(declared), name,
+             f"errors returns {sorted(errs)} but the task declares {list(declared)} "
+             "(error_specs; the metrics read exactly those)")
+    for key in declared:
         _require(_finite_scalar(errs[key], name, f"errors[{key!r}]") >= 0.0, name,
                  f"errors[{key!r}] must be non-negative")
-    reached = jax.jit(task.goal_reached)({k: errs[k] for k in ("position", "orientation")})
+    reached = jax.jit(task.goal_reached)(errs)
     _require(np.asarray(reached).shape == () and np.asarray(reached).dtype == np.bool_, name,
              f"goal_reached must return a boolean scalar, got {np.asarray(reached).dtype} "
              f"{np.asarray(reached).shape}")
-    zero = {"position": jnp.zeros(()), "orientation": jnp.zeros(())}
+    zero = {k: jnp.zeros(()) for k in declared}
     _require(bool(task.goal_reached(zero)), name, "goal_reached must hold at zero errors")
-    if getattr(task, "failed", None) is not None:
+    for spec in task.error_specs:  # a declared goal bound is one the goal region keeps
+        if spec.goal is not None:
+            out = {**zero, spec.name: jnp.asarray(1.01 * spec.goal)}
+            _require(not bool(task.goal_reached(out)), name,
+                     f"goal_reached holds with {spec.name} = 1.01 x its declared goal "
+                     f"{spec.goal} (ErrorSpec.goal must bound the goal region)")
+    if task.failed is not None:
         failed = np.asarray(jax.jit(task.failed)(zero))
         _require(failed.shape == () and failed.dtype == np.bool_, name,
                  f"failed must return a boolean scalar, got {failed.dtype} {failed.shape}")
@@ -235,9 +245,7 @@ def check_backend_agreement(name: str, config: Mapping[str, Any] | None = None,
                                     jnp.asarray(v, jnp.float32), u, task.params)
             totals[i].append(np.asarray(running, np.float64).sum(-1)
                              + np.asarray(terminal, np.float64))
-        close = getattr(ro.run, "close", None)
-        if callable(close):
-            close()
+        ro.release()
     rel = 0.0
     for ja, jb in zip(*totals, strict=True):
         _require(ja.shape == jb.shape == (num, domains), name,

@@ -6,6 +6,8 @@ only the costs. :class:`Tracer` re-evaluates one replan outside the hot path (th
 with the same keys (so the same tapes, costs and chosen index as the episode), and rolls the
 last iteration's tapes out in native MuJoCo copies of the planner's ``R`` domain models to
 record the task's trace sites (:attr:`riskdr_core.Task.trace_sites`) at every planner step.
+It runs the one replan loop, :meth:`~riskdr_core.spc.planner.Planner.step`, with a
+:class:`Recorder` as its rollout stage.
 
 The costs, scores and chosen index are the backend's own (what the planner saw); the
 positions come from MuJoCo C physics of the same tapes in the same domains: identical to the
@@ -23,8 +25,8 @@ import jax
 import numpy as np
 
 from riskdr_core.errors import ConfigError
-
-_INERTIA_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_iquat", "dof_armature")
+from riskdr_core.spc.domains import apply_theta
+from riskdr_core.spc.planner import Evaluate, PlannerStages, replan_keys
 
 
 @dataclass
@@ -91,31 +93,34 @@ def site_positions(mj_model: Any, data: Any, qpos: np.ndarray,
 
 
 def domain_mjmodels(mj_model: Any, theta: dict[str, Any]) -> list[Any]:
-    """Native copies of ``mj_model`` with each domain of ``theta (R, ...)`` applied (as MJX
-    sees it: the "simple body" mass diagonal ``dof_M0`` follows changed inertial fields)."""
-    import mujoco
-
-    from riskdr_core.spc.domains import apply_to_mjmodel
-
+    """Native copies of ``mj_model`` with each domain of ``theta (R, ...)`` applied as MJX
+    sees it (:func:`riskdr_core.apply_theta`)."""
     arrays = {k: np.asarray(v, np.float64) for k, v in theta.items()}
     R = next(iter(arrays.values())).shape[0] if arrays else 1
-    models = []
-    for r in range(R):
-        m = copy.copy(mj_model)
-        apply_to_mjmodel(m, {k: a[r] for k, a in arrays.items()})
-        if any(k in _INERTIA_FIELDS for k in arrays):
-            scratch = copy.copy(m)
-            mujoco.mj_setConst(scratch, mujoco.MjData(scratch))
-            m.dof_M0[:] = scratch.dof_M0
-        models.append(m)
-    return models
+    return [apply_theta(copy.copy(mj_model), {k: a[r] for k, a in arrays.items()})
+            for r in range(R)]
+
+
+class Recorder:
+    """A recording :class:`~riskdr_core.spc.planner.Evaluate`: the wrapped rollout stage,
+    keeping the controls ``(K, H, nu)`` of its last call."""
+
+    def __init__(self, evaluate: Evaluate) -> None:
+        self.evaluate = evaluate
+        self.controls: Any = None
+
+    def __call__(self, controls: jax.Array) -> tuple[jax.Array, jax.Array]:
+        self.controls = controls
+        return self.evaluate(controls)
 
 
 class Tracer:
-    """Re-evaluates replans of one episode (an ``Episode`` or ``HostEpisode``).
+    """Re-evaluates replans of one episode (any :class:`~riskdr_core.episode.core.Episode`).
 
     ``tracer(carry, params, setup)`` returns the :class:`ReplanTraces` of the replan that
-    ``episode.chunk(carry, params, setup)`` performs next.
+    ``episode.chunk(carry, params, setup)`` performs next: :meth:`Planner.step` with the
+    episode's key schedule, jitted stages and the backend's rollout behind a
+    :class:`Recorder`.
     """
 
     def __init__(self, episode: Any, sites: Sequence[str] | None = None) -> None:
@@ -129,10 +134,9 @@ class Tracer:
                                    if sites is None else sites)
         self.site_names = site_names(self.mj_model, self.sites)
         self._data = mujoco.MjData(self.mj_model)
-        self._propose = jax.jit(planner.propose)
-        self._update = jax.jit(planner.update)
-        self._split = jax.jit(lambda k: jax.random.split(jax.random.split(k)[1],
-                                                         planner.spec.iterations))
+        iters = planner.spec.iterations
+        self._keys = jax.jit(lambda k: replan_keys(k, iters)[1])
+        self._stages = PlannerStages(jax.jit(planner.propose), jax.jit(planner.update))
         run = planner.rollout.run
         self._run = jax.jit(run) if planner.rollout.jittable else run
         self._cache: dict[int, tuple[Any, Any, list[Any]]] = {}
@@ -140,21 +144,10 @@ class Tracer:
     def _models(self, setup: Any) -> tuple[Any, list[Any]]:
         hit = self._cache.get(id(setup.theta_domains))
         if hit is None or hit[0] is not setup.theta_domains:
-            ep = self.episode
-            backend = (ep.domain_models(setup) if hasattr(ep, "domain_models")
-                       else self.planner.rollout.prepare(setup.theta_domains))
-            hit = (setup.theta_domains, backend, domain_mjmodels(self.mj_model,
-                                                                 setup.theta_domains))
+            hit = (setup.theta_domains, self.episode.domain_models(setup),
+                   domain_mjmodels(self.mj_model, setup.theta_domains))
             self._cache = {id(setup.theta_domains): hit}
         return hit[1], hit[2]
-
-    def state(self, carry: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The executed state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
-        data = carry.data
-        if hasattr(data, "qvel"):
-            return np.asarray(data.qpos, np.float64), np.asarray(data.qvel, np.float64)
-        nq, nv = self.mj_model.nq, self.mj_model.nv  # host: mjSTATE_INTEGRATION vector
-        return np.asarray(data[1:1 + nq]), np.asarray(data[1 + nq:1 + nq + nv])
 
     def __call__(self, carry: Any, params: Any, setup: Any) -> ReplanTraces:
         import mujoco
@@ -162,20 +155,15 @@ class Tracer:
 
         planner = self.planner
         backend_models, mjmodels = self._models(setup)
-        qpos, qvel = self.state(carry)
-        q32, v32 = np.asarray(qpos, np.float32), np.asarray(qvel, np.float32)
-        keys = self._split(carry.key)
-        state, info, controls = carry.state, None, None
-        for i in range(planner.spec.iterations):
-            samples, controls = self._propose(state, params, keys[i])
-            if planner.rollout.jittable:
-                running, terminal = self._run(backend_models, q32, v32, controls, params.task)
-            else:
-                running, terminal = self._run(backend_models, qpos, qvel, controls,
-                                              params.task)
-            state, info = self._update(state, params, samples, running, terminal)
-        assert info is not None and controls is not None
-        u = np.asarray(controls, np.float64)  # (K, H, nu)
+        qpos, qvel = (np.asarray(x, np.float64) for x in self.episode.executed_state(carry))
+        if planner.rollout.jittable:
+            q, v = np.asarray(qpos, np.float32), np.asarray(qvel, np.float32)
+        else:
+            q, v = qpos, qvel
+        record = Recorder(lambda c: self._run(backend_models, q, v, c, params.task))
+        _, info = planner.step(carry.state, params, record, self._keys(carry.key),
+                               stages=self._stages)
+        u = np.asarray(record.controls, np.float64)  # (K, H, nu), the last iteration's
         K, H, _ = u.shape
         R = len(mjmodels)
         m, d = self.mj_model, self._data
@@ -197,4 +185,5 @@ class Tracer:
                             chosen=int(info.best_index), sites=self.site_names)
 
 
-__all__ = ["ReplanTraces", "Tracer", "domain_mjmodels", "resolve_sites", "site_positions"]
+__all__ = ["Recorder", "ReplanTraces", "Tracer", "domain_mjmodels", "resolve_sites",
+           "site_positions"]

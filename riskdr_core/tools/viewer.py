@@ -153,8 +153,11 @@ class Recording:
         self._lock = threading.Lock()
 
     def add(self, time: float, footprints: list[dict[str, Any]],
-            traces: ReplanTraces | None) -> None:
+            traces: ReplanTraces | None, errors: dict[str, Any] | None = None) -> None:
+        """One replan's frame; ``errors``: the task's errors at its executed state."""
         frame: dict[str, Any] = {"t": round(float(time), 6), "geoms": footprints}
+        if errors:
+            frame["errors"] = {k: _finite(v) for k, v in errors.items()}
         if traces is not None:
             xy = np.round(traces.positions[..., :2].astype(np.float64), 4)  # (K,R,H+1,ns,2)
             frame.update(traces=np.where(np.isfinite(xy), xy, np.nan).tolist(),
@@ -243,11 +246,12 @@ class ViewerServer:
 
 # ------------------------------------------------------------------------------ live / replay
 def _meta(cfg: Any, scene: Scene, sites: Sequence[str], K: int, R: int, H: int,
-          mode: str) -> dict[str, Any]:
+          mode: str, errors: Sequence[Any] = ()) -> dict[str, Any]:
     return {"mode": mode, "task": cfg.task.name, "risk": cfg.risk.name,
             "backend": cfg.backend.name, "K": K, "R": R, "H": H, "sites": list(sites),
             "replan_period": cfg.episode.replan_period, "planner_dt": cfg.planner.dt,
-            "seconds": cfg.episode.seconds, "floor": scene.floor}
+            "seconds": cfg.episode.seconds, "floor": scene.floor,
+            "errors": [e.as_dict() for e in errors]}
 
 
 def true_scene(cfg: Any, setup: Any | None = None) -> Scene:
@@ -278,7 +282,11 @@ class LiveEpisode:
         task = registry.load("tasks", cfg.task.name, **cfg.task.config)
         m = task.make_model(cfg.planner.dt)
         sites = site_names(m, resolve_sites(m, task.trace_sites))
-        self.recording = Recording(_meta(cfg, true_scene(cfg), sites, K, R, H, "live"))
+        self.recording = Recording(_meta(cfg, true_scene(cfg), sites, K, R, H, "live",
+                                         task.error_specs))
+        import jax
+
+        self.errors = jax.jit(task.errors)  # shown per replan
         self.tracer: Any = None
         self.scene: Scene | None = None
         self.saved: list[ReplanTraces] = []
@@ -290,10 +298,11 @@ class LiveEpisode:
             self.tracer = Tracer(episode)
             self.scene = true_scene(self.cfg, setup)
         traces = self.tracer(carry, params, setup)
-        qpos, _ = self.tracer.state(carry)
+        qpos, qvel = episode.executed_state(carry)
         assert self.scene is not None
+        errors = self.errors(np.asarray(qpos, np.float32), np.asarray(qvel, np.float32))
         self.recording.add(i * self.cfg.episode.replan_period, self.scene.footprints(qpos),
-                           traces)
+                           traces, errors)
         self.saved.append(traces)
 
     def run(self, out: Path | None, *, video: bool = False,
@@ -344,14 +353,8 @@ def replay(run_dir: str | Path) -> Recording:
 
     from riskdr_core.experiment import build
     comps = build.load_components(cfg)
-    ep = build.build_episode(cfg, comps=comps) if comps.backend.jittable else None
-    setup = None
-    if ep is not None:  # the seed's true model (θ*), as the episode drew it
-        setup = ep.setup(jax.random.PRNGKey(cfg.seed))
-    else:
-        from riskdr_core.episode.host import build_host_episode
-
-        setup = build_host_episode(cfg, comps=comps).setup(jax.random.PRNGKey(cfg.seed))
+    # the seed's true model (θ*), as the episode drew it
+    setup = build.build_episode(cfg, comps=comps).setup(jax.random.PRNGKey(cfg.seed))
     scene = true_scene(cfg, setup)
     traj = np.load(d / "trajectory.npz")
     tr = np.load(d / "traces.npz") if (d / "traces.npz").is_file() else None
@@ -359,14 +362,16 @@ def replay(run_dir: str | Path) -> Recording:
     R = max(1, cfg.episode.domains)
     H = round(cfg.planner.horizon / cfg.planner.dt)
     sites = [str(s) for s in tr["sites"]] if tr is not None else []
-    rec = Recording(_meta(cfg, scene, sites, K, R, H, "replay"))
+    specs = comps.task.error_specs
+    rec = Recording(_meta(cfg, scene, sites, K, R, H, "replay", specs))
     for i, (t, q) in enumerate(zip(traj["time"], traj["qpos"], strict=True)):
+        errors = {e.name: traj[e.curve][i] for e in specs if e.curve in traj.files}
         traces = None
         if tr is not None and i < len(tr["chosen"]):
             traces = ReplanTraces(positions=tr["positions"][i].astype(np.float64),
                                   costs=tr["costs"][i], scores=tr["scores"][i],
                                   chosen=int(tr["chosen"][i]), sites=tuple(sites))
-        rec.add(float(t), scene.footprints(q), traces)
+        rec.add(float(t), scene.footprints(q), traces, errors)
     rec.done = True
     rec.note = ("replay" if tr is not None else
                 "replay without traces: this run directory has no traces.npz (record one "
