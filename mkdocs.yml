@@ -79,3 +79,5 @@ nav:
       - API (experiments): reference/api/experiments.md
       - API (built-in plugins): reference/api/plugins.md
   - Performance: performance.md
+  - Results (dated):
+      - December 2026: results-2026-12.md

@@ -1,8 +1,10 @@
 """MkDocs hooks: reference pages generated from the code at every build (never stale).
 
 * ``reference/configuration.md``: from the pydantic models (``RunConfig`` and its nested
-  models, the study file's ``StudyConfig``, and each built-in plugin's config model through
-  ``riskdr_core.registry.config_model(group, name)``);
+  models, the study file's ``StudyConfig``, and each built-in plugin's config model: loaded
+  through ``riskdr_core.registry``, or, for a plugin whose entry point names an extra
+  (``warp``, ``ray``, the evosax strategies), read from its module's source without
+  importing it (:func:`static_plugin`), so the build needs only the ``docs`` extra;
 * ``reference/cli.md``: from the typer app (``typer.main.get_command(app)``, every command's
   arguments and options);
 * ``performance.md``: a stub, only while ``docs/performance.md`` does not exist;
@@ -18,6 +20,7 @@ The build generates the pages afresh (a committed copy is replaced). The copies 
 
 from __future__ import annotations
 
+import ast
 import json
 import re
 import sys
@@ -219,18 +222,157 @@ def _nested(models: list[type[BaseModel]], skip: set[type]) -> list[type[BaseMod
 def _unresolved_defaults() -> dict[str, Any]:
     """``RunConfig()``'s fields as a user writes them: ``backend = "auto"``, not the backend
     ``auto`` picks on the machine that builds the docs."""
-    from riskdr_core import config as C  # noqa: N812
+    from riskdr_core.experiment import config as C  # noqa: N812
 
     data = C.RunConfig().model_dump(mode="json")
     data["backend"] = {**data["backend"], "name": "auto"}
     return data
 
 
+# ------------------------------------------------------------------------------ plugins
+def _requirements(dist: Any, extras: list[str]) -> list[tuple[str, str]]:
+    """``(name, specifier)`` of each requirement the extras ``extras`` of ``dist`` add."""
+    out = []
+    for req in dist.requires or []:
+        spec, _, marker = req.partition(";")
+        extra = re.search(r"""extra\s*==\s*["']([^"']+)["']""", marker)
+        match = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?\s*(.*)", spec)
+        if extra is not None and extra.group(1) in extras and match is not None:
+            out.append((match.group(1), match.group(2).strip()))
+    return out
+
+
+def _norm(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _import_names(requirements: list[tuple[str, str]]) -> set[str]:
+    """Top-level import names of the requirements (those installed per their metadata, the
+    others by their normalized name)."""
+    import importlib.metadata as md
+
+    wanted = {_norm(name) for name, _ in requirements}
+    names = {name.replace("-", "_") for name in wanted}
+    for module, dists in md.packages_distributions().items():
+        if wanted & {_norm(d) for d in dists}:
+            names.add(module)
+    return names
+
+
+def _imports(node: ast.AST) -> set[str]:
+    """Top-level names of the modules that running the statement ``node`` imports (absolute
+    imports; those inside function bodies run only when called and are left out)."""
+    if isinstance(node, ast.Import):
+        return {a.name.split(".")[0] for a in node.names}
+    if isinstance(node, ast.ImportFrom):
+        return {node.module.split(".")[0]} if node.level == 0 and node.module else set()
+    if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+        return set()
+    return set().union(*map(_imports, ast.iter_child_nodes(node)))
+
+
+def _module_file(module: str) -> Path:
+    """The source file of ``module``, found without importing it (only a top-level package
+    is looked up through the import system's finders, which imports nothing)."""
+    import importlib.util
+    from importlib.machinery import PathFinder
+
+    top, *rest = module.split(".")
+    spec = importlib.util.find_spec(top)
+    for part in rest:
+        locations = spec.submodule_search_locations if spec is not None else None
+        spec = PathFinder.find_spec(part, list(locations)) if locations else None
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        raise ModuleNotFoundError(f"docs/hooks.py: no source file for module {module!r}")
+    return Path(spec.origin)
+
+
+def _pinned_version(node: ast.stmt, requirements: list[tuple[str, str]]) -> Any:
+    """For ``NAME = version("pkg")`` of an extra's package that is not installed: the version
+    the extra pins (``pkg==X``), else None."""
+    if not (isinstance(node, ast.Assign) and isinstance(node.value, ast.Call)
+            and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name)):
+        return None
+    func, args = node.value.func, node.value.args
+    called = func.id if isinstance(func, ast.Name) else getattr(func, "attr", "")
+    if called != "version" or len(args) != 1 or not isinstance(args[0], ast.Constant):
+        return None
+    for name, spec in requirements:
+        if _norm(name) == _norm(str(args[0].value)) and spec.startswith("=="):
+            return spec[2:].strip()
+    return None
+
+
+def static_plugin(ep: Any) -> Any:
+    """The :class:`riskdr_core.Plugin` an entry point names, read from its module's source
+    without importing the module or the packages of the extras the entry point names.
+
+    Plugins that need an extra (``cma_es = "riskdr_evosax.strategies:cma_es [evosax]"``) are
+    documented this way, so the docs build needs only the ``docs`` extra and the page is
+    the same with or without the optional packages. The module's top-level statements run
+    one by one in a fresh namespace (with the module's ``__future__`` flags): a statement
+    that imports an extra's package is skipped, and one that fails is skipped too, except
+    ``NAME = version("pkg")`` of an extra's package, which gets the version the extra pins.
+    Class and function bodies are defined, not run, so this builds the plugin's pydantic
+    config model and its summary and nothing else.
+    """
+    import __future__
+
+    from riskdr_core.plugin import Plugin
+
+    requirements = _requirements(ep.dist, list(ep.extras))
+    optional = _import_names(requirements)
+    path = _module_file(ep.module)
+    tree = ast.parse(path.read_text(), filename=str(path))
+    flags = 0
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and node.module == "__future__":
+            for alias in node.names:
+                flags |= getattr(__future__, alias.name).compiler_flag
+    module = types.ModuleType(f"_riskdr_docs_static.{ep.module}")
+    module.__file__ = str(path)
+    module.__package__ = ep.module.rpartition(".")[0]
+    sys.modules[module.__name__] = module  # pydantic resolves annotations through it
+    failed = []
+    for node in tree.body:
+        if (isinstance(node, ast.ImportFrom) and node.module == "__future__") or (
+                _imports(node) & optional):
+            continue
+        code = compile(ast.Module(body=[node], type_ignores=[]), str(path), "exec",
+                       flags=flags, dont_inherit=True)
+        try:
+            exec(code, module.__dict__)
+        except Exception as exc:  # a statement the docs do not need
+            pinned = _pinned_version(node, requirements)
+            if pinned is not None:
+                module.__dict__[node.targets[0].id] = pinned
+            else:
+                failed.append(f"line {node.lineno}: {type(exc).__name__}: {exc}")
+    obj = module.__dict__.get(ep.attr)
+    if not isinstance(obj, Plugin):
+        raise RuntimeError(f"docs/hooks.py: {ep.value} read from {path} is not a Plugin; "
+                           "statements that failed: " + ("; ".join(failed) or "none"))
+    return obj
+
+
+def builtin_plugins(group: str) -> list[tuple[Any, Any]]:
+    """``(entry point, Plugin)`` of each built-in plugin of ``group``, sorted by name: one
+    that names extras from its source (:func:`static_plugin`), the others imported."""
+    import importlib.metadata as md
+
+    from riskdr_core import registry
+
+    dist = md.distribution(registry.BUILTIN_DIST)
+    eps = sorted((ep for ep in dist.entry_points if ep.group == registry.PREFIX + group),
+                 key=lambda ep: ep.name)
+    return [(ep, static_plugin(ep) if ep.extras else registry.load_plugin(group, ep.name))
+            for ep in eps]
+
+
 def configuration_md() -> str:
     """The configuration reference page."""
-    from riskdr_core import config as C  # noqa: N812
-    from riskdr_core import grid, registry
-
+    from riskdr_core.experiment import config as C  # noqa: N812
+    from riskdr_core.experiment import grid
     run_models = [C.RunConfig, C.PlannerConfig, C.EpisodeConfig, C.PluginRef]
     links = {m: f"#{_anchor(m)}" for m in (*run_models, grid.StudySpec)}
     lines = [GENERATED_NOTE, "# Configuration reference", "",
@@ -252,7 +394,8 @@ def configuration_md() -> str:
         lines += [f"## `{m.__name__}`", "", _doc(m), "", *field_table(m, links), ""]
     lines += ["## Study files", "",
               "A study file is a run file (the *base* experiment) plus a `[study]` table; its "
-              "model is `riskdr_core.grid.StudyConfig`. Every cell of the grid is the base "
+              "model is `riskdr_core.experiment.grid.StudyConfig`. Every cell of the grid "
+              "is the base "
               "with the cell's grid values set, validated like a run file (plugin options "
               "included) before anything runs.", "",
               "```toml", "[planner]", "samples = 32", "", "[study]", "seeds = 3",
@@ -269,9 +412,7 @@ def configuration_md() -> str:
               "options of risk operators, SPC algorithms and tasks become traced parameters "
               "(changing them never recompiles). Third-party plugins document their own; "
               "`riskdr list-plugins` shows what is installed.", ""]
-    specs = {group: [(info, registry.load_plugin(group, info.name))
-                     for info in registry.available(group) if info.distribution == "riskdr"]
-             for group in GROUP_TITLES}
+    specs = {group: builtin_plugins(group) for group in GROUP_TITLES}
     nested = _nested([spec.config for group in specs.values() for _, spec in group],
                      set(links))
     links.update({m: f"#{_anchor(m)}" for m in nested})
@@ -280,22 +421,27 @@ def configuration_md() -> str:
         if not specs[group]:
             continue
         lines += [f"### {title}", ""]
-        for info, spec in specs[group]:
+        for ep, spec in specs[group]:
             model = spec.config
-            lines += [f"#### `{info.name}`", "", f"{spec.summary} (`{info.value}`, config "
-                      f"model `{model.__name__}`).", "", *field_table(model, links), ""]
+            lines += [f"#### `{ep.name}`", "", f"{spec.summary} (`{ep.module}:{ep.attr}`, "
+                      f"config model `{model.__name__}`).", ""]
+            if ep.extras:
+                extras = ",".join(ep.extras)
+                lines += [f"Needs the optional dependencies of the `{extras}` extra: `pip "
+                          f"install \"riskdr[{extras}]\"`.", ""]
+            lines += [*field_table(model, links), ""]
             if group in tables and model.model_fields:
                 config = {k: v for k, v in model().model_dump(mode="json").items()
                           if v is not None}
-                example = toml_table(tables[group], {"name": info.name, "config": config})
-                _check_toml(example, tables[group], info.name, config)
+                example = toml_table(tables[group], {"name": ep.name, "config": config})
+                _check_toml(example, tables[group], ep.name, config)
                 lines += ["Example (the defaults):", "", "```toml", example, "```", ""]
             elif group == "executors":
                 lines += ["Chosen with `riskdr study --executor NAME` or `study.executor`; "
                           "see [Scale-out](../scale-out.md).", ""]
             elif group == "weights":
                 lines += ["Used through the `weighted` algorithm: `[algorithm]` with `name = "
-                          f"\"weighted\"` and `config = {{ weight = \"{info.name}\" }}`.", ""]
+                          f"\"weighted\"` and `config = {{ weight = \"{ep.name}\" }}`.", ""]
     if nested:
         lines += ["### Nested types", ""]
         for m in nested:

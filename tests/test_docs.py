@@ -52,6 +52,49 @@ def test_cli_page_covers_every_command(hooks):
     assert "`--set <list[str]>`" in page and "riskdr new-plugin [OPTIONS]" in page
 
 
+OPTIONAL_MODULES = ("evosax", "warp", "mujoco_warp", "ray", "riskdr_evosax.strategies",
+                    "riskdr_backends.warp_backend", "riskdr_ray.executor")
+
+
+def _optional_entry_points():
+    import importlib.metadata as md
+
+    return [ep for ep in md.distribution("riskdr").entry_points if ep.extras]
+
+
+def test_optional_plugins_are_documented_without_importing_them():
+    """The configuration page reads plugins that need an extra from their source: neither
+    the plugin modules nor the extras' packages are imported (so `.[docs]` alone builds)."""
+    code = ("import importlib.util, sys\n"
+            "spec = importlib.util.spec_from_file_location('h', 'docs/hooks.py')\n"
+            "h = importlib.util.module_from_spec(spec); spec.loader.exec_module(h)\n"
+            "page = h.configuration_md()\n"
+            f"bad = [m for m in {OPTIONAL_MODULES!r} if m in sys.modules]\n"
+            "assert not bad, bad\n"
+            "print(page.count('Needs the optional dependencies'))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stderr[-4000:]
+    assert int(out.stdout.split()[-1]) == len(_optional_entry_points())
+
+
+@pytest.mark.parametrize("ep", _optional_entry_points(), ids=lambda ep: ep.name)
+def test_static_plugin_matches_the_imported_one(hooks, ep):
+    """Read from the source, an optional plugin's summary and options are what importing it
+    gives (checked where its extra is installed)."""
+    from riskdr_core import registry
+
+    group = ep.group.removeprefix(registry.PREFIX)
+    if registry.missing_extra(ep) is not None:
+        pytest.skip(f"needs the {','.join(ep.extras)} extra")
+    real = registry.load_plugin(group, ep.name)
+    static = hooks.static_plugin(ep)
+    assert static.summary == real.summary
+    assert static.config.__name__ == real.config.__name__
+    assert hooks.field_table(static.config, {}) == hooks.field_table(real.config, {})
+    assert static.config().model_dump() == real.config().model_dump()
+
+
 def test_toml_writer_round_trips(hooks):
     data = {"name": "x", "config": {"a": 1.5, "b": [1, 2], "t": {"u": "v"},
                                     "rules": [{"f": "g", "c": [{"k": 1}]}]}}
