@@ -133,7 +133,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 args.out.mkdir(parents=True, exist_ok=True)
 fig, ax = plt.subplots(figsize=(5, 3.2))
 for name, res in results.items():
-    err = np.asarray(res.records.position_error)  # (S, N replans)
+    err = np.asarray(res.records.errors["position"])  # (S, N replans): Push-T's error
     t = np.arange(err.shape[1]) * period
     m = err.mean(0)
     se = err.std(0, ddof=1) / np.sqrt(err.shape[0]) if err.shape[0] > 1 else 0 * m

@@ -13,7 +13,8 @@ domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
 (:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`), episodes
 (:func:`build_episode`), helpers for task authors (:func:`package_model`,
 :func:`check_joints`, :func:`control_limits`, :func:`config_params`, :func:`wrap_angle`,
-:func:`goal_region`, :func:`rules_sampler`) and the study statistics
+:func:`goal_region`, :func:`rules_sampler`; the rules engine :class:`Rule`,
+:class:`Coupled`, :func:`sample_rules`) and the study statistics
 (:func:`bootstrap_ci`, :func:`paired_difference`). Plugins import nothing else of ``riskdr_core``.
 """
 
@@ -24,6 +25,7 @@ from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, config_params,
 from riskdr_core.protocols import (
     Backend,
     DomainSampler,
+    ErrorSpec,
     Executor,
     Params,
     PRNGKey,
@@ -48,7 +50,7 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          # rollout records (the backend contract)
          "Rollout": "riskdr_core.spc.rollout", "costs_from_states": "riskdr_core.spc.rollout",
          "full_state": "riskdr_core.spc.rollout", "cpu_world_batch": "riskdr_core.spc.rollout",
-         "over_worlds": "riskdr_core.spc.rollout",
+         "over_worlds": "riskdr_core.spc.rollout", "HostStepper": "riskdr_core.spc.rollout",
          # randomized domains
          "batch_model": "riskdr_core.spc.domains", "apply_theta": "riskdr_core.spc.domains",
          "apply_to_mjmodel": "riskdr_core.spc.domains", "select": "riskdr_core.spc.domains",
@@ -59,6 +61,8 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          # task-authoring helpers
          "wrap_angle": "riskdr_core.spc.angles", "goal_region": "riskdr_core.spc.goals",
          "rules_sampler": "riskdr_core.spc.task_sampler",
+         "Rule": "riskdr_core.spc.dr_rules", "Coupled": "riskdr_core.spc.dr_rules",
+         "sample_rules": "riskdr_core.spc.dr_sample",
          "package_model": "riskdr_core.spc.task_model",
          "check_joints": "riskdr_core.spc.task_model",
          "control_limits": "riskdr_core.spc.planner",
@@ -73,7 +77,11 @@ _LAZY = {"run_study": "riskdr_core.study", "load_results": "riskdr_core.study",
          "import_mjx": "riskdr_core.spc.mjx_import",
          # study executors
          "WorkUnit": "riskdr_core.study.executor", "CellResult": "riskdr_core.study.executor",
-         "run_unit": "riskdr_core.study.executor"}
+         "run_unit": "riskdr_core.study.executor",
+         # the client of `riskdr serve` (needs riskdr[serve])
+         "PlanClient": "riskdr_core.tools.serve.client",
+         "ServedPlan": "riskdr_core.tools.serve.client",
+         "ServeError": "riskdr_core.tools.serve.client"}
 
 
 # Modules that moved into the layer subpackages in 0.3: ``from riskdr_core import metrics``
@@ -112,12 +120,16 @@ __all__ = [
     "Backend",
     "CellResult",
     "ConfigError",
+    "Coupled",
     "DomainSampler",
     "EmptyConfig",
     "Episode",
+    "ErrorSpec",
     "Executor",
+    "HostStepper",
     "PRNGKey",
     "Params",
+    "PlanClient",
     "Plugin",
     "PluginConfig",
     "PluginLoadError",
@@ -125,9 +137,12 @@ __all__ = [
     "RiskOperator",
     "RiskdrError",
     "Rollout",
+    "Rule",
     "SPCAlgorithm",
     "SPCInfo",
     "SPCState",
+    "ServeError",
+    "ServedPlan",
     "StudyResults",
     "Task",
     "UpdateWeight",
@@ -165,6 +180,7 @@ __all__ = [
     "rules_sampler",
     "run_study",
     "run_unit",
+    "sample_rules",
     "seed_keys",
     "select",
     "trial_metrics",

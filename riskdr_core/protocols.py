@@ -18,10 +18,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
+
+from riskdr_core.task_errors import ErrorSpec, check_errors, declared_specs
 
 Array = jax.Array
 Params = Any  # a pytree of (mostly scalar float) arrays
@@ -31,6 +33,106 @@ PRNGKey = jax.Array
 def as_params(params: Params) -> Params:
     """Turn Python floats of a params pytree into float32 arrays (so they trace, not bake)."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(float)), params)
+
+# ------------------------------------------------------------- the records' function types
+# One ``typing.Protocol`` per function field (as optax's ``TransformUpdateFn``): what a
+# plugin's function takes and returns, with the shapes.
+class AggregateFn(Protocol):
+    """``aggregate(costs (K, R), params) -> scores (K,)``: pure, permutation invariant over
+    the domain axis."""
+
+    def __call__(self, costs: Array, params: Params) -> Array: ...
+
+
+class WeightsFn(Protocol):
+    """``weights(scores (K,), params) -> weights (K,)``: non-negative and finite."""
+
+    def __call__(self, scores: Array, params: Params) -> Array: ...
+
+
+class InitFn(Protocol):
+    """``init(mean (n, nu), params) -> SPCState``."""
+
+    def __call__(self, mean: Array, params: Params) -> SPCState: ...
+
+
+class AskFn(Protocol):
+    """``ask(key, state, params, num_samples) -> samples (K, n, nu)``; ``num_samples`` is a
+    static int, sample 0 the nominal."""
+
+    def __call__(self, key: PRNGKey, state: SPCState, params: Params, num_samples: int
+                 ) -> Array: ...
+
+
+class TellFn(Protocol):
+    """``tell(state, samples (K, n, nu), scores (K,), params) -> (SPCState, SPCInfo)``."""
+
+    def __call__(self, state: SPCState, samples: Array, scores: Array, params: Params
+                 ) -> tuple[SPCState, SPCInfo]: ...
+
+
+class WarmStartFn(Protocol):
+    """``warm_start(state, params) -> SPCState``: between two replans."""
+
+    def __call__(self, state: SPCState, params: Params) -> SPCState: ...
+
+
+class SampleFn(Protocol):
+    """``sample(key, model, num) -> theta``: randomized fields, leaves ``(num, ...)``."""
+
+    def __call__(self, key: PRNGKey, model: Any, num: int) -> Mapping[str, Array]: ...
+
+
+class MakeModelFn(Protocol):
+    """``make_model(timestep) -> mujoco.MjModel``: the nominal model at that step size."""
+
+    def __call__(self, timestep: float) -> Any: ...
+
+
+class RunningCostFn(Protocol):
+    """``running_cost(qpos (nq,), qvel (nv,), ctrl (nu,), params) -> ()``."""
+
+    def __call__(self, qpos: Array, qvel: Array, ctrl: Array, params: Params) -> Array: ...
+
+
+class TerminalCostFn(Protocol):
+    """``terminal_cost(qpos (nq,), qvel (nv,), params) -> ()``."""
+
+    def __call__(self, qpos: Array, qvel: Array, params: Params) -> Array: ...
+
+
+class InitialStateFn(Protocol):
+    """``initial_state(key) -> (qpos (nq,), qvel (nv,))``: jittable, collision-free."""
+
+    def __call__(self, key: PRNGKey) -> tuple[Array, Array]: ...
+
+
+class ErrorsFn(Protocol):
+    """``errors(qpos (nq,), qvel (nv,)) -> {name: ()}``: the task's declared errors."""
+
+    def __call__(self, qpos: Array, qvel: Array) -> dict[str, Array]: ...
+
+
+class RegionFn(Protocol):
+    """``goal_reached(errors)`` / ``failed(errors) -> bool ()``, given every declared
+    error."""
+
+    def __call__(self, errors: dict[str, Array]) -> Array: ...
+
+
+class MakeRolloutFn(Protocol):
+    """``make_rollout(task, mj_model, fields) -> riskdr_core.Rollout`` for the planner's
+    native model and the names of its randomized fields."""
+
+    def __call__(self, task: Task, mj_model: Any, fields: tuple[str, ...]) -> Any: ...
+
+
+class ExecutorRunFn(Protocol):
+    """``run(units, commit, log) -> None`` (see :class:`Executor`)."""
+
+    def __call__(self, units: Any, commit: Callable[[Any], bool],
+                 log: Callable[[str], None]) -> None: ...
+
 
 
 # --------------------------------------------------------------------------- risk operators
@@ -46,7 +148,7 @@ class RiskOperator:
     """
 
     name: str
-    aggregate: Callable[[Array, Params], Array]
+    aggregate: AggregateFn
     params: Params = field(default_factory=dict)
     summary: str = ""
 
@@ -70,7 +172,7 @@ class UpdateWeight:
     """
 
     name: str
-    weights: Callable[[Array, Params], Array]
+    weights: WeightsFn
     params: Params = field(default_factory=dict)
     summary: str = ""
 
@@ -120,12 +222,12 @@ class SPCAlgorithm:
     """
 
     name: str
-    init: Callable[[Array, Params], SPCState]
-    ask: Callable[[PRNGKey, SPCState, Params, int], Array]
-    tell: Callable[[SPCState, Array, Array, Params], tuple[SPCState, SPCInfo]]
+    init: InitFn
+    ask: AskFn
+    tell: TellFn
     params: Params = field(default_factory=dict)
     summary: str = ""
-    warm_start: Callable[[SPCState, Params], SPCState] | None = None
+    warm_start: WarmStartFn | None = None
 
 
 # ------------------------------------------------------------------- domain randomization
@@ -141,7 +243,7 @@ class DomainSampler:
     """
 
     name: str
-    sample: Callable[[PRNGKey, Any, int], Mapping[str, Array]]
+    sample: SampleFn
     summary: str = ""
     describe: Callable[[], str] | None = None
 
@@ -155,32 +257,56 @@ class Task:
     * ``running_cost(qpos (nq,), qvel (nv,), ctrl (nu,), params) -> ()``,
     * ``terminal_cost(qpos, qvel, params) -> ()``,
     * ``initial_state(key) -> (qpos (nq,), qvel (nv,))``: jittable, collision-free,
-    * ``errors(qpos, qvel) -> dict[str, ()]``: task-space errors (e.g. ``position``,
-      ``orientation``), used for metrics and plots,
-    * ``goal_reached(errors: dict) -> bool ()``: the goal region (see the task's docs).
+    * ``errors(qpos, qvel) -> dict[str, ()]``: task-space errors, non-negative scalars with
+      exactly the names of ``error_specs``; the metrics, tables and figures report them,
+    * ``error_specs``: the errors the task declares (:class:`ErrorSpec`: name, unit, goal
+      bound, description), in the order reports show them; at least one. The first is the
+      task's headline error,
+    * ``goal_reached(errors: dict) -> bool ()``: the goal region (see the task's docs),
+      given every declared error; ``riskdr_core.goal_region(*error_specs)`` builds the usual
+      one (every error with a ``goal`` below it).
     * ``failed(errors: dict) -> bool ()`` or None: the failure region (e.g. an object
-      dropped out of reach). A trial whose errors enter it at any replan, or at the end,
-      has ``failed`` and is never a success, even if it reached the goal before. None (the
-      default): the task has no failure test.
+      dropped out of reach), given every declared error. A trial whose errors enter it at
+      any replan, or at the end, has ``failed`` and is never a success, even if it reached
+      the goal before. None (the default): the task has no failure test.
     * ``trace_sites``: names of bodies or sites whose paths ``riskdr view`` draws for every
       sampled tape in every domain; empty (the default) means every body but the world.
 
     Costs read positions/velocities only, so every simulation backend can evaluate them.
+
+    Raises:
+      PluginLoadError: ``error_specs`` is empty, not a sequence of :class:`ErrorSpec` or
+        names an error twice (one line, naming the task).
     """
 
     name: str
-    make_model: Callable[[float], Any]
-    running_cost: Callable[[Array, Array, Array, Params], Array]
-    terminal_cost: Callable[[Array, Array, Params], Array]
-    initial_state: Callable[[PRNGKey], tuple[Array, Array]]
-    errors: Callable[[Array, Array], dict[str, Array]]
-    goal_reached: Callable[[dict[str, Array]], Array]
+    make_model: MakeModelFn
+    running_cost: RunningCostFn
+    terminal_cost: TerminalCostFn
+    initial_state: InitialStateFn
+    errors: ErrorsFn
+    goal_reached: RegionFn
     params: Params = field(default_factory=dict)
     default_sampler: str = "uniform"
     summary: str = ""
     render_camera: str | None = None
     trace_sites: tuple[str, ...] = ()
-    failed: Callable[[dict[str, Array]], Array] | None = None
+    failed: RegionFn | None = None
+    error_specs: tuple[ErrorSpec, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "error_specs", declared_specs(self.name, self.error_specs))
+
+    @property
+    def error_names(self) -> tuple[str, ...]:
+        """The declared errors' names, in order."""
+        return tuple(s.name for s in self.error_specs)
+
+    def check_errors(self, errors: Mapping[str, Any]) -> None:
+        """Check that ``errors`` (what ``errors(qpos, qvel)`` returned, values or shapes)
+        has exactly the declared names, each a scalar (raises ``PluginLoadError``, one line;
+        :func:`riskdr_core.task_errors.check_errors`)."""
+        check_errors(self.name, self.error_names, errors)
 
 
 # ---------------------------------------------------------------------------- backends
@@ -197,7 +323,7 @@ class Backend:
     """
 
     name: str
-    make_rollout: Callable[..., Callable[..., tuple[Array, Array]]]
+    make_rollout: MakeRolloutFn
     jittable: bool = True
     summary: str = ""
 
@@ -223,7 +349,7 @@ class Executor:
     """
 
     name: str
-    run: Callable[[Any, Callable[[Any], bool], Callable[[str], None]], None]
+    run: ExecutorRunFn
     summary: str = ""
     in_process: bool = True
 

@@ -172,11 +172,16 @@ def missing_extra(ep: md.EntryPoint) -> str | None:
     return None
 
 
-def load_plugin(group: str, name: str) -> Plugin:
-    """Import the named plugin's :class:`Plugin` declaration (no config applied)."""
+def load_plugin(group: str, name: str, *, check_extras: bool = True) -> Plugin:
+    """Import the named plugin's :class:`Plugin` declaration (no config applied).
+
+    ``check_extras=False`` imports it even while the optional dependencies its entry point
+    names are missing (for its config model: a plugin module that imports them only when
+    it builds still imports); :func:`load` always checks them.
+    """
     group = _group(group)
     ep, dist, _ = _find(group, name)
-    hint = missing_extra(ep)
+    hint = missing_extra(ep) if check_extras else None
     if hint is not None:
         raise PluginLoadError(f"{plugin_label(group, name)} is not installed: it needs "
                               f"optional dependencies; install them with: {hint}")
@@ -197,7 +202,7 @@ def format_validation_error(where: str, exc: ValidationError, model: type | None
                             ) -> str:
     """One line per problem: field, value given and what is allowed (an unknown key lists
     ``model``'s fields)."""
-    from riskdr_core.experiment.config import format_errors
+    from riskdr_core.validation import format_errors
 
     return format_errors(exc, f"config for {where}", model)
 

@@ -129,7 +129,7 @@ def test_a_dropped_cube_fails_the_trial(drop_radius):
     episode = rd.build_episode(cfg)
     result = episode.run(rd.seed_keys([1]), episode.planner.default_params())
     (m,) = metrics.trial_metrics(result, episode.planner.task, episode.spec.replan_period)
-    drift = float(np.asarray(result.records.position_error).max())
+    drift = float(np.asarray(result.records.errors["position"]).max())
     assert m["failed"] is (drift > drop_radius) and m["diverged"] is False
     if m["failed"]:
         assert m["success"] is False and math.isnan(m["time_to_goal"])

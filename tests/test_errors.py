@@ -49,7 +49,7 @@ def test_console_script_exit_status_and_no_traceback(tmp_path):
 # ----------------------------------------------------------------- broken task plugins
 BROKEN_TASKS = """
     import jax.numpy as jnp, mujoco
-    from riskdr_core import Task, plugin
+    from riskdr_core import ErrorSpec, Task, plugin
 
     NO_LIMITS = '''<mujoco><worldbody><body><joint name="j" type="slide"/>
       <geom size="0.1" mass="1"/></body></worldbody>
@@ -60,7 +60,8 @@ BROKEN_TASKS = """
         return Task(name=name, make_model=make_model, running_cost=zero, terminal_cost=zero,
                     initial_state=lambda k: (jnp.zeros(1), jnp.zeros(1)),
                     errors=lambda q, v: {"position": jnp.zeros(()), "orientation": jnp.zeros(())},
-                    goal_reached=lambda e: jnp.zeros((), bool), default_sampler="uniform")
+                    goal_reached=lambda e: jnp.zeros((), bool), default_sampler="uniform",
+                    error_specs=(ErrorSpec("position"), ErrorSpec("orientation")))
 
     def _bad_xml(dt):
         return mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='nope'/></mujoco>")

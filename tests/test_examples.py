@@ -160,7 +160,7 @@ def test_new_task(runs):
     cfg = json.loads((out / "cartpole" / "config.json").read_text())["config"]
     assert cfg["task"]["name"] == "cartpole"
     m = json.loads((out / "cartpole" / "metrics.json").read_text())
-    assert m["replans"] == 10 and 0 <= m["final_orientation_error"] < 1.0
+    assert m["replans"] == 10 and 0 <= m["final_angle_error"] < 1.0  # its own error names
 
 
 @pytest.mark.parametrize("job", ["library", "library_mujoco"])

@@ -175,9 +175,15 @@ def test_viewer_api_and_replay(live_run):
     with urllib.request.urlopen(server.url + "api/frame/3", timeout=10) as r:
         frame = json.load(r)
     assert len(frame["traces"]) == 4 and len(frame["costs"][0]) == 2 and frame["geoms"]
+    with urllib.request.urlopen(server.url + "api/meta", timeout=10) as r:
+        meta = json.load(r)
+    assert [e["name"] for e in meta["errors"]] == ["position", "orientation"]  # declared
+    assert set(frame["errors"]) == {"position", "orientation"}
     rec = replay(out)
     assert rec.status()["frames"] == 10
-    assert json.loads(rec.frame_json(3))["chosen"] == frame["chosen"]
+    again = json.loads(rec.frame_json(3))
+    assert again["chosen"] == frame["chosen"]
+    assert again["errors"] == pytest.approx(frame["errors"], rel=1e-5)  # trajectory.npz's
 
 
 @needs_chromium

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from riskdr_core import ConfigError
+from riskdr_core import ConfigError, ErrorSpec
 from riskdr_core import grid as G  # noqa: N812
 from riskdr_core import study as S  # noqa: N812
 from riskdr_core.cli.main import app
@@ -264,7 +264,11 @@ def test_outputs_and_figures_from_synthetic_results(tmp_path):
         assert (out / f"{stem}.png").stat().st_size > 1000
     lines = (out / "trials.csv").read_text().splitlines()
     assert lines[0].split(",") == ["cell", "episode.domains", "risk.config.alpha",
-                                   "risk.config.tail", "seed", *S.METRICS]
+                                   "risk.config.tail", "seed", *S.metric_columns(
+                                       ["position", "orientation"])]
+    assert S.metric_columns(["position", "orientation"]) == (  # riskdr 0.2's columns
+        "time_avg_cost", "final_position_error", "final_orientation_error", "time_to_goal",
+        "success", "planning_ms", "planning_ms_per_seed", "nonfinite", "diverged", "failed")
     assert len(lines) == 1 + 8 * 3
     summary = (out / "summary.md").read_text()
     assert all(f"`{c.id}`" in summary for c in cells) and "±" in summary
@@ -357,14 +361,17 @@ def _fake_result(seeds, offset):
     if jnp.ndim(offset) == 0:
         cost = cost[0]
     z = jnp.zeros_like(cost)
-    rec = StepRecord(cost=cost, position_error=z + 1.0, orientation_error=z, qpos=z,
+    rec = StepRecord(cost=cost, errors={"position": z + 1.0, "orientation": z}, qpos=z,
                      ctrl=z, best_score=z, nonfinite=z.astype(int), all_nonfinite=z > 0,
                      diverged=z > 0)
-    return EpisodeResult(rec, z, cost[..., 0], z[..., 0])
+    return EpisodeResult(rec, z, {"position": cost[..., 0], "orientation": z[..., 0]})
 
 
 class _FakeTask:
+    error_specs = (ErrorSpec("position", "m", goal=0.5), ErrorSpec("orientation", "rad"))
+    error_names = ("position", "orientation")
     goal_reached = staticmethod(lambda e: e["position"] < 0.5)
+    failed = None
 
 
 @pytest.fixture
@@ -381,12 +388,13 @@ def fake_physics(monkeypatch):
             return _fake_result(seeds, 10.0 * np.asarray(params))
 
         self.fn, self.task = fn, _FakeTask
-        self.episode = type("E", (), {"planner": None})
+        rollout = type("R", (), {"mesh": None})  # one device, not sharded
+        self.episode = type("E", (), {"planner": type("P", (), {"rollout": rollout})})
         self.compile_s = 0.01
 
     monkeypatch.setattr(study_groups.GroupRunner, "_build", fake_build)
     monkeypatch.setattr(study_groups, "cell_planner_params",
-                        lambda planner, cell, index: np.float32(index))
+                        lambda planner, cell, index, *cache: np.float32(index))
     return calls
 
 

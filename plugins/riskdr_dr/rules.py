@@ -1,129 +1,20 @@
-"""The rule schema of the declarative sampler (pydantic; static config, never traced).
+"""The config of the ``uniform`` sampler: an ordered list of typed rules.
 
-A :class:`Rule` draws numbers from one distribution and writes them into (part of) one
-model field; :class:`Coupled` names a field that follows the rule's per-row factor.
+The rule schema (:class:`~riskdr_core.Rule`, :class:`~riskdr_core.Coupled`) is core API
+(:mod:`riskdr_core.spc.dr_rules`); this package holds only the plugin.
 """
 
 from __future__ import annotations
 
-import math
-from typing import Literal
+from pydantic import Field
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
-
-from riskdr_core import PluginConfig
-
-Dist = Literal["uniform", "loguniform", "normal"]
-Mode = Literal["set", "scale", "add"]
-Per = Literal["element", "row", "field"]
-
-
-class Coupled(BaseModel):
-    """A field scaled by the same per-row factor as its rule (e.g. inertia with mass)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    field: str = Field(description="model field to scale along (same rows as the rule)")
-    cols: tuple[int, ...] | None = Field(
-        None, min_length=1, description="second-axis entries (default: all)")
-
-
-class Rule(BaseModel):
-    """One randomization rule: a draw ``u ~ dist`` written into part of one model field."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    field: str = Field(description="mjx.Model / MjModel float field name, e.g. 'pair_friction'")
-    rows: tuple[int | str, ...] | None = Field(
-        None, min_length=1, description="first-axis entries: indices or names (default: all)")
-    cols: tuple[int, ...] | None = Field(
-        None, min_length=1, description="second-axis entries of 2-D fields (default: all)")
-    mode: Mode = Field(
-        "set", description="'set': value = u; 'scale': value = current * u; "
-                           "'add': value = current + u")
-    dist: Dist = Field(
-        "uniform", description="'uniform' U(low, high), 'loguniform' exp U(log low, log high), "
-                               "'normal' N(mean, std²) optionally clipped")
-    low: float | None = Field(None, description="lower bound (uniform, loguniform)")
-    high: float | None = Field(None, description="upper bound (uniform, loguniform)")
-    mean: float | None = Field(None, description="mean (normal)")
-    std: float | None = Field(None, ge=0.0, description="standard deviation (normal)")
-    clip: tuple[float, float] | None = Field(
-        None, description="[min, max] the normal draw is clipped to (±inf allowed)")
-    per: Per = Field(
-        "row", description="independent draw per element, per row (shared by the row's "
-                           "selected cols) or one per field")
-    also_scale: tuple[Coupled, ...] = Field(
-        (), description="fields scaled by the rule's per-row factor: u for 'scale', the "
-                        "implied new/current ratio for 'set' and 'add'")
-
-    @field_validator("low", "high", "mean", "std")
-    @classmethod
-    def _finite(cls, v: float | None) -> float | None:
-        if v is not None and not math.isfinite(v):
-            raise ValueError("must be a finite number")
-        return v
-
-    @field_validator("clip")
-    @classmethod
-    def _clip(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
-        if v is not None and (math.isnan(v[0]) or math.isnan(v[1]) or v[1] < v[0]):
-            raise ValueError("must be [min, max] with min <= max (±inf allowed)")
-        return v
-
-    @model_validator(mode="after")
-    def _check(self) -> Rule:
-        given = {k for k in ("low", "high", "mean", "std", "clip") if getattr(self, k) is not None}
-        needed = {"normal": {"mean", "std"}}.get(self.dist, {"low", "high"})
-        allowed = needed | ({"clip"} if self.dist == "normal" else set())
-        if needed - given:
-            raise ValueError(f"{self.field}: dist {self.dist!r} needs "
-                             f"{' and '.join(sorted(needed - given))}")
-        if given - allowed:
-            extra = ", ".join(sorted(given - allowed))
-            raise ValueError(f"{self.field}: dist {self.dist!r} takes "
-                             f"{', '.join(sorted(allowed))}, not {extra}")
-        if self.dist != "normal":
-            if self.high < self.low:
-                raise ValueError(f"{self.field}: high ({self.high}) < low ({self.low})")
-            if self.dist == "loguniform" and self.low <= 0:
-                raise ValueError(f"{self.field}: loguniform needs 0 < low (got {self.low})")
-        names = [c.field for c in self.also_scale]
-        if self.field in names or len(set(names)) != len(names):
-            raise ValueError(f"{self.field}: also_scale fields must be distinct from each "
-                             "other and from the rule's field")
-        return self
-
-    def describe_dist(self) -> str:
-        """The distribution in words, e.g. ``U(0.5, 1.5)`` or ``N(1, 0.1²) clipped to [0, 2]``."""
-        if self.dist == "uniform":
-            return f"U({self.low:g}, {self.high:g})"
-        if self.dist == "loguniform":
-            return f"logU({self.low:g}, {self.high:g})"
-        text = f"N({self.mean:g}, {self.std:g}²)"
-        if self.clip is not None:
-            text += f" clipped to [{self.clip[0]:g}, {self.clip[1]:g}]"
-        return text
-
-    def describe(self) -> str:
-        """One line: what the rule writes where and how often it draws."""
-        sel = []
-        if self.rows is not None:
-            sel.append("rows " + ", ".join(map(str, self.rows)))
-        if self.cols is not None:
-            sel.append("cols " + ", ".join(map(str, self.cols)))
-        where = f"{self.field}[{'; '.join(sel) or 'all'}]"
-        op = {"set": "=", "scale": "*=", "add": "+="}[self.mode]
-        per = {"element": "independent per element", "row": "one draw per row",
-               "field": "one draw shared by all entries"}[self.per]
-        text = f"{where} {op} {self.describe_dist()}, {per}"
-        for c in self.also_scale:
-            cols = "all cols" if c.cols is None else "cols " + ", ".join(map(str, c.cols))
-            text += f"; {c.field}[same rows, {cols}] scaled by the same factor"
-        return text
+from riskdr_core import Coupled, PluginConfig, Rule
 
 
 class DeclarativeConfig(PluginConfig):
     """Config of the declarative sampler: an ordered list of rules."""
 
     rules: tuple[Rule, ...] = Field((), description="randomization rules, applied in order")
+
+
+__all__ = ["Coupled", "DeclarativeConfig", "Rule"]

@@ -1,141 +1,22 @@
-"""The declarative sampler: rules applied in order to a running copy of the model fields.
-
-``sample_rules(rules, key, model, num)`` is pure and jittable: the rules and the model's
-names and shapes are static; only the key (and the model's nominal values) are traced.
-"""
+"""The ``uniform`` sampler plugin: the core rules engine with the rules in its config."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
-
-import jax
-import jax.numpy as jnp
-import numpy as np
-
-from riskdr_core import ConfigError, DomainSampler, plugin
-from riskdr_dr.distributions import draw
-from riskdr_dr.fields import nominal_shape, resolve_cols, resolve_rows
-from riskdr_dr.rules import DeclarativeConfig, Rule
-
-Array = jax.Array
-
-
-def _index(rows: np.ndarray, cols: np.ndarray, ndim: int) -> tuple:
-    # (domain, row[, col]) advanced index selecting the rows x cols block
-    if ndim == 1:
-        return (slice(None), rows)
-    return (slice(None), rows[:, None], cols[None, :])
-
-
-def _row_factor(rule: Rule, u: Array, before: Array, after: Array, num: int, nrow: int,
-                where: str) -> Array:
-    """The per-row factor ``(num, nrow)`` coupled fields are scaled by.
-
-    ``scale``: the drawn factor itself; ``set`` / ``add``: ``after / before`` of the rule's
-    single selected entry per row (1 where ``before`` is 0, so coupled entries stay).
-    """
-    if rule.mode == "scale":
-        if rule.per == "field":
-            return jnp.broadcast_to(u.reshape(num, -1)[:, :1], (num, nrow))
-        return jnp.broadcast_to(u.reshape(num, nrow), (num, nrow))
-    b, a = before.reshape(num, nrow), after.reshape(num, nrow)
-    safe = jnp.where(b == 0, jnp.ones_like(b), b)
-    return jnp.where(b == 0, jnp.ones_like(b), a / safe)
-
-
-def sample_rules(rules: Sequence[Rule], key: Array, model: Any, num: int) -> dict[str, Array]:
-    """Apply ``rules`` to ``model``'s nominal fields for ``num`` domains (jittable).
-
-    Rule ``i`` draws with ``jax.random.fold_in(key, i)``. Returns ``{field: (num, *shape)}``
-    for exactly the fields a rule or its ``also_scale`` touches.
-
-    Raises:
-      ConfigError: a field, row, col or coupling that the model does not have (one line
-        naming ``rules[i]``, the key and what is allowed).
-    """
-    num = int(num)
-    theta: dict[str, Array] = {}
-
-    def current(field: str, where: str) -> tuple[Array, tuple[int, ...]]:
-        shape, _ = nominal_shape(model, field, where)
-        if field not in theta:
-            base = jnp.asarray(getattr(model, field))
-            theta[field] = jnp.broadcast_to(base, (num, *shape))
-        return theta[field], shape
-
-    for i, rule in enumerate(rules):
-        where = f"rules[{i}]"
-        k = jax.random.fold_in(key, i)
-        value, shape = current(rule.field, where)
-        rows = resolve_rows(model, rule.field, rule.rows, shape[0], where)
-        cols = resolve_cols(rule.field, rule.cols, shape, where)
-        ndim = len(shape)
-        nrow, ncol = len(rows), (len(cols) if ndim == 2 else 1)
-        if rule.also_scale and ndim == 2 and ncol > 1 and (
-                rule.mode != "scale" or rule.per == "element"):
-            need = ("one col" if rule.mode != "scale"
-                    else "per = 'row' or 'field', or a single col")
-            raise ConfigError(f"{where}.also_scale: needs one factor per row of "
-                              f"{rule.field!r} ({need}); the rule selects {ncol} cols with "
-                              f"mode {rule.mode!r}, per {rule.per!r}")
-        draw_shape = {"element": (num, nrow, ncol), "row": (num, nrow, 1),
-                      "field": (num, 1, 1)}[rule.per]
-        if ndim == 1:
-            draw_shape = draw_shape[:2]
-        u = draw(rule, k, draw_shape, value.dtype)
-        block = jnp.broadcast_to(u, (num, nrow, ncol)[: ndim + 1])
-        idx = _index(rows, cols, ndim)
-        if rule.mode == "set":
-            new = value.at[idx].set(block)
-        elif rule.mode == "scale":
-            new = value.at[idx].multiply(block)
-        else:
-            new = value.at[idx].add(block)
-        theta[rule.field] = new
-        if not rule.also_scale:
-            continue
-        factor = _row_factor(rule, u, value[idx], new[idx], num, nrow, where)
-        for j, c in enumerate(rule.also_scale):
-            cwhere = f"{where}.also_scale[{j}]"
-            other, oshape = current(c.field, cwhere)
-            if oshape[0] != shape[0]:
-                raise ConfigError(f"{cwhere}.field {c.field!r} has {oshape[0]} rows, "
-                                  f"{rule.field!r} has {shape[0]}: coupled fields need the "
-                                  "same rows")
-            ocols = resolve_cols(c.field, c.cols, oshape, cwhere)
-            f = factor.astype(other.dtype)
-            if len(oshape) == 2:
-                f = jnp.broadcast_to(f[:, :, None], (num, nrow, len(ocols)))
-            theta[c.field] = other.at[_index(rows, ocols, len(oshape))].multiply(f)
-    return theta
+from riskdr_core import DomainSampler, plugin, rules_sampler, sample_rules
+from riskdr_dr.rules import DeclarativeConfig
 
 
 def make_sampler(name: str, config: DeclarativeConfig, summary: str,
                  note: str = "") -> DomainSampler:
-    """A :class:`~riskdr_core.DomainSampler` applying ``config.rules`` in order.
-
-    ``sample(key, model, num) -> {field: (num, *field.shape)}``; ``describe()`` lists the
-    rules (``note`` ends it).
-    """
-    rules = tuple(config.rules)
-
-    def sample(key: Array, model: Any, num: int) -> Mapping[str, Array]:
-        return sample_rules(rules, key, model, num)
-
-    def describe() -> str:
-        if not rules:
-            return f"{name}: no randomization (nominal model)"
-        lines = [f"{name}: per domain, independently:"]
-        lines += [f"  {j + 1}. {r.describe()}" for j, r in enumerate(rules)]
-        if note:
-            lines.append(note)
-        return "\n".join(lines)
-
-    return DomainSampler(name=name, sample=sample, summary=summary, describe=describe)
+    """A :class:`~riskdr_core.DomainSampler` applying ``config.rules`` in order
+    (:func:`riskdr_core.rules_sampler`)."""
+    return rules_sampler(name, config.rules, summary=summary, note=note)
 
 
 @plugin(DeclarativeConfig, summary="Declarative randomization of model fields")
 def uniform(config: DeclarativeConfig) -> DomainSampler:
     """Declarative randomization of model fields (uniform, log-uniform, normal rules)."""
     return make_sampler("uniform", config, "declarative randomization of model fields")
+
+
+__all__ = ["make_sampler", "sample_rules", "uniform"]

@@ -259,7 +259,8 @@ def _cma_build(cls: type, active: bool | None) -> Callable[[int, int], Any]:
 
 
 class _CMAConfig(PluginConfig):
-    sigma: float = Field(0.4, gt=0.0, description="initial step size σ (std of the knots)")
+    sigma: float = Field(0.4, gt=0.0, description="initial step size σ (std of the knots)",
+                         json_schema_extra={"cli": "--sigma"})
     std_min: float = Field(0.05, ge=0.0, description="floor of the adapted step size σ")
     std_max: float = Field(10.0, gt=0.0, description="ceiling of the adapted step size σ")
     c_mean: float = Field(1.0, gt=0.0, description="learning rate of the mean (1 = CMA-ES)")
@@ -317,7 +318,8 @@ def _optimizer(name: str) -> optax.GradientTransformation:
 class OpenESConfig(PluginConfig):
     """Config of ``open_es``."""
 
-    sigma: float = Field(0.4, gt=0.0, description="sampling std σ (constant)")
+    sigma: float = Field(0.4, gt=0.0, description="sampling std σ (constant)",
+                         json_schema_extra={"cli": "--sigma"})
     learning_rate: float = Field(0.1, gt=0.0, description="learning rate of the optimizer")
     optimizer: Literal["adam", "sgd"] = Field("adam", description=(
         "optax optimizer of the mean on the centered-rank gradient estimate (static)"))
@@ -351,7 +353,8 @@ def open_es(config: OpenESConfig) -> SPCAlgorithm:
 class SNESConfig(PluginConfig):
     """Config of ``snes``."""
 
-    sigma: float = Field(0.4, gt=0.0, description="initial per-dimension std")
+    sigma: float = Field(0.4, gt=0.0, description="initial per-dimension std",
+                         json_schema_extra={"cli": "--sigma"})
     learning_rate: float = Field(1.0, gt=0.0, description="learning rate of the mean")
     std_learning_rate: float = Field(1.0, gt=0.0, description=(
         "multiplier of SNES's std learning rate (3 + ln d) / (5 √d), d = n · nu"))

@@ -30,20 +30,26 @@ INSTALL_HINT = 'executor "ray" needs Ray: pip install "riskdr[ray]"'
 
 
 class RayConfig(rd.PluginConfig):
-    """Options of the ``ray`` executor."""
+    """Options of the ``ray`` executor (each is also a ``riskdr study`` flag, its
+    ``json_schema_extra["cli"]``)."""
 
     address: str | None = Field(
         None, description="Ray cluster to join ('auto', 'HOST:6379' or 'ray://HOST:10001'); "
-                          "default: RAY_ADDRESS if set, else a new local cluster")
+                          "default: RAY_ADDRESS if set, else a new local cluster",
+        json_schema_extra={"cli": "--ray-address"})
     workers: int | None = Field(
         None, ge=1, description="worker actors (default: as many as the cluster's GPUs "
-                                "allow, else one per CPU; never more than calls to run)")
+                                "allow, else one per CPU; never more than calls to run)",
+        json_schema_extra={"cli": "--workers"})
     gpus_per_worker: float | None = Field(
         None, ge=0, description="GPUs per worker (default: 1 where the cluster has GPUs, "
-                                "else 0); 0.5 puts two workers on each GPU")
-    cpus_per_worker: float = Field(1.0, gt=0, description="CPUs reserved per worker")
+                                "else 0); 0.5 puts two workers on each GPU",
+        json_schema_extra={"cli": "--gpus-per-worker"})
+    cpus_per_worker: float = Field(1.0, gt=0, description="CPUs reserved per worker",
+                                   json_schema_extra={"cli": "--cpus-per-worker"})
     max_retries: int = Field(
-        3, ge=0, description="resubmissions of a call whose worker died")
+        3, ge=0, description="resubmissions of a call whose worker died",
+        json_schema_extra={"cli": "--max-retries"})
 
 
 class CellWorker:

@@ -43,10 +43,12 @@ class TailConfig(PluginConfig):
 
     alpha: float = Field(0.25, gt=0.0, le=1.0,
                          description="tail fraction α in (0, 1]: 1 = mean (CVaR), "
-                                     "≤ 1/R = worst (upper) / best (lower) domain")
+                                     "≤ 1/R = worst (upper) / best (lower) domain",
+                         json_schema_extra={"cli": "--alpha"})
     tail: Literal["upper", "lower"] = Field(
         "upper", description="upper = worst costs (risk-averse), "
-                             "lower = best costs (risk-seeking)")
+                             "lower = best costs (risk-seeking)",
+        json_schema_extra={"cli": "--tail"})
 
 
 def _signed_sorted(costs: Array, params: Any) -> tuple[Array, Array, Array]:

@@ -111,7 +111,8 @@ def make_cem(sigma: float = 0.4, elite_fraction: float = CEM_ELITE_FRACTION,
 
 # ------------------------------------------------------------------------------ plugins
 class _TxConfig(PluginConfig):
-    sigma: float = Field(0.4, ge=0.0, description="sampling std σ of the control knots")
+    sigma: float = Field(0.4, ge=0.0, description="sampling std σ of the control knots",
+                         json_schema_extra={"cli": "--sigma"})
     learning_rate: float = Field(1.0, gt=0.0, description="step size η (1 = Eq. (3))")
     momentum: float = Field(0.0, ge=0.0, lt=1.0, description="sgd momentum β (0 = Eq. (3))")
 

@@ -45,9 +45,9 @@ def _root(
 
 
 def _register() -> None:
-    from riskdr_core.cli import bench, plugins, report, run, scaffold, study, view
+    from riskdr_core.cli import bench, plugins, report, run, scaffold, serve, study, view
 
-    for module in (plugins, run, study, report, view, bench, scaffold):
+    for module in (plugins, run, study, report, view, serve, bench, scaffold):
         module.register(app)
 
 

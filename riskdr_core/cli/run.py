@@ -27,11 +27,8 @@ Sampler = Annotated[str | None, typer.Option(help=_plugin_help("Domain sampler",
                                                                   "uniform"))]
 Risk = Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk",
                                                                "cvar:alpha=0.2,tail=lower"))]
-Alpha = Annotated[float | None, typer.Option(help="Risk alpha (var/cvar).")]
-Tail = Annotated[str | None, typer.Option(help="Risk tail: upper or lower.")]
 Algorithm = Annotated[str | None, typer.Option(help=_plugin_help("SPC algorithm", "spc",
                                                                     "mppi:temperature=0.5"))]
-Sigma = Annotated[float | None, typer.Option(help="Sampling noise σ.")]
 BackendOpt = Annotated[str | None, typer.Option(
     help=_plugin_help("Rollout backend", "backends", "mujoco:nthread=2", AUTO))]
 Domains = Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")]
@@ -43,57 +40,47 @@ ForceMemory = Annotated[bool, typer.Option(
     "--force-memory", help="Run even if the memory estimate exceeds the available memory.")]
 
 
-def _check_risk_flags(cfg: Any, **given: object) -> None:
-    """``--alpha`` / ``--tail`` with a risk operator that has no such option: one line that
-    names the operator and the ones that take it (not "unknown key" of a plugin never named).
-    """
-    from riskdr_core.errors import ConfigError
-    from riskdr_core.registry import config_model, names
-
-    flags = [k for k, v in given.items() if v is not None]
-    if not flags:
-        return
-    fields = config_model("risk", cfg.risk.name).model_fields
-    missing = [k for k in flags if k not in fields]
-    if missing:
-        takes = [n for n in names("risk")
-                 if all(k in config_model("risk", n).model_fields for k in missing)]
-        opts = "/".join(f"--{k}" for k in missing)
-        example = f" (e.g. --risk {takes[0]})" if takes else ""
-        raise ConfigError(f"{opts}: risk operator {cfg.risk.name!r} has no "
-                          f"{' or '.join(missing)} option; operators that take it: "
-                          f"{', '.join(takes) or 'none'}{example}")
+PLUGIN_FLAG_GROUPS = (("risk", "risk"), ("spc", "algorithm"))
+"""Groups whose built-in plugins' declared flags (``--alpha``, ``--tail``, ``--sigma``:
+:mod:`riskdr_core.cli.plugin_flags`) ``riskdr run`` and ``riskdr view`` take, and the config
+field of each."""
 
 
 def run_config(config: Path | None, task: str | None, sampler: str | None, risk: str | None,
-               alpha: float | None, tail: str | None, algorithm: str | None,
-               sigma: float | None, backend: str | None, domains: int | None,
+               algorithm: str | None, backend: str | None, domains: int | None,
                samples: int | None, seconds: float | None, seed: int | None,
-               overrides: list[str] | None, force_memory: bool = False) -> Any:
-    """The checked :class:`~riskdr_core.experiment.config.RunConfig` of ``riskdr run``'s options.
+               overrides: list[str] | None, force_memory: bool = False,
+               plugin_options: dict[Any, Any] | None = None) -> Any:
+    """The :class:`~riskdr_core.experiment.resolve.ResolvedRun` of ``riskdr run``'s options
+    (its ``config`` is the run config), resolved once.
 
-    Refuses (one line, exit 2) bad names and configs and a run whose memory estimate exceeds
-    the available memory (unless ``force_memory``); prints the backend choice of ``auto``.
+    Refuses (one line, exit 2) bad names and configs, a plugin flag the chosen plugin does
+    not take, and a run whose memory estimate exceeds the available memory (unless
+    ``force_memory``); prints the backend choice of ``auto``.
     """
+    from riskdr_core.cli.plugin_flags import check_flags
     from riskdr_core.experiment import memory
     from riskdr_core.experiment.runner import check_config, load_config
 
+    options = plugin_options or {}
     flags: dict[str, object] = {}
     for field, spec in (("task", task), ("sampler", sampler), ("risk", risk),
                         ("algorithm", algorithm), ("backend", backend)):
         flags.update(plugin_flags(field, spec))
-    explicit = {"risk.config.alpha": alpha, "risk.config.tail": tail,
-                "algorithm.config.sigma": sigma, "episode.domains": domains,
-                "planner.samples": samples, "episode.seconds": seconds, "seed": seed}
+    fields = dict(PLUGIN_FLAG_GROUPS)
+    flags.update({f"{fields[f.group]}.config.{f.field}": v for f, v in options.items()})
+    explicit = {"episode.domains": domains, "planner.samples": samples,
+                "episode.seconds": seconds, "seed": seed}
     flags.update({k: v for k, v in explicit.items() if v is not None})
     cfg = load_config(str(config) if config else None, overrides or [], flags)
-    _check_risk_flags(cfg, alpha=alpha, tail=tail)
-    check_config(cfg)  # bad names / configs fail here, before any output is written
-    memory.check_run(cfg, force=force_memory)
+    for group, field in PLUGIN_FLAG_GROUPS:  # --alpha with `mean`: one line, not a key error
+        check_flags(options, group, getattr(cfg, field).name)
+    resolved = check_config(cfg)  # bad names / configs fail here, before any output
+    memory.check_run(cfg, force=force_memory, resolved=resolved)
     note = cfg.backend_note()
     if note:  # information, not an error: stdout (stderr holds only the one error line)
         typer.echo(note)
-    return cfg
+    return resolved
 
 
 def run(
@@ -102,10 +89,7 @@ def run(
     task: Task = None,
     sampler: Sampler = None,
     risk: Risk = None,
-    alpha: Alpha = None,
-    tail: Tail = None,
     algorithm: Algorithm = None,
-    sigma: Sigma = None,
     backend: BackendOpt = None,
     domains: Domains = None,
     samples: Samples = None,
@@ -114,6 +98,7 @@ def run(
     video: Video = True,
     force_memory: ForceMemory = False,
     overrides: Set = None,
+    plugin_options: dict[Any, Any] | None = None,
 ) -> None:
     """Run one episode from flags or a config file; writes config, trajectory, metrics,
     an error plot and a video to OUT."""
@@ -122,8 +107,9 @@ def run(
     from riskdr_core.experiment.results import prepare_out_dir
     from riskdr_core.experiment.runner import run_episode
 
-    cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
-                     domains, samples, seconds, seed, overrides, force_memory)
+    resolved = run_config(config, task, sampler, risk, algorithm, backend, domains, samples,
+                          seconds, seed, overrides, force_memory, plugin_options)
+    cfg = resolved.config
     prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
@@ -133,15 +119,15 @@ def run(
         def progress(i: int, n: int) -> None:
             bar.update(job, completed=i, total=n, description="planning")
 
-        result = run_episode(cfg, out, video=video, progress=progress, log=bar.console.print)
+        result = run_episode(cfg, out, video=video, progress=progress, log=bar.console.print,
+                             comps=resolved)
     m = result.metrics
     ms = m.get("planning_ms")
     # one replan only: it compiled, so there is no warm replan to time
     timing = (f"{ms:.1f} ms/replan" if ms is not None and math.isfinite(ms)
               else "ms/replan not timed (one replan)")
-    typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
-               f"{m['final_position_error']:.3f} m | orientation {m['final_orientation_error']:.3f}"
-               f" rad | {timing} | compile {m['compile_s']:.1f} s")
+    typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | {result.final_errors_line()} | "
+               f"{timing} | compile {m['compile_s']:.1f} s")
     if m.get("diverged"):
         typer.echo("diverged: the true model's physics became unstable; the trial is a "
                    "failure and its metrics are NaN")
@@ -164,4 +150,7 @@ def plugin_flags(field: str, spec: str | None) -> dict[str, object]:
 
 
 def register(app: typer.Typer) -> None:
-    app.command("run")(run)
+    from riskdr_core.cli.plugin_flags import with_plugin_flags
+
+    groups = [g for g, _ in PLUGIN_FLAG_GROUPS]
+    app.command("run")(with_plugin_flags(groups, before="backend")(run))

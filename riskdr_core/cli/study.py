@@ -36,22 +36,8 @@ def study(
                     "round-off). Default: XLA_FLAGS as set.")] = None,
     executor: Annotated[str | None, typer.Option(
         help="Where the cells run: an executor plugin (riskdr.executors): local (this "
-             "process) or ray (Ray actors, one GPU or CPU each). Default: study.executor "
-             "(local).")] = None,
-    ray_address: Annotated[str | None, typer.Option(
-        help="With --executor ray: the cluster to join (auto, HOST:6379 or "
-             "ray://HOST:10001); default: RAY_ADDRESS, else a new local cluster.")] = None,
-    workers: Annotated[int | None, typer.Option(
-        min=1, help="With --executor ray: number of worker actors (default: one per GPU, "
-                    "else one per CPU of the cluster).")] = None,
-    gpus_per_worker: Annotated[float | None, typer.Option(
-        min=0, help="With --executor ray: GPUs per worker (default: 1 where the cluster has "
-                    "GPUs, else 0); 0.5 runs two workers on each GPU.")] = None,
-    cpus_per_worker: Annotated[float | None, typer.Option(
-        help="With --executor ray: CPUs reserved per worker, > 0 (default: 1).")] = None,
-    max_retries: Annotated[int | None, typer.Option(
-        min=0, help="With --executor ray: resubmissions of a call whose worker died "
-                    "(default: 3).")] = None,
+             "process) or ray (Ray actors, one GPU or CPU each), as NAME or "
+             "NAME:KEY=VALUE,... Default: study.executor (local).")] = None,
     reuse: Annotated[list[Path] | None, typer.Option(
         metavar="DIR",
         help="Another study's results directory (repeatable): its finished cells of the "
@@ -60,11 +46,13 @@ def study(
         "--force-memory", help="Run even if the memory estimate of a cell exceeds the "
                                "available memory.")] = False,
     overrides: Set = None,
+    plugin_options: dict[Any, Any] | None = None,
 ) -> None:
     """Run a grid of configs x seeds (resumable: re-run the same command to continue).
 
     Writes study.json, environment.json, cells/, trials.csv, paired.csv, curves.npz,
-    summary.md and figures (fig2a_cost, fig2b_position_error, cost_vs_<param>) to OUT.
+    summary.md and figures (fig2a_cost, fig2b_<name>_error per declared error,
+    cost_vs_<param>) to OUT.
     OUT belongs to one study: another study there is refused without --force, unless it
     grows the recorded one (same seeds, all its cells kept); a study that is running holds
     a lock on it.
@@ -91,19 +79,13 @@ def study(
         _set_cpu_devices(cpu_devices)
     from riskdr_core import registry
     from riskdr_core.experiment import memory
-    exe_name = executor or cfg.study.executor
-    opts = {k: v for k, v in (("address", ray_address), ("workers", workers),
-                              ("gpus_per_worker", gpus_per_worker),
-                              ("cpus_per_worker", cpus_per_worker),
-                              ("max_retries", max_retries)) if v is not None}
-    if opts and exe_name != "ray":
-        raise ConfigError("--ray-address, --workers, --gpus-per-worker, --cpus-per-worker and "
-                          f"--max-retries are options of --executor ray, not of executor "
-                          f"{exe_name!r}")
-    exe = registry.load("executors", exe_name, **opts)
+
+    execution = _execution(cfg, executor, plugin_options or {})
+    exe = registry.load("executors", execution.executor.name, **execution.executor.config)
     if not exe.in_process:  # the workers compute: keep this driver off their GPUs
         memory.keep_jax_on_cpu()
-    memory.check_study(cfg, force=force_memory)
+    plan = grid.plan_study(cfg, execution)  # every cell resolved, once
+    memory.check_study(plan, force=force_memory)
     note = cfg.backend_note()
     if note:  # information, not an error: stdout (stderr holds only the one error line)
         typer.echo(note)
@@ -113,7 +95,7 @@ def study(
     from riskdr_core.study import run_study
 
     t0 = time.perf_counter()
-    res = run_study(cfg, out_dir, force=force, progress=progress, log=typer.echo,
+    res = run_study(plan, out_dir, force=force, progress=progress, log=typer.echo,
                     figures=figures, executor=exe, reuse=reuse)
     typer.echo(f"{counts_line(res)}; {time.perf_counter() - t0:.1f} s")
     typer.echo(f"wrote {out_dir} (summary.md, trials.csv, paired.csv"
@@ -122,6 +104,22 @@ def study(
         from riskdr_core.tools.report import write_report
 
         typer.echo(f"wrote {write_report(out_dir, log=typer.echo)}")
+
+
+def _execution(cfg: Any, executor: str | None, options: dict[Any, Any]) -> Any:
+    """The study's :class:`~riskdr_core.experiment.config.ExecutionConfig` with ``--executor``
+    and the executor plugin's own flags (``--workers``, ...) applied over its file's keys."""
+    from riskdr_core.cli.plugin_flags import check_flags
+    from riskdr_core.validation import PluginRef, parse_plugin_spec
+
+    execution = cfg.execution
+    ref = execution.executor
+    if executor is not None:
+        given = PluginRef.model_validate(parse_plugin_spec(executor, "--executor"))
+        ref = given if given.name != ref.name else PluginRef(
+            name=ref.name, config={**ref.config, **given.config})
+    config = {**ref.config, **check_flags(options, "executors", ref.name)}
+    return execution.model_copy(update={"executor": PluginRef(name=ref.name, config=config)})
 
 
 def _set_cpu_devices(n: int) -> None:
@@ -190,7 +188,9 @@ def landscape(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("study")(study)
+    from riskdr_core.cli.plugin_flags import with_plugin_flags
+
+    app.command("study")(with_plugin_flags(["executors"], before="reuse")(study))
     app.command("plot")(plot)
     app.command("landscape")(landscape)
 

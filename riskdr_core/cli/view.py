@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from riskdr_core.cli.run import (
+    PLUGIN_FLAG_GROUPS,
     Algorithm,
-    Alpha,
     BackendOpt,
     ConfigArg,
     Domains,
@@ -21,8 +21,6 @@ from riskdr_core.cli.run import (
     Seconds,
     Seed,
     Set,
-    Sigma,
-    Tail,
     Task,
     Video,
     run_config,
@@ -36,10 +34,7 @@ def view(
     task: Task = None,
     sampler: Sampler = None,
     risk: Risk = None,
-    alpha: Alpha = None,
-    tail: Tail = None,
     algorithm: Algorithm = None,
-    sigma: Sigma = None,
     backend: BackendOpt = None,
     domains: Domains = None,
     samples: Samples = None,
@@ -53,6 +48,7 @@ def view(
     port: Annotated[int, typer.Option(help="Port on 127.0.0.1 (0: any free port).")] = 8765,
     hold: Annotated[bool, typer.Option(
         help="Keep serving after the episode ends, until Ctrl-C.")] = True,
+    plugin_options: dict[Any, Any] | None = None,
 ) -> None:
     """Serve a browser viewer on 127.0.0.1 of an episode while it runs (riskdr run's options)
     or of a finished run directory (--replay): the true model's scene, the K tapes' rollouts
@@ -64,8 +60,8 @@ def view(
         typer.echo(f"viewer: {server.url} (replay of {replay}; Ctrl-C to stop)")
         _wait(server, True)
         return
-    cfg = run_config(config, task, sampler, risk, alpha, tail, algorithm, sigma, backend,
-                     domains, samples, seconds, seed, overrides, force_memory)
+    cfg = run_config(config, task, sampler, risk, algorithm, backend, domains, samples,
+                     seconds, seed, overrides, force_memory, plugin_options).config
     from riskdr_core.experiment.results import prepare_out_dir
 
     prepare_out_dir(out)
@@ -78,8 +74,8 @@ def view(
         server.stop()
         raise
     m = run.metrics
-    typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | final position error "
-               f"{m['final_position_error']:.3f} m | wrote {out}")
+    typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | {run.final_errors_line()} | "
+               f"wrote {out}")
     _wait(server, hold)
 
 
@@ -94,4 +90,7 @@ def _wait(server: object, hold: bool) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    app.command("view")(view)
+    from riskdr_core.cli.plugin_flags import with_plugin_flags
+
+    groups = [g for g, _ in PLUGIN_FLAG_GROUPS]
+    app.command("view")(with_plugin_flags(groups, before="backend")(view))

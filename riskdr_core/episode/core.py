@@ -38,6 +38,7 @@ metrics are then NaN (:mod:`riskdr_core.episode.metrics`).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -46,14 +47,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from riskdr_core.episode.config import EpisodeConfig
 from riskdr_core.protocols import DomainSampler, SPCState
 from riskdr_core.spc import domains, spline
-from riskdr_core.spc.planner import Planner, PlannerParams
+from riskdr_core.spc.planner import Planner, PlannerParams, replan_keys
+
+_EPISODE = EpisodeConfig()  # the defaults of EpisodeSpec are EpisodeConfig's
 
 
 @dataclass(frozen=True)
 class EpisodeSpec:
     """Static episode timing.
+
+    Made from a validated ``[episode]`` table with :meth:`from_config`; its defaults are
+    :class:`~riskdr_core.episode.config.EpisodeConfig`'s (one set of defaults).
 
     Attributes:
       seconds: simulated time per episode.
@@ -62,10 +69,16 @@ class EpisodeSpec:
       num_domains: R; 0 plans on the nominal model.
     """
 
-    seconds: float = 7.0
-    exec_dt: float = 0.001
-    replan_period: float = 0.02
-    num_domains: int = 4
+    seconds: float = _EPISODE.seconds
+    exec_dt: float = _EPISODE.exec_dt
+    replan_period: float = _EPISODE.replan_period
+    num_domains: int = _EPISODE.domains
+
+    @classmethod
+    def from_config(cls, config: EpisodeConfig) -> EpisodeSpec:
+        """The spec of a (validated) ``[episode]`` table."""
+        return cls(seconds=config.seconds, exec_dt=config.exec_dt,
+                   replan_period=config.replan_period, num_domains=config.domains)
 
     @property
     def num_replans(self) -> int:
@@ -76,16 +89,22 @@ class EpisodeSpec:
         return max(1, round(self.replan_period / self.exec_dt))
 
     def validate(self) -> None:
-        if self.seconds <= 0:
-            raise ValueError(f"seconds must be positive, got {self.seconds}")
-        if self.exec_dt <= 0 or self.replan_period <= 0:
-            raise ValueError("exec_dt and replan_period must be positive")
-        if self.num_domains < 0:
-            raise ValueError(f"num_domains (R) must be >= 0, got {self.num_domains}")
-        ratio = self.replan_period / self.exec_dt
-        if abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"replan_period {self.replan_period} must be a multiple of "
-                             f"exec_dt {self.exec_dt}")
+        """Check a spec made by hand against :class:`~riskdr_core.episode.config.EpisodeConfig`
+        (the one set of rules; a spec made by :meth:`from_config` passes).
+
+        Raises:
+          ValueError: one line naming the field (by its ``[episode]`` key) and the rule.
+        """
+        from pydantic import ValidationError
+
+        from riskdr_core.validation import format_errors
+
+        try:
+            EpisodeConfig.model_validate(
+                {"domains": self.num_domains, "seconds": self.seconds,
+                 "exec_dt": self.exec_dt, "replan_period": self.replan_period}, strict=False)
+        except ValidationError as exc:
+            raise ValueError(format_errors(exc, "episode spec", EpisodeConfig)) from None
 
 
 class SeedSetup(NamedTuple):
@@ -104,12 +123,28 @@ class Carry(NamedTuple):
     key: jax.Array
 
 
+def _renamed_error(errors: Any, attr: str, prefix: str, record: str) -> Any:
+    """riskdr 0.2's ``<prefix><name>_error`` attribute of a record, read from its errors
+    dict with a DeprecationWarning (``AttributeError`` for any other name)."""
+    if (attr.startswith(prefix) and attr.endswith("_error") and isinstance(errors, dict)
+            and (name := attr[len(prefix):-len("_error")]) in errors):
+        field = "errors" if record == "StepRecord" else "final_errors"
+        warnings.warn(f"{record}.{attr} is deprecated since riskdr 0.3: read "
+                      f"{record}.{field}[{name!r}]", DeprecationWarning, stacklevel=3)
+        return errors[name]
+    raise AttributeError(f"{record!r} object has no attribute {attr!r}")
+
+
 class StepRecord(NamedTuple):
-    """Per replan (time ``i * replan_period``), recorded before executing the new tape."""
+    """Per replan (time ``i * replan_period``), recorded before executing the new tape.
+
+    ``errors`` holds the task's declared errors at the executed state (``Task.errors``,
+    name -> ``()``; with leading seed / replan axes in an :class:`EpisodeResult`). riskdr
+    0.2's ``<name>_error`` attributes still read them, with a DeprecationWarning.
+    """
 
     cost: jax.Array  # mean running cost over the executed period ()
-    position_error: jax.Array
-    orientation_error: jax.Array
+    errors: dict[str, jax.Array]  # the task's errors, name -> ()
     qpos: jax.Array  # (nq,)
     ctrl: jax.Array  # first executed control (nu,)
     best_score: jax.Array
@@ -117,14 +152,24 @@ class StepRecord(NamedTuple):
     all_nonfinite: jax.Array
     diverged: Any = False  # the true model diverged during this period () bool
 
+    def __getattr__(self, attr: str) -> Any:  # riskdr 0.2's <name>_error fields
+        return _renamed_error(self.errors, attr, "", "StepRecord")
+
 
 class EpisodeResult(NamedTuple):
-    """Arrays with a leading seed axis ``S`` (and replan axis ``N`` where noted)."""
+    """Arrays with a leading seed axis ``S`` (and replan axis ``N`` where noted).
+
+    ``final_errors``: the task's errors at the final executed state, name -> ``(S,)``.
+    riskdr 0.2's ``final_<name>_error`` attributes still read them, with a
+    DeprecationWarning.
+    """
 
     records: StepRecord  # fields (S, N, ...)
     final_qpos: jax.Array  # (S, nq)
-    final_position_error: jax.Array  # (S,)
-    final_orientation_error: jax.Array  # (S,)
+    final_errors: dict[str, jax.Array]  # name -> (S,)
+
+    def __getattr__(self, attr: str) -> Any:  # riskdr 0.2's final_<name>_error fields
+        return _renamed_error(self.final_errors, attr, "final_", "EpisodeResult")
 
 
 def seed_keys(seeds: Any) -> jax.Array:
@@ -163,8 +208,7 @@ def after_plan(planner: Planner, exec_grid: Any, period: float, state: SPCState,
 def step_record(cost: Any, errors: dict[str, Any], qpos: Any, u: Any, best: Any, info: Any,
                 diverged: Any) -> StepRecord:
     """The record of one replan (``u``: the period's controls, ``(..., E, nu)``)."""
-    return StepRecord(cost=cost, position_error=errors["position"],
-                      orientation_error=errors["orientation"], qpos=qpos, ctrl=u[..., 0, :],
+    return StepRecord(cost=cost, errors=dict(errors), qpos=qpos, ctrl=u[..., 0, :],
                       best_score=best, nonfinite=info.nonfinite,
                       all_nonfinite=info.all_nonfinite, diverged=diverged)
 
@@ -186,7 +230,9 @@ class Episode(Protocol):
 
     ``setup(key) -> SeedSetup``; ``init_carry(setup, params) -> Carry``;
     ``chunk(carry, params, setup) -> (Carry, StepRecord)`` (one replan period);
-    ``final_qpos(carry) -> (nq,)``; ``run(keys (S, 2), params) -> EpisodeResult``;
+    ``final_qpos(carry) -> (nq,)``; ``executed_state(carry) -> (qpos (nq,), qvel (nv,))``;
+    ``domain_models(setup)``: the planner's domains as the rollout takes them;
+    ``run(keys (S, 2), params) -> EpisodeResult``;
     ``run_cells(keys, params stacked (C, ...)) -> EpisodeResult (C, S, ...)``;
     ``compiled_run() -> run`` (jitted where the backend is jittable).
     """
@@ -204,6 +250,10 @@ class Episode(Protocol):
               ) -> tuple[Carry, StepRecord]: ...
 
     def final_qpos(self, carry: Carry) -> jax.Array: ...
+
+    def executed_state(self, carry: Carry) -> tuple[Any, Any]: ...
+
+    def domain_models(self, setup: SeedSetup) -> Any: ...
 
     def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult: ...
 
@@ -244,12 +294,12 @@ class JaxEpisode:
         from mujoco import mjx
 
         task = self.planner.task
-        models = self.planner.rollout.prepare(setup.theta_domains)
+        models = self.domain_models(setup)
         true_model = domains.apply_theta(self.exec_model, setup.theta_true)
-        key, k_step = jax.random.split(carry.key)
+        key, keys = replan_keys(carry.key, self.planner.spec.iterations)
         data = carry.data
-        state, info = self.planner.step(carry.state, params, models, data.qpos, data.qvel,
-                                        k_step)
+        evaluate = self.planner.evaluator(models, data.qpos, data.qvel, params)
+        state, info = self.planner.step(carry.state, params, evaluate, keys)
         state, u, errors, best = after_plan(self.planner, self.exec_grid,
                                             self.spec.replan_period, state, info, data.qpos,
                                             data.qvel, params)
@@ -266,6 +316,14 @@ class JaxEpisode:
     def final_qpos(self, carry: Carry) -> jax.Array:
         """The executed state's positions at the end of a carry ``(nq,)``."""
         return carry.data.qpos
+
+    def executed_state(self, carry: Carry) -> tuple[jax.Array, jax.Array]:
+        """The executed state ``(qpos (nq,), qvel (nv,))`` of a carry."""
+        return carry.data.qpos, carry.data.qvel
+
+    def domain_models(self, setup: SeedSetup) -> Any:
+        """The planner's ``R`` domain models of a seed, as the rollout takes them."""
+        return self.planner.rollout.prepare(setup.theta_domains)
 
     # ------------------------------------------------------------------ whole episode
     def run_one(self, key: jax.Array, params: PlannerParams) -> tuple[StepRecord, jax.Array]:
@@ -284,7 +342,7 @@ class JaxEpisode:
         records, final_qpos = jax.vmap(self.run_one, in_axes=(0, None))(keys, params)
         err = jax.vmap(lambda q: self.planner.task.errors(q, jnp.zeros(self.exec_model.nv)))(
             final_qpos)
-        return EpisodeResult(records, final_qpos, err["position"], err["orientation"])
+        return EpisodeResult(records, final_qpos, dict(err))
 
     def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
         """Several cells at once: ``params`` stacked with a leading cell axis ``C`` (e.g. the

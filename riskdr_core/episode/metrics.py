@@ -4,9 +4,10 @@ Per trial:
 
 * ``time_avg_cost``: mean over all executed steps of the running cost (Table II) on the true
   model: the paper's "time-averaged total cost";
-* ``final_position_error`` [m], ``final_orientation_error`` [rad]: at the episode's end;
+* ``final_<name>_error``: each error the task declares (``Task.error_specs``, in their
+  order; in its unit) at the episode's end;
 * ``time_to_goal`` [s]: the first replan time at which the task's goal region is reached
-  (``task.goal_reached``; Push-T: block within 2 cm and 0.1 rad of the goal), ``NaN`` if never
+  (``task.goal_reached``, given every declared error), ``NaN`` if never
   (or if the trial failed or diverged);
 * ``success``: whether the goal region was reached at all (and the trial neither failed
   nor diverged);
@@ -23,6 +24,7 @@ Per trial:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import jax
@@ -32,30 +34,41 @@ from riskdr_core.episode.core import EpisodeResult
 from riskdr_core.protocols import Task
 
 
-def curves(result: EpisodeResult) -> dict[str, np.ndarray]:
-    """Per-replan curves with shape ``(S, N)``: cost, position and orientation error."""
+def error_order(result: EpisodeResult, task: Task | None = None) -> tuple[str, ...]:
+    """The error names of a result: the task's declared order, else the result's own."""
+    if task is not None:
+        return task.error_names
+    return tuple(result.final_errors)
+
+
+def curves(result: EpisodeResult, task: Task | None = None) -> dict[str, np.ndarray]:
+    """Per-replan curves with shape ``(S, N)``: ``cost``, then ``<name>_error`` for each of
+    the task's declared errors (in their order; without ``task``, the result's)."""
     r = result.records
-    return {"cost": np.asarray(r.cost), "position_error": np.asarray(r.position_error),
-            "orientation_error": np.asarray(r.orientation_error)}
+    out = {"cost": np.asarray(r.cost)}
+    for name in error_order(result, task):
+        out[f"{name}_error"] = np.asarray(r.errors[name])
+    return out
 
 
-def failed_trials(task: Task, position_error: Any, orientation_error: Any,
-                  final_position_error: Any, final_orientation_error: Any) -> np.ndarray:
+def failed_trials(task: Task, errors: Mapping[str, Any], final_errors: Mapping[str, Any]
+                  ) -> np.ndarray:
     """Which trials met ``task.failed`` at some replan or at the end: ``(S,)`` bool.
 
     Args:
       task: the task (one without a failure test fails no trial).
-      position_error, orientation_error: per-replan errors ``(S, N)``.
-      final_position_error, final_orientation_error: the errors at the end ``(S,)``.
+      errors: per-replan errors, name -> ``(S, N)``, every error the task declares.
+      final_errors: the errors at the end, name -> ``(S,)``.
     """
-    pos = np.asarray(position_error)
-    test = getattr(task, "failed", None)  # a Task without the field has no failure test
+    errors = {k: np.asarray(v) for k, v in errors.items()}
+    S = next(iter(errors.values())).shape[0]
+    test = task.failed
     if test is None:
-        return np.zeros(pos.shape[0], bool)
-    fail = jax.vmap(lambda p, o: test({"position": p, "orientation": o}))
-    return (np.asarray(jax.vmap(fail)(pos, np.asarray(orientation_error)), bool).any(axis=1)
-            | np.asarray(fail(np.asarray(final_position_error),
-                              np.asarray(final_orientation_error)), bool))
+        return np.zeros(S, bool)
+    fail = jax.vmap(test)
+    final = {k: np.asarray(v) for k, v in final_errors.items()}
+    return (np.asarray(jax.vmap(fail)(errors), bool).any(axis=1)
+            | np.asarray(fail(final), bool))
 
 
 def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
@@ -63,13 +76,11 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
     """One dict of metrics per seed (see the module docstring)."""
     r = result.records
     cost = np.asarray(r.cost)
-    pos = np.asarray(r.position_error)
-    ori = np.asarray(r.orientation_error)
-    reached = np.asarray(jax.vmap(jax.vmap(
-        lambda p, o: task.goal_reached({"position": p, "orientation": o})))(pos, ori), bool)
-    final_p = np.asarray(result.final_position_error)
-    final_o = np.asarray(result.final_orientation_error)
-    failed = failed_trials(task, pos, ori, final_p, final_o)
+    names = error_order(result, task)
+    errors = {k: np.asarray(r.errors[k]) for k in names}
+    reached = np.asarray(jax.vmap(jax.vmap(task.goal_reached))(errors), bool)
+    final = {k: np.asarray(result.final_errors[k]) for k in names}
+    failed = failed_trials(task, errors, final)
     nonfinite = np.asarray(r.nonfinite).sum(axis=1)
     diverged = np.broadcast_to(np.asarray(r.diverged, bool), cost.shape).any(axis=1)
     planning = np.broadcast_to(np.asarray(planning_ms, float), (cost.shape[0],))
@@ -78,10 +89,10 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
         hit = np.flatnonzero(reached[s])
         nan = float("nan")
         bad = bool(diverged[s])
-        out.append({
-            "time_avg_cost": nan if bad else float(cost[s].mean()),
-            "final_position_error": nan if bad else float(final_p[s]),
-            "final_orientation_error": nan if bad else float(final_o[s]),
+        row: dict[str, Any] = {"time_avg_cost": nan if bad else float(cost[s].mean())}
+        for k in names:
+            row[f"final_{k}_error"] = nan if bad else float(final[k][s])
+        row.update({
             "time_to_goal": (float(hit[0] * replan_period)
                              if hit.size and not bad and not failed[s] else nan),
             "success": bool(hit.size) and not bad and not bool(failed[s]),
@@ -90,6 +101,7 @@ def trial_metrics(result: EpisodeResult, task: Task, replan_period: float,
             "diverged": bad,
             "planning_ms": float(planning[s]),
         })
+        out.append(row)
     return out
 
 

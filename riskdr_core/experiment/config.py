@@ -20,102 +20,55 @@ A config file (TOML or YAML) mirrors :class:`RunConfig`::
 
 Every field is documented in ``docs/reference/configuration.md`` (generated from these models).
 Overrides use dotted paths: ``--set risk.config.alpha=0.1 --set episode.domains=8``.
+
+These models are the only validator of user input and hold the only defaults: the
+``[planner]`` table is :class:`~riskdr_core.spc.config.PlannerConfig` (next to the planner),
+``[episode]`` :class:`~riskdr_core.episode.config.EpisodeConfig`; the static specs are made
+from them (:mod:`riskdr_core.experiment.resolve`). How a study's cells are batched and
+where they run is :class:`ExecutionConfig`, kept out of a study's identity.
 """
 
 from __future__ import annotations
 
-import difflib
-import json
-import re
-import tomllib
-import typing
-from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-import yaml
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     PrivateAttr,
     ValidationError,
+    field_serializer,
+    field_validator,
     model_validator,
 )
 
+from riskdr_core.episode.config import EpisodeConfig
 from riskdr_core.errors import ConfigError
+from riskdr_core.spc.config import PlannerConfig
+from riskdr_core.validation import (
+    MAX_FILE_BYTES,
+    MAX_YAML_ALIASES,
+    MAX_YAML_NODES,
+    PluginRef,
+    StrictModel,
+    format_errors,
+    parse_plugin_spec,
+    parse_value,
+    read_file,
+)
+from riskdr_core.validation import apply_overrides as _apply_overrides
+
+_Model = StrictModel  # the strict base of every config model (its name before 0.3)
 
 SEED_MAX = 2**32 - 1
 """Largest trial seed: ``PRNGKey(seed)`` takes the seed as a uint32 (``episode.seed_keys``)."""
 
-MAX_FILE_BYTES = 1 << 20
-"""Largest config / study file read (1 MiB): config files are small; bigger is a mistake."""
-
-MAX_YAML_ALIASES = 100
-"""Most YAML aliases (``*name``) one file may use."""
-
-MAX_YAML_NODES = 100_000
-"""Most values a YAML document may expand to through its aliases ("billion laughs")."""
+PLUGIN_GROUPS: dict[str, str] = {"task": "tasks", "sampler": "samplers", "risk": "risk",
+                                 "algorithm": "spc", "backend": "backends"}
+"""RunConfig fields that are plugin refs -> their registry group (``--set risk=cvar:alpha=0.2``
+takes a plugin spec there)."""
 
 
-class _Model(BaseModel):
-    """Unknown keys are errors; NaN / inf are rejected ("Input should be a finite number").
-
-    Numbers are strict: ``true`` / ``false`` are not numbers and strings are not parsed
-    (``samples = "8"`` is refused); an integer is accepted where a float is expected.
-    """
-
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False,
-                              strict=True)
-
-
-class PluginRef(_Model):
-    """A plugin by name and its own config (validated by the plugin's pydantic model)."""
-
-    name: str = Field(description="registered plugin name (see `riskdr list-plugins`)")
-    config: dict[str, Any] = Field(default_factory=dict,
-                                   description="the plugin's own options")
-
-
-class PlannerConfig(_Model):
-    """Static planner sizes (Table I) and the risk aggregation mode."""
-
-    samples: int = Field(128, ge=1, description="K: control tapes sampled per iteration")
-    horizon: float = Field(0.5, gt=0, description="T: planning horizon in seconds")
-    dt: float = Field(0.01, gt=0, description="planner model timestep in seconds")
-    knots: int = Field(6, ge=1, description="n: spline knots over the horizon")
-    interpolation: Literal["zero", "linear", "cubic"] = Field(
-        "zero", description="spline type (zero-order hold, linear, natural cubic)")
-    iterations: int = Field(1, ge=1, description="SPC iterations per replan")
-    risk_mode: Literal["total", "per_step"] = Field(
-        "total", description="apply the risk operator to per-domain totals (paper) or to "
-                             "each time step's costs and sum (some implementations)")
-    shard_rollouts: bool = Field(
-        False, description="split each replan's K x R rollouts over the local devices "
-                           "along the K tapes (jax.shard_map; K padded to a multiple of "
-                           "the devices; the tape update stays replicated); jittable "
-                           "backends only (mjx, warp). In a study it uses the first "
-                           "study.devices devices and replaces the seed split; results "
-                           "match one device to float round-off")
-
-
-class EpisodeConfig(_Model):
-    """Closed-loop execution on the true model."""
-
-    domains: int = Field(4, ge=0, description="R: randomized planner domains (0 = nominal)")
-    seconds: float = Field(7.0, gt=0, description="simulated seconds per episode")
-    exec_dt: float = Field(0.001, gt=0, description="true model timestep in seconds")
-    replan_period: float = Field(0.02, gt=0, description="seconds between replans")
-
-    @model_validator(mode="after")
-    def _at_least_one_replan(self) -> EpisodeConfig:
-        if self.seconds < self.replan_period * (1 - 1e-9):
-            raise ValueError(f"episode.seconds={self.seconds!r} is shorter than one replan "
-                             f"(episode.replan_period={self.replan_period!r}); give at least "
-                             "one replan period")
-        return self
-
-
-class RunConfig(_Model):
+class RunConfig(StrictModel):
     """One experiment: task, domains, risk, algorithm, backend, sizes and seed."""
 
     task: PluginRef = Field(default_factory=lambda: PluginRef(name="pusht"),
@@ -139,6 +92,26 @@ class RunConfig(_Model):
 
     _backend_auto: str | None = PrivateAttr(None)
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_plugin_names(cls, data: Any) -> Any:
+        """A plugin table that sets only ``config`` keeps its field's default plugin name
+        (``[risk] config = {...}`` configures ``mean``); ``[sampler]`` has none to keep."""
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for key in PLUGIN_GROUPS:
+            if not isinstance(out.get(key), dict) or "name" in out[key]:
+                continue
+            default = cls.model_fields[key].get_default(call_default_factory=True)
+            if default is None:
+                raise ValueError(
+                    f"{key}: a [{key}] table needs {key}.name beside {key}.config: the "
+                    "default sampler is the task's own, which a config-only table cannot "
+                    "name (`riskdr list-plugins` lists the samplers)")
+            out[key] = {"name": default.name, **out[key]}
+        return out
+
     @model_validator(mode="wrap")
     @classmethod
     def _resolve_auto_backend(cls, data: Any, handler: Any) -> Any:
@@ -161,6 +134,47 @@ class RunConfig(_Model):
         return f"backend: {self.backend.name} (auto: {self._backend_auto})"
 
 
+class ExecutionConfig(StrictModel):
+    """How a study's cells are batched into calls and where they run.
+
+    None of it is part of a study's identity (:func:`riskdr_core.study.owner.study_identity`)
+    or of a cell's hash: results agree to float round-off however the cells are batched, so
+    a study cut short by a time limit or out of memory resumes with smaller calls. A study
+    file sets these keys in its ``[study]`` table (``study.seed_batch``, ...); ``riskdr
+    study`` flags (``--executor``, the executor plugin's own flags) override them.
+    ``planner.shard_rollouts`` splits each replan over the devices instead; it stays a
+    ``[planner]`` key, as it changes the compiled program (and a cell's hash when on).
+    """
+
+    seed_batch: int | None = Field(
+        None, ge=1, description="run at most this many seeds per call (bounds memory; "
+                                "default: all seeds of a cell in one vmapped call)")
+    cells_per_call: int = Field(
+        1, ge=1, description="run up to this many cells of one compiled group in one call "
+                             "(Episode.run_cells; fewer sequential steps on a GPU, no gain "
+                             "on a CPU); results then match one cell per call only to float "
+                             "round-off")
+    devices: int | None = Field(
+        None, ge=1, description="split each call's seeds over the first N local devices "
+                                "(jax.sharding; default: all); results then match one "
+                                "device only to float round-off")
+    executor: PluginRef = Field(
+        "local", validate_default=True,  # type: ignore[assignment]  # a spec, made a PluginRef
+        description="where the study runs: an executor plugin (riskdr.executors: local, ray) "
+                    "as NAME, NAME:KEY=VALUE,... or {name, config}; `riskdr study "
+                    "--executor` and the executor's flags (--workers, ...) override it")
+
+    @field_validator("executor", mode="before")
+    @classmethod
+    def _executor_spec(cls, value: Any) -> Any:
+        return parse_plugin_spec(value, "study.executor") if isinstance(value, str) else value
+
+    @field_serializer("executor")
+    def _executor_name(self, ref: PluginRef) -> Any:
+        """A bare name when the executor has no options (as study files wrote it before)."""
+        return ref.name if not ref.config else {"name": ref.name, "config": dict(ref.config)}
+
+
 _AUTO: tuple[str, str] | None = None
 
 
@@ -178,6 +192,7 @@ def gpu_present() -> bool:
     import glob
     import importlib.util
     import os
+    from pathlib import Path
 
     platforms = os.environ.get("JAX_PLATFORMS", "").lower()
     if platforms and not any(p in platforms for p in ("cuda", "gpu")):
@@ -212,154 +227,6 @@ def auto_backend() -> tuple[str, str]:
     return _AUTO
 
 
-class _BoundedLoader(yaml.SafeLoader):
-    """PyYAML's safe loader with a cap on aliases (``*a``): no exponential expansion."""
-
-    def __init__(self, stream: Any) -> None:
-        super().__init__(stream)
-        self._aliases = 0
-
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            self._aliases += 1
-            if self._aliases > MAX_YAML_ALIASES:
-                raise yaml.YAMLError(f"more than {MAX_YAML_ALIASES} aliases (*name): "
-                                     "refusing to expand (a YAML alias bomb?)")
-        return super().compose_node(parent, index)
-
-    def construct_document(self, node: Any) -> Any:
-        size: dict[int, int] = {}
-
-        def expanded(n: Any) -> int:  # nodes after alias expansion, memoized: linear time
-            if id(n) not in size:
-                size[id(n)] = 1  # a cycle counts once
-                kids = n.value if isinstance(n, yaml.SequenceNode) else (
-                    [x for kv in n.value for x in kv] if isinstance(n, yaml.MappingNode)
-                    else [])
-                size[id(n)] = 1 + sum(expanded(k) for k in kids)
-            return size[id(n)]
-
-        if expanded(node) > MAX_YAML_NODES:
-            raise yaml.YAMLError(f"the document expands to more than {MAX_YAML_NODES} values "
-                                 "through its aliases (*name): refusing (a YAML alias bomb?)")
-        return super().construct_document(node)
-
-
-def _yaml_load(text: str) -> Any:
-    return yaml.load(text, Loader=_BoundedLoader)  # a SafeLoader subclass
-
-
-def read_file(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML, YAML or JSON file into a dict; errors name the file and the problem.
-
-    The file must be UTF-8 (a leading byte-order mark is ignored) and at most
-    :data:`MAX_FILE_BYTES`; YAML files may use at most :data:`MAX_YAML_ALIASES` aliases and
-    expand to at most :data:`MAX_YAML_NODES` values.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"config file {str(p)!r} does not exist or is not a file")
-    try:
-        size = p.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ConfigError(f"config file {str(p)!r} is {size} bytes; config files are "
-                              f"limited to {MAX_FILE_BYTES} bytes")
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"config file {str(p)!r} cannot be read: "
-                          f"{exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {str(p)!r} is not UTF-8 text (byte {exc.start}: "
-                          f"{raw[exc.start:exc.start + 1]!r}); save it as UTF-8") from None
-    suffix = p.suffix.lower()
-    try:
-        if suffix == ".toml":
-            data = tomllib.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            data = _yaml_load(text)
-            data = {} if data is None else data
-        elif suffix == ".json":
-            data = json.loads(text)
-        else:
-            raise ConfigError(f"config file {str(p)!r}: unknown format {p.suffix!r} "
-                              "(use .toml, .yaml, .yml or .json)")
-    except (tomllib.TOMLDecodeError, yaml.YAMLError, json.JSONDecodeError,
-            RecursionError) as exc:
-        msg = " ".join(str(exc).split()) if str(exc) else type(exc).__name__
-        raise ConfigError(f"config file {str(p)!r} is malformed: {msg}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(p)!r} must hold a table/mapping at top level")
-    try:  # dates, sets, ... are no config values: fail here, not deep in a JSON dump
-        json.dumps(data)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config file {str(p)!r} holds a value that is not a number, "
-                          f"string, bool, list or table: {exc}") from None
-    return data
-
-
-_INLINE_KEY = re.compile(r"([{,]\s*)([A-Za-z_][\w.-]*)\s*=\s*")
-_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
-
-
-def parse_value(text: str) -> Any:
-    """An override value: a number, bool, list, inline table or else a string.
-
-    Lists and tables use YAML flow syntax (``[mean, max]``, ``{alpha: 0.2}``) or TOML inline
-    tables (``{alpha = 0.2, tail = "lower"}``); ``1e12`` is a float; ``null`` is None.
-    """
-    text = text.strip()
-    if text.lower().lstrip("+-") in ("nan", "inf", "infinity"):
-        return float(text)  # refused later as "not a finite number", naming the field
-    if _FLOAT.fullmatch(text) and any(c in text for c in ".eE"):
-        return float(text)
-    if "{" in text and "=" in text:  # TOML inline table: {key = value, ...}
-        text = _INLINE_KEY.sub(lambda m: f"{m.group(1)}{m.group(2)}: ", text)
-    try:
-        value = yaml.load(text, Loader=_BoundedLoader)
-    except yaml.YAMLError:
-        return text
-    try:
-        json.dumps(value)
-    except (TypeError, ValueError):  # a YAML date or the like: keep the text
-        return text
-    return value
-
-
-def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
-    """``"cvar"``, ``"cvar:alpha=0.2,tail=lower"`` or ``{name, config}`` -> ``{name, config}``.
-
-    The one plugin syntax of every command: ``run --risk``, ``--set risk=...``, grid axes
-    and ``landscape --risk``.
-    """
-    if isinstance(value, dict):
-        try:
-            ref = PluginRef.model_validate(value)
-        except ValidationError as exc:
-            raise ConfigError(format_errors(exc, where, PluginRef)) from None
-        return ref.model_dump()
-    if not isinstance(value, str) or not value.strip():
-        raise ConfigError(f"{where}: {value!r} is not a plugin spec (use a name, "
-                          "'name:key=value,...' or a table {name = ..., config = {...}})")
-    name, _, rest = value.partition(":")
-    config: dict[str, Any] = {}
-    for item in filter(None, (s.strip() for s in rest.split(","))):
-        if "=" not in item:
-            raise ConfigError(f"{where}: option {item!r} of {value!r} must look like key=value")
-        k, v = item.split("=", 1)
-        config[k.strip()] = parse_value(v.strip())
-    if not name.strip():
-        raise ConfigError(f"{where}: {value!r} has no plugin name before ':'")
-    return {"name": name.strip(), "config": config}
-
-
-PLUGIN_GROUPS: dict[str, str] = {"task": "tasks", "sampler": "samplers", "risk": "risk",
-                                 "algorithm": "spc", "backend": "backends"}
-"""RunConfig fields that are plugin refs -> their registry group (``--set risk=cvar:alpha=0.2``
-takes a plugin spec there)."""
-
-
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """Apply ``a.b.c=value`` overrides to nested dicts (copies ``data``).
 
@@ -367,129 +234,18 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
     plugin syntax of :func:`parse_plugin_spec`: the plugin with those options and its
     defaults for the rest.
     """
-    out = json.loads(json.dumps(data))
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} must look like key.path=value")
-        path, raw = item.split("=", 1)
-        keys = [k for k in path.strip().split(".") if k]
-        if not keys:
-            raise ConfigError(f"override {item!r} has an empty key")
-        node = out
-        for k in keys[:-1]:
-            nxt = node.get(k)
-            if nxt is None:
-                nxt = node[k] = {}
-            if not isinstance(nxt, dict):
-                raise ConfigError(f"override {item!r}: {k!r} is not a table")
-            node = nxt
-        value = parse_value(raw.strip())
-        if len(keys) == 1 and keys[0] in PLUGIN_GROUPS and isinstance(value, str):
-            value = parse_plugin_spec(value, f"--set {keys[0]}")  # risk=cvar:alpha=0.2
-        node[keys[-1]] = value
-    return out
-
-
-def _fields_at(model: type | None, loc: tuple[Any, ...]) -> list[str] | None:
-    """The field names of the pydantic model that holds ``loc``'s last key (None if the path
-    leaves the typed models, e.g. into a plugin's free-form ``config`` table)."""
-    for part in loc[:-1]:
-        if not (isinstance(model, type) and issubclass(model, BaseModel)):
-            return None
-        field = model.model_fields.get(str(part))
-        if field is None:
-            return None
-        ann = field.annotation
-        args = [a for a in typing.get_args(ann) if a is not type(None)]
-        model = ann if isinstance(ann, type) else (args[0] if len(args) == 1 else None)
-    if isinstance(model, type) and issubclass(model, BaseModel):
-        return list(model.model_fields)
-    return None
-
-
-def _unknown_key(loc: tuple[Any, ...], model: type | None) -> str:
-    """``"planner.sample: unknown key (did you mean 'samples'? allowed: ...)"``."""
-    text = ".".join(str(p) for p in loc)
-    allowed = _fields_at(model, loc) if loc else None
-    if not allowed:
-        return f"{text}: unknown key"
-    close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
-    hint = f"did you mean {close[0]!r}? " if close else ""
-    return f"{text}: unknown key ({hint}allowed: {', '.join(allowed)})"
-
-
-def _merge_union_branches(errors: list[Any]) -> list[Any]:
-    """A value that fails every branch of a union (``bool | Literal["auto"]``) gives one
-    error per branch, located at ``field.<branch tag>``: merge them into one at ``field``
-    ("Input should be a valid boolean or 'auto'")."""
-    out: list[Any] = []
-    for err in errors:
-        prev = out[-1] if out else None
-        loc, msg = tuple(err["loc"]), str(err["msg"])
-        if (prev is not None and prev.get("union") and len(loc) > 1
-                and tuple(prev["loc"]) == loc[:-1] and prev["input"] is err.get("input")
-                and msg.startswith("Input should be ")):
-            prev["msg"] += " or " + _should_be(msg)
-            continue
-        nxt = {**err, "loc": loc}
-        tag = loc[-1] if len(loc) > 1 else None
-        if (isinstance(tag, str) and msg.startswith("Input should be ")
-                and (tag in _BRANCH_TAGS or tag.startswith("literal["))):
-            nxt = {**err, "loc": loc[:-1], "msg": "Input should be " + _should_be(msg),
-                   "union": True}
-        out.append(nxt)
-    return out
-
-
-# pydantic's tags of a union's scalar branches (a literal's tag is "literal[...]")
-_BRANCH_TAGS = frozenset({"bool", "int", "float", "str", "none"})
-
-
-def _should_be(msg: str) -> str:
-    """``"Input should be a valid boolean, unable to interpret input"`` -> ``"a valid
-    boolean"``."""
-    return msg.removeprefix("Input should be ").split(", unable to")[0]
-
-
-def format_errors(exc: ValidationError, where: str = "config",
-                  model: type | None = None) -> str:
-    """One line naming each bad field, its value and what is allowed (``model``, the pydantic
-    model validated, lets an unknown key list the allowed ones)."""
-    parts = []
-    for err in _merge_union_branches(exc.errors()):
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        if err["type"] == "extra_forbidden":
-            parts.append(_unknown_key(tuple(err["loc"]), model))
-        elif err["type"] == "value_error":  # a model check: its message names the fields
-            msg = str(err["msg"]).removeprefix("Value error, ")
-            parts.append(f"{loc}: {msg}" if err["loc"] else msg)
-        else:
-            parts.append(f"{loc}={err.get('input')!r}: {err['msg']}")
-    return f"invalid {where}: " + "; ".join(parts)
-
-
-DEFAULT_PLUGINS = {"task": "pusht", "risk": "mean", "algorithm": "predictive_sampling",
-                   "backend": "auto"}
-
-
-def fill_plugin_names(data: dict[str, Any]) -> dict[str, Any]:
-    """Give plugin tables that set only ``config`` their default plugin name (copies)."""
-    out = dict(data)
-    for key, name in DEFAULT_PLUGINS.items():
-        if isinstance(out.get(key), dict) and "name" not in out[key]:
-            out[key] = {"name": name, **out[key]}
-    if isinstance(out.get("sampler"), dict) and "name" not in out["sampler"]:
-        raise ConfigError("sampler: a [sampler] table needs sampler.name beside "
-                          "sampler.config: the default sampler is the task's own, which a "
-                          "config-only table cannot name (`riskdr list-plugins` lists the "
-                          "samplers)")
-    return out
+    return _apply_overrides(data, overrides, PLUGIN_GROUPS)
 
 
 def validate_run(data: dict[str, Any]) -> RunConfig:
     """Validate a dict into a :class:`RunConfig` (raises :class:`ConfigError`)."""
-    data = fill_plugin_names(data)
     try:
         return RunConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(format_errors(exc, "run config", RunConfig)) from None
+
+
+__all__ = ["MAX_FILE_BYTES", "MAX_YAML_ALIASES", "MAX_YAML_NODES", "PLUGIN_GROUPS",
+           "SEED_MAX", "EpisodeConfig", "ExecutionConfig", "PlannerConfig", "PluginRef",
+           "RunConfig", "apply_overrides", "auto_backend", "format_errors", "gpu_present",
+           "parse_plugin_spec", "parse_value", "read_file", "validate_run"]

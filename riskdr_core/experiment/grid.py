@@ -1,7 +1,8 @@
-"""Study files: a base :class:`~riskdr_core.experiment.config.RunConfig` plus a ``[study]`` table.
+"""Study grids: the cells of a study file, each a validated run config.
 
-A study file has every key of a run config (the *base* experiment) and a ``[study]`` table
-that says which fields to sweep and over which seeds::
+A study file (:mod:`riskdr_core.experiment.study_file`) has every key of a run config (the
+*base* experiment) and a ``[study]`` table that says which fields to sweep and over which
+seeds::
 
     [episode]
     seconds = 7.0
@@ -29,100 +30,47 @@ Rules:
 * The base ``seed`` is replaced by ``study.seeds``; ``seed`` cannot be a grid axis.
 
 Every cell is validated as a run config, with its plugins' own configs and planner/episode
-sizes, before anything runs; errors name the cell and the field.
+sizes, before anything runs; errors name the cell and the field. :func:`plan_study` does
+it once and returns a :class:`StudyPlan` (the study, its cells, how they run) that is
+passed down.
 """
 
 from __future__ import annotations
 
 import difflib
-import functools
 import hashlib
 import json
 import re
 import types
 import typing
 from dataclasses import dataclass, field
-from importlib import resources
 from itertools import product
-from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, ValidationError
 
 from riskdr_core.errors import ConfigError, RiskdrError
-from riskdr_core.experiment import config as cfgmod
-from riskdr_core.experiment.config import PluginRef, RunConfig, _Model
-
-PLUGIN_GROUPS = cfgmod.PLUGIN_GROUPS
+from riskdr_core.experiment.config import PLUGIN_GROUPS, ExecutionConfig, PluginRef, RunConfig
+from riskdr_core.experiment.presets import (
+    PRESET_GROUP,
+    list_presets,
+    load_preset,
+    preset_names,
+    preset_path,
+)
+from riskdr_core.experiment.resolve import PluginCache, resolve
+from riskdr_core.experiment.study_file import (
+    MAX_SEEDS,
+    StudyConfig,
+    StudySpec,
+    load_study,
+    normalize_values,
+    overlaps,
+    plugin_field,
+)
+from riskdr_core.validation import format_errors, format_plugin_spec, parse_plugin_spec
 
 DOMAINS_AXIS = "episode.domains"
-MAX_SEEDS = 1_000_000
-"""Most seeds ``study.seeds = S`` may ask for (an explicit list may hold any valid seeds)."""
-
-
-# ------------------------------------------------------------------------------ schema
-class StudySpec(_Model):
-    """The ``[study]`` table: what to sweep, over which seeds."""
-
-    description: str = Field("", description="one line shown by `riskdr study --list-presets`")
-    seeds: int | list[int] | None = Field(
-        None, description="S (seeds 1..S) or an explicit list of seeds >= 1; default: the "
-                          "base config's seed")
-    grid: dict[str, list[Any]] = Field(
-        default_factory=dict,
-        description="dotted RunConfig path -> list of values; the study runs the full "
-                    "cartesian product, in the order the axes are written")
-    figure_domains: list[int] | None = Field(
-        None, description="R values (episode.domains) shown as panels of fig2b_position_error "
-                          "(default: up to three of the grid's R values)")
-    reference: dict[str, Any] | None = Field(
-        None, description="grid axis -> value naming each cell's reference for paired.csv: "
-                          "the cell with these values and the same values on the other axes "
-                          "(default: the first value of the risk axis, if any; {} for none)")
-    seed_batch: int | None = Field(
-        None, ge=1, description="run at most this many seeds per call (bounds memory; "
-                                "default: all seeds of a cell in one vmapped call)")
-    cells_per_call: int = Field(
-        1, ge=1, description="run up to this many cells of one compiled group in one call "
-                             "(Episode.run_cells; fewer sequential steps on a GPU, no gain "
-                             "on a CPU); results then match one cell per call only to float "
-                             "round-off")
-    devices: int | None = Field(
-        None, ge=1, description="split each call's seeds over the first N local devices "
-                                "(jax.sharding; default: all); results then match one "
-                                "device only to float round-off")
-    executor: str = Field(
-        "local", description="where the study runs: an executor plugin (riskdr.executors: "
-                             "local, ray); `riskdr study --executor` overrides it")
-
-
-class StudyConfig(RunConfig):
-    """A study file: the keys of a run config (the base experiment) plus ``[study]``."""
-
-    study: StudySpec = Field(default_factory=StudySpec,
-                             description="the grid, seeds and figure options of the study")
-
-    @property
-    def base(self) -> RunConfig:
-        """The base run config (without the ``[study]`` table)."""
-        return RunConfig.model_validate(self.model_dump(exclude={"study"}))
-
-    def seed_list(self) -> list[int]:
-        """The trial seeds of every cell."""
-        s = self.study.seeds
-        if s is None:
-            return [self.seed]
-        if isinstance(s, int):
-            return list(range(1, s + 1))
-        return list(s)
-
-    def axes(self) -> list[tuple[str, list[Any]]]:
-        """Grid axes ``(path, normalized values)`` in file order."""
-        return [(p, normalize_values(p, v)) for p, v in self.study.grid.items()]
-
-    def file_dict(self) -> dict[str, Any]:
-        """The study as a file would hold it (JSON-safe); ``load_study`` reads it back."""
-        return self.model_dump(mode="json")
 
 
 # ------------------------------------------------------------------------------ cells
@@ -213,31 +161,6 @@ def check_path(path: str) -> None:
         model = sub
 
 
-def plugin_field(path: str) -> str | None:
-    """The plugin field (``risk``) when ``path`` names a whole plugin ref, else None."""
-    return path if path in PLUGIN_GROUPS else None
-
-
-parse_plugin_spec = cfgmod.parse_plugin_spec
-
-
-def format_plugin_spec(spec: dict[str, Any]) -> str:
-    """``{name: cvar, config: {alpha: 0.2}}`` -> ``cvar:alpha=0.2``."""
-    opts = ",".join(f"{k}={v}" for k, v in sorted(spec.get("config", {}).items()))
-    return spec["name"] + (f":{opts}" if opts else "")
-
-
-def normalize_values(path: str, values: list[Any]) -> list[Any]:
-    """Plugin specs as dicts; integers as floats in a list that holds floats."""
-    if plugin_field(path):
-        return [parse_plugin_spec(v, f"study.grid.{path!r}") for v in values]
-    has_float = any(isinstance(v, float) for v in values)
-    if has_float and all(isinstance(v, int | float) and not isinstance(v, bool)
-                         for v in values):
-        return [float(v) for v in values]
-    return list(values)
-
-
 _LABELS = {"episode.domains": "R{}", "planner.samples": "K{}", "planner.horizon": "T{}",
            "planner.knots": "n{}", "episode.seconds": "{}s", "planner.iterations": "it{}"}
 
@@ -293,59 +216,6 @@ def _apply(base: dict[str, Any], values: dict[str, Any]) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------- validation
-_CONFIG_MODELS: dict[tuple[str, str], type] = {}
-
-
-def _config_model(group: str, name: str) -> type:
-    from riskdr_core import registry
-
-    key = (group, name)
-    if key not in _CONFIG_MODELS:
-        _CONFIG_MODELS[key] = registry.config_model(group, name)
-    return _CONFIG_MODELS[key]
-
-
-@functools.lru_cache(maxsize=256)
-def _check_spc(algorithm: str, task: str, samples: int, knots: int, dt: float) -> None:
-    """:func:`riskdr_core.experiment.build.check_spc` once per (algorithm, task, K, knots, dt)."""
-    from riskdr_core import registry
-    from riskdr_core.experiment import build
-    alg, tsk = PluginRef.model_validate_json(algorithm), PluginRef.model_validate_json(task)
-    spc = registry.load("spc", alg.name, **alg.config)
-    model = build.check_task_model(registry.load("tasks", tsk.name, **tsk.config), dt)
-    build.check_spc(spc, samples, knots, int(model.nu))
-
-
-def validate_plugins(cfg: RunConfig) -> None:
-    """Validate each plugin's own config and the planner / episode sizes of ``cfg``."""
-    from riskdr_core import registry
-    from riskdr_core.experiment import build
-    for fld, group in PLUGIN_GROUPS.items():
-        ref = getattr(cfg, fld)
-        if ref is None:
-            continue
-        model = _config_model(group, ref.name)
-        try:
-            model(**ref.config)
-        except ValidationError as exc:
-            msg = registry.format_validation_error(
-                registry.plugin_label(group, ref.name), exc, model)
-            raise ConfigError(msg.replace("invalid config for", f"{fld}.config: invalid "
-                                          "config for", 1)) from None
-    build.planner_spec(cfg)
-    build.episode_spec(cfg)
-    _check_spc(cfg.algorithm.model_dump_json(), cfg.task.model_dump_json(),
-               cfg.planner.samples, cfg.planner.knots, cfg.planner.dt)
-    if cfg.planner.shard_rollouts:  # a host backend is refused before anything runs
-        backend = registry.load("backends", cfg.backend.name, **cfg.backend.config)
-        build.check_shard_rollouts(cfg, backend)
-
-
-def overlaps(a: str, b: str) -> bool:
-    """Whether two dotted paths touch the same field (equal, or one inside the other)."""
-    return a == b or a.startswith(b + ".") or b.startswith(a + ".")
-
-
 def check_axes(paths: list[str]) -> None:
     """Refuse grid axes that set the same field twice (``risk`` and ``risk.name``)."""
     for i, a in enumerate(paths):
@@ -358,12 +228,18 @@ def check_axes(paths: list[str]) -> None:
                     "('cvar:alpha=0.2' for a plugin axis)")
 
 
-def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
+def expand(study: StudyConfig, *, check_plugins: bool = True,
+           cache: PluginCache | None = None) -> list[Cell]:
     """The grid's cells (cartesian product in axis order), each validated.
+
+    Each cell's config is validated by the run config model; with ``check_plugins`` it is
+    also resolved (:func:`~riskdr_core.experiment.resolve.resolve`: its plugins loaded
+    through ``cache``, each distinct one once, and their checks run).
 
     Raises:
       ConfigError: naming the cell (its grid values) and the bad field.
     """
+    cache = cache if cache is not None else PluginCache()
     axes = study.axes()
     for path, _ in axes:
         check_path(path)
@@ -389,10 +265,10 @@ def expand(study: StudyConfig, *, check_plugins: bool = True) -> list[Cell]:
         try:
             cfg = RunConfig.model_validate(_apply(base, values))
         except ValidationError as exc:
-            raise ConfigError(cfgmod.format_errors(exc, f"{where}", RunConfig)) from None
+            raise ConfigError(format_errors(exc, f"{where}", RunConfig)) from None
         if check_plugins:
             try:
-                validate_plugins(cfg)
+                resolve(cfg, cache=cache)
             except RiskdrError as exc:
                 raise ConfigError(f"{where}: {exc}") from None
         h = config_hash(cfg)
@@ -418,149 +294,45 @@ def _check_figure_domains(study: StudyConfig, cells: list[Cell]) -> None:
                           f"(episode.domains = {have})")
 
 
-def _check_seeds(study: StudyConfig) -> None:
-    s = study.study.seeds
-    if s is None:
-        return
-    if isinstance(s, int):
-        if not 1 <= s <= MAX_SEEDS:
-            raise ConfigError(f"study.seeds={s}: the number of seeds S must be in "
-                              f"1..{MAX_SEEDS} (or give a list of seeds)")
-        return
-    if not s:
-        raise ConfigError("study.seeds=[]: give at least one seed")
-    bad = [x for x in s if not 1 <= x <= cfgmod.SEED_MAX]
-    if bad:
-        raise ConfigError(f"study.seeds: seeds must be >= 1 and <= {cfgmod.SEED_MAX} "
-                          f"(2**32-1), got {bad[:5]}")
-    if len(set(s)) != len(s):
-        raise ConfigError(f"study.seeds: duplicate seeds in {s}")
+# ------------------------------------------------------------------------------ the plan
+@dataclass(frozen=True, eq=False)
+class StudyPlan:
+    """A study resolved once: its config, its validated cells and how they run.
 
-
-# ------------------------------------------------------------------------------ loading
-def _split_overrides(overrides: list[str]) -> tuple[list[str], list[tuple[str, Any]]]:
-    plain, grid = [], []
-    for item in overrides:
-        key = item.split("=", 1)[0].strip()
-        if key.startswith("study.grid.") and "=" in item:
-            path = key.removeprefix("study.grid.")
-            value = cfgmod.parse_value(item.split("=", 1)[1].strip())
-            grid.append((path, value if isinstance(value, list) else [value]))
-        else:
-            plain.append(item)
-    return plain, grid
-
-
-def _check_set_vs_axes(data: dict[str, Any], plain: list[str],
-                       grid: list[tuple[str, Any]]) -> None:
-    """Refuse a ``--set`` of a field that a grid axis sets in every cell (it would be lost)."""
-    st = data.get("study")
-    axes = list(st.get("grid", {})) if isinstance(st, dict) and isinstance(
-        st.get("grid"), dict) else []
-    axes += [p for p, _ in grid]
-    for item in plain:
-        key = item.split("=", 1)[0].strip()
-        for axis in axes:
-            if overlaps(key, axis):
-                inner = max(key, axis, key=len)
-                raise ConfigError(
-                    f"--set {item!r}: the grid axis {axis!r} sets {inner!r} in every cell, "
-                    "so this override would be lost; change the axis "
-                    f"instead (--set 'study.grid.{axis}=[...]', plugin options as "
-                    "'cvar:alpha=0.2')")
-
-
-def load_study(source: str | Path | dict[str, Any] | StudyConfig,
-               overrides: list[str] | tuple[str, ...] = ()) -> StudyConfig:
-    """A validated :class:`StudyConfig` from a file, a dict or a config (plus overrides).
-
-    Overrides are ``path=value``: ``risk.config.alpha=0.1`` changes the base,
-    ``study.seeds=3`` the study, ``study.grid.risk.name=[mean,max]`` sets (or adds) a grid
-    axis (the rest of the key after ``study.grid.`` is the axis path).
+    Attributes:
+      config: the study config (its identity, axes, seeds and figure options).
+      cells: every cell of the grid, in grid order, each resolved once.
+      execution: how the cells are batched and where they run (the study file's keys, or
+        what ``riskdr study``'s flags made of them).
+      cache: the plugins the cells were resolved with (reused by who runs them here).
     """
-    if isinstance(source, StudyConfig):
-        data = source.file_dict()
-    elif isinstance(source, dict):
-        data = json.loads(json.dumps(source))
-    else:
-        data = cfgmod.read_file(source)
-    plain, grid = _split_overrides(list(overrides))
-    _check_set_vs_axes(data, plain, grid)
-    data = cfgmod.apply_overrides(data, plain)
-    if grid:
-        st = data.setdefault("study", {})
-        if not isinstance(st, dict):
-            raise ConfigError("study: must be a table")
-        g = st.setdefault("grid", {})
-        if not isinstance(g, dict):
-            raise ConfigError("study.grid: must be a table")
-        for path, values in grid:
-            g[path] = values
-    if "study" in data and not isinstance(data["study"], dict):
-        raise ConfigError("study: must be a table ([study] with seeds and [study.grid])")
-    try:
-        study = StudyConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(cfgmod.format_errors(exc, "study config", StudyConfig)) from None
-    _check_seeds(study)
-    return study
+
+    config: StudyConfig
+    cells: tuple[Cell, ...]
+    execution: ExecutionConfig
+    cache: PluginCache = field(repr=False)
+
+    @property
+    def seeds(self) -> list[int]:
+        """The trial seeds of every cell."""
+        return self.config.seed_list()
 
 
-# ------------------------------------------------------------------------------ presets
-PRESET_GROUP = "riskdr.presets"
-"""Entry-point group: each entry point names a package whose ``*.toml`` files are presets."""
+def plan_study(study: StudyConfig, execution: ExecutionConfig | None = None) -> StudyPlan:
+    """Expand and resolve ``study`` once (:func:`expand`); ``execution`` replaces the study
+    file's execution keys (default: ``study.execution``).
+
+    Raises:
+      ConfigError: naming the cell and the bad field.
+    """
+    cache = PluginCache()
+    cells = tuple(expand(study, cache=cache))
+    return StudyPlan(study, cells, execution if execution is not None else study.execution,
+                     cache)
 
 
-def _preset_files() -> dict[str, Any]:
-    """Preset name -> file: ``riskdr_core/presets`` first, then every package registered in
-    the ``riskdr.presets`` entry-point group (a name already taken keeps its first file; a
-    package that fails to import is skipped, so it cannot hide the others)."""
-    import importlib.metadata as md
-
-    roots = [resources.files("riskdr_core.presets")]
-    for ep in sorted(md.entry_points(group=PRESET_GROUP), key=lambda e: e.name):
-        try:
-            roots.append(resources.files(ep.value))
-        except (ImportError, TypeError, ValueError):
-            continue
-    files: dict[str, Any] = {}
-    for root in roots:
-        for p in sorted(root.iterdir(), key=lambda p: p.name):
-            if p.name.endswith(".toml"):
-                files.setdefault(p.name[:-5], p)
-    return files
-
-
-def preset_names() -> list[str]:
-    """Names of the shipped presets (``riskdr_core/presets`` and ``riskdr.presets`` packages)."""
-    return sorted(_preset_files())
-
-
-def list_presets() -> list[tuple[str, str]]:
-    """``(name, one-line description)`` of every shipped preset."""
-    import tomllib
-
-    out = []
-    for name, path in sorted(_preset_files().items()):
-        try:
-            desc = tomllib.loads(path.read_text()).get("study", {}).get("description", "")
-        except (OSError, tomllib.TOMLDecodeError) as exc:  # a broken preset must not hide others
-            desc = f"(unreadable: {exc})"
-        out.append((name, desc))
-    return out
-
-
-def preset_path(name: str) -> Path:
-    """The file of a shipped preset; unknown names raise with the available ones."""
-    files = _preset_files()
-    if name not in files:
-        close = difflib.get_close_matches(name, list(files), n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ConfigError(f"unknown preset {name!r}; available: {', '.join(sorted(files))}"
-                          f"{hint}")
-    return Path(str(files[name]))
-
-
-def load_preset(name: str, overrides: list[str] | tuple[str, ...] = ()) -> StudyConfig:
-    """A shipped preset as a validated :class:`StudyConfig`."""
-    return load_study(preset_path(name), overrides)
+__all__ = ["DOMAINS_AXIS", "MAX_SEEDS", "PLUGIN_GROUPS", "PRESET_GROUP", "Cell",
+           "StudyConfig", "StudyPlan", "StudySpec", "check_axes", "check_path",
+           "config_hash", "expand", "format_plugin_spec", "list_presets", "load_preset",
+           "load_study", "normalize_values", "overlaps", "parse_plugin_spec", "plan_study",
+           "plugin_field", "preset_names", "preset_path", "value_label"]

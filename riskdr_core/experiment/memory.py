@@ -81,14 +81,15 @@ class Estimate:
                 f"domains x samples, {self.steps} steps, backend {self.backend}{split})")
 
 
-def _dims(cfg: Any) -> tuple[int, int, int]:
-    """``(nstate, nu, world bytes)`` of the task's planner model."""
+def _dims(cfg: Any, cache: Any = None, model: Any = None) -> tuple[int, int, int]:
+    """``(nstate, nu, world bytes)`` of the task's planner model (``model``: the one already
+    resolved; else ``cfg`` is resolved through ``cache``)."""
     import mujoco
 
-    from riskdr_core import registry
-    from riskdr_core.experiment import build
-    task = registry.load("tasks", cfg.task.name, **cfg.task.config)
-    model = build.check_task_model(task, cfg.planner.dt)
+    if model is None:
+        from riskdr_core.experiment.resolve import resolve
+
+        model = resolve(cfg, cache=cache).planner_model
     nstate = int(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS.value))
     return nstate, int(model.nu), int(mujoco.MjData(model).nbuffer)
 
@@ -222,19 +223,21 @@ def check(est: Estimate, *, force: bool = False, what: str = "this run",
 
 def check_study(study: Any, *, force: bool = False) -> Estimate | None:
     """The largest cell estimate of a study (seeds per call = ``study.seed_batch`` or all
-    seeds, times ``cells_per_call``); refused like :func:`check`."""
+    seeds, times ``cells_per_call``); refused like :func:`check`. ``study``: a
+    :class:`~riskdr_core.experiment.grid.StudyPlan` (its cells resolved once) or a
+    ``StudyConfig`` (planned here)."""
     from riskdr_core.experiment import grid
-    spec = study.study
-    per_call = (spec.seed_batch or len(study.seed_list())) * spec.cells_per_call
+    plan = study if isinstance(study, grid.StudyPlan) else grid.plan_study(study)
+    spec, seeds = plan.execution, plan.seeds
+    per_call = (spec.seed_batch or len(seeds)) * spec.cells_per_call
     dims: dict[str, tuple[int, int, int]] = {}
     worst: Estimate | None = None
-    for cell in grid.expand(study):
+    for cell in plan.cells:
         key = cell.config.task.model_dump_json() + str(cell.config.planner.dt)
         if key not in dims:
-            dims[key] = _dims(cell.config)
-        est = estimate(cell.config, min(per_call, len(study.seed_list())
-                                        * spec.cells_per_call), dims[key],
-                       devices=_device_count(cell.config, spec.devices))
+            dims[key] = _dims(cell.config, plan.cache)
+        est = estimate(cell.config, min(per_call, len(seeds) * spec.cells_per_call),
+                       dims[key], devices=_device_count(cell.config, spec.devices))
         if worst is None or est.per_device > worst.per_device:
             worst = est
     if worst is not None:
@@ -253,11 +256,13 @@ def _device_count(cfg: Any, devices: int | None) -> int:
 
 
 def check_run(cfg: Any, *, force: bool = False, seeds_per_call: int = 1,
-              what: str = "this run") -> Estimate:
+              what: str = "this run", resolved: Any = None) -> Estimate:
     """Estimate ``cfg`` and refuse it if it cannot fit (see :func:`check`). With
-    ``planner.shard_rollouts`` the tapes are split over all local devices."""
+    ``planner.shard_rollouts`` the tapes are split over all local devices. ``resolved``:
+    ``cfg``'s :class:`~riskdr_core.experiment.resolve.ResolvedRun`, if already made."""
     devices = _device_count(cfg, None) if cfg.planner.shard_rollouts else 1
-    est = estimate(cfg, seeds_per_call, devices=devices)
+    dims = _dims(cfg, model=resolved.planner_model) if resolved is not None else None
+    est = estimate(cfg, seeds_per_call, dims, devices=devices)
     check(est, force=force, what=what)
     return est
 

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from riskdr_core.protocols import ErrorSpec
 
 
 def _plt():
@@ -41,18 +46,25 @@ def save(fig, stem: Path) -> list[Path]:
     return out
 
 
-def error_plot(time: np.ndarray, position: np.ndarray, orientation: np.ndarray,
-               stem: Path) -> list[Path]:
-    """One episode's block position [m] and orientation [rad] error over time."""
+def error_plot(time: np.ndarray, errors: Mapping[str, np.ndarray], stem: Path,
+               specs: Sequence[ErrorSpec] = ()) -> list[Path]:
+    """One episode's errors over time, one panel per error ``name -> (N,)``, in the order of
+    ``specs`` (the task's declared errors: their labels with units, and each goal bound as
+    a dashed line), else of ``errors``."""
+    by_name = {s.name: s for s in specs}
+    names = [s.name for s in specs if s.name in errors] or list(errors)
     plt = _plt()
-    fig, axes = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
-    axes[0].plot(time, position)
-    axes[0].set_ylabel("position error [m]")
-    axes[1].plot(time, orientation, color="C1")
-    axes[1].set_ylabel("orientation error [rad]")
-    axes[1].set_xlabel("time [s]")
-    for ax in axes:
+    n = max(len(names), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(6, 1.2 + 1.65 * n), sharex=True, squeeze=False)
+    for i, (ax, name) in enumerate(zip(axes[:, 0], names, strict=False)):
+        spec = by_name.get(name)
+        ax.plot(time, errors[name], color=f"C{i % 10}")
+        if spec is not None and spec.goal is not None:
+            ax.axhline(spec.goal, color="0.4", lw=0.8, ls="--", label="goal")
+            ax.legend(fontsize=8, frameon=False)
+        ax.set_ylabel(spec.label if spec is not None else f"{name} error")
         ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
     fig.tight_layout()
     return save(fig, stem)
 
@@ -93,10 +105,12 @@ def clustered_bar_plot(clusters: list[str], series: list[str], mean: np.ndarray,
 
 
 def band_plot(panels: list[tuple[str, list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]]],
-              stem: Path, *, xlabel: str = "", ylabel: str = "") -> list[Path]:
+              stem: Path, *, xlabel: str = "", ylabel: str = "", goal: float | None = None
+              ) -> list[Path]:
     """One panel per ``(title, lines)``; each line ``(label, x, mean, se)`` with a ± SE band.
 
-    Lines with the same label share a colour across panels; the y axis is shared.
+    Lines with the same label share a colour across panels; the y axis is shared. ``goal``:
+    a dashed line at that value in every panel (an error's goal bound).
     """
     plt = _plt()
     n = max(len(panels), 1)
@@ -110,6 +124,8 @@ def band_plot(panels: list[tuple[str, list[tuple[str, np.ndarray, np.ndarray, np
             x, m, s = np.asarray(x, float), np.asarray(m, float), np.asarray(s, float)
             ax.plot(x, m, color=color, label=label, lw=1.4)
             ax.fill_between(x, m - s, m + s, color=color, alpha=0.2, lw=0)
+        if goal is not None:
+            ax.axhline(goal, color="0.4", lw=0.8, ls="--")
         ax.set_title(title)
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)

@@ -3,9 +3,10 @@
 The run directory holds::
 
     config.json        resolved config (every default filled in) + plugin versions
-    trajectory.npz     per replan: time, qpos, ctrl, cost, errors, planner diagnostics
+    trajectory.npz     per replan: time, qpos, ctrl, cost, ``<name>_error`` per declared
+                       error (Task.error_specs), planner diagnostics
     metrics.json       trial metrics (riskdr_core.episode.metrics) and planning time per replan
-    errors.png/.pdf    block position / orientation error over time
+    errors.png/.pdf    each of the task's declared errors over time
     episode.mp4        headless rendering (skipped with a one-line note if no GL)
 """
 
@@ -26,7 +27,9 @@ from riskdr_core.episode import metrics
 from riskdr_core.episode.core import EpisodeResult, StepRecord
 from riskdr_core.experiment import build
 from riskdr_core.experiment.config import RunConfig
+from riskdr_core.experiment.resolve import ResolvedRun, resolve
 from riskdr_core.experiment.results import atomic_write_json, environment, prepare_out_dir
+from riskdr_core.protocols import ErrorSpec
 
 
 @dataclass
@@ -39,26 +42,27 @@ class EpisodeRun:
     planning_ms: np.ndarray  # (N,)
     compile_s: float
     out_dir: Path | None
+    errors: tuple[ErrorSpec, ...] = ()  # the task's declared errors
+
+    def final_errors_line(self) -> str:
+        """``final <name> error <value> <unit>`` of each declared error, ``" | "``-joined."""
+        return " | ".join(f"final {e.name} error {self.metrics[e.metric]:.3f}"
+                          + (f" {e.unit}" if e.unit else "") for e in self.errors)
 
 
 def _stack(records: list[StepRecord]) -> StepRecord:
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs])[None], *records)
 
 
-def check_config(cfg: RunConfig) -> build.Components:
-    """Load every plugin a config names (validating their configs) before any work starts."""
-    build.load_risk(cfg.risk)
-    comps = build.load_components(cfg)
-    build.check_shard_rollouts(cfg, comps.backend)
-    build.planner_spec(cfg)
-    build.episode_spec(cfg)
-    model = build.check_task_model(comps.task, cfg.planner.dt)
-    build.check_spc(comps.spc, cfg.planner.samples, cfg.planner.knots, int(model.nu))
-    return comps
+def check_config(cfg: RunConfig) -> ResolvedRun:
+    """Resolve ``cfg`` (:func:`~riskdr_core.experiment.resolve.resolve`: every plugin it
+    names loaded once and checked) before any work starts; pass the result on as
+    ``comps``."""
+    return resolve(cfg)
 
 
 def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
-             comps: build.Components | None = None,
+             comps: ResolvedRun | None = None,
              on_replan: Callable[..., None] | None = None
              ) -> tuple[EpisodeResult, np.ndarray, float, Any]:
     """Run one seed replan by replan; returns (result, planning ms per replan, compile s, task).
@@ -104,18 +108,18 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     stacked = _stack(records)
     final_qpos = np.asarray(episode.final_qpos(carry))[None]
     err = episode.planner.task.errors(jnp.asarray(final_qpos[0]), jnp.zeros(1))
-    result = EpisodeResult(stacked, final_qpos, np.asarray(err["position"])[None],
-                           np.asarray(err["orientation"])[None])
+    result = EpisodeResult(stacked, final_qpos, {k: np.asarray(v)[None] for k, v in err.items()})
     return result, np.asarray(times), compile_s, comps.task
 
 
 def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: bool = True,
                 progress: Callable[[int, int], None] | None = None,
                 log: Callable[[str], None] = print,
-                on_replan: Callable[..., None] | None = None) -> EpisodeRun:
+                on_replan: Callable[..., None] | None = None,
+                comps: ResolvedRun | None = None) -> EpisodeRun:
     """Run one episode and (if ``out_dir``) write the run directory (``on_replan``: see
-    :func:`simulate`)."""
-    comps = check_config(cfg)
+    :func:`simulate`; ``comps``: ``cfg`` already resolved by :func:`check_config`)."""
+    comps = comps if comps is not None else check_config(cfg)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     result, planning_ms, compile_s, task = simulate(cfg, progress, comps, on_replan)
     period = cfg.episode.replan_period
@@ -123,7 +127,7 @@ def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: boo
     m = metrics.trial_metrics(result, task, period, per_replan)[0]
     m["compile_s"] = compile_s
     m["replans"] = len(planning_ms)
-    run = EpisodeRun(cfg, result, m, planning_ms, compile_s, out)
+    run = EpisodeRun(cfg, result, m, planning_ms, compile_s, out, task.error_specs)
     if out is not None:
         write_run_dir(run, task, video=video, log=log)
     return run
@@ -143,8 +147,7 @@ def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
     n = np.asarray(r.cost).shape[1]
     traj = {"time": np.arange(n) * period, "qpos": np.asarray(r.qpos)[0],
             "ctrl": np.asarray(r.ctrl)[0], "cost": np.asarray(r.cost)[0],
-            "position_error": np.asarray(r.position_error)[0],
-            "orientation_error": np.asarray(r.orientation_error)[0],
+            **{s.curve: np.asarray(r.errors[s.name])[0] for s in task.error_specs},
             "best_score": np.asarray(r.best_score)[0],
             "nonfinite": np.asarray(r.nonfinite)[0],
             "all_nonfinite": np.asarray(r.all_nonfinite)[0],
@@ -153,8 +156,8 @@ def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
     np.savez(tmp, **traj)
     tmp.replace(out / "trajectory.npz")
     atomic_write_json(out / "metrics.json", run.metrics)
-    plots.error_plot(traj["time"], traj["position_error"], traj["orientation_error"],
-                     out / "errors")
+    plots.error_plot(traj["time"], {s.name: traj[s.curve] for s in task.error_specs},
+                     out / "errors", task.error_specs)
     if video:
         from riskdr_core.experiment import render
         fps = round(1.0 / period)

@@ -1,11 +1,13 @@
-"""Goal regions of tasks: a goal test built from tolerances on the task-space errors.
+"""Goal regions of tasks: a goal test built from bounds on the task-space errors.
 
-A task's ``errors(qpos, qvel)`` returns named error sizes (at least ``position`` and
-``orientation``); its ``goal_reached(errors)`` says whether a state is in the goal region.
-:func:`goal_region` builds the common one, "every named error below its tolerance"::
+A task's ``errors(qpos, qvel)`` returns the errors it declares (``Task.error_specs``); its
+``goal_reached(errors)`` says whether a state is in the goal region. :func:`goal_region`
+builds the common one, "every bounded error below its bound", from the declared errors'
+``goal`` bounds or from keyword tolerances::
 
-    goal_reached = rd.goal_region(position=0.02, orientation=0.1)
-    goal_reached({"position": jnp.asarray(0.01), "orientation": jnp.asarray(0.3)})  # False
+    ERRORS = (rd.ErrorSpec("distance", "m", goal=0.02), rd.ErrorSpec("angle", "rad", goal=0.1))
+    goal_reached = rd.goal_region(*ERRORS)        # or rd.goal_region(distance=0.02, angle=0.1)
+    goal_reached({"distance": jnp.asarray(0.01), "angle": jnp.asarray(0.3)})  # False
 """
 
 from __future__ import annotations
@@ -18,16 +20,21 @@ import jax
 import jax.numpy as jnp
 
 from riskdr_core.errors import ConfigError
+from riskdr_core.protocols import ErrorSpec
 
 Array = jax.Array
 
 
-def goal_region(**tolerances: float) -> Callable[[Mapping[str, Array]], Array]:
-    """``goal_reached(errors) -> bool``: every named error strictly below its tolerance.
+def goal_region(*specs: ErrorSpec, **tolerances: float
+                ) -> Callable[[Mapping[str, Array]], Array]:
+    """``goal_reached(errors) -> bool``: every bounded error strictly below its bound.
 
     Args:
-      **tolerances: error name -> tolerance (a positive finite number), e.g.
-        ``position=0.02, orientation=0.1``. Errors not named are not tested.
+      *specs: declared errors (:class:`~riskdr_core.ErrorSpec`); each with a ``goal`` is
+        bounded by it, those without one are not tested.
+      **tolerances: more bounds, error name -> tolerance (a positive finite number), e.g.
+        ``distance=0.02, angle=0.1``; a name given both ways takes the keyword's.
+        Errors not named are not tested.
 
     Returns:
       ``goal_reached(errors: dict[str, ()]) -> bool ()``, pure and jittable. Errors of any
@@ -36,10 +43,13 @@ def goal_region(**tolerances: float) -> Callable[[Mapping[str, Array]], Array]:
       tolerances are static (closed over), as the task's config fixes them.
 
     Raises:
-      ConfigError: no tolerance, or one that is not a positive finite number (names it).
+      ConfigError: no bound at all, or one that is not a positive finite number (names it).
     """
+    bounds = {s.name: s.goal for s in specs if s.goal is not None}
+    tolerances = {**bounds, **tolerances}
     if not tolerances:
-        raise ConfigError("goal_region needs at least one tolerance, e.g. position=0.02")
+        raise ConfigError("goal_region needs at least one bound: an ErrorSpec with a goal or "
+                          "a tolerance, e.g. distance=0.02")
     tol: dict[str, float] = {}
     for name, value in tolerances.items():
         ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)

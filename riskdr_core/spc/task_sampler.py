@@ -1,8 +1,8 @@
-"""A task's domain sampler as a configuration of the generic ``uniform`` sampler.
+"""A task's domain sampler as a list of declarative rules (``docs/dr.md``).
 
-Most tasks randomize with declarative rules (``docs/dr.md``): their sampler plugin holds
-default rules in its config and hands them to the registered ``uniform`` sampler, by name
-(a plugin never imports another plugin)::
+The rules engine is core API (typed rules: :class:`~riskdr_core.spc.dr_rules.Rule`, drawn by
+:func:`~riskdr_core.spc.dr_sample.sample_rules`). Most tasks randomize with rules: their
+sampler plugin holds default rules in its config and hands them to :func:`rules_sampler`::
 
     class MySamplerConfig(PluginConfig):
         rules: tuple[dict[str, Any], ...] = Field(MY_RULES, description="uniform rules")
@@ -10,6 +10,8 @@ default rules in its config and hands them to the registered ``uniform`` sampler
     @plugin(MySamplerConfig, summary="My task's randomization")
     def my_task(config: MySamplerConfig) -> DomainSampler:
         return rd.rules_sampler("my_task", config.rules, summary="mass, friction")
+
+The ``riskdr.samplers: uniform`` plugin is the same engine with rules given in its config.
 """
 
 from __future__ import annotations
@@ -18,38 +20,42 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from riskdr_core.protocols import DomainSampler
-from riskdr_core.registry import load
-
-UNIFORM = "uniform"
-"""The generic declarative sampler (``riskdr.samplers``) the rules are handed to."""
+from riskdr_core.spc.dr_rules import Rule, parse_rules
+from riskdr_core.spc.dr_sample import sample_rules
 
 
-def rules_sampler(name: str, rules: Sequence[Mapping[str, Any]], *, summary: str = "",
+def rules_sampler(name: str, rules: Sequence[Rule | Mapping[str, Any]], *, summary: str = "",
                   note: str = "") -> DomainSampler:
-    """A :class:`DomainSampler` named ``name`` applying ``rules`` with the ``uniform`` sampler.
+    """A :class:`DomainSampler` named ``name`` applying ``rules`` in order.
 
-    ``sample(key, model, num) -> {field: (num, *field.shape)}`` is the ``uniform``
-    sampler's (the same draws for the same key and rules); ``describe()`` is its rule list
-    under ``name`` (``"name: per domain, independently: ..."``), followed by ``note`` when
-    there are rules.
+    ``sample(key, model, num) -> {field: (num, *field.shape)}`` is
+    :func:`~riskdr_core.spc.dr_sample.sample_rules` (the ``uniform`` sampler draws the same
+    for the same key and rules); ``describe()`` lists the rules under ``name``
+    (``"name: per domain, independently: ..."``), followed by ``note`` when there are rules.
 
     Args:
       name: the sampler's name (usually its task's).
-      rules: rules of the ``uniform`` sampler's schema (checked now; their fields, rows and
-        cols against the model when it first samples).
+      rules: :class:`~riskdr_core.spc.dr_rules.Rule` records or mappings of their schema
+        (checked now; their fields, rows and cols against the model when it first samples).
       summary: one line for listings.
       note: text appended to ``describe()``, e.g. how MuJoCo combines the drawn contact
         parameters; pass it only for the rules it describes (the defaults).
 
     Raises:
-      ConfigError: a rule the ``uniform`` sampler refuses (names ``rules[i]`` and the key).
+      ConfigError: a rule the schema refuses (names ``rules.<i>`` and the key).
     """
-    rules = [dict(r) for r in rules]
-    inner = load("samplers", UNIFORM, rules=rules)
+    typed = parse_rules(rules, f"rules of sampler {name!r}")
+
+    def sample(key: Any, model: Any, num: int) -> Mapping[str, Any]:
+        return sample_rules(typed, key, model, num)
 
     def describe() -> str:
-        base = inner.describe() if inner.describe is not None else f"{UNIFORM}:"
-        text = f"{name}:" + base.removeprefix(f"{UNIFORM}:")
-        return f"{text}\n{note}" if note and rules else text
+        if not typed:
+            return f"{name}: no randomization (nominal model)"
+        lines = [f"{name}: per domain, independently:"]
+        lines += [f"  {j + 1}. {r.describe()}" for j, r in enumerate(typed)]
+        if note:
+            lines.append(note)
+        return "\n".join(lines)
 
-    return DomainSampler(name=name, sample=inner.sample, summary=summary, describe=describe)
+    return DomainSampler(name=name, sample=sample, summary=summary, describe=describe)

@@ -12,15 +12,20 @@ committed at once, atomically::
     RESULTS/
       study.json          resolved study config, the expanded cells, groups and risk banks
       environment.json    versions, devices, git revision
-      cells/<id>.npz      per-step curves of a cell (cost, position / orientation error)
+      cells/<id>.npz      per-step curves of a cell (cost, each declared error)
       cells/<id>.json     the cell's resolved config, hash, seeds, per-trial metrics and
                           timing; written last (write-then-rename): a cell counts as finished
                           only when this file exists and matches its .npz (sha256)
       trials.csv          one row per cell × seed (plus trials.parquet if pyarrow is present)
-      curves.npz          per-step curves of every cell: "<id>/time", "<id>/position_error"...
+      curves.npz          per-step curves of every cell: "<id>/time", "<id>/<name>_error"...
       paired.csv          each cell against its reference cell (paired per-seed differences)
       summary.md          mean ± SE per cell, then the paired differences
-      fig2a_cost.png/pdf, fig2b_position_error.png/pdf, cost_vs_<param>.png/pdf
+      fig2a_cost.png/pdf, fig2b_<name>_error.png/pdf, cost_vs_<param>.png/pdf
+
+The metrics, curves and figures follow the errors the task declares
+(:class:`~riskdr_core.ErrorSpec`): ``final_<name>_error`` in ``trials.csv``, the curve
+``<name>_error``, the figure ``fig2b_<name>_error``; a task that keeps its error names
+keeps the file names and columns of riskdr 0.2.
 
 Re-running the same command resumes: finished cells whose config hash and seeds match are
 skipped; a cell file made with other seeds or another config is never mixed in (it is
@@ -50,13 +55,19 @@ The package holds one concept per module:
 
 * :mod:`riskdr_core.study.groups`: compile groups and the runner of a group's episode;
 * :mod:`riskdr_core.study.run`: :func:`run_study`, the resumable loop over the groups;
-* :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks,
-  :func:`load_results` and :class:`StudyResults`;
+* :mod:`riskdr_core.study.tables`: :class:`StudyResults` and the pure tables on it
+  (:func:`summarize`, the metric columns);
+* :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks and
+  :func:`load_results`;
 * :mod:`riskdr_core.study.owner`: the results directory's owner and lock;
 * :mod:`riskdr_core.study.stats`: statistics as pure NumPy functions;
 * :mod:`riskdr_core.study.paired`: the reference rule and paired comparisons;
-* :mod:`riskdr_core.study.summary`: ``summary.md``, ``trials.csv`` and the other tables;
-* :mod:`riskdr_core.study.figures`: the figures.
+* :mod:`riskdr_core.study.figures`: the figures;
+* :mod:`riskdr_core.study.summary`: writes ``summary.md``, ``trials.csv`` and the other
+  output files.
+
+Imports point one way: stats and tables, then store, paired and figures, then summary,
+then run.
 """
 
 from riskdr_core.experiment.grid import Cell, StudyConfig, load_preset, load_study
@@ -71,27 +82,25 @@ from riskdr_core.study.groups import (
 from riskdr_core.study.run import run_study, study_record
 from riskdr_core.study.store import (
     CELL_FORMAT,
-    CURVES,
-    METRICS,
     STUDY_FORMAT,
-    StudyResults,
+    cell_errors,
     code_version,
     load_results,
     read_cell,
     write_cell,
 )
-from riskdr_core.study.summary import summarize, summary_markdown, trials_csv, write_outputs
+from riskdr_core.study.summary import summary_markdown, trials_csv, write_outputs
+from riskdr_core.study.tables import StudyResults, metric_columns, summarize
 
 __all__ = [
     "CELL_FORMAT",
-    "CURVES",
-    "METRICS",
     "STUDY_FORMAT",
     "Cell",
     "Group",
     "GroupRunner",
     "StudyConfig",
     "StudyResults",
+    "cell_errors",
     "cell_planner_params",
     "clear_compiled",
     "code_version",
@@ -101,6 +110,7 @@ __all__ = [
     "load_results",
     "load_study",
     "make_figures",
+    "metric_columns",
     "read_cell",
     "run_study",
     "study_record",

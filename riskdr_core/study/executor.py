@@ -28,7 +28,7 @@ import numpy as np
 
 from riskdr_core.experiment.grid import Cell
 from riskdr_core.plugin import plugin
-from riskdr_core.protocols import Executor
+from riskdr_core.protocols import ErrorSpec, Executor
 from riskdr_core.study.groups import Group, GroupRunner
 
 
@@ -45,6 +45,8 @@ class WorkUnit:
       seed_batch: seeds per call (``study.seed_batch``; None: all ``S``).
       cells_per_call: ``study.cells_per_call``.
       devices: local devices to split each call's seeds over (``study.devices``; None: all).
+      jittable: whether the group's backend is jittable (as the driver resolved it; None:
+        :meth:`calls` loads the backend to ask).
     """
 
     group_index: int
@@ -54,17 +56,21 @@ class WorkUnit:
     seed_batch: int | None = None
     cells_per_call: int = 1
     devices: int | None = None
+    jittable: bool | None = None
 
     def calls(self) -> list[WorkUnit]:
         """This unit split into one unit per call, as :func:`run_unit` would run it.
 
         Cells per call is ``cells_per_call`` for jittable backends and 1 otherwise (host
-        backends run one cell per call), decided from the group's config without building
+        backends run one cell per call), decided from the group's backend without building
         anything.
         """
-        from riskdr_core.experiment import build
-        cfg = self.group.cells[0].config
-        jittable = build.load_components(cfg).backend.jittable
+        jittable = self.jittable
+        if jittable is None:  # not resolved by the driver: the backend plugin says
+            from riskdr_core import registry
+
+            ref = self.group.cells[0].config.backend
+            jittable = registry.load("backends", ref.name, **ref.config).jittable
         n = max(1, min(self.cells_per_call, len(self.group.cells))) if jittable else 1
         return [replace(self, cells=self.cells[i:i + n]) for i in range(0, len(self.cells), n)]
 
@@ -77,8 +83,10 @@ class CellResult:
       group_index: the compile group it belongs to.
       cell: the cell.
       trials: one metrics dict per seed (``S``), with ``seed``.
-      curves: ``{"time": (N,), "cost" | "position_error" | "orientation_error": (S, N)}``.
+      curves: ``{"time": (N,), "cost" | "<name>_error": (S, N)}``.
       timing: ``{wall_s, compile_s, num_replans, planning_ms, devices, ...}``.
+      errors: the errors the cell's task declares (``final_<name>_error`` in ``trials``,
+        ``<name>_error`` in ``curves``).
     """
 
     group_index: int
@@ -86,6 +94,7 @@ class CellResult:
     trials: list[dict[str, Any]]
     curves: dict[str, np.ndarray]
     timing: dict[str, Any]
+    errors: tuple[ErrorSpec, ...] = ()
 
 
 def run_unit(unit: WorkUnit) -> Iterator[CellResult]:
@@ -103,7 +112,8 @@ def run_unit(unit: WorkUnit) -> Iterator[CellResult]:
         done = runner.run_many(call)  # the first len(done) cells of call
         pending = pending[len(done):]
         for c, (trials, curves, timing) in zip(call, done, strict=False):
-            yield CellResult(unit.group_index, c, trials, curves, timing)
+            yield CellResult(unit.group_index, c, trials, curves, timing,
+                             tuple(runner.task.error_specs))
 
 
 Commit = Callable[[CellResult], bool]

@@ -1,7 +1,8 @@
-"""Study figures: ``fig2a_cost``, ``fig2b_position_error`` and ``cost_vs_<param>``.
+"""Study figures: ``fig2a_cost``, ``fig2b_<name>_error`` and ``cost_vs_<param>``.
 
 Each figure is written as PNG and PDF by :mod:`riskdr_core.experiment.plots` from a study's
-:class:`~riskdr_core.study.store.StudyResults`.
+:class:`~riskdr_core.study.tables.StudyResults`. Fig. 2b is drawn once per error the task
+declares (:class:`~riskdr_core.ErrorSpec`): ``fig2b_<name>_error``.
 """
 
 from __future__ import annotations
@@ -12,8 +13,7 @@ import numpy as np
 
 from riskdr_core.experiment.grid import DOMAINS_AXIS, Cell, plugin_field
 from riskdr_core.study.stats import curve_mean_se
-from riskdr_core.study.store import StudyResults
-from riskdr_core.study.summary import summarize
+from riskdr_core.study.tables import StudyResults, summarize
 
 # ------------------------------------------------------------------------------ figures
 _RISK_NAMES = {"mean": "mean (average)", "max": "max (pessimistic)",
@@ -67,9 +67,12 @@ def _sweep_stems(axes: list[tuple[str, list]]) -> dict[str, str]:
             for p, n in zip(paths, names, strict=True)}
 
 
-def figure_files(axes: list[tuple[str, list]]) -> list[str]:
-    """The file names :func:`make_figures` writes for a study with these grid axes."""
-    stems = ["fig2a_cost", "fig2b_position_error", *_sweep_stems(axes).values()]
+def figure_files(axes: list[tuple[str, list]], errors: list[str] | tuple[str, ...] = ()
+                 ) -> list[str]:
+    """The file names :func:`make_figures` writes for a study with these grid axes whose
+    task declares the errors ``errors`` (names, in order)."""
+    stems = ["fig2a_cost", *(f"fig2b_{n}_error" for n in errors),
+             *_sweep_stems(axes).values()]
     return [f"{s}.{ext}" for s in stems for ext in ("png", "pdf")]
 
 
@@ -82,7 +85,8 @@ def default_figure_domains(values: list[int]) -> list[int]:
 
 
 def make_figures(results: StudyResults) -> list[Path]:
-    """fig2a_cost, fig2b_position_error and cost_vs_<param> (PNG + PDF), from results."""
+    """fig2a_cost, fig2b_<name>_error per declared error and cost_vs_<param> (PNG + PDF),
+    from results."""
     from riskdr_core.experiment import plots
     out = results.out_dir
     stats = {d["cell"]: d for d in summarize(results)}
@@ -110,7 +114,7 @@ def make_figures(results: StudyResults) -> list[Path]:
         title=f"time-averaged cost (± SE, S = {n_seeds})",
         legend_title=", ".join(_axis_title(p) for p in others) or None)
 
-    # fig2b: block position error over time ± SE, one panel per selected R
+    # fig2b: each declared error over time ± SE, one panel per selected R
     if xpath == DOMAINS_AXIS:
         rs = results.config.study.figure_domains or default_figure_domains(
             [c.config.episode.domains for c in results.cells])
@@ -120,17 +124,19 @@ def make_figures(results: StudyResults) -> list[Path]:
     else:
         panel_cells = [("", done)]
         line_paths = [p for p, _ in results.axes]
-    panels = []
-    for title, members in panel_cells:
-        lines = []
-        for c in members:
-            cv = results.curves[c.id]
-            pe = np.asarray(cv["position_error"], float)
-            m, s = curve_mean_se(pe)
-            lines.append((_series_label(c, line_paths), np.asarray(cv["time"]), m, s))
-        panels.append((title, lines))
-    written += plots.band_plot(panels, out / "fig2b_position_error", xlabel="time [s]",
-                               ylabel="block position error [m]")
+    for err in results.errors:
+        panels = []
+        for title, members in panel_cells:
+            lines = []
+            for c in members:
+                cv = results.curves[c.id]
+                if err.curve not in cv:  # a cell of a task without this error
+                    continue
+                m, s = curve_mean_se(np.asarray(cv[err.curve], float))
+                lines.append((_series_label(c, line_paths), np.asarray(cv["time"]), m, s))
+            panels.append((title, lines))
+        written += plots.band_plot(panels, out / f"fig2b_{err.curve}", xlabel="time [s]",
+                                   ylabel=err.label, goal=err.goal)
 
     # cost vs each swept numeric parameter, one line per value of the other axes
     for path, stem in _sweep_stems(results.axes).items():

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from riskdr_core.errors import ConfigError
 from riskdr_core.experiment.config import PluginRef
 from riskdr_core.experiment.grid import Cell
+from riskdr_core.experiment.resolve import PluginCache, resolve
 
 
 @dataclass(frozen=True)
@@ -72,25 +72,30 @@ def _cast(tree: Any) -> Any:
     return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), tree)
 
 
-def cell_planner_params(planner: Any, cell: Cell, risk_index: int) -> Any:
+def cell_planner_params(planner: Any, cell: Cell, risk_index: int,
+                        cache: PluginCache | None = None) -> Any:
     """The :class:`~riskdr_core.spc.planner.PlannerParams` of one cell: its risk operator's
-    params at ``risk_index`` and its own SPC and task float params."""
-    from riskdr_core import registry
+    params at ``risk_index`` and its own SPC and task float params (the plugins loaded
+    through ``cache``, each once)."""
     from riskdr_core.experiment import build
+    cache = cache if cache is not None else PluginCache()
     cfg = cell.config
-    params = build.cell_params(planner, build.load_risk(cfg.risk), risk_index)
-    spc = registry.load("spc", cfg.algorithm.name, **cfg.algorithm.config)
-    task = registry.load("tasks", cfg.task.name, **cfg.task.config)
+    params = build.cell_params(planner, cache.load("risk", cfg.risk), risk_index)
+    spc = cache.load("spc", cfg.algorithm)
+    task = cache.load("tasks", cfg.task)
     return params._replace(spc=_cast(spc.params), task=_cast(task.params))
 
 
 _COMPILED: OrderedDict[tuple[Any, ...], tuple[Any, Any, Any, float]] = OrderedDict()
 _COMPILED_MAX = 4
+_PLUGINS: list[PluginCache] = [PluginCache()]  # the runners' plugins, each loaded once
 
 
 def clear_compiled() -> None:
-    """Drop the in-process cache of compiled episodes."""
+    """Drop the in-process caches of compiled episodes and of the plugins they were built
+    from."""
     _COMPILED.clear()
+    _PLUGINS[0] = PluginCache()
 
 
 class GroupRunner:
@@ -121,6 +126,7 @@ class GroupRunner:
         from riskdr_core.spc.sharding import local_devices
 
         self.group = group
+        self.cache = _PLUGINS[0]  # plugins shared by this process's runners, like _COMPILED
         self.seeds = seeds
         self.batch = min(seed_batch or len(seeds), len(seeds))
         self.cpc = max(1, min(cells_per_call, len(group.cells)))
@@ -165,7 +171,8 @@ class GroupRunner:
         import jax
         import jax.numpy as jnp
 
-        ps = [cell_planner_params(planner, c, self.group.risk_index[c.id]) for c in cells]
+        ps = [cell_planner_params(planner, c, self.group.risk_index[c.id], self.cache)
+              for c in cells]
         if not self.stacked:
             return ps[0]
         ps += [ps[-1]] * (self.cpc - len(ps))
@@ -174,8 +181,8 @@ class GroupRunner:
     def _build(self, cells: list[Cell]) -> None:
         from riskdr_core.experiment import build
         cfg = self.group.cells[0].config
-        comps = build.load_components(cfg)
-        risks = tuple(build.load_risk(r) for r in self.group.bank)
+        comps = resolve(cfg, risks=self.group.bank, cache=self.cache)  # the bank, once each
+        risks = comps.risks
         t0 = time.perf_counter()
         self._aot = bool(comps.backend.jittable)
         if comps.backend.jittable:
@@ -191,12 +198,7 @@ class GroupRunner:
             run = jax.jit(self.episode.run_cells) if self.stacked else self.episode.compiled_run()
             self.fn = run.lower(keys, params).compile()
         else:
-            try:
-                from riskdr_core.episode.host import build_host_episode
-            except ImportError as exc:
-                raise ConfigError(f"backend {cfg.backend.name!r} runs on the host, but "
-                                  f"riskdr_core.episode.host is unavailable: {exc}") from None
-            self.episode = build_host_episode(cfg, comps=comps, risks=risks)
+            self.episode = build.build_episode(cfg, risks=risks, comps=comps)
             self.fn = self.episode.run
         self.compile_s = time.perf_counter() - t0
         self.task = comps.task
@@ -212,8 +214,7 @@ class GroupRunner:
 
         if self.sharded:
             return "seeds"
-        planner = getattr(self.episode, "planner", None)
-        if planner is not None and rollout_mesh(planner.rollout) is not None:
+        if self.episode is not None and rollout_mesh(self.episode.planner.rollout) is not None:
             return "rollouts"
         return None
 
@@ -271,7 +272,8 @@ class GroupRunner:
             for seed, t in zip(self.seeds, trials, strict=True):
                 t["seed"] = seed
                 t["planning_ms_per_seed"] = planning_ms / S
-            curves = {k: np.asarray(v, np.float64) for k, v in metrics.curves(res_i).items()}
+            curves = {k: np.asarray(v, np.float64)
+                      for k, v in metrics.curves(res_i, self.task).items()}
             curves["time"] = np.arange(n) * period
             timing = {"wall_s": wall, "compile_s": compile_s if i == 0 else 0.0,
                       "includes_jit": jit_in_wall,

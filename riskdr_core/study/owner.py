@@ -23,16 +23,18 @@ from pathlib import Path
 from typing import Any
 
 from riskdr_core.errors import ConfigError, OutputError, RiskdrError
+from riskdr_core.experiment.config import ExecutionConfig
 from riskdr_core.experiment.grid import StudyConfig, load_study
 from riskdr_core.experiment.results import json_safe
 
 LOCK_FILE = ".riskdr-study.lock"
 OUTPUT_ONLY = ("description", "figure_domains", "reference")
 """``[study]`` keys that change only how results are shown, not the study's identity."""
-EXECUTION_ONLY = ("seed_batch", "cells_per_call", "devices", "executor")
+EXECUTION_ONLY = tuple(ExecutionConfig.model_fields)
 """``[study]`` keys that change only how the cells are batched and where they run (results
 equal to float round-off), not the study's identity: a study cut short by a time limit or
-out of memory resumes with smaller calls."""
+out of memory resumes with smaller calls. They are
+:class:`~riskdr_core.experiment.config.ExecutionConfig`'s fields."""
 
 
 def study_identity(study: StudyConfig) -> str:

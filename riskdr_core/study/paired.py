@@ -12,7 +12,8 @@ one; otherwise there are no paired comparisons. ``study.reference = {}`` turns t
 Values are given as in the grid (``"mean"``, ``16``, ``"cvar:alpha=0.2"``) or as their
 labels (``"R16"``). Per pair of cells, over the study's seeds (trial ``s`` of both cells
 shares the true model and the start state): paired differences of the time-averaged cost
-and the final position error (mean, percentile bootstrap 95 % CI, median), the success
+and of each declared error at the end (``final_<name>_error``; mean, percentile bootstrap
+95 % CI, median), the success
 rates and their difference, the time to goal (seeds reaching it, median time, paired
 difference over the seeds where both do) and the trial counts; see
 :mod:`riskdr_core.study.stats`.
@@ -28,10 +29,18 @@ from typing import Any
 from riskdr_core.errors import ConfigError
 from riskdr_core.experiment.grid import Cell, StudyConfig, normalize_values
 from riskdr_core.study import stats
-from riskdr_core.study.store import StudyResults
+from riskdr_core.study.tables import StudyResults, error_metric, row_value
 
 RISK_AXES = ("risk.name", "risk")
-PAIRED_METRICS = ("time_avg_cost", "final_position_error")
+PAIRED_COLUMN_STATS = ("n", "mean_diff", "ci_low", "ci_high", "median_diff", "median",
+                       "reference_median")
+"""The columns of ``paired.csv`` per paired metric: ``<metric>_<stat>``."""
+
+
+def paired_metrics(results: StudyResults) -> tuple[str, ...]:
+    """The metrics compared pair by pair: ``time_avg_cost`` and ``final_<name>_error`` of
+    each declared error."""
+    return ("time_avg_cost", *(error_metric(n) for n in results.error_names))
 
 
 def _matches(path: str, given: Any, value: Any, label: str) -> bool:
@@ -127,12 +136,10 @@ def paired_rows(results: StudyResults, *, seed: int = 0) -> list[dict[str, Any]]
 
     Keys: ``cell``, ``reference``, ``values`` (grid path -> trials.csv value), ``n_trials``
     / ``reference_n_trials``, one :class:`~riskdr_core.study.stats.PairedDifference` per
-    metric of ``PAIRED_METRICS``, ``success``
+    metric of :func:`paired_metrics`, ``success``
     (:class:`~riskdr_core.study.stats.SuccessDifference`) and ``time_to_goal``
     (:class:`~riskdr_core.study.stats.TimeToGoal`).
     """
-    from riskdr_core.study.store import row_value
-
     refs = reference_map(results.config, results.cells)
     out = []
     for c in results.cells:
@@ -153,7 +160,7 @@ def paired_rows(results: StudyResults, *, seed: int = 0) -> list[dict[str, Any]]
             "cell": c.id, "reference": rid,
             "values": {p: row_value(p, v, c.labels[p]) for p, v in c.values.items()},
             "n_trials": len(mine), "reference_n_trials": len(theirs)}
-        for m in PAIRED_METRICS:
+        for m in paired_metrics(results):
             rec[m] = stats.paired_difference(col(mine, m), col(theirs, m), seed=seed)
         rec["success"] = stats.success_difference(
             [bool(x) for x in col(mine, "success")], [bool(x) for x in col(theirs, "success")],
@@ -164,20 +171,20 @@ def paired_rows(results: StudyResults, *, seed: int = 0) -> list[dict[str, Any]]
     return out
 
 
-PAIRED_COLUMNS = (
-    "n_trials", "reference_n_trials",
-    *(f"{m}_{k}" for m in PAIRED_METRICS for k in (
-        "n", "mean_diff", "ci_low", "ci_high", "median_diff", "median", "reference_median")),
-    "success_n", "success_rate", "reference_success_rate", "success_diff", "success_ci_low",
-    "success_ci_high",
-    "time_to_goal_reached", "reference_time_to_goal_reached", "time_to_goal_median",
-    "reference_time_to_goal_median", "time_to_goal_n_both", "time_to_goal_mean_diff",
-    "time_to_goal_ci_low", "time_to_goal_ci_high")
+def paired_columns(results: StudyResults) -> tuple[str, ...]:
+    """The columns of ``paired.csv`` after ``cell``, ``reference`` and the grid axes."""
+    return ("n_trials", "reference_n_trials",
+            *(f"{m}_{k}" for m in paired_metrics(results) for k in PAIRED_COLUMN_STATS),
+            "success_n", "success_rate", "reference_success_rate", "success_diff",
+            "success_ci_low", "success_ci_high",
+            "time_to_goal_reached", "reference_time_to_goal_reached", "time_to_goal_median",
+            "reference_time_to_goal_median", "time_to_goal_n_both", "time_to_goal_mean_diff",
+            "time_to_goal_ci_low", "time_to_goal_ci_high")
 
 
-def _flat(rec: dict[str, Any]) -> dict[str, Any]:
+def _flat(rec: dict[str, Any], metrics: tuple[str, ...]) -> dict[str, Any]:
     row = {"n_trials": rec["n_trials"], "reference_n_trials": rec["reference_n_trials"]}
-    for m in PAIRED_METRICS:
+    for m in metrics:
         d: stats.PairedDifference = rec[m]
         row.update({f"{m}_n": d.n, f"{m}_mean_diff": d.mean, f"{m}_ci_low": d.ci_low,
                     f"{m}_ci_high": d.ci_high, f"{m}_median_diff": d.median,
@@ -204,16 +211,17 @@ def _csv_value(v: Any) -> str:
 
 def paired_csv(results: StudyResults, rows: list[dict[str, Any]] | None = None) -> str:
     """``paired.csv``: one row per compared cell: ``cell``, ``reference``, the grid axes and
-    :data:`PAIRED_COLUMNS` (differences are cell minus reference)."""
+    :func:`paired_columns` (differences are cell minus reference)."""
     rows = paired_rows(results) if rows is None else rows
     axes = [p for p, _ in results.axes]
+    columns, metrics = paired_columns(results), paired_metrics(results)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["cell", "reference", *axes, *PAIRED_COLUMNS])
+    w.writerow(["cell", "reference", *axes, *columns])
     for rec in rows:
-        flat = _flat(rec)
+        flat = _flat(rec, metrics)
         w.writerow([rec["cell"], rec["reference"], *[rec["values"].get(p, "") for p in axes],
-                    *[_csv_value(flat[k]) for k in PAIRED_COLUMNS]])
+                    *[_csv_value(flat[k]) for k in columns]])
     return buf.getvalue()
 
 
@@ -248,16 +256,20 @@ def paired_markdown(results: StudyResults, rows: list[dict[str, Any]] | None = N
              "median over the seeds reaching the goal (reached / trials)", ""]
     if not rows:
         return [*lines, "No finished cell has a finished reference yet."]
-    head = ["cell", "reference", "n", "Δ time-avg cost", "median Δ cost", "Δ final pos. err [m]",
-            "median Δ pos. err", "success (cell vs ref)", "Δ success", "time to goal [s]"]
+    errs = results.errors
+    head = ["cell", "reference", "n", "Δ time-avg cost", "median Δ cost",
+            *(h for e in errs for h in (f"Δ final {e.label}", f"median Δ {e.name} error")),
+            "success (cell vs ref)", "Δ success", "time to goal [s]"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join("---" for _ in head) + "|")
     for rec in rows:
-        cost, pos = rec["time_avg_cost"], rec["final_position_error"]
+        cost = rec["time_avg_cost"]
+        diffs = [rec[error_metric(e.name)] for e in errs]
         s, t = rec["success"], rec["time_to_goal"]
+        n = min([cost.n, *(d.n for d in diffs)])
         row = [f"`{names[rec['cell']]}`", f"`{names[rec['reference']]}`",
-               f"{min(cost.n, pos.n)}/{rec['n_trials']}", _diff(cost), _num(cost.median, sign=True),
-               _diff(pos), _num(pos.median, sign=True),
+               f"{n}/{rec['n_trials']}", _diff(cost), _num(cost.median, sign=True),
+               *(x for d in diffs for x in (_diff(d), _num(d.median, sign=True))),
                f"{s.rate:.0%} vs {s.reference_rate:.0%}",
                f"{s.diff:+.0%} [{s.ci_low:+.0%}, {s.ci_high:+.0%}]",
                f"{_num(t.median)} ({t.reached}/{t.n}) vs {_num(t.reference_median)} "

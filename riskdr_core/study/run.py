@@ -20,7 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from riskdr_core.errors import ConfigError
-from riskdr_core.experiment.grid import Cell, StudyConfig, expand, load_preset, load_study
+from riskdr_core.experiment.config import ExecutionConfig, PluginRef
+from riskdr_core.experiment.grid import (
+    Cell,
+    StudyConfig,
+    StudyPlan,
+    load_preset,
+    load_study,
+    plan_study,
+)
 from riskdr_core.experiment.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.protocols import Executor
 from riskdr_core.study.executor import CellResult, WorkUnit
@@ -29,15 +37,17 @@ from riskdr_core.study.owner import check_owner, exclusive_lock
 from riskdr_core.study.paired import reference_map
 from riskdr_core.study.store import (
     STUDY_FORMAT,
-    StudyResults,
     clean_temp_files,
     code_version,
     collect,
+    declared_errors,
     find_reusable,
     read_cell,
+    stored_errors,
     write_cell,
 )
 from riskdr_core.study.summary import check_output_paths, write_outputs
+from riskdr_core.study.tables import StudyResults
 from riskdr_core.study.twins import one_domain_twins, twin_timing
 
 
@@ -68,6 +78,7 @@ def _progress(enabled: bool, total: int, log: Callable[[str], None]
 
 
 def _resolve(config: StudyConfig | str | Path | dict[str, Any]) -> StudyConfig:
+    """A study config from a config, a file, a dict or a preset name (validated)."""
     if isinstance(config, StudyConfig):
         return config
     if isinstance(config, str) and not Path(config).suffix and not Path(config).exists():
@@ -75,11 +86,13 @@ def _resolve(config: StudyConfig | str | Path | dict[str, Any]) -> StudyConfig:
     return load_study(config)
 
 
-def _executor(executor: Executor | str) -> Executor:
+def _executor(executor: Executor | PluginRef | str) -> Executor:
     if isinstance(executor, Executor):
         return executor
     from riskdr_core import registry
 
+    if isinstance(executor, PluginRef):
+        return registry.load("executors", executor.name, **executor.config)
     return registry.load("executors", executor)
 
 
@@ -100,10 +113,14 @@ def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
 
 
 def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], *,
-          force: bool, log: Callable[[str], None], reuse: list[Path] | None = None
+          force: bool, log: Callable[[str], None], reuse: list[Path] | None = None,
+          tasks: dict[str, Any] | None = None
           ) -> tuple[dict[str, bool], list[str], list[str]]:
     """Which cells to run (cell id -> True), which are finished (skipped) and which were
-    copied from the ``reuse`` directories (:func:`find_reusable`), with notes."""
+    copied from the ``reuse`` directories (:func:`find_reusable`), with notes. A finished
+    cell counts only if its errors are the ones its task declares now (``tasks`` caches
+    the tasks built to ask, :func:`declared_errors`)."""
+    tasks = {} if tasks is None else tasks
     cells_dir = out / "cells"
     ids = {c.id for c in cells}
     stale = sorted(p.stem for p in cells_dir.glob("*.json") if p.stem not in ids)
@@ -119,14 +136,15 @@ def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], 
         if force:
             todo[c.id] = True
             continue
-        rec, why = read_cell(out, c, seeds)
+        errors = declared_errors(c, tasks)
+        rec, why = read_cell(out, c, seeds, errors=errors)
         if rec is not None:
             skipped.append(c.id)
-        elif reuse and (found := find_reusable(reuse, c, seeds)) is not None:
+        elif reuse and (found := find_reusable(reuse, c, seeds, errors=errors)) is not None:
             src, rec = found
             timing = {**rec["timing"], "reused_from": str(src)}
             write_cell(out, c, seeds, rec["trials"], rec["curves"], timing,
-                       rec.get("code") or None)
+                       rec.get("code") or None, stored_errors(rec))
             log(f"cell {c.id}: reused from {src} (the same config and seeds)")
             reused.append(c.id)
         if rec is not None:
@@ -210,16 +228,19 @@ def _sigint_flag(flag: threading.Event) -> Iterator[None]:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def run_study(config: StudyConfig | str | Path | dict[str, Any],
+def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
               out_dir: str | Path = "results/study", *, force: bool = False,
               progress: bool = False, log: Callable[[str], None] = print,
               on_cell: Callable[[Cell, dict[str, Any]], None] | None = None,
               figures: bool = True, executor: Executor | str | None = None,
-              reuse: list[str | Path] | None = None) -> StudyResults:
+              reuse: list[str | Path] | None = None,
+              execution: ExecutionConfig | None = None) -> StudyResults:
     """Run (or resume) a study into ``out_dir``; returns its :class:`StudyResults`.
 
     Args:
-      config: a :class:`~riskdr_core.experiment.grid.StudyConfig`, a study file path, a dict, or a
+      config: a :class:`~riskdr_core.experiment.grid.StudyPlan` (a study resolved once by
+        :func:`~riskdr_core.experiment.grid.plan_study`), a
+        :class:`~riskdr_core.experiment.grid.StudyConfig`, a study file path, a dict, or a
         preset name.
       out_dir: the results directory (created; an existing file there is an error).
       force: recompute every cell, even finished ones, and replace another study found in
@@ -232,6 +253,9 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         name of an executor plugin (``riskdr.executors``: ``local``, ``ray``); default:
         ``study.executor`` (``local``: this process, group after group). Whatever runs the
         cells, this process commits each one (a duplicate result is dropped).
+      execution: how the cells are batched and where they run
+        (:class:`~riskdr_core.experiment.config.ExecutionConfig`; default: the plan's, else
+        the study file's ``[study]`` keys). Not part of the study's identity.
       reuse: other results directories whose finished cells of the same resolved config
         and seeds are copied in instead of computed (another grid or study that shares
         cells with this one; their ``timing`` records ``reused_from``). Not with ``force``.
@@ -243,15 +267,20 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
       OutputError: an output path cannot be written (checked before anything runs; a
         write that fails at the end loses no committed cell).
     """
-    study = _resolve(config)
-    exe = _executor(executor if executor is not None else study.study.executor)
-    cells = expand(study)
+    given = config if isinstance(config, StudyPlan) else None
+    study = given.config if given is not None else _resolve(config)
+    run_on = execution or (given.execution if given is not None else study.execution)
+    exe = _executor(executor if executor is not None else run_on.executor)
+    plan = given if given is not None else plan_study(study, run_on)  # every cell resolved
+    cells = list(plan.cells)
     reference_map(study, cells)  # validate study.reference before anything runs
     groups = group_cells(cells)
-    seeds = study.seed_list()
+    seeds = plan.seeds
     reuse_dirs = _reuse_dirs(reuse or [], Path(out_dir))  # before out_dir is made
     out = prepare_out_dir(out_dir)
-    check_output_paths(out, study.axes(), figures=figures)
+    tasks: dict[str, Any] = {}  # the cells' tasks, built once: their declared errors
+    names = list(dict.fromkeys(n for c in cells for n in declared_errors(c, tasks) or ()))
+    check_output_paths(out, study.axes(), figures=figures, errors=names)
     with exclusive_lock(out):
         if check_owner(out, study, force=force, cell_ids=[c.id for c in cells], log=log):
             log(f"note: {out} held another study; replacing it (--force)")
@@ -264,7 +293,7 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
         atomic_write_json(out / "environment.json", env)
 
         todo, skipped, reused = _plan(out, cells, seeds, code, force=force, log=log,
-                                      reuse=reuse_dirs)
+                                      reuse=reuse_dirs, tasks=tasks)
         # a twin (R = 0 or 1) is written from its source's trials when both are to be computed
         by_id = {c.id: c for c in cells}
         twins_of: dict[str, list[Cell]] = {}
@@ -272,8 +301,9 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
             if todo[a] and todo[src]:
                 twins_of.setdefault(src, []).append(by_id[a])
         follows = {t.id for ts in twins_of.values() for t in ts}
-        units = [WorkUnit(gi, g, run_cells, tuple(seeds), study.study.seed_batch,
-                          study.study.cells_per_call, study.study.devices)
+        units = [WorkUnit(gi, g, run_cells, tuple(seeds), run_on.seed_batch,
+                          run_on.cells_per_call, run_on.devices,
+                          plan.cache.load("backends", g.cells[0].config.backend).jittable)
                  for gi, g in enumerate(groups)
                  if (run_cells := tuple(c for c in g.cells
                                         if todo[c.id] and c.id not in follows))]
@@ -288,7 +318,8 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                     c, timing = r.cell, r.timing
                     if c.id in committed or not todo.get(c.id, False):
                         return False  # a duplicate (a retried unit) or not asked for
-                    write_cell(out, c, seeds, r.trials, r.curves, timing, code)
+                    write_cell(out, c, seeds, r.trials, r.curves, timing, code,
+                               r.errors or None)
                     committed.add(c.id)
                     computed.append(c.id)
                     g = groups[r.group_index]
@@ -303,7 +334,8 @@ def run_study(config: StudyConfig | str | Path | dict[str, Any],
                         on_cell(c, timing)
                     for t in twins_of.get(c.id, []):
                         t_timing = twin_timing(timing, c)
-                        write_cell(out, t, seeds, r.trials, r.curves, t_timing, code)
+                        write_cell(out, t, seeds, r.trials, r.curves, t_timing, code,
+                                   r.errors or None)
                         committed.add(t.id)
                         computed.append(t.id)
                         update(advance=1, description=t.name)

@@ -2,13 +2,21 @@
 
 Layout of a results directory (see :mod:`riskdr_core.study`)::
 
-    cells/<id>.npz      per-step curves of a cell (cost, position / orientation error)
+    cells/<id>.npz      per-step curves of a cell (cost, each declared error)
     cells/<id>.json     the cell's record; written last (write-then-rename): a cell counts
                         as finished only when this file exists and matches its .npz
 
 :func:`write_cell` commits one cell, :func:`read_cell` returns a finished cell's record or
 why it is not trusted, :func:`load_results` reads a whole directory back as
-:class:`StudyResults`.
+:class:`~riskdr_core.study.tables.StudyResults`.
+
+**Errors.** A cell record lists the errors its task declared (``"errors"``: name, unit,
+goal, description; :class:`~riskdr_core.ErrorSpec`); its trials hold ``final_<name>_error``
+and its curves file ``<name>_error`` for each. A record of riskdr 0.2 has no such list: its
+errors are the ``<name>_error`` curves of its curves file, in their order (0.2 stored
+the two errors it knew), with the unit, goal and description of the installed task's error
+of that name where there is one (:func:`cell_errors`). A study resumes a finished cell only if its
+errors are the ones its task declares now (:func:`read_cell`'s ``errors``).
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ import hashlib
 import io
 import json
 import time
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,101 +35,47 @@ from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationErr
 
 from riskdr_core.errors import ConfigError
 from riskdr_core.experiment.config import RunConfig
-from riskdr_core.experiment.grid import Cell, StudyConfig, load_study, plugin_field
+from riskdr_core.experiment.grid import Cell, StudyConfig, load_study
 from riskdr_core.experiment.results import atomic_write_bytes, atomic_write_json, json_safe
+from riskdr_core.protocols import ErrorSpec
+from riskdr_core.study.tables import (
+    BASE_CURVES,
+    StudyResults,
+    error_metric,
+    merge_errors,
+    metric_columns,
+    row_value,
+)
 
 CELL_FORMAT = "riskdr-study-cell/1"
 STUDY_FORMAT = "riskdr-study/1"
-CURVES = ("cost", "position_error", "orientation_error")
-METRICS = ("time_avg_cost", "final_position_error", "final_orientation_error",
-           "time_to_goal", "success", "planning_ms", "planning_ms_per_seed", "nonfinite",
-           "diverged", "failed")
-"""The metric columns of ``trials.csv``, after ``cell``, the grid axes and ``seed``."""
 _TRIAL_KEYS = {"nonfinite": "nonfinite_rollouts"}  # trials.csv column -> cell record key
 _NAN = float("nan")  # one object, as json's NaN: rows with a missing value compare equal
 _FLAGS = ("success", "diverged", "failed")  # booleans; a record without one is False
 
 
-# ------------------------------------------------------------------------------ results
-@dataclass
-class StudyResults:
-    """A study's results (from :func:`~riskdr_core.study.run_study` or :func:`load_results`).
-
-    Attributes:
-      out_dir: the results directory.
-      config: the study config.
-      cells: every cell of the grid, in grid order.
-      trials: one row per finished cell × seed, as in ``trials.csv``: ``cell``, one column
-        per grid axis (its path), ``seed`` and the metrics (``time_avg_cost``,
-        ``final_position_error``, ``final_orientation_error``, ``time_to_goal``, ``success``,
-        ``planning_ms``, ``planning_ms_per_seed``, ``nonfinite``: non-finite planner
-        rollouts, ``diverged``: the true-model simulation diverged, ``failed``: the task's
-        failure test held at some replan).
-      curves: cell id -> ``{"time": (N,), "cost" | "position_error" | "orientation_error":
-        (S, N)}``.
-      timing: cell id -> ``{wall_s, compile_s, num_replans, planning_ms, ...}``.
-      computed / skipped / missing: cell ids computed by this call, found finished, and
-        not finished (a study interrupted or still running).
-      reused: cell ids this call copied from another results directory (``reuse`` of
-        :func:`~riskdr_core.study.run_study`).
-    """
-
-    out_dir: Path
-    config: StudyConfig
-    cells: list[Cell]
-    trials: list[dict[str, Any]]
-    curves: dict[str, dict[str, np.ndarray]]
-    timing: dict[str, dict[str, Any]]
-    computed: list[str] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
-    missing: list[str] = field(default_factory=list)
-    reused: list[str] = field(default_factory=list)
-
-    @property
-    def complete(self) -> bool:
-        return not self.missing
-
-    @property
-    def axes(self) -> list[tuple[str, list[Any]]]:
-        return self.config.axes()
-
-    def cell(self, **labels: Any) -> Cell:
-        """The cell with these grid labels, keyed by last path component: ``cell(domains=
-        'R4', name='max')``; full paths work through a dict: ``cell(**{'risk.name': 'max'})``."""
-        for c in self.cells:
-            if all(_match(c, k, v) for k, v in labels.items()):
-                return c
-        raise KeyError(f"no cell with {labels}")
-
-    def cell_trials(self, cell_id: str) -> list[dict[str, Any]]:
-        return [t for t in self.trials if t["cell"] == cell_id]
-
-    def summary(self) -> list[dict[str, Any]]:
-        from riskdr_core.study.summary import summarize
-
-        return summarize(self)
-
-
-def _match(cell: Cell, key: str, value: Any) -> bool:
-    for path, label in cell.labels.items():
-        if path == key or path.rsplit(".", 1)[-1] == key:
-            return value in (label, cell.values[path])
-    return False
-
-
 # ------------------------------------------------------------------------------ cell files
 class _Trial(BaseModel):
-    """One trial of a cell record (more keys are allowed)."""
+    """One trial of a cell record (more keys are allowed: ``final_<name>_error`` of each
+    error, checked by :func:`read_cell`)."""
 
     model_config = ConfigDict(extra="allow")
     seed: StrictInt
     time_avg_cost: float | None
-    final_position_error: float | None
-    final_orientation_error: float | None
     time_to_goal: float | None
     success: StrictBool
     diverged: StrictBool = False
     failed: StrictBool = False
+
+
+class _Error(BaseModel):
+    """One declared error of a cell record (:class:`~riskdr_core.ErrorSpec`)."""
+
+    model_config = ConfigDict(extra="allow")
+    name: str
+    unit: str = ""
+    goal: float | None = None
+    description: str = ""
 
 
 class CellRecord(BaseModel):
@@ -144,6 +98,7 @@ class CellRecord(BaseModel):
     curves_file: str
     curves_sha256: str
     record_sha256: str | None = None
+    errors: list[_Error] | None = None  # None: a record of riskdr 0.2
 
 
 def record_digest(rec: dict[str, Any]) -> str:
@@ -196,10 +151,13 @@ def code_version(env: dict[str, Any]) -> dict[str, Any]:
 
 def write_cell(out: Path, cell: Cell, seeds: list[int], trials: list[dict[str, Any]],
                curves: dict[str, np.ndarray], timing: dict[str, Any],
-               code: dict[str, Any] | None = None) -> None:
+               code: dict[str, Any] | None = None,
+               errors: Sequence[ErrorSpec] | None = None) -> None:
     """Commit one finished cell: its .npz first, then its .json (the commit marker).
 
-    ``code`` (:func:`code_version`) records which code computed the cell. Non-finite
+    ``code`` (:func:`code_version`) records which code computed the cell; ``errors`` the
+    errors its task declares (their ``final_<name>_error`` in ``trials``, ``<name>_error``
+    in ``curves``; None writes a record without the list, as riskdr 0.2 did). Non-finite
     numbers are stored as ``null`` (strict JSON) and read back as NaN.
     """
     npz = cell_npz(out, cell.id)
@@ -210,17 +168,42 @@ def write_cell(out: Path, cell: Cell, seeds: list[int], trials: list[dict[str, A
         "config": cell.config.model_dump(mode="json"), "trials": trials, "timing": timing,
         "curves_file": npz.name, "curves_sha256": digest, "code": code or {},
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    if errors is not None:
+        rec["errors"] = json_safe([s.as_dict() for s in errors])
     rec["record_sha256"] = record_digest(rec)
     atomic_write_json(cell_json(out, cell.id), rec)
 
 
-def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = None
+def stored_errors(rec: dict[str, Any]) -> tuple[ErrorSpec, ...] | None:
+    """The errors a cell record lists, or None for a record of riskdr 0.2 (no list)."""
+    if rec.get("errors") is None:
+        return None
+    return tuple(ErrorSpec(**{k: d.get(k) for k in ("name", "unit", "goal", "description")
+                              if d.get(k) is not None}) for d in rec["errors"])
+
+
+def cell_errors(rec: dict[str, Any], task: Any = None) -> tuple[ErrorSpec, ...]:
+    """The errors of a cell record with its curves (``rec["curves"]``): the ones it lists,
+    else (riskdr 0.2) its ``<name>_error`` curves in file order, described by the errors of
+    ``task`` (the cell's task, if it could be loaded) that have those names."""
+    listed = stored_errors(rec)
+    if listed is not None:
+        return listed
+    declared = {s.name: s for s in (task.error_specs if task is not None else ())}
+    names = [k[:-len("_error")] for k in rec.get("curves", {}) if k.endswith("_error")]
+    return tuple(declared.get(n) or ErrorSpec(n) for n in names if n.isidentifier())
+
+
+def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = None,
+              errors: Sequence[str] | None = None
               ) -> tuple[dict[str, Any] | None, str | None]:
     """A finished cell's record (with its curves under ``"curves"``), or ``(None, why)``.
 
     ``why`` is None when there is no cell file at all, else the reason it is not trusted.
     ``cell_id`` reads the file of another id that ``cell``'s config may have had in another
-    study (another grid names it differently); default ``cell.id``.
+    study (another grid names it differently); default ``cell.id``. ``errors``: the names
+    of the errors the cell's task declares now; a cell made with others is not trusted
+    (None: any).
     """
     cell_id = cell.id if cell_id is None else cell_id
     path = cell_json(out, cell_id)
@@ -234,8 +217,11 @@ def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = 
         return None, "unknown cell file format"
     try:
         CellRecord.model_validate(rec)
+        stored_errors(rec)
     except ValidationError as exc:
         return None, _schema_error(exc)
+    except (TypeError, ValueError) as exc:
+        return None, f"it does not follow the cell file schema (errors: {exc})"
     if rec["config_hash"] != cell.hash or rec["id"] != cell_id:
         return None, "it was made with another config (hash mismatch)"
     if rec["seeds"] != seeds:
@@ -252,26 +238,40 @@ def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = 
             curves = {k: np.asarray(z[k]) for k in z.files}
     except (OSError, ValueError) as exc:
         return None, f"unreadable curves file ({type(exc).__name__})"
-    if any(k not in curves or curves[k].ndim != 2 or curves[k].shape[0] != len(seeds)
-           for k in CURVES) or "time" not in curves:
-        return None, "its curves file lacks curves for every seed"
     rec["curves"] = curves
+    names = [s.name for s in cell_errors(rec)]
+    keys = [*BASE_CURVES, *(f"{n}_error" for n in names)]
+    if (not names or "time" not in curves
+            or any(k not in curves or curves[k].ndim != 2 or curves[k].shape[0] != len(seeds)
+                   for k in keys)):
+        return None, "its curves file lacks curves for every seed"
+    for m in (error_metric(n) for n in names):
+        if not all(m in t and _number_or_null(t[m]) for t in rec["trials"]):
+            return None, f"it does not follow the cell file schema (trials: {m} missing)"
+    if errors is not None and sorted(names) != sorted(errors):
+        return None, (f"its errors ({', '.join(names)}) are not the ones its task declares "
+                      f"now ({', '.join(errors)})")
     return rec, None
 
 
-def find_reusable(dirs: list[Path], cell: Cell, seeds: list[int]
+def _number_or_null(v: Any) -> bool:
+    return v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+
+
+def find_reusable(dirs: list[Path], cell: Cell, seeds: list[int], *,
+                  errors: Sequence[str] | None = None
                   ) -> tuple[Path, dict[str, Any]] | None:
     """A finished cell of the same resolved config and seeds in another results directory.
 
     Each directory's ``cells/*.json`` are matched on the config hash and then on the whole
     recorded config (so a hash prefix collision cannot match), and the match must pass every
-    check of :func:`read_cell` (its seeds, sha256s and curves). Returns ``(its .json path,
-    its record with curves)`` from the first directory that has one, else None.
+    check of :func:`read_cell` (its seeds, sha256s, curves and ``errors``). Returns ``(its
+    .json path, its record with curves)`` from the first directory that has one, else None.
     """
     want = json_safe(cell.config.model_dump(mode="json"))
     for d in dirs:
         for path in sorted((d / "cells").glob(f"*-{cell.hash}.json")):
-            rec, _ = read_cell(d, cell, seeds, cell_id=path.stem)
+            rec, _ = read_cell(d, cell, seeds, cell_id=path.stem, errors=errors)
             if rec is not None and rec["config"] == want:
                 return path, rec
     return None
@@ -285,26 +285,10 @@ def clean_temp_files(cells_dir: Path) -> None:
 
 
 # ------------------------------------------------------------------------------ loading
-def row_value(path: str, value: Any, label: str) -> Any:
-    """A grid value as a ``trials.csv`` cell: plugin specs by label, other non-scalars as
-    JSON."""
-    if plugin_field(path):
-        return label
-    if isinstance(value, str | int | float | bool) or value is None:
-        return value
-    return json.dumps(value, sort_keys=True)
-
-
-def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any]
-                       ) -> list[dict[str, Any]]:
-    """The record's trials; a cell computed before riskdr had failure tests (its trials have
-    no ``failed``) gets them from its stored per-replan errors and the task's failure test,
-    as :func:`riskdr_core.episode.metrics.trial_metrics` computes them now: a failed trial is no
-    success and has no time to goal. ``tasks`` caches the tasks built (by config); a task
-    that cannot be built (its plugin is not installed here) leaves the trials as stored."""
-    trials = rec["trials"]
-    if not trials or all("failed" in t for t in trials):
-        return trials
+def cell_task(cell: Cell, tasks: dict[str, Any]) -> Any:
+    """The task of a cell's config, built once per config (``tasks`` caches them), or None
+    when it cannot be built (its plugin is not installed here, or its config is no longer
+    valid)."""
     ref = cell.config.task
     key = json.dumps([ref.name, ref.config], sort_keys=True, default=str)
     if key not in tasks:
@@ -314,16 +298,34 @@ def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any]
             tasks[key] = registry.load("tasks", ref.name, **ref.config)
         except Exception:  # not installed here, or its config is no longer valid
             tasks[key] = None
-    task, curves = tasks[key], rec["curves"]
-    if (getattr(task, "failed", None) is None or "position_error" not in curves
-            or "orientation_error" not in curves):
+    return tasks[key]
+
+
+def declared_errors(cell: Cell, tasks: dict[str, Any]) -> tuple[str, ...] | None:
+    """The error names the cell's task declares now (None: it cannot be built here)."""
+    task = cell_task(cell, tasks)
+    return None if task is None else tuple(task.error_names)
+
+
+def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any],
+                       errors: Sequence[ErrorSpec] | None = None) -> list[dict[str, Any]]:
+    """The record's trials; a cell computed before riskdr had failure tests (its trials have
+    no ``failed``) gets them from its stored per-replan errors and the task's failure test,
+    as :func:`riskdr_core.episode.metrics.trial_metrics` computes them now: a failed trial
+    is no success and has no time to goal. A task that cannot be built here (or that lacks
+    one of the stored errors) leaves the trials as stored."""
+    trials = rec["trials"]
+    if not trials or all("failed" in t for t in trials):
+        return trials
+    task, curves = cell_task(cell, tasks), rec["curves"]
+    names = [s.name for s in (cell_errors(rec) if errors is None else errors)]
+    if task is None or task.failed is None or sorted(names) != sorted(task.error_names):
         return trials
     from riskdr_core.episode.metrics import failed_trials
 
-    final = [[_NAN if t.get(k) is None else t[k] for t in trials]
-             for k in ("final_position_error", "final_orientation_error")]
-    failed = failed_trials(task, curves["position_error"], curves["orientation_error"],
-                           *final)
+    final = {n: [_NAN if t.get(error_metric(n)) is None else t[error_metric(n)]
+                 for t in trials] for n in names}
+    failed = failed_trials(task, {n: curves[f"{n}_error"] for n in names}, final)
     return [{**t, "failed": bool(f), "success": bool(t.get("success")) and not f,
              "time_to_goal": _NAN if f else t.get("time_to_goal")}
             for t, f in zip(trials, failed, strict=True)]
@@ -332,31 +334,39 @@ def _with_failure_test(cell: Cell, rec: dict[str, Any], tasks: dict[str, Any]
 def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
             ) -> StudyResults:
     """The finished cells of ``cells`` in ``out`` as :class:`StudyResults`."""
-    trials: list[dict[str, Any]] = []
     curves: dict[str, dict[str, np.ndarray]] = {}
     timing: dict[str, dict[str, Any]] = {}
     missing: list[str] = []
     tasks: dict[str, Any] = {}
+    found: list[tuple[Cell, dict[str, Any], tuple[ErrorSpec, ...]]] = []
     for c in cells:
         rec, _ = read_cell(out, c, seeds)
         if rec is None:
             missing.append(c.id)
             continue
+        legacy = stored_errors(rec) is None  # riskdr 0.2: described by the task, if here
+        errs = cell_errors(rec, cell_task(c, tasks) if legacy else None)
         curves[c.id] = rec["curves"]
         timing[c.id] = rec.get("timing", {})
-        for t in _with_failure_test(c, rec, tasks):
+        found.append((c, rec, errs))
+    errors = merge_errors(e for _, _, e in found)
+    columns = metric_columns(s.name for s in errors)
+    trials: list[dict[str, Any]] = []
+    for c, rec, errs in found:
+        for t in _with_failure_test(c, rec, tasks, errs):
             row: dict[str, Any] = {"cell": c.id}
             for path, v in c.values.items():
                 row[path] = row_value(path, v, c.labels[path])
             row["seed"] = t["seed"]
-            for m in METRICS:
+            for m in columns:
                 v = t.get(_TRIAL_KEYS.get(m, m))
                 if m in _FLAGS:
                     row[m] = bool(v)
                 else:
                     row[m] = _NAN if v is None else v
             trials.append(row)
-    return StudyResults(out, study, cells, trials, curves, timing, missing=missing)
+    return StudyResults(out, study, cells, trials, curves, timing, missing=missing,
+                        errors=errors)
 
 
 def load_results(path: str | Path) -> StudyResults:

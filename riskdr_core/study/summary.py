@@ -1,8 +1,9 @@
-"""Study statistics and tables: per-cell summaries, ``summary.md``, ``trials.csv``.
+"""The study's output files: ``summary.md``, ``trials.csv`` and the rest.
 
-:func:`summarize` gives each finished cell's mean ± SE of every metric;
-:func:`summary_markdown` and :func:`trials_csv` render them; :func:`write_outputs` writes
-every output file of a results directory (tables, curves, figures).
+:func:`summary_markdown` and :func:`trials_csv` render the tables of
+:mod:`riskdr_core.study.tables` (:func:`summarize`: each finished cell's mean ± SE of every
+metric); :func:`write_outputs` writes every output file of a results directory (tables,
+curves, figures). The columns follow the errors the task declares (``final_<name>_error``).
 """
 
 from __future__ import annotations
@@ -18,41 +19,11 @@ import numpy as np
 
 from riskdr_core.errors import OutputError
 from riskdr_core.experiment.results import atomic_write_bytes, atomic_write_text
-from riskdr_core.study.stats import mean_se
-from riskdr_core.study.store import METRICS, StudyResults, atomic_write_npz, row_value
-
-
-def summarize(results: StudyResults) -> list[dict[str, Any]]:
-    """Per finished cell: grid labels, ``n`` and ``(mean, se)`` of each metric.
-
-    ``success`` is the success rate (mean of 0/1 over seeds, SE with ddof = 1);
-    ``time_to_goal`` averages the trials that reached the goal only. Counts: ``successes``,
-    ``diverged`` (trials whose true-model simulation diverged; never successes), ``failed``
-    (trials that met the task's failure test; never successes), ``nonfinite_total``
-    (non-finite planner rollouts over all trials); ``includes_jit``:
-    the cell's ``planning_ms`` includes JIT compilation (see :mod:`riskdr_core.study`).
-    """
-    out = []
-    for c in results.cells:
-        rows = results.cell_trials(c.id)
-        if not rows:
-            continue
-        d: dict[str, Any] = {"cell": c.id, "labels": dict(c.labels),
-                             "values": {p: row_value(p, v, c.labels[p])
-                                        for p, v in c.values.items()}, "n": len(rows)}
-        for m in ("time_avg_cost", "final_position_error", "final_orientation_error",
-                  "time_to_goal", "planning_ms", "planning_ms_per_seed", "nonfinite"):
-            d[m] = mean_se([r[m] for r in rows])
-        d["success"] = mean_se([1.0 if r["success"] else 0.0 for r in rows])
-        d["successes"] = sum(bool(r["success"]) for r in rows)
-        d["diverged"] = sum(bool(r.get("diverged", False)) for r in rows)
-        d["failed"] = sum(bool(r.get("failed", False)) for r in rows)
-        d["nonfinite_total"] = int(sum(r["nonfinite"] for r in rows
-                                       if isinstance(r["nonfinite"], int | float)
-                                       and math.isfinite(r["nonfinite"])))
-        d["includes_jit"] = bool(results.timing.get(c.id, {}).get("includes_jit", False))
-        out.append(d)
-    return out
+from riskdr_core.protocols import ErrorSpec
+from riskdr_core.study import paired
+from riskdr_core.study.figures import figure_files, make_figures
+from riskdr_core.study.store import atomic_write_npz
+from riskdr_core.study.tables import StudyResults, error_metric, summarize
 
 
 def _fmt(ms: tuple[float, float], digits: int = 4) -> str:
@@ -67,7 +38,6 @@ def summary_markdown(results: StudyResults,
     """``summary.md``: mean ± SE per cell, then the paired differences of each cell against
     its reference (:mod:`riskdr_core.study.paired`; ``paired_rows`` as
     :func:`~riskdr_core.study.paired.paired_rows` gives them, computed when None)."""
-    from riskdr_core.study import paired
     st = results.config.study
     seeds = results.config.seed_list()
     axes = [p for p, _ in results.axes]
@@ -87,7 +57,7 @@ def summary_markdown(results: StudyResults,
               "cell of a compile group on a host backend)", ""]
     rows = summarize(results)
     show_failed = any(d["failed"] for d in rows)  # only tasks with a failure test fail
-    head = ["cell", *axes, "time-avg cost", "final pos. err [m]", "final ori. err [rad]",
+    head = ["cell", *axes, "time-avg cost", *(f"final {e.label}" for e in results.errors),
             "success", "time to goal [s]", "diverged", *(["failed"] if show_failed else []),
             "non-finite", "ms/replan"]
     lines.append("| " + " | ".join(head) + " |")
@@ -96,7 +66,7 @@ def summary_markdown(results: StudyResults,
         rate = d["success"][0]
         ms = d["planning_ms"][0]
         row = [f"`{d['cell']}`", *[str(d["values"][p]) for p in axes], _fmt(d["time_avg_cost"]),
-               _fmt(d["final_position_error"], 3), _fmt(d["final_orientation_error"], 3),
+               *(_fmt(d[error_metric(e.name)], 3) for e in results.errors),
                f"{rate:.0%} ({d['successes']}/{d['n']})", _fmt(d["time_to_goal"], 3),
                f"{d['diverged']}/{d['n']}",
                *([f"{d['failed']}/{d['n']}"] if show_failed else []), str(d["nonfinite_total"]),
@@ -105,8 +75,21 @@ def summary_markdown(results: StudyResults,
     if results.missing:
         lines += ["", f"Not finished: {len(results.missing)} cell(s): "
                   + ", ".join(f"`{m}`" for m in results.missing)]
+    lines += _errors_note(results.errors)
     lines += paired.paired_markdown(results, paired_rows)
     return "\n".join(lines) + "\n"
+
+
+def _errors_note(errors: tuple[ErrorSpec, ...]) -> list[str]:
+    """A line per declared error: what it measures and its goal bound."""
+    described = [e for e in errors if e.description or e.goal is not None]
+    if not described:
+        return []
+    lines = ["", "Errors (declared by the task):"]
+    for e in described:
+        goal = f"; goal below {e.goal:g}{' ' + e.unit if e.unit else ''}" if e.goal else ""
+        lines.append(f"- `{e.name}`: {e.description or e.label}{goal}")
+    return lines
 
 
 def _csv_value(v: Any) -> str:
@@ -116,7 +99,9 @@ def _csv_value(v: Any) -> str:
 
 
 def trials_csv(results: StudyResults) -> str:
-    cols = ["cell", *[p for p, _ in results.axes], "seed", *METRICS]
+    """``trials.csv``: ``cell``, the grid axes, ``seed`` and the metrics
+    (:attr:`StudyResults.metrics`: ``final_<name>_error`` per declared error)."""
+    cols = ["cell", *[p for p, _ in results.axes], "seed", *results.metrics]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
@@ -125,19 +110,19 @@ def trials_csv(results: StudyResults) -> str:
     return buf.getvalue()
 
 
-def output_files(results_axes: list[tuple[str, list[Any]]], *, figures: bool = True
-                 ) -> list[str]:
-    """The file names :func:`write_outputs` writes in a results directory."""
+def output_files(results_axes: list[tuple[str, list[Any]]], *, figures: bool = True,
+                 errors: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """The file names :func:`write_outputs` writes in a results directory (``errors``: the
+    declared error names, which name the ``fig2b_<name>_error`` figures)."""
     names = ["trials.csv", "trials.parquet", "paired.csv", "curves.npz", "summary.md"]
     if figures:
-        from riskdr_core.study.figures import figure_files
-
-        names += figure_files(results_axes)
+        names += figure_files(results_axes, errors)
     return names
 
 
 def check_output_paths(out: Path, axes: list[tuple[str, list[Any]]], *,
-                       figures: bool = True) -> None:
+                       figures: bool = True, errors: list[str] | tuple[str, ...] = ()
+                       ) -> None:
     """Refuse, before anything is computed, output paths that cannot be written: ``cells``
     or ``study.json`` in the way, an output file name taken by a folder, a read-only folder.
 
@@ -148,7 +133,8 @@ def check_output_paths(out: Path, axes: list[tuple[str, list[Any]]], *,
     if cells.exists() and not cells.is_dir():
         raise OutputError(f"cannot write cells to {str(cells)!r}: a file is in the way "
                           "(remove it or give a new --out directory)")
-    for name in ["study.json", "environment.json", *output_files(axes, figures=figures)]:
+    for name in ["study.json", "environment.json",
+                 *output_files(axes, figures=figures, errors=errors)]:
         p = out / name
         if p.is_dir():
             raise OutputError(f"cannot write {str(p)!r}: it is a directory (remove it or "
@@ -163,7 +149,7 @@ def _parquet_bytes(results: StudyResults) -> bytes | None:
         import pyarrow.parquet as pq
     except ImportError:
         return None
-    cols = ["cell", *[p for p, _ in results.axes], "seed", *METRICS]
+    cols = ["cell", *[p for p, _ in results.axes], "seed", *results.metrics]
     table = pa.table({c: [r.get(c) for r in results.trials] for c in cols})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
@@ -177,8 +163,6 @@ def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
     Raises:
       OutputError: a file cannot be written (one line; the cells are not touched).
     """
-    from riskdr_core.study import paired
-
     out = results.out_dir
     rows = paired.paired_rows(results)
     written = [out / "trials.csv", out / "paired.csv", out / "curves.npz", out / "summary.md"]
@@ -195,7 +179,9 @@ def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
     atomic_write_npz(out / "curves.npz", arrays)
     atomic_write_text(out / "summary.md", summary_markdown(results, rows))
     if figures:
-        from riskdr_core.study.figures import make_figures
-
         written += make_figures(results)
     return written
+
+
+__all__ = ["check_output_paths", "output_files", "summarize", "summary_markdown",
+           "trials_csv", "write_outputs"]

@@ -31,15 +31,18 @@ def data_uri(path: Path, mime: str) -> str:
     return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
 
 
-def figure_files(out: Path) -> list[Path]:
-    """The PNG figures of a results directory (its root and ``figures/``): Fig. 2a, 2b, then
-    every ``cost_vs_*``, then the rest, each group sorted by name."""
+def figure_files(out: Path, errors: Sequence[str] = ()) -> list[Path]:
+    """The PNG figures of a results directory (its root and ``figures/``): Fig. 2a, 2b (one
+    per error, in the order of ``errors``, the declared names), then every ``cost_vs_*``,
+    then the rest, each group sorted by name."""
     files = sorted({*out.glob("*.png"), *(out / "figures").glob("*.png")},
                    key=lambda p: p.name)
+    order = {f"fig2b_{n}_error.png": i for i, n in enumerate(errors)}
 
-    def rank(p: Path) -> int:
-        return next((i for i, k in enumerate(FIGURE_ORDER) if p.name.startswith(k)),
-                    len(FIGURE_ORDER))
+    def rank(p: Path) -> tuple[int, int]:
+        group = next((i for i, k in enumerate(FIGURE_ORDER) if p.name.startswith(k)),
+                     len(FIGURE_ORDER))
+        return group, order.get(p.name, len(order))
 
     return sorted(files, key=rank)
 
@@ -91,14 +94,14 @@ def html_table(head: Sequence[str], rows: Sequence[Sequence[Any]], table_id: str
 
 def _summary_table(results: Any) -> str:
     axes = [p for p, _ in results.axes]
-    head = ["cell", *axes, "n", "time-avg cost", "final pos. err [m]", "final ori. err [rad]",
+    head = ["cell", *axes, "n", "time-avg cost", *(f"final {e.label}" for e in results.errors),
             "success", "time to goal [s]", "ms/replan"]
     rows = []
     for d in results.summary():
         rate = d["success"][0]
         rows.append([d["cell"], *[str(d["values"][p]) for p in axes], d["n"],
-                     _ms(d["time_avg_cost"]), _ms(d["final_position_error"], 3),
-                     _ms(d["final_orientation_error"], 3),
+                     _ms(d["time_avg_cost"]),
+                     *(_ms(d[e.metric], 3) for e in results.errors),
                      (f"{rate:.0%} ({d['successes']}/{d['n']})", rate),
                      _ms(d["time_to_goal"], 3), _ms(d["planning_ms"], 4)])
     return html_table(head, rows, "summary")
@@ -223,8 +226,9 @@ def render_report(results_dir: str | Path, *, videos: bool = False,
         n_seeds=len(rec.get("seeds", [])), axes=rec.get("axes", []),
         results_dir=str(out), missing=results.missing, env=env,
         riskdr_version=rec.get("riskdr_version", "unknown"),
-        figures=[{"name": p.stem, "uri": data_uri(p, "image/png")} for p in figure_files(out)],
-        summary_table=safe(_summary_table(results)),
+        figures=[{"name": p.stem, "uri": data_uri(p, "image/png")}
+                 for p in figure_files(out, results.error_names)],
+        summary_table=safe(_summary_table(results)), errors=results.errors,
         paired_table=safe(paired) if paired else None, paired_note=paired_note,
         outcomes_table=safe(_outcomes_table(results)), n_trials=len(results.trials),
         trials_table=safe(_trials_table(results)), videos=strips, videos_note=note,

@@ -38,7 +38,7 @@ import numpy as np
 from pydantic import Field, ValidationInfo, field_validator
 
 import riskdr_core as rd
-from riskdr_core import PluginConfig, Task, plugin
+from riskdr_core import ErrorSpec, PluginConfig, Task, plugin
 
 Array = jax.Array
 
@@ -233,6 +233,10 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
     """Cube rotation: three two-link fingers turn a cube to a target yaw on a palm."""
     _check_model(make_model())
     ori_tol, pos_tol = config.orientation_tolerance, config.position_tolerance
+    specs = (ErrorSpec("position", "m", goal=pos_tol,
+                       description="cube drift from its home position |p - home|"),
+             ErrorSpec("orientation", "rad", goal=ori_tol,
+                       description="geodesic angle between the cube and the target"))
     return Task(
         name="cube_rotate",
         make_model=make_model,
@@ -240,7 +244,8 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=rd.goal_region(orientation=ori_tol, position=pos_tol),
+        error_specs=specs,
+        goal_reached=rd.goal_region(*specs),
         failed=make_dropped(config.drop_radius),
         params=rd.config_params(config, ("w_q", "w_p", "w_e", "w_c", "w_terminal")),
         default_sampler="cube_rotate",

@@ -32,7 +32,7 @@ import mujoco
 from pydantic import Field, ValidationInfo, field_validator
 
 import riskdr_core as rd
-from riskdr_core import PluginConfig, Task, plugin
+from riskdr_core import ErrorSpec, PluginConfig, Task, plugin
 
 Array = jax.Array
 
@@ -162,6 +162,10 @@ def pivot(config: PivotConfig) -> Task:
     """Pivot: tip a box by 90 degrees over the edge of a step (contact-rich, planar)."""
     _check_model(make_model())
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
+    specs = (ErrorSpec("position", "m", goal=pos_tol,
+                       description="box centre distance to its goal |c - c*|"),
+             ErrorSpec("orientation", "rad", goal=ori_tol,
+                       description="box pitch to its goal |wrap(theta - pi/2)|"))
     return Task(
         name="pivot",
         make_model=make_model,
@@ -169,7 +173,8 @@ def pivot(config: PivotConfig) -> Task:
         terminal_cost=terminal_cost,
         initial_state=make_initial_state(config),
         errors=errors,
-        goal_reached=rd.goal_region(position=pos_tol, orientation=ori_tol),
+        error_specs=specs,
+        goal_reached=rd.goal_region(*specs),
         params=rd.config_params(config, ("w_q", "w_p", "w_c", "w_v", "w_terminal")),
         default_sampler="pivot",
         summary=("Pivot (qpos = [box x, z, pitch, pusher x, z]); goal |c - c*| < "

@@ -40,7 +40,7 @@ import numpy as np
 from pydantic import Field
 
 import riskdr_core as rd
-from riskdr_core import ConfigError, PluginConfig, Task, plugin
+from riskdr_core import ConfigError, ErrorSpec, PluginConfig, Task, plugin
 from riskdr_pusht.geometry import TGeometry
 
 Array = jax.Array
@@ -250,6 +250,16 @@ def make_initial_state(config: PushTConfig, geometry: TGeometry, layout: Layout 
     return initial_state
 
 
+def error_specs(position_tolerance: float, orientation_tolerance: float
+                ) -> tuple[ErrorSpec, ErrorSpec]:
+    """Push-T's errors, ``position`` [m] and ``orientation`` [rad], with their goal bounds
+    (their names give riskdr 0.2's ``final_position_error`` ... columns)."""
+    return (ErrorSpec("position", "m", goal=position_tolerance,
+                      description="block distance to the goal |p_b|"),
+            ErrorSpec("orientation", "rad", goal=orientation_tolerance,
+                      description="block yaw to the goal |wrap(phi)|"))
+
+
 def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> Task:
     iterations = int(config.solver_iterations)
 
@@ -262,6 +272,7 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
     _check_feasible(config, geometry)
     pos_tol, ori_tol = config.position_tolerance, config.orientation_tolerance
     costs = make_costs(layout)
+    specs = error_specs(pos_tol, ori_tol)
     return Task(
         name=name,
         make_model=make,
@@ -269,7 +280,8 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
         terminal_cost=costs.terminal_cost,
         initial_state=make_initial_state(config, geometry, layout),
         errors=costs.errors,
-        goal_reached=rd.goal_region(position=pos_tol, orientation=ori_tol),
+        error_specs=specs,
+        goal_reached=rd.goal_region(*specs),
         params=rd.config_params(config, ("w_p", "w_q", "w_c", "w_v", "w_terminal")),
         default_sampler=name,
         summary=(f"{summary} (qpos = [{', '.join(layout.joints)}]); goal |p_b| < "
@@ -292,10 +304,10 @@ def pusht_floor(config: PushTFloorConfig) -> Task:
     return _make_task("pusht_floor", config, PUSHT_FLOOR, "Push-T with floor friction")
 
 
-__all__ = ["BLOCK_XY", "BLOCK_YAW", "JOINTS", "NQ", "NU", "NV", "PUSHER_XY", "PUSHT",
-           "PUSHT_FLOOR", "Costs", "Layout", "PushTConfig", "PushTFloorConfig", "errors",
-           "make_costs", "make_initial_state", "make_model", "model_xml", "pusht",
-           "pusht_floor", "running_cost", "terminal_cost"]
+__all__ = ["BLOCK_XY", "BLOCK_YAW", "JOINTS", "NQ", "NU", "NV", "PUSHER_XY", "PUSHT", "PUSHT_FLOOR",
+           "Costs", "Layout", "PushTConfig", "PushTFloorConfig", "error_specs", "errors",
+           "make_costs", "make_initial_state", "make_model", "model_xml", "pusht", "pusht_floor",
+           "running_cost", "terminal_cost"]
 
 
 def _check_feasible(config: PushTConfig, geometry: TGeometry, draws: int = 4096) -> None:

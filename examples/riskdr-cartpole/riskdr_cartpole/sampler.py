@@ -6,8 +6,8 @@ Per domain, independently:
 2. the cart's rail damping (``dof_damping`` of dof 0) ``= U(0, 0.5)``;
 3. the motor gear ``*= U(0.8, 1.2)``.
 
-The sampler is riskdr's ``uniform`` sampler with these rules, reached through the registry
-(never by import) by :func:`riskdr_core.rules_sampler`. The rules are the config's default,
+The sampler is riskdr's rules engine (the one its ``uniform`` sampler uses) with these
+rules, made by :func:`riskdr_core.rules_sampler`. The rules are the config's default,
 so a run config can replace them (``[sampler] name = "cartpole"`` with
 ``config = { rules = [...] }``; the rule schema is in riskdr's docs, ``dr.md``).
 """

@@ -16,7 +16,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from riskdr_core import ConfigError
+from riskdr_core.errors import ConfigError
 
 # field-name prefix -> (name address array, object count attribute, object kind)
 NAME_TABLES: dict[str, tuple[str, str, str]] = {
@@ -81,7 +81,10 @@ def name_table(model: Any, field: str) -> tuple[str, dict[str, int]] | None:
     """``(object kind, {name: row})`` for the field's object type, or None."""
     for prefix, (adr_attr, count_attr, kind) in NAME_TABLES.items():
         if field.startswith(prefix):
-            names = getattr(model, "names", None)
+            try:  # a MuJoCo model's name table (MjModel and mjx.Model alike)
+                names = model.names
+            except AttributeError:
+                return None
             adr = getattr(model, adr_attr, None)
             if names is None or adr is None:
                 return None
