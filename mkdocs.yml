@@ -70,6 +70,7 @@ nav:
       - Write a risk operator plugin: tutorials/risk-plugin.md
       - Write an SPC algorithm plugin: tutorials/spc-plugin.md
       - Add a task with its own domain sampler: tutorials/new-task.md
+      - Your robot in ten minutes (a task from an MJCF file): tutorials/your-robot.md
       - Use riskdr as a library: tutorials/library.md
   - Reference:
       - Configuration: reference/configuration.md

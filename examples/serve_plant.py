@@ -51,7 +51,8 @@ def drive(address: str, task_name: str, seconds: float, plant_dt: float,
     task = rd.load("tasks", task_name)
     model = task.make_model(plant_dt)
     data = mujoco.MjData(model)
-    q0, v0 = task.initial_state(jax.random.PRNGKey(seed))
+    k_init = jax.random.split(jax.random.PRNGKey(seed), 4)[0]  # as `riskdr run --seed`
+    q0, v0 = task.initial_state(k_init)
     data.qpos[:], data.qvel[:] = np.asarray(q0), np.asarray(v0)
     mujoco.mj_forward(model, data)
     errors0 = {k: float(v) for k, v in task.errors(data.qpos, data.qvel).items()}
@@ -113,7 +114,8 @@ def main() -> None:
     ap.add_argument("--plant-dt", type=float, default=0.001, help="the plant's timestep")
     ap.add_argument("--send-period", type=float, default=0.01,
                     help="seconds of plant time between two states sent")
-    ap.add_argument("--seed", type=int, default=1, help="the initial state's seed")
+    ap.add_argument("--seed", type=int, default=1,
+                    help="the initial state is that of `riskdr run --seed SEED`")
     ap.add_argument("--client-id", default="plant")
     ap.add_argument("--json", default=None, help="write the summary here")
     args = ap.parse_args()

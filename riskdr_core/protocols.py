@@ -18,12 +18,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 
-from riskdr_core.task_errors import ErrorSpec, check_errors, declared_specs
+from riskdr_core.task_errors import ErrorSpec, check_errors, declared_specs, inferred_specs
+
+if TYPE_CHECKING:  # the record of riskdr_core.spc.rollout, for annotations only
+    from riskdr_core.spc.rollout import Rollout
 
 Array = jax.Array
 Params = Any  # a pytree of (mostly scalar float) arrays
@@ -124,7 +127,7 @@ class MakeRolloutFn(Protocol):
     """``make_rollout(task, mj_model, fields) -> riskdr_core.Rollout`` for the planner's
     native model and the names of its randomized fields."""
 
-    def __call__(self, task: Task, mj_model: Any, fields: tuple[str, ...]) -> Any: ...
+    def __call__(self, task: Task, mj_model: Any, fields: tuple[str, ...]) -> Rollout: ...
 
 
 class ExecutorRunFn(Protocol):
@@ -275,8 +278,9 @@ class Task:
     Costs read positions/velocities only, so every simulation backend can evaluate them.
 
     Raises:
-      PluginLoadError: ``error_specs`` is empty, not a sequence of :class:`ErrorSpec` or
-        names an error twice (one line, naming the task).
+      PluginLoadError: ``error_specs`` is not a sequence of :class:`ErrorSpec` or names an
+        error twice (one line, naming the task). Left empty, as tasks written for riskdr
+        0.2 do, the names ``errors`` returns are used, with a DeprecationWarning.
     """
 
     name: str
@@ -295,7 +299,10 @@ class Task:
     error_specs: tuple[ErrorSpec, ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "error_specs", declared_specs(self.name, self.error_specs))
+        specs = self.error_specs
+        if isinstance(specs, tuple | list) and not specs:  # a task written for riskdr 0.2
+            specs = inferred_specs(self.name, self.initial_state, self.errors)
+        object.__setattr__(self, "error_specs", declared_specs(self.name, specs))
 
     @property
     def error_names(self) -> tuple[str, ...]:
@@ -314,12 +321,15 @@ class Task:
 class Backend:
     """A rollout engine. See :mod:`riskdr_core.spc.rollout` for the semantics both share.
 
-    ``make_rollout(task, mj_model, fields) -> riskdr_core.spc.rollout.Rollout`` for the planner's
-    model ``mj_model`` whose domains randomize the model fields ``fields``. The rollout's
-    ``run(models, qpos (nq,), qvel (nv,), controls (K, H, nu), task_params)`` returns
-    ``(running (K, R, H), terminal (K, R))``: step ``t`` costs ``running_cost(x_t, u_t)``
-    and ``terminal`` is evaluated on ``x_H``. ``jittable`` says whether ``run`` can be traced
-    by JAX (MJX) or runs on the host (native MuJoCo).
+    ``make_rollout(task, mj_model, fields) -> riskdr_core.Rollout`` (:class:`MakeRolloutFn`)
+    for the planner's model ``mj_model`` whose domains randomize the model fields
+    ``fields``. The rollout's ``run(models, qpos (nq,), qvel (nv,), controls (K, H, nu),
+    task_params)`` returns ``(running (K, R, H), terminal (K, R))``: step ``t`` costs
+    ``running_cost(x_t, u_t)`` and ``terminal`` is evaluated on ``x_H``. ``jittable``
+    declares, before any rollout is built, whether ``run`` can be traced by JAX (MJX, Warp)
+    or runs on the host (native MuJoCo); the rollout it makes must say the same
+    (:attr:`riskdr_core.Rollout.jittable`; a backend whose rollout disagrees is refused by
+    name when the episode is built).
     """
 
     name: str

@@ -104,6 +104,32 @@ def declared_specs(task: str, specs: Any) -> tuple[ErrorSpec, ...]:
     return specs
 
 
+def inferred_specs(task: str, initial_state: Any, errors: Any) -> tuple[ErrorSpec, ...]:
+    """The declaration of a task written for riskdr 0.2, which declared no errors: one
+    :class:`ErrorSpec` (no unit, no goal bound) per name its ``errors`` returns, found
+    with ``jax.eval_shape`` (nothing is computed), with a DeprecationWarning.
+
+    Raises:
+      PluginLoadError: the names cannot be found that way (as :func:`declared_specs`).
+    """
+    import warnings
+
+    import jax
+
+    try:
+        qpos, qvel = jax.eval_shape(initial_state, jax.random.PRNGKey(0))
+        names = sorted(jax.eval_shape(errors, qpos, qvel))
+    except Exception:
+        return declared_specs(task, ())
+    if not names or not all(isinstance(n, str) and n.isidentifier() for n in names):
+        return declared_specs(task, ())
+    warnings.warn(f"task {task!r} declares no error_specs: using {', '.join(names)} from "
+                  "its errors(), without units or goal bounds; declare them with "
+                  "Task(error_specs=(riskdr_core.ErrorSpec(name, unit, goal), ...)) "
+                  "(riskdr 0.3)", DeprecationWarning, stacklevel=4)
+    return tuple(ErrorSpec(n) for n in names)
+
+
 def check_errors(task: str, declared: Sequence[str], errors: Any) -> None:
     """Check what a task's ``errors(qpos, qvel)`` returned (values, or shapes from
     ``jax.eval_shape``): exactly the ``declared`` names, each a scalar.
@@ -126,4 +152,4 @@ def check_errors(task: str, declared: Sequence[str], errors: Any) -> None:
                                   f"shape {shape}")
 
 
-__all__ = ["ErrorSpec", "check_errors", "declared_specs"]
+__all__ = ["ErrorSpec", "check_errors", "declared_specs", "inferred_specs"]

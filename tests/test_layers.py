@@ -83,6 +83,19 @@ def _targets(node: ast.AST, module: str, is_pkg: bool) -> Iterator[tuple[int, st
         yield node.lineno, base, [a.name for a in node.names]
 
 
+def _type_only(tree: ast.AST) -> set[int]:
+    """Ids of the nodes under ``if TYPE_CHECKING:`` (imports for annotations only, never
+    run, so neither a layer climb nor a cycle)."""
+    ids: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and (
+                (isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING")
+                or (isinstance(node.test, ast.Attribute) and node.test.attr == "TYPE_CHECKING")):
+            for child in node.body:
+                ids |= {id(n) for n in ast.walk(child)}
+    return ids
+
+
 def imports(mods: dict[str, Path]) -> dict[str, list[tuple[int, str]]]:
     """``module -> [(line, imported module)]`` within the repository; ``from p import n``
     goes to ``p.n`` where that is a module, a name exported by ``riskdr_core`` to the
@@ -91,8 +104,11 @@ def imports(mods: dict[str, Path]) -> dict[str, list[tuple[int, str]]]:
     graph: dict[str, list[tuple[int, str]]] = {}
     for mod, path in mods.items():
         tree = ast.parse(path.read_text(), filename=str(path))
+        skip = _type_only(tree)
         edges = []
         for node in ast.walk(tree):
+            if id(node) in skip:
+                continue
             for line, target, names in _targets(node, mod, path.name == "__init__.py"):
                 found = []
                 for n in names:
@@ -174,6 +190,15 @@ def test_core_imports_point_down_the_layers(graph):
 def test_no_import_cycle_in_the_repository(graph):
     found = cycles(graph)
     assert not found, "import cycles:\n" + "\n".join(" ↔ ".join(c) for c in found)
+
+
+def test_type_only_imports_are_not_edges(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                   "    from riskdr_core.study import run\nimport riskdr_core.errors\n")
+    mods = {"riskdr_core.fake": src, "riskdr_core.study.run": src,
+            "riskdr_core.errors": src}
+    assert [t for _, t in imports(mods)["riskdr_core.fake"]] == ["riskdr_core.errors"]
 
 
 def test_the_cycle_finder_finds_one():

@@ -199,20 +199,67 @@ def test_states_one_period_apart_replan_the_lock_step_episode(served_planner):
 
     from riskdr_core.tools.serve.replan import ServedPlanner
 
-    run = _resolved()
+    run = _resolved("planner.horizon=0.5", "seed=3")  # a state where the plans push
     served = ServedPlanner(run)
     episode = served.episode  # the lock-step episode of the same run and planner
     params = episode.planner.default_params()
     setup = episode.setup(jax.random.PRNGKey(run.config.seed))
     carry = episode.init_carry(setup, params)
     period = episode.spec.replan_period
-    for i in range(4):
+    low, high = episode.planner.ctrl_low, episode.planner.ctrl_high
+    moved = 0.0
+    for i in range(5):
         qpos, qvel = episode.executed_state(carry)
         carry, record = episode.chunk(carry, params, setup)
         knots, _ = served.replan(qpos, qvel, None if i == 0 else period)
-        low, high = episode.planner.ctrl_low, episode.planner.ctrl_high
         np.testing.assert_array_equal(np.clip(knots[0], low, high).astype(np.float32),
                                       np.asarray(record.ctrl))
+        moved += float(np.abs(record.ctrl).sum())
+    assert moved > 0  # not only the initial all-zero tape
+
+
+_JITTED_CHILD = """
+import json, sys
+import jax, numpy as np
+from riskdr_core.experiment.runner import check_config, load_config
+from riskdr_core.tools.serve.replan import ServedPlanner
+
+cfg = load_config(None, ["planner.horizon=0.5", "seed=3", "backend.name=mjx"],
+                  {"task.name": "pusht", "risk.name": "min", "episode.domains": 2,
+                   "planner.samples": 8})
+served = ServedPlanner(check_config(cfg))
+episode = served.episode
+assert served.jittable and episode.jittable
+params = episode.planner.default_params()
+setup = episode.setup(jax.random.PRNGKey(3))
+carry = episode.init_carry(setup, params)
+chunk = jax.jit(episode.chunk)
+low, high = episode.planner.ctrl_low, episode.planner.ctrl_high
+out = []
+for i in range(5):
+    qpos, qvel = episode.executed_state(carry)
+    carry, record = chunk(carry, params, setup)
+    knots, _ = served.replan(np.asarray(qpos), np.asarray(qvel), None if i == 0 else 0.02)
+    out.append([np.clip(knots[0], low, high).tolist(), np.asarray(record.ctrl).tolist()])
+print("RESULT" + json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_a_jittable_backend_replans_the_lock_step_episode_too():
+    """The same on ``mjx``: the served planner's jitted replan (``Planner.step`` with the
+    backend's rollout) chooses the jitted episode's tapes (one XLA compile each, unoptimized
+    to keep the test short; float32 round-off apart)."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_backend_optimization_level=0 "
+                                      "--xla_llvm_disable_expensive_passes=true"}
+    proc = subprocess.run([sys.executable, "-c", _JITTED_CHILD], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    import json
+
+    pairs = np.array(json.loads(proc.stdout.split("RESULT")[-1]))  # (5, 2, nu)
+    np.testing.assert_allclose(pairs[:, 0], pairs[:, 1], atol=1e-5)
+    assert np.abs(pairs[:, 1]).sum() > 0
 
 
 def test_warm_up_leaves_the_plan_and_key_as_they_were(served_planner):
@@ -373,7 +420,7 @@ def _popen(cmd):
 
 def _plant(address, client_id, seconds, json_path=None):
     cmd = [sys.executable, str(PLANT), "--address", address, "--client-id", client_id,
-           "--seconds", str(seconds), "--send-period", "0.02"]
+           "--seconds", str(seconds), "--send-period", "0.02", "--seed", "3"]
     return _popen(cmd + (["--json", str(json_path)] if json_path else []))
 
 
@@ -439,9 +486,8 @@ def test_serve_drives_a_plant_in_real_time_and_survives_faults(tmp_path):
     stale states, a refused writer and a flood leave it replanning; Ctrl-C stops it without
     a traceback."""
     server = _popen([*CLI, "serve", "--task", "pusht", "--risk", "min", "--domains", "4",
-                     "--samples", "16", "--backend", "mujoco", "--set",
-                     "planner.horizon=0.2", "--port", "0", "--report-every", "1",
-                     "--max-requests", "100", "--lease", "1"])
+                     "--samples", "16", "--backend", "mujoco", "--seed", "3", "--port", "0",
+                     "--report-every", "1", "--max-requests", "100", "--lease", "1"])
     out, err = _Lines(server.stdout), _Lines(server.stderr)
     try:
         address = out.wait_for(r"listening on (\S+)", 600, server).group(1)
@@ -470,6 +516,7 @@ def test_serve_drives_a_plant_in_real_time_and_survives_faults(tmp_path):
         import json
 
         res = json.loads((tmp_path / "plant.json").read_text())
+        print(res)  # shown with -s or on failure
         # the replan rate the plant saw (plan ids per wall-clock second), a modest floor
         assert res["replan_rate"] > 5.0, res
         assert res["plans_seen"] >= 10 and res["last_plan"] > res["first_plan"], res
@@ -493,3 +540,4 @@ def test_serve_drives_a_plant_in_real_time_and_survives_faults(tmp_path):
     assert server.returncode in (0, 130), err.text[-3000:]
     assert "Traceback" not in err.text, err.text[-3000:]
     assert out.lines[-1].startswith("riskdr serve: stopped"), out.text[-2000:]
+    print(out.text, err.text, sep="\n")

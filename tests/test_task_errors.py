@@ -84,7 +84,7 @@ def _task(errors=lambda q, v: {"angle": jnp.abs(q[0])}, specs=ANGLE, **kw):
 
 def test_a_task_must_declare_its_errors():
     with pytest.raises(PluginLoadError, match=r"task 'toy' declares no errors") as exc:
-        _task(specs=())
+        _task(specs=(), errors=lambda q, v: {})  # nothing to infer the names from
     assert "\n" not in str(exc.value)
     with pytest.raises(PluginLoadError, match="declares the error 'angle' twice"):
         _task(specs=(ErrorSpec("angle"), ErrorSpec("angle")))
@@ -196,3 +196,11 @@ def test_builtin_tasks_declare_what_their_errors_return():
         q = jnp.zeros(task.make_model(0.01).nq)
         assert sorted(task.errors(q, q)) == sorted(task.error_names), name
         assert all(s.unit and s.goal and s.description for s in task.error_specs), name
+
+
+def test_a_0_2_task_without_error_specs_gets_its_errors_names_with_a_warning():
+    two = lambda q, v: {"position": jnp.abs(q[0]), "orientation": jnp.abs(v[0])}  # noqa: E731
+    with pytest.warns(DeprecationWarning, match="declares no error_specs"):
+        task = _task(specs=(), errors=two)
+    assert task.error_names == ("orientation", "position")
+    assert all(s.goal is None and s.unit == "" for s in task.error_specs)
