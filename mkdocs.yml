@@ -66,6 +66,7 @@ nav:
   - More tasks:
       - "Pivot: tip a box over a step": tasks/pivot.md
       - "Cube rotation in a three-fingered hand": tasks/cube_rotate.md
+  - Running riskdr on a robot: robot.md
   - Tutorials:
       - Write a risk operator plugin: tutorials/risk-plugin.md
       - Write an SPC algorithm plugin: tutorials/spc-plugin.md

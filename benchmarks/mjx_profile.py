@@ -74,7 +74,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core import import_mjx
-from riskdr_core.experiment import build
+from riskdr_core.experiment.resolve import resolve
 from riskdr_core.tools import bench
 
 
@@ -254,7 +254,7 @@ def profile(samples: int, domains: int, repeats: int, horizon: float, knots: int
                                     knots, sigma, planner.ctrl_low, planner.ctrl_high))
 
     floor = _floor_variant(mjx, rollout.model, fields, qpos, qvel, K, R, "const")
-    sampler = build.load_components(w["cfg"]).sampler
+    sampler = resolve(w["cfg"]).sampler
     k_dom = jax.random.PRNGKey(7)
     draw = jax.jit(lambda k: {f: getattr(rollout.prepare(sampler.sample(k, mj_model, R)), f)
                               for f in fields})

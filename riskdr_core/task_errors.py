@@ -106,8 +106,8 @@ def declared_specs(task: str, specs: Any) -> tuple[ErrorSpec, ...]:
 
 def inferred_specs(task: str, initial_state: Any, errors: Any) -> tuple[ErrorSpec, ...]:
     """The declaration of a task written for riskdr 0.2, which declared no errors: one
-    :class:`ErrorSpec` (no unit, no goal bound) per name its ``errors`` returns, found
-    with ``jax.eval_shape`` (nothing is computed), with a DeprecationWarning.
+    :class:`ErrorSpec` (no unit, no goal bound) per name its ``errors`` returns at the zero
+    state, in its order, with a DeprecationWarning.
 
     Raises:
       PluginLoadError: the names cannot be found that way (as :func:`declared_specs`).
@@ -116,10 +116,11 @@ def inferred_specs(task: str, initial_state: Any, errors: Any) -> tuple[ErrorSpe
 
     import jax
 
-    try:
+    try:  # the shapes from eval_shape, the names in errors()' own order from one call
         qpos, qvel = jax.eval_shape(initial_state, jax.random.PRNGKey(0))
-        names = sorted(jax.eval_shape(errors, qpos, qvel))
-    except Exception:
+        names = list(errors(jax.numpy.zeros(qpos.shape, qpos.dtype),
+                            jax.numpy.zeros(qvel.shape, qvel.dtype)))
+    except Exception:  # any failure: the task must declare them
         return declared_specs(task, ())
     if not names or not all(isinstance(n, str) and n.isidentifier() for n in names):
         return declared_specs(task, ())

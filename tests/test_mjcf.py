@@ -287,6 +287,8 @@ BAD = [  # (config change, text the one-line error must hold)
     ({"cost": [{**GOAL, "error": {"name": "a-b", "goal": 0.1}}]},
      ["cost.0.error.name", "not a Python identifier"]),
     ({"cost": [GOAL, {**GOAL, "site": "tip"}]}, ["two terms declare the error 'height'"]),
+    ({"cost": [GOAL, {"kind": "effort", "name": "position0"}]},
+     ["two terms are named 'position0'"]),
     ({"cost": []}, ["give at least one cost term", "kinds: position"]),
     ({"cost": None}, ["a model of your own needs its cost terms"]),
     ({"model": None, "cost": [GOAL]}, ["cost.0.site 'tip'", "reach.xml",
@@ -356,3 +358,49 @@ def test_riskdr_run_with_a_missing_model_is_one_line(tmp_path):
     assert isinstance(res.exception, RiskdrError)
     msg = str(res.exception)
     assert "\n" not in msg and "model file 'nothere.xml' not found" in msg
+
+
+def test_velocity_orientation_and_joint_terms(tmp_path):
+    """A free body's world velocity and orientation, a hinge's wrapped position."""
+    cost = [GOAL,
+            {"kind": "velocity", "body": "ball", "error": {"name": "speed"}, "weight": 2.0},
+            {"kind": "orientation", "body": "ball", "target": [0, 0, 0, 1],
+             "error": "turned"},
+            {"kind": "joint", "joints": ["hinge"], "target": 3.0, "wrap": True,
+             "error": "hinge"}]
+    task = rd.load("tasks", "mjcf", model=_tiny(tmp_path), cost=cost)
+    assert [(s.name, s.unit) for s in task.error_specs] == [
+        ("height", "m"), ("speed", "m/s"), ("turned", "rad"), ("hinge", "rad")]
+    half = math.sqrt(0.5)
+    qpos = jnp.asarray([0.0, 0.0, 0.1, half, 0.0, 0.0, half, -3.0])  # yaw +90°, hinge -3
+    qvel = jnp.asarray([0.3, 0.4, 0.0, 0.0, 0.0, 2.0, 0.0])  # spinning about its centre
+    errs = task.errors(qpos, qvel)
+    np.testing.assert_allclose(float(errs["speed"]), 0.5, rtol=1e-6)
+    np.testing.assert_allclose(float(errs["turned"]), math.pi / 2, rtol=1e-6)
+    np.testing.assert_allclose(float(errs["hinge"]), 2 * math.pi - 6.0, rtol=1e-5)
+    running = float(task.running_cost(qpos, qvel, jnp.zeros(1), task.params))
+    np.testing.assert_allclose(running, 2.0 * 0.25 + (math.pi / 2) ** 2
+                               + (2 * math.pi - 6.0) ** 2, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_the_ledge_study_reports_the_tasks_errors(tmp_path, monkeypatch):
+    """The example study (tiny: 2 seeds, 0.1 s, R in {0, 2} x {mean, min}) through the CLI:
+    trials.csv, summary.md and report.html carry the task's own error names."""
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "ledge"
+    res = CliRunner().invoke(app, [
+        "study", "examples/mjcf_ledge/study.toml", "--out", str(out), "--set",
+        "study.seeds=2", "--set", "episode.seconds=0.1", "--set", "planner.samples=8",
+        "--set", "study.grid.episode.domains=[0, 2]", "--set", "study.grid.risk=[mean, min]",
+        "--set", "study.figure_domains=[0, 2]"])
+    assert res.exit_code == 0, res.output
+    header = (out / "trials.csv").read_text().splitlines()[0].split(",")
+    assert {"final_position_error", "final_tilt_error", "final_drop_error",
+            "failed"} <= set(header)
+    summary = (out / "summary.md").read_text()
+    assert "final tilt error [rad]" in summary and "book centre to its goal" in summary
+    report = (out / "report.html").read_text()
+    assert "tilt" in report and "drop" in report and "position" in report
+    study = json.loads((out / "study.json").read_text())
+    assert study["config"]["task"]["config"]["model"] == "examples/mjcf_ledge/ledge.xml"

@@ -36,3 +36,13 @@ def test_determinism(example):
 def test_mjx_and_mujoco_agree(example):
     out = testing.check_backend_agreement("mjcf", task_config(example), states=CONTACT[example])
     assert len(out["totals"][0]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("example", EXAMPLES)
+def test_warp_and_mujoco_agree(example):
+    """MuJoCo Warp (its CPU kernels here) rolls the examples out like native MuJoCo."""
+    pytest.importorskip("mujoco_warp")
+    out = testing.check_backend_agreement("mjcf", task_config(example), ("warp", "mujoco"),
+                                          states=CONTACT[example])
+    assert out["max_rel_error"] < 0.01

@@ -198,7 +198,10 @@ def test_one_replan_loop_jitted_host_and_traced_paths_agree(episode, setup):
     state0 = planner.init(params)
     models = planner.rollout.prepare(setup.theta_domains)
     carry_key = jax.random.PRNGKey(7)
-    _, keys = replan_keys(carry_key, planner.spec.iterations)
+    next_key, keys = replan_keys(carry_key, planner.spec.iterations)
+    k_carry, k_step = jax.random.split(carry_key)  # the schedule, as 0.2 wrote it by hand
+    np.testing.assert_array_equal(next_key, k_carry)
+    np.testing.assert_array_equal(keys, jax.random.split(k_step, planner.spec.iterations))
 
     def jitted(state, params, models, qpos, qvel, keys):
         return planner.step(state, params, planner.evaluator(models, qpos, qvel, params), keys)
@@ -232,7 +235,7 @@ def test_step_keeps_the_0_2_signature_with_a_warning(episode, setup):
     key = jax.random.PRNGKey(3)
     with pytest.warns(DeprecationWarning, match="Planner.step"):
         old = planner.step(state0, params, models, setup.qpos0, setup.qvel0, key)
+    keys = jax.random.split(key, planner.spec.iterations)  # 0.2's schedule, literally
     new = planner.step(state0, params, planner.evaluator(models, setup.qpos0, setup.qvel0,
-                                                         params),
-                       iteration_keys(key, planner.spec.iterations))
+                                                         params), keys)
     np.testing.assert_array_equal(old[0].mean, new[0].mean)

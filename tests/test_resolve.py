@@ -179,3 +179,38 @@ def test_risk_flags_come_from_the_risk_plugins_schemas():
     assert set(flags["--alpha"].owners) == {"cvar", "var"}
     assert flags["--alpha"].description == registry.config_model(
         "risk", "cvar").model_fields["alpha"].description
+
+
+def test_plugin_flags_are_read_from_source_without_importing_plugins():
+    """The CLI's plugin flags come from the built-in plugins' config schemas, read from
+    their source: the same flags, kinds and help as the imported models declare, and
+    starting the CLI imports no plugin module."""
+    import subprocess
+    import sys
+
+    from riskdr_core import registry
+    from riskdr_core.cli import plugin_flags
+
+    for group in plugin_flags.GROUPS:
+        static = {f.flag: f for f in plugin_flags.declared_flags(group)}
+        imported = {}
+        for info in registry.available(group):
+            if info.distribution != registry.BUILTIN_DIST:
+                continue
+            model = registry.load_plugin(group, info.name, check_extras=False).config
+            for name, field in model.model_fields.items():
+                extra = field.json_schema_extra
+                if isinstance(extra, dict) and "cli" in extra:
+                    imported.setdefault(extra["cli"], set()).add((info.name, name))
+        assert set(static) == set(imported), group
+        for flag, f in static.items():
+            assert {(o, f.field) for o in f.owners} == imported[flag], flag
+    assert {f.flag for f in plugin_flags.declared_flags("executors")} >= {
+        "--ray-address", "--workers", "--gpus-per-worker", "--cpus-per-worker",
+        "--max-retries"}
+    code = ("import sys, riskdr_core.cli.main\n"
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('riskdr_risk', 'riskdr_spc',"
+            " 'riskdr_evosax', 'riskdr_ray', 'optax', 'evosax', 'ray')]\nprint(bad)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]", out.stdout

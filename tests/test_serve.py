@@ -160,12 +160,17 @@ def test_fault_lines_are_capped_per_second():
 def test_replan_rate_counts_recent_plans():
     board, clock, _ = _board()
     state = board.submit("a", 0.0, [0, 0, 0], [0, 0])
-    for i in range(21):
-        clock.t = i * 0.05  # 20 Hz
+    board.publish(np.zeros((1, 1)), state, 0.01)
+    clock.t = 0.01
+    assert board.reply().rate == 0.0  # one plan: no rate yet
+    for i in range(1, 41):
+        clock.t = i * 0.05  # 20 Hz for 2 s
         board.publish(np.zeros((1, 1)), state, 0.01)
-    assert board.reply().rate == pytest.approx(20.0, rel=0.06)
-    clock.t = 5.0  # nothing for 4 s
-    assert board.reply().rate == 0.0
+    assert board.reply().rate == pytest.approx(20.0)
+    clock.t = 3.0  # nothing for a second: the rate decays
+    assert board.reply().rate == pytest.approx(40 / 3.0)
+    clock.t = 7.1  # nothing for 5 s
+    assert board.reply().rate == 0.0 and board.stats()["rate"] == 0.0
 
 
 def test_limits_are_checked():
@@ -357,6 +362,42 @@ def test_undecodable_bytes_and_dropped_streams(server):
     lines = "\n".join(server.lines)
     assert "undecodable message" in lines and "disconnected mid-stream" in lines, lines
     assert "fault: client 'streamer' StreamState: INVALID_ARGUMENT: qpos has" in lines
+
+
+def test_a_taken_port_and_a_third_stream_are_refused(server):
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.tools.serve.server import MAX_STREAMS, PlanServer
+
+    with pytest.raises(ConfigError, match=f"cannot listen on 127.0.0.1:{server.port}"):
+        PlanServer(server.run, port=server.port, planner=server.planner).start()
+    qpos, qvel = server.planner.initial_state
+    clients = [rd.PlanClient(server.address, client_id=f"c{i}") for i in range(3)]
+    writer = clients[0].stream()
+    assert writer.send(1.0, qpos, qvel).state_accepted
+    idle = [clients[1].stream() for _ in range(MAX_STREAMS - 1)]  # open, silent
+    time.sleep(0.5)
+    extra = clients[2].stream()
+    with pytest.raises(rd.ServeError) as err:
+        extra.send(2.0, qpos, qvel)
+    assert err.value.code == "RESOURCE_EXHAUSTED" and "streams are open" in err.value.message
+    for st in idle:
+        st.close()
+    time.sleep(0.5)
+    assert writer.send(1.1, qpos, qvel).state_accepted  # keeps the lease (0.5 s here)
+    with pytest.raises(rd.ServeError) as err:  # a free slot: now only the lease refuses it
+        clients[2].stream().send(2.0, qpos, qvel)
+    assert err.value.code == "FAILED_PRECONDITION"
+    writer.close()
+    for c in clients:
+        c.close()
+
+
+def test_the_core_and_the_cli_import_no_grpc():
+    code = ("import sys, riskdr_core, riskdr_core.cli.main, riskdr_core.tools.serve, "
+            "riskdr_core.tools.serve.core; print('grpc' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_print_proto_prints_the_shipped_file(cli_main):

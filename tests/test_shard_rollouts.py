@@ -25,6 +25,7 @@ import json, sys
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
 from riskdr_core.experiment import build
+from riskdr_core.experiment.resolve import resolve
 from riskdr_core.experiment.config import validate_run
 from riskdr_core.spc.sharding import replicate, rollout_mesh
 assert len(jax.local_devices()) == 2, jax.local_devices()
@@ -33,7 +34,7 @@ out = {}
 for shard in (False, True):
     cfg = validate_run({"backend": {"name": "mjx"}, "episode": {"domains": R},
                         "planner": {"samples": K, "horizon": 0.2, "shard_rollouts": shard}})
-    comps = build.load_components(cfg)
+    comps = resolve(cfg)
     planner, mj = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps)
     params = planner.default_params()
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
@@ -90,6 +91,7 @@ import json, sys
 import jax, numpy as np
 jax.config.update("jax_compilation_cache_dir", sys.argv[1] or None)
 from riskdr_core.experiment import build
+from riskdr_core.experiment.resolve import resolve
 from riskdr_core.experiment.config import validate_run
 from riskdr_core.spc.sharding import replicate, rollout_mesh
 K, R = 5, 2
@@ -97,7 +99,7 @@ out = {}
 for shard in (False, True):
     cfg = validate_run({"backend": {"name": "warp"}, "episode": {"domains": R},
                         "planner": {"samples": K, "horizon": 0.05, "shard_rollouts": shard}})
-    comps = build.load_components(cfg)
+    comps = resolve(cfg)
     planner, mj = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps)
     params = planner.default_params()
     qpos, qvel = comps.task.initial_state(jax.random.PRNGKey(4))

@@ -202,5 +202,5 @@ def test_a_0_2_task_without_error_specs_gets_its_errors_names_with_a_warning():
     two = lambda q, v: {"position": jnp.abs(q[0]), "orientation": jnp.abs(v[0])}  # noqa: E731
     with pytest.warns(DeprecationWarning, match="declares no error_specs"):
         task = _task(specs=(), errors=two)
-    assert task.error_names == ("orientation", "position")
+    assert task.error_names == ("position", "orientation")  # errors()' own order
     assert all(s.goal is None and s.unit == "" for s in task.error_specs)

@@ -1,8 +1,7 @@
 <!--
-  Pivot (tasks/riskdr_pivot/pivot.xml) for the mjcf task: the same model, plus two sites the
-  cost names (box_center, pusher_center). Sites have no mass and no contacts: the dynamics
-  are the Python pivot task's. A spherical pusher tips a box over the edge of a step by +90
-  degrees, in the x-z plane.
+  Pivot (tasks/riskdr_pivot/pivot.xml) for the mjcf task: the same model (the cost names
+  its bodies box and pusher, whose frame origins are the box's centre and the pusher's).
+  A spherical pusher tips a box over the edge of a step by +90 degrees, in the x-z plane.
 
   Units SI. qpos = qvel layout (nq = nv = 5):
     0 box_x      slide  x of the box centre                                  [m]
@@ -75,7 +74,6 @@
       <!-- a stripe on the front face shows the rotation -->
       <geom name="stripe" type="box" size="0.036 0.0005 0.004" pos="0 -0.0305 0.02"
             rgba="0.95 0.9 0.3 1" contype="0" conaffinity="0" mass="0"/>
-      <site name="box_center" pos="0 0 0" size="0.004"/>
     </body>
 
     <!-- the pusher: planar slides in x and z, gravity-compensated -->
@@ -84,7 +82,6 @@
       <joint name="pusher_z" type="slide" axis="0 0 1"/>
       <geom name="pusher" type="sphere" size="0.01" mass="0.05" rgba="0.2 0.3 0.9 1"
             contype="0" conaffinity="0"/>
-      <site name="pusher_center" pos="0 0 0" size="0.003"/>
     </body>
   </worldbody>
 

@@ -44,8 +44,6 @@ def _engine_module() -> Any:
     return warp_engine
 
 
-
-
 class WarpConfig(PluginConfig):
     """Options of the MuJoCo Warp backend."""
 

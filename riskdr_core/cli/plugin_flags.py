@@ -8,14 +8,15 @@ checked by the plugin's model, and a flag the chosen plugin does not take is ref
 line naming the plugins that take it. Several plugins may declare one flag for the same
 option (``var`` and ``cvar``: ``--alpha``).
 
-Only riskdr's own plugins are read here (their config models are imported when the CLI
-starts; a third party's code never runs on ``riskdr --help``). Any plugin's options,
+Only riskdr's own plugins are read here, from their source (nothing is imported when the
+CLI starts; a third party's code never runs on ``riskdr --help``). Any plugin's options,
 built-in or not, also go through the plugin syntax (``--risk name:key=value``,
 ``--executor name:key=value``) or ``--set``.
 """
 
 from __future__ import annotations
 
+import ast
 import functools
 import inspect
 import typing
@@ -67,34 +68,103 @@ def _kind(annotation: Any) -> type:
     return args[0] if len(args) == 1 and args[0] in _SCALARS else str
 
 
+def _module_source(module: str) -> str | None:
+    """The source of ``module`` found without importing it or its packages."""
+    import importlib.util
+    from pathlib import Path
+
+    top, *rest = module.split(".")
+    spec = importlib.util.find_spec(top)  # a top-level name: locates, imports nothing
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    for root in spec.submodule_search_locations:
+        path = Path(root, *rest[:-1], f"{rest[-1]}.py") if rest else Path(root, "__init__.py")
+        if path.is_file():
+            return path.read_text()
+    return None
+
+
+def _literal(node: ast.AST | None, default: Any = None) -> Any:
+    try:
+        return ast.literal_eval(node) if node is not None else default
+    except ValueError:  # not a literal (an f-string, a name): not a flag's text
+        return default
+
+
+def _fields(classes: dict[str, ast.ClassDef], name: str) -> dict[str, ast.AnnAssign]:
+    """The annotated fields of class ``name``, its bases' (of the same module) first."""
+    cls = classes.get(name)
+    if cls is None:
+        return {}
+    out: dict[str, ast.AnnAssign] = {}
+    for base in cls.bases:
+        if isinstance(base, ast.Name):
+            out |= _fields(classes, base.id)
+    for stmt in cls.body:
+        if isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name):
+            out[stmt.target.id] = stmt
+    return out
+
+
+def static_flags(source: str, factory: str) -> list[tuple[str, str, type, str]]:
+    """``(flag, field, kind, description)`` of each field that the config model of the
+    ``@plugin(Config, ...)`` factory ``factory`` in ``source`` declares a flag for
+    (``Field(..., json_schema_extra={"cli": "--flag"})``), read from the source alone."""
+    tree = ast.parse(source)
+    classes = {n.name: n for n in tree.body if isinstance(n, ast.ClassDef)}
+    config = None
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name == factory:
+            for dec in node.decorator_list:
+                name = (dec.func.id if isinstance(dec.func, ast.Name) else dec.func.attr
+                        if isinstance(dec.func, ast.Attribute) else None
+                        ) if isinstance(dec, ast.Call) else None
+                if name == "plugin" and dec.args and isinstance(dec.args[0], ast.Name):
+                    config = dec.args[0].id
+    out = []
+    for name, stmt in _fields(classes, config or "").items():
+        call = stmt.value
+        if not (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                and call.func.id == "Field"):
+            continue
+        kw = {k.arg: k.value for k in call.keywords if k.arg}
+        extra = _literal(kw.get("json_schema_extra"), {})
+        flag = extra.get("cli") if isinstance(extra, dict) else None
+        if isinstance(flag, str):
+            kinds = [k for k in _SCALARS if k.__name__ in ast.unparse(stmt.annotation)]
+            out.append((flag, name, kinds[0] if len(kinds) == 1 else str,
+                        _literal(kw.get("description"), name) or name))
+    return out
+
+
 @functools.cache
 def declared_flags(group: str) -> tuple[PluginFlag, ...]:
-    """The flags riskdr's own plugins of ``group`` declare (a plugin that cannot be imported
-    declares none; one whose optional dependencies are missing still declares its flags,
-    so that using them names what to install)."""
+    """The flags riskdr's own plugins of ``group`` declare, read from their source (the
+    CLI starts without importing a plugin; a plugin whose source cannot be read declares
+    none, and one whose optional dependencies are missing still declares its flags, so
+    that using them names what to install)."""
     from riskdr_core import registry
 
     found: dict[str, PluginFlag] = {}
     for info in registry.available(group):
         if info.distribution != registry.BUILTIN_DIST:
             continue
-        try:
-            model = registry.load_plugin(group, info.name, check_extras=False).config
-        except Exception:  # a broken built-in shows in `riskdr list-plugins`, not here
+        module, _, factory = info.value.partition(":")
+        source = _module_source(module.strip())
+        if source is None:
             continue
-        for name, field in model.model_fields.items():
-            extra = field.json_schema_extra
-            flag = extra.get("cli") if isinstance(extra, dict) else None
-            if not isinstance(flag, str):
-                continue
+        try:
+            flags = static_flags(source, factory.split()[0] if factory else "")
+        except SyntaxError:  # a broken built-in shows in `riskdr list-plugins`, not here
+            continue
+        for flag, name, kind, description in flags:
             if flag in found:
                 prev = found[flag]
                 assert prev.field == name, f"{flag}: one flag for two options"
                 found[flag] = PluginFlag(flag, group, name, (*prev.owners, info.name),
                                          prev.kind, prev.description)
             else:
-                found[flag] = PluginFlag(flag, group, name, (info.name,),
-                                         _kind(field.annotation), field.description or name)
+                found[flag] = PluginFlag(flag, group, name, (info.name,), kind, description)
     return tuple(found.values())
 
 

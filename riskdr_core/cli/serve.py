@@ -25,8 +25,14 @@ from riskdr_core.cli.run import (
 )
 
 
-def _interrupt(signum: int, frame: Any) -> None:  # SIGTERM stops the server as Ctrl-C does
+def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""Signals that stop the server cleanly: Ctrl-C, and SIGTERM as a process manager sends it
+(handled even where the server was started with SIGINT ignored, as a background job of a
+non-interactive shell is)."""
 
 
 def serve(
@@ -53,7 +59,8 @@ def serve(
     lease: Annotated[float, typer.Option(
         help="Seconds without a state after which the writer lease lapses.")] = 1.0,
     max_requests: Annotated[float, typer.Option(
-        help="Requests per second and client (0: no limit).")] = 1000.0,
+        help="Requests per second and client (0: no limit; a writer streaming states at 1 kHz "
+             "sends 1000).")] = 2000.0,
     report_every: Annotated[float, typer.Option(
         help="Seconds between status lines (achieved rate, latency, clients, faults).")
     ] = 5.0,
@@ -84,8 +91,9 @@ def serve(
         raise ConfigError(f"--{str(exc).split()[0].replace('_', '-')}: {exc}") from None
     try:
         from riskdr_core.tools.serve.server import PlanServer
-    except ImportError as exc:
-        raise ConfigError(f"riskdr serve needs gRPC ({exc}): pip install 'riskdr[serve]'"
+    except Exception as exc:  # grpc missing, or a protobuf runtime the generated code refuses
+        raise ConfigError(f"riskdr serve needs grpcio>=1.85.1 and protobuf>=7.35.1,<8 "
+                          f"({type(exc).__name__}: {exc}); pip install 'riskdr[serve]'"
                           ) from None
     resolved = run_config(config=config, task=task, sampler=sampler, risk=risk,
                           algorithm=algorithm, backend=backend, domains=domains,
@@ -98,7 +106,7 @@ def serve(
     typer.echo(f"riskdr serve: compiling the planner (task {resolved.task.name}, risk "
                f"{cfg.risk.name}, R = {resolved.episode_spec.num_domains}, K = "
                f"{spec.num_samples}, backend {resolved.backend.name})")
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    previous = {sig: signal.signal(sig, _interrupt) for sig in STOP_SIGNALS}
     try:
         server.start()
         typer.echo(f"riskdr serve: listening on {server.address} (riskdr.serve.v1.Planner; "
@@ -112,7 +120,8 @@ def serve(
         pass
     finally:
         server.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     loop = server.loop
     done = f"{loop.replans} replans, {loop.failures} failed" if loop else "before serving"
     typer.echo(f"riskdr serve: stopped ({done})")

@@ -15,6 +15,6 @@ def __getattr__(name: str) -> Any:  # the names of episode.core, imported on fir
     import importlib
 
     core = importlib.import_module("riskdr_core.episode.core")
-    if not name.startswith("_") and hasattr(core, name):
+    if name in core.__all__:
         return getattr(core, name)
     raise AttributeError(f"module 'riskdr_core.episode' has no attribute {name!r}")

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.episode.config import EpisodeConfig
-from riskdr_core.protocols import DomainSampler, SPCState
+from riskdr_core.protocols import DomainSampler, SPCState, Task
 from riskdr_core.spc import domains, spline
 from riskdr_core.spc.planner import Planner, PlannerParams, replan_keys
 
@@ -213,6 +213,13 @@ def step_record(cost: Any, errors: dict[str, Any], qpos: Any, u: Any, best: Any,
                       all_nonfinite=info.all_nonfinite, diverged=diverged)
 
 
+def final_errors(task: Task, final_qpos: Any, nv: int) -> dict[str, jax.Array]:
+    """The task's errors at each seed's end, ``final_qpos (S, nq)`` at rest (zero
+    velocity, as every episode reports them): ``{name: (S,)}``."""
+    q = jnp.asarray(final_qpos, jnp.float32)
+    return dict(jax.vmap(lambda x: task.errors(x, jnp.zeros(nv, q.dtype)))(q))
+
+
 MAX_STATE = 1e10
 """MuJoCo's ``mjMAXVAL``: a position or velocity beyond it counts as diverged (as in C)."""
 
@@ -340,9 +347,8 @@ class JaxEpisode:
     def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
         """All seeds at once (``vmap``); ``keys`` from :func:`seed_keys`. Jittable."""
         records, final_qpos = jax.vmap(self.run_one, in_axes=(0, None))(keys, params)
-        err = jax.vmap(lambda q: self.planner.task.errors(q, jnp.zeros(self.exec_model.nv)))(
-            final_qpos)
-        return EpisodeResult(records, final_qpos, dict(err))
+        return EpisodeResult(records, final_qpos,
+                             final_errors(self.planner.task, final_qpos, self.exec_model.nv))
 
     def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
         """Several cells at once: ``params`` stacked with a leading cell axis ``C`` (e.g. the
@@ -385,3 +391,9 @@ def make_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
     grid = execution_grid(planner, spec)
     return JaxEpisode(planner=planner, sampler=sampler, spec=spec, planner_model=planner_model,
                    exec_model=exec_model, fields=fields, exec_grid=grid)
+
+
+__all__ = ["MAX_STATE", "Carry", "Episode", "EpisodeResult", "EpisodeSpec", "JaxEpisode",
+           "SeedSetup", "StepRecord", "after_plan", "execution_grid", "final_errors",
+           "make_episode", "seed_keys", "seed_setup", "state_diverged", "step_record",
+           "theta_fields"]

@@ -43,6 +43,7 @@ from riskdr_core.episode.core import (
     StepRecord,
     after_plan,
     execution_grid,
+    final_errors,
     seed_setup,
     step_record,
     theta_fields,
@@ -318,9 +319,8 @@ class HostEpisode:
         recs = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)  # (S, N, ...)
         final_qpos = jnp.stack([jnp.asarray(self._qpos_qvel(d)[0], jnp.float32)
                                 for d in data])
-        nv = self.exec_model.nv
-        err = jax.vmap(lambda q: self.planner.task.errors(q, jnp.zeros(nv)))(final_qpos)
-        return EpisodeResult(recs, final_qpos, dict(err))
+        return EpisodeResult(recs, final_qpos,
+                             final_errors(self.planner.task, final_qpos, self.exec_model.nv))
 
     def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
         """Several cells, ``params`` stacked with a leading cell axis ``C``: results

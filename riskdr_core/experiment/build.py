@@ -44,7 +44,12 @@ def load_risk(ref: PluginRef) -> RiskOperator:
 
 
 def load_components(cfg: RunConfig, cache: PluginCache | None = None) -> ResolvedRun:
-    """:func:`~riskdr_core.experiment.resolve.resolve` (its name before 0.3)."""
+    """Deprecated (riskdr 0.3): :func:`~riskdr_core.experiment.resolve.resolve`."""
+    import warnings
+
+    warnings.warn("riskdr_core.experiment.build.load_components is deprecated: use "
+                  "riskdr_core.experiment.resolve.resolve (riskdr 0.3)", DeprecationWarning,
+                  stacklevel=2)
     return resolve(cfg, cache=cache)
 
 

@@ -20,11 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.episode import metrics
-from riskdr_core.episode.core import EpisodeResult, StepRecord
+from riskdr_core.episode.core import EpisodeResult, StepRecord, final_errors
 from riskdr_core.experiment import build
 from riskdr_core.experiment.config import RunConfig
 from riskdr_core.experiment.resolve import ResolvedRun, resolve
@@ -107,8 +106,9 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
             progress(i + 1, n)
     stacked = _stack(records)
     final_qpos = np.asarray(episode.final_qpos(carry))[None]
-    err = episode.planner.task.errors(jnp.asarray(final_qpos[0]), jnp.zeros(1))
-    result = EpisodeResult(stacked, final_qpos, {k: np.asarray(v)[None] for k, v in err.items()})
+    nv = int(np.shape(episode.executed_state(carry)[1])[-1])
+    err = final_errors(episode.planner.task, final_qpos, nv)
+    result = EpisodeResult(stacked, final_qpos, {k: np.asarray(v) for k, v in err.items()})
     return result, np.asarray(times), compile_s, comps.task
 
 

@@ -280,8 +280,8 @@ class Planner:
         """The loop's two JAX stages, as they are (traced inside a caller's ``jit``)."""
         return PlannerStages(propose=self.propose, update=self.update)
 
-    def step(self, state: SPCState, params: PlannerParams, evaluate: Evaluate | Any,
-             *args: Any, stages: PlannerStages | None = None
+    def step(self, state: SPCState, params: PlannerParams, evaluate: Evaluate,
+             keys: jax.Array, *legacy: Any, stages: PlannerStages | None = None
              ) -> tuple[SPCState, PlannerInfo]:
         """One replan: ``iterations`` rounds of propose → ``evaluate`` → update.
 
@@ -306,18 +306,16 @@ class Planner:
         The 0.2 form ``step(state, params, models, qpos, qvel, key)`` (a jittable rollout,
         ``key`` split into the iterations) still works, with a DeprecationWarning.
         """
-        if len(args) == 3:
+        if legacy:  # 0.2: step(state, params, models, qpos, qvel, key)
+            if len(legacy) != 2:
+                raise TypeError("Planner.step(state, params, evaluate, keys, stages=None)")
             warnings.warn("Planner.step(state, params, models, qpos, qvel, key) is "
                           "deprecated: pass planner.evaluator(models, qpos, qvel, params) "
                           "and replan_keys(key, iterations)[1] (riskdr 0.3)",
                           DeprecationWarning, stacklevel=2)
-            models, qpos, qvel_key = evaluate, args[0], args[1:]
-            evaluate = self.evaluator(models, qpos, qvel_key[0], params)
-            keys = iteration_keys(qvel_key[1], self.spec.iterations)
-        elif len(args) == 1:
-            keys = args[0]
-        else:
-            raise TypeError("Planner.step(state, params, evaluate, keys, stages=None)")
+            models, qpos, (qvel, key) = evaluate, keys, legacy
+            evaluate = self.evaluator(models, qpos, qvel, params)
+            keys = iteration_keys(key, self.spec.iterations)
         stages = stages or self.stages()
         nonfinite, all_bad, info = 0, False, None
         for i in range(self.spec.iterations):

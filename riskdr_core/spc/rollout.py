@@ -154,12 +154,12 @@ class HostStepper(Protocol):
     def nthread(self) -> int: ...
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class Rollout:
     """A backend's rollout for one planner model and one set of randomized fields.
 
     Everything the core reads of a rollout is a field here; what a backend may leave out
-    has a default.
+    has a default. Every field is passed by keyword.
 
     Attributes:
       model: the backend's nominal model (an ``mjx.Model`` for MJX and Warp, whose episode
@@ -202,7 +202,18 @@ class Rollout:
     def host(cls, model: Any, prepare: PrepareFn, stepper: HostStepper, **fields: Any
              ) -> Rollout:
         """The rollout of a host backend whose physics is ``stepper``: ``run`` is the
-        stepper, and ``run_many``, ``physics``, ``close`` and ``threads`` are its own."""
+        stepper, and ``run_many``, ``physics``, ``close`` and ``threads`` are its own.
+
+        Raises:
+          PluginLoadError: ``stepper`` lacks a member of :class:`HostStepper`.
+        """
+        if not isinstance(stepper, HostStepper):
+            from riskdr_core.errors import PluginLoadError
+
+            need = ("__call__", "run_many", "physics", "close", "nthread")
+            missing = [m for m in need if m not in dir(stepper)]
+            raise PluginLoadError(f"host stepper {type(stepper).__name__} lacks "
+                                  f"{', '.join(missing)} (riskdr_core.HostStepper)")
         return cls(model=model, prepare=prepare, run=stepper, jittable=False,
                    run_many=stepper.run_many, physics=stepper.physics, close=stepper.close,
                    threads=stepper.nthread, **fields)

@@ -36,7 +36,7 @@ TAPE_AXIS = "tapes"
 
 CONTROLS_ARG = 3
 """Position of ``controls (K, H, nu)`` in ``Rollout.run(models, qpos, qvel, controls, ...)``
-and in its ``physics`` attribute."""
+and in its ``physics``."""
 
 
 def local_devices(devices: int | None = None) -> list[Any]:

@@ -1,11 +1,10 @@
 """Studies: a grid of run configs × S seeds, resumable, into one results directory.
 
 ``run_study(config, out_dir)`` expands the grid (:mod:`riskdr_core.experiment.grid`), sorts
-the cells
-into *compile groups* (cells that share one compiled episode,
+the cells into *compile groups* (cells that share one compiled episode,
 :func:`riskdr_core.experiment.build.static_key`: same static sizes, any risk operator via
-the planner's
-risk bank, any float options of the algorithm / task), compiles one episode per group and
+the planner's risk bank, any float options of the algorithm / task), compiles one episode
+per group and
 runs each cell's seeds in one ``vmap``-ed call, cell after cell. Each finished cell is
 committed at once, atomically::
 

@@ -2,8 +2,7 @@
 
 A *compile group* (:class:`Group`) is the set of cells of a study that share one compiled
 episode: same :func:`riskdr_core.experiment.build.static_key` (static sizes and static plugin
-options),
-with every risk operator of the group in one risk bank and every float option as traced
+options), with every risk operator of the group in one risk bank and every float option as traced
 params. :class:`GroupRunner` builds the group's episode once and runs its cells' seeds:
 all ``S`` seeds of a cell in one ``vmap``-ed call, or ``study.seed_batch`` seeds per call
 (*seed batches*), and with ``study.cells_per_call > 1`` several cells per call.

@@ -111,9 +111,10 @@ def workload(backend: str, samples: int, domains: int, horizon: float, knots: in
     ``task`` is a registered task name; its default sampler draws the domains;
     ``shard_rollouts`` splits the tapes over the first ``devices`` local devices.
     """
+    from riskdr_core.episode.core import seed_setup, theta_fields
     from riskdr_core.experiment import build
     from riskdr_core.experiment.config import validate_run
-    from riskdr_core.spc import domains as dom
+    from riskdr_core.experiment.resolve import resolve
 
     cfg = validate_run({
         "task": {"name": task},
@@ -123,18 +124,13 @@ def workload(backend: str, samples: int, domains: int, horizon: float, knots: in
                     "interpolation": "zero", "iterations": iterations,
                     "shard_rollouts": shard_rollouts},
         "episode": {"domains": domains}, "seed": 1})
-    comps = build.load_components(cfg)
-    planner, mj_model = build.build_planner(cfg, (build.load_risk(cfg.risk),), comps,
-                                            devices)
-    # seed 1's initial state and domains (the seed tree of riskdr_core.episode.core)
-    k_init, _, k_dom, k_plan = jax.random.split(jax.random.PRNGKey(1), 4)
-    qpos, qvel = comps.task.initial_state(k_init)
-    fields = tuple(sorted(jax.eval_shape(lambda k: comps.sampler.sample(k, mj_model, 1),
-                                         k_init)))
-    if domains == 0:
-        theta = dom.nominal_theta(mj_model, fields)
-    else:
-        theta = dict(comps.sampler.sample(k_dom, mj_model, domains))
+    comps = resolve(cfg)
+    planner, mj_model = build.build_planner(cfg, comps.risks, comps, devices)
+    # seed 1's initial state, domains and plan key: the episodes' seed tree
+    fields = theta_fields(comps.sampler, mj_model)
+    setup = seed_setup(planner, comps.sampler, comps.episode_spec, mj_model, fields,
+                       jax.random.PRNGKey(1))
+    qpos, qvel, theta, k_plan = setup.qpos0, setup.qvel0, setup.theta_domains, setup.plan_key
     params = planner.default_params()
     return {"cfg": cfg, "planner": planner, "mj_model": mj_model, "qpos": qpos,
             "qvel": qvel, "theta": theta, "params": params, "key": k_plan}

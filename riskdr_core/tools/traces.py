@@ -24,9 +24,10 @@ from typing import Any
 import jax
 import numpy as np
 
+from riskdr_core.episode.host import host_stages
 from riskdr_core.errors import ConfigError
 from riskdr_core.spc.domains import apply_theta
-from riskdr_core.spc.planner import Evaluate, PlannerStages, replan_keys
+from riskdr_core.spc.planner import Evaluate
 
 
 @dataclass
@@ -134,9 +135,7 @@ class Tracer:
                                    if sites is None else sites)
         self.site_names = site_names(self.mj_model, self.sites)
         self._data = mujoco.MjData(self.mj_model)
-        iters = planner.spec.iterations
-        self._keys = jax.jit(lambda k: replan_keys(k, iters)[1])
-        self._stages = PlannerStages(jax.jit(planner.propose), jax.jit(planner.update))
+        self._jitted = host_stages(planner)  # the host loop's jitted stages and keys
         run = planner.rollout.run
         self._run = jax.jit(run) if planner.rollout.jittable else run
         self._cache: dict[int, tuple[Any, Any, list[Any]]] = {}
@@ -161,8 +160,8 @@ class Tracer:
         else:
             q, v = qpos, qvel
         record = Recorder(lambda c: self._run(backend_models, q, v, c, params.task))
-        _, info = planner.step(carry.state, params, record, self._keys(carry.key),
-                               stages=self._stages)
+        _, keys = self._jitted["keys"](carry.key)
+        _, info = planner.step(carry.state, params, record, keys, stages=self._jitted["one"])
         u = np.asarray(record.controls, np.float64)  # (K, H, nu), the last iteration's
         K, H, _ = u.shape
         R = len(mjmodels)

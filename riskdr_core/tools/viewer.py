@@ -352,7 +352,8 @@ def replay(run_dir: str | Path) -> Recording:
     import jax
 
     from riskdr_core.experiment import build
-    comps = build.load_components(cfg)
+    from riskdr_core.experiment.resolve import resolve
+    comps = resolve(cfg)
     # the seed's true model (θ*), as the episode drew it
     setup = build.build_episode(cfg, comps=comps).setup(jax.random.PRNGKey(cfg.seed))
     scene = true_scene(cfg, setup)

@@ -25,7 +25,7 @@ from riskdr_mjcf.cost import Term, compile_term
 from riskdr_mjcf.errors import error_specs, make_errors, make_failed
 from riskdr_mjcf.initial import InitialStates
 from riskdr_mjcf.kinematics import Kinematics
-from riskdr_mjcf.model import ModelFile, Names, fail, load_model
+from riskdr_mjcf.model import Names, fail, load_model
 
 Array = jax.Array
 
@@ -87,23 +87,28 @@ def make_costs(kin: Kinematics, terms: tuple[Term, ...]):
     return running_cost, terminal_cost
 
 
-def build(config: MjcfConfig) -> tuple[Task, ModelFile]:
-    """The task of a validated config, and its compiled model file."""
+def build(config: MjcfConfig) -> Task:
+    """The task of a validated config."""
     mf = load_model(model_path(config), pin=config.model_sha256)
     model = mf.model
     names = Names(model, str(mf.path))
     _check_controls(model, names)
     terms = tuple(compile_term(t, i, names) for i, t in enumerate(config.terms))
+    labels = [t.name for t in terms]
+    twice = sorted({n for n in labels if labels.count(n) > 1})
+    if twice:
+        raise fail(f"cost: two terms are named {twice[0]!r} (an unnamed term is named "
+                   "<kind><index>): rename one")
     kin = Kinematics(model)
     running_cost, terminal_cost = make_costs(kin, terms)
     specs = error_specs(terms)
     starts = InitialStates(model, names, config.initial)
     starts.check()
-    dtype_params = {"terminal_weight": config.terminal_weight,
-                    "terms": {t.name: t.params() for t in terms}}
+    params = {"terminal_weight": config.terminal_weight,
+              "terms": {t.name: t.params() for t in terms}}
     goals = ", ".join(f"{s.name} < {s.goal:g}" + (f" {s.unit}" if s.unit else "")
                       for s in specs if s.goal is not None)
-    task = Task(
+    return Task(
         name="mjcf",
         make_model=mf.make_model,
         running_cost=running_cost,
@@ -113,20 +118,19 @@ def build(config: MjcfConfig) -> tuple[Task, ModelFile]:
         error_specs=specs,
         goal_reached=rd.goal_region(*specs),
         failed=make_failed(config.failure),
-        params=rd.as_params(dtype_params),
+        params=rd.as_params(params),
         default_sampler="mjcf",
         summary=(f"MJCF task {mf.path.name} (sha256 {mf.sha256[:12]}): {len(terms)} cost "
                  f"terms; goal {goals}"),
         render_camera=_camera(config, names),
         trace_sites=_trace(config, names),
     )
-    return task, mf
 
 
 @plugin(MjcfConfig, summary="A task from a MuJoCo model file (MJCF) and a declarative cost")
 def mjcf(config: MjcfConfig) -> Task:
     """A task from a MuJoCo model file (MJCF) and a declarative cost."""
-    return build(config)[0]
+    return build(config)
 
 
 __all__ = ["build", "make_costs", "mjcf"]

@@ -67,7 +67,7 @@ class ServeLimits:
 
     deadline: float = 0.1
     lease: float = 1.0
-    max_requests: float = 1000.0
+    max_requests: float = 2000.0
 
     def __post_init__(self) -> None:
         for name in ("deadline", "lease"):
@@ -107,7 +107,7 @@ class PlanRecord:
 @dataclass(frozen=True)
 class Reply:
     """What a reply carries: the latest plan (None: none yet), its age and stale flag,
-    the achieved replan rate."""
+    the achieved replan rate (Hz, over the last 5 s)."""
 
     plan: PlanRecord | None
     age: float
@@ -162,7 +162,6 @@ class PlanBoard:
         self._state: StateSample | None = None
         self._plan: PlanRecord | None = None
         self._finished: deque[float] = deque(maxlen=4096)
-        self._first_finish: float | None = None
         self._latencies: deque[float] = deque(maxlen=512)
         self._ages: deque[tuple[float, float]] = deque(maxlen=4096)
         self._buckets: dict[str, list[float]] = {}  # client -> [tokens, last, flooding]
@@ -296,8 +295,6 @@ class PlanBoard:
                                     float(latency), now, int(nonfinite))
             self._finished.append(now)
             self._latencies.append(float(latency))
-            if self._first_finish is None:
-                self._first_finish = now
             return self._plan
 
     # ------------------------------------------------------------------ faults, statistics
@@ -319,12 +316,14 @@ class PlanBoard:
         more = f" ({suppressed} more faults were not logged)" if suppressed else ""
         self.log(f"fault: client {client!r} {rpc}: {fault.code}: {fault.message}{more}")
 
-    def _rate(self, now: float, window: float = 2.0) -> float:
-        if self._first_finish is None:
+    def _rate(self, now: float, window: float = 5.0) -> float:
+        """Replans per second: the intervals between the plans finished in the last
+        ``window`` seconds over the time from the first of them to ``now`` (0 below two
+        plans; it decays while no plan comes)."""
+        recent = [t for t in self._finished if t > now - window]
+        if len(recent) < 2 or now <= recent[0]:
             return 0.0
-        recent = sum(1 for t in self._finished if t > now - window)
-        span = min(window, now - self._first_finish)
-        return recent / span if span > 0 else 0.0
+        return (len(recent) - 1) / (now - recent[0])
 
     def stats(self, window: float = 5.0) -> dict[str, Any]:
         """Achieved replan rate (Hz), replan latency and reply age percentiles (seconds)

@@ -12,6 +12,7 @@ and answers at once: no handler waits for a replan.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent import futures
@@ -29,6 +30,16 @@ PROTO = Path(__file__).with_name("planner.proto")
 """The service definition shipped in the package (``riskdr serve --print-proto``)."""
 
 SERVICE = pb.DESCRIPTOR.services_by_name["Planner"].full_name  # "riskdr.serve.v1.Planner"
+
+SERVER_OPTIONS = (
+    ("grpc.so_reuseport", 0),  # a second server on a taken port fails instead of sharing it
+    ("grpc.keepalive_time_ms", 10_000),  # ping idle clients: a vanished one is dropped
+    ("grpc.keepalive_timeout_ms", 5_000),
+)
+
+MAX_STREAMS = 2
+"""``StreamState`` calls open at once (the writer's, and one for a writer that reconnects);
+each holds a worker thread, so more are refused (``RESOURCE_EXHAUSTED``)."""
 
 
 class _Undecodable:
@@ -70,14 +81,16 @@ class PlannerService:
     def __init__(self, board: PlanBoard, info: Any) -> None:
         self.board, self.info = board, info
         self.stopping = False  # set while the server shuts down: open streams end then
+        self._streams = 0
+        self._streams_lock = threading.Lock()
 
     # ------------------------------------------------------------------ helpers
     def _client(self, request: Any, context: grpc.ServicerContext) -> str:
         cid = "" if isinstance(request, _Undecodable) else request.client_id
         return cid or context.peer()
 
-    def _refuse(self, client: str, rpc: str, fault: RequestError, context: grpc.ServicerContext,
-                logged: bool = True) -> None:
+    def _refuse(self, client: str, rpc: str, fault: RequestError,
+                context: grpc.ServicerContext, logged: bool = True) -> None:
         if logged:
             self.board.fault(client, rpc, fault)
         context.abort(_code(fault.code), fault.message)  # raises
@@ -89,8 +102,8 @@ class PlannerService:
         except RequestError as fault:  # admit logged it (once per flood)
             self._refuse(client, rpc, fault, context, logged=False)
         if isinstance(request, _Undecodable):
-            self._refuse(client, rpc, RequestError("INVALID_ARGUMENT", "undecodable message "
-                                                                f"({request.error})"), context)
+            fault = RequestError("INVALID_ARGUMENT", f"undecodable message ({request.error})")
+            self._refuse(client, rpc, fault, context)
         return client
 
     def plan_message(self, reply: Reply, accepted: bool = False) -> Any:
@@ -137,6 +150,14 @@ class PlannerService:
                     context: grpc.ServicerContext) -> Iterator[Any]:
         client: str | None = None
         ended, gone = "ended its stream", False
+        with self._streams_lock:
+            full = self._streams >= MAX_STREAMS
+            if not full:
+                self._streams += 1
+        if full:
+            self._refuse(context.peer(), "StreamState", RequestError(
+                "RESOURCE_EXHAUSTED", f"{MAX_STREAMS} state streams are open already: close "
+                                      "one, or send states with SetState"), context)
         try:
             try:
                 for request in requests:
@@ -159,6 +180,8 @@ class PlannerService:
                     self.board.fault(client or context.peer(), "StreamState",
                                      RequestError("CANCELLED", "disconnected mid-stream"))
         finally:
+            with self._streams_lock:
+                self._streams -= 1
             if client is not None:
                 self.board.release(client, ended)
 
@@ -228,13 +251,12 @@ class PlanServer:
 
     def start(self) -> PlanServer:
         planner = self.planner = self.planner or ServedPlanner(self.run)
-        self.compile_s = planner.warm_up()
         self.board = PlanBoard(planner.nq, planner.nv, self.limits, log=self.log)
         service = self.service = PlannerService(self.board,
                                                 info_message(planner, self.limits, self.period))
         server = grpc.server(futures.ThreadPoolExecutor(max_workers=self.workers,
                                                         thread_name_prefix="riskdr-rpc"),
-                             maximum_concurrent_rpcs=4 * self.workers)
+                             maximum_concurrent_rpcs=4 * self.workers, options=SERVER_OPTIONS)
         server.add_generic_rpc_handlers((service.handler(),))
         try:
             bound = server.add_insecure_port(f"{self.host}:{self.port}")
@@ -247,10 +269,16 @@ class PlanServer:
 
             raise ConfigError(f"cannot listen on {self.host}:{self.port}{why}: the port is "
                               "taken or the address is not local (--port 0 picks a free port)")
-        self.port = bound
-        self.loop = ReplanLoop(planner, self.board, self.period, log=self.log).start()
-        server.start()
-        self._server = server
+        try:  # the port is ours: compile, then serve
+            self.compile_s = planner.warm_up()
+            self.loop = ReplanLoop(planner, self.board, self.period, log=self.log).start()
+            server.start()
+        except BaseException:
+            server.stop(0)
+            if self.loop is not None:
+                self.loop.stop()
+            raise
+        self.port, self._server = bound, server
         return self
 
     def stop(self, grace: float = 0.5) -> None:
@@ -274,6 +302,8 @@ class PlanServer:
         faults = sum(s["faults"].values())
         writer = repr(s["writer"]) if s["writer"] else "none"
         wait = "" if s["states"] else " (waiting for a first state)"
+        if not self.loop.running:  # it ended on an error outside a replan: say so
+            wait += " (THE REPLAN LOOP HAS STOPPED)"
         return (f"rate {s['rate']:.1f} Hz (target {1 / self.period:.0f}){wait} | replan "
                 f"{ms(s['latency'])} ms p50/p95 | age {ms(s['age'])} ms | plans {s['plans']} "
                 f"| writer {writer} | readers {s['readers']} | faults {faults} | overruns "
