@@ -101,10 +101,18 @@ def _done(runs, name: str) -> tuple[Path, str]:
     return out, proc.stdout
 
 
+# examples that other test files run: the mjcf task's (tests/test_mjcf*.py) and the
+# serve plant (tests/test_serve.py)
+ELSEWHERE = {"mjcf_pivot": "test_mjcf_pivot.py", "mjcf_ledge": "test_mjcf_conformance.py",
+             "serve_plant.py": "test_serve.py"}
+
+
 def test_every_example_is_exercised():
     have = {p.name for p in EXAMPLES.iterdir() if not p.name.startswith((".", "__"))}
     assert have == {*PACKAGES, "mean_cvar_study.toml", "spc_comparison_study.toml",
-                    "library_usage.py", "paper_claims.py"}
+                    "library_usage.py", "paper_claims.py", *ELSEWHERE}
+    for name, test in ELSEWHERE.items():
+        assert name in (Path(__file__).parent / test).read_text(), (name, test)
 
 
 def test_paper_claims_on_a_tiny_paper_grid(runs):

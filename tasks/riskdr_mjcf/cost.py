@@ -79,10 +79,6 @@ class Term:
     unit: str
     what: str
 
-    @property
-    def uses_ctrl(self) -> bool:
-        return self.spec.kind == "effort"
-
     def params(self) -> dict[str, Array]:
         """The term's traced params: weight, target, δ."""
         dtype = jnp.result_type(float)
