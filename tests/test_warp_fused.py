@@ -25,7 +25,11 @@ import jax
 
 from riskdr_core import names
 
-TASKS = names("tasks")
+# Every task with a model of its own. The `mjcf` task's model is the user's file: its
+# bundled default (a two-link arm reaching a point: no contacts, two sites, so the fused
+# solver and position stages have nothing to do or are off by design) is checked against
+# MuJoCo Warp in tests/test_mjcf_conformance.py, with the example models.
+TASKS = [t for t in names("tasks") if t != "mjcf"]
 W, STEPS = 4, 24
 
 
