@@ -20,7 +20,7 @@ import json
 import re
 import tomllib
 import typing
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -316,3 +316,16 @@ def format_errors(exc: ValidationError, where: str = "config",
         else:
             parts.append(f"{loc}={err.get('input')!r}: {err['msg']}")
     return f"invalid {where}: " + "; ".join(parts)
+
+
+def check_spec(spec: Any, model: type[BaseModel], keys: Mapping[str, str], where: str) -> None:
+    """Check a static spec made by hand against the pydantic ``model`` of its config table
+    (the one set of rules): ``keys`` maps each spec attribute to its config key.
+
+    Raises:
+      ValueError: one line naming the field (by its config key) and the rule.
+    """
+    try:
+        model.model_validate({k: getattr(spec, a) for a, k in keys.items()}, strict=False)
+    except ValidationError as exc:
+        raise ValueError(format_errors(exc, where, model)) from None

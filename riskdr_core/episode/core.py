@@ -53,6 +53,9 @@ from riskdr_core.spc import domains, spline
 from riskdr_core.spc.planner import Planner, PlannerParams, replan_keys
 
 _EPISODE = EpisodeConfig()  # the defaults of EpisodeSpec are EpisodeConfig's
+_EPISODE_KEYS = {"seconds": "seconds", "exec_dt": "exec_dt",
+                 "replan_period": "replan_period", "num_domains": "domains"}
+"""EpisodeSpec's attributes -> their ``[episode]`` keys."""
 
 
 @dataclass(frozen=True)
@@ -77,8 +80,7 @@ class EpisodeSpec:
     @classmethod
     def from_config(cls, config: EpisodeConfig) -> EpisodeSpec:
         """The spec of a (validated) ``[episode]`` table."""
-        return cls(seconds=config.seconds, exec_dt=config.exec_dt,
-                   replan_period=config.replan_period, num_domains=config.domains)
+        return cls(**{a: getattr(config, k) for a, k in _EPISODE_KEYS.items()})
 
     @property
     def num_replans(self) -> int:
@@ -95,16 +97,9 @@ class EpisodeSpec:
         Raises:
           ValueError: one line naming the field (by its ``[episode]`` key) and the rule.
         """
-        from pydantic import ValidationError
+        from riskdr_core.validation import check_spec
 
-        from riskdr_core.validation import format_errors
-
-        try:
-            EpisodeConfig.model_validate(
-                {"domains": self.num_domains, "seconds": self.seconds,
-                 "exec_dt": self.exec_dt, "replan_period": self.replan_period}, strict=False)
-        except ValidationError as exc:
-            raise ValueError(format_errors(exc, "episode spec", EpisodeConfig)) from None
+        check_spec(self, EpisodeConfig, _EPISODE_KEYS, "episode spec")
 
 
 class SeedSetup(NamedTuple):

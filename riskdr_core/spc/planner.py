@@ -41,6 +41,10 @@ RiskMode = Literal["total", "per_step"]
 
 
 _PLANNER = PlannerConfig()  # the defaults of PlannerSpec are PlannerConfig's
+_PLANNER_KEYS = {"num_samples": "samples", "horizon": "horizon", "dt": "dt",
+                 "num_knots": "knots", "interpolation": "interpolation",
+                 "iterations": "iterations", "risk_mode": "risk_mode"}
+"""PlannerSpec's attributes -> their ``[planner]`` keys."""
 
 
 @dataclass(frozen=True)
@@ -72,9 +76,7 @@ class PlannerSpec:
     @classmethod
     def from_config(cls, config: PlannerConfig) -> PlannerSpec:
         """The spec of a (validated) ``[planner]`` table."""
-        return cls(num_samples=config.samples, horizon=config.horizon, dt=config.dt,
-                   num_knots=config.knots, interpolation=config.interpolation,
-                   iterations=config.iterations, risk_mode=config.risk_mode)
+        return cls(**{a: getattr(config, k) for a, k in _PLANNER_KEYS.items()})
 
     @property
     def num_steps(self) -> int:
@@ -87,17 +89,9 @@ class PlannerSpec:
         Raises:
           ValueError: one line naming the field (by its ``[planner]`` key) and the rule.
         """
-        from pydantic import ValidationError
+        from riskdr_core.validation import check_spec
 
-        from riskdr_core.validation import format_errors
-
-        try:
-            PlannerConfig.model_validate(
-                {"samples": self.num_samples, "horizon": self.horizon, "dt": self.dt,
-                 "knots": self.num_knots, "interpolation": self.interpolation,
-                 "iterations": self.iterations, "risk_mode": self.risk_mode}, strict=False)
-        except ValidationError as exc:
-            raise ValueError(format_errors(exc, "planner spec", PlannerConfig)) from None
+        check_spec(self, PlannerConfig, _PLANNER_KEYS, "planner spec")
 
 
 class PlannerParams(NamedTuple):
