@@ -125,6 +125,9 @@ def fmt_type(annotation: Any, links: dict[type, str]) -> str:
         text = " \\| ".join(kinds)
         return f"list of ({text})" if len(kinds) > 1 or "\\|" in text else f"list of {text}"
     if origin is dict:
+        entry = args[1] if len(args) == 2 else None
+        if isinstance(entry, type) and issubclass(entry, BaseModel):
+            return f"table of {fmt_type(entry, links)}"  # named entries: [x.<name>]
         return "table"
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         target = links.get(annotation)
@@ -372,9 +375,10 @@ def builtin_plugins(group: str) -> list[tuple[Any, Any]]:
 def configuration_md() -> str:
     """The configuration reference page."""
     from riskdr_core.experiment import config as C  # noqa: N812
-    from riskdr_core.experiment import grid
-    run_models = [C.RunConfig, C.PlannerConfig, C.EpisodeConfig, C.PluginRef]
-    links = {m: f"#{_anchor(m)}" for m in (*run_models, grid.StudySpec)}
+    from riskdr_core.experiment import frontier, grid
+    from riskdr_core.spc.mismatch import Mismatch
+    run_models = [C.RunConfig, C.PlannerConfig, C.EpisodeConfig, C.PluginRef, Mismatch]
+    links = {m: f"#{_anchor(m)}" for m in (*run_models, grid.StudySpec, frontier.BudgetSpec)}
     lines = [GENERATED_NOTE, "# Configuration reference", "",
              "A run file (TOML, YAML or JSON) holds the fields of [`RunConfig`](#runconfig); a "
              "study file adds a [`[study]`](#studyspec) table. Unknown keys and out-of-range "
@@ -405,7 +409,8 @@ def configuration_md() -> str:
               '# risk = ["mean", "cvar:alpha=0.2,tail=lower"]', "```", "",
               f"## `{grid.StudySpec.__name__}`", "", _doc(grid.StudySpec), "",
               *field_table(grid.StudySpec, links), "",
-              "Grid rules: " + _cell(_grid_rules(grid.__doc__ or "")), ""]
+              "Grid rules: " + _cell(_grid_rules(grid.__doc__ or "")), "",
+              *_sweep_axes_md(links)]
 
     lines += ["## Plugin configs", "",
               "Each built-in plugin's options: the `config` table of its plugin table. Float "
@@ -447,6 +452,47 @@ def configuration_md() -> str:
         for m in nested:
             lines += [f"#### `{m.__name__}`", "", _doc(m), "", *field_table(m, links), ""]
     return "\n".join(lines).replace("\n\n\n", "\n\n")
+
+
+def _sweep_axes_md(links: dict[type, str]) -> list[str]:
+    """The study axes beyond plain fields: the true model's parameters (``[mismatch]``) and
+    compute budgets (``[study.budget]``)."""
+    from riskdr_core.experiment import frontier
+
+    return [
+        "### Sweeping the true model: `[mismatch]`", "",
+        "Each seed's true model is drawn as the planner's domains are (from a key of its own, "
+        "so it is never one of them); each [`Mismatch`](#mismatch) table then scales or sets "
+        "one model field of that draw, so the true model can leave the randomization the "
+        "planner plans with, which stays unchanged. Name the table, set it to no change in "
+        "the base (`value = 1.0` with `mode = \"scale\"`) and sweep its `value`:", "",
+        "```toml", "[mismatch.friction]", 'field = "geom_friction"',
+        'rows = ["floor", "stem", "bar", "pusher"]   # indices or names; default: all',
+        "cols = [0]                                   # sliding friction", 'mode = "scale"',
+        "value = 1.0", "", "[mismatch.mass]", 'field = "body_mass"', "value = 1.0",
+        'also_scale = [{ field = "body_inertia" }]', "", "[study.grid]",
+        '"mismatch.friction.value" = [0.25, 0.5, 1.0, 2.0, 3.0]',
+        '"risk.name" = ["mean", "max", "min"]', "```", "",
+        "An axis `mismatch.<name>.value` draws `robustness_<name>.png`. An axis naming a "
+        "table the base lacks, a scale that is not > 0 or a field, row or col the model "
+        "lacks stops the study before it runs, naming the key. Each distinct mismatch "
+        "compiles its own episode.", "",
+        "### Compute budgets: `[study.budget]`", "",
+        "A [`BudgetSpec`](#budgetspec) spends a fixed number of rollouts per replan, `K·R`, "
+        "on sampled tapes or on domains. It adds the axes `planner.samples` and "
+        "`episode.domains` and runs only these pairs: for each `rollouts` value P, "
+        "`(K, P / K)` for each K of `samples`, and `(K, 0)` (the nominal planner) for each K "
+        "when `nominal`. Other grid axes multiply them. Each K must divide every `rollouts` "
+        "value, and no grid axis may set `planner.samples` or `episode.domains` too.", "",
+        "```toml", "[study.budget]", "rollouts = [2048, 8192]",
+        "samples = [32, 64, 128, 256, 512, 1024, 2048]", "nominal = true", "",
+        "[study.grid]", '"risk.name" = ["mean", "max", "min"]', "```", "",
+        "A study with `planner.samples` and `episode.domains` values that share a product "
+        "`K·R` draws `budget_frontier.png`; one whose risk axis sweeps an operator's numeric "
+        "option (`cvar:alpha=...` per `tail`, `entropic:gamma=...`) draws "
+        "`risk_spectrum.png` ([the study page](../study.md)).", "",
+        f"## `{frontier.BudgetSpec.__name__}`", "", _doc(frontier.BudgetSpec), "",
+        *field_table(frontier.BudgetSpec, links), ""]
 
 
 def _drop_none(v: Any) -> Any:

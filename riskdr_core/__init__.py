@@ -12,8 +12,8 @@ contract (:class:`Rollout`, :func:`costs_from_states`, :func:`full_state`), rand
 domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
 (:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`), episodes
 (:func:`build_episode`), helpers for task authors (:func:`package_model`,
-:func:`check_joints`, :func:`control_limits`, :func:`config_params`, :func:`wrap_angle`,
-:func:`goal_region`, :func:`rules_sampler`; the rules engine :class:`Rule`,
+:func:`check_joints`, :func:`control_limits`, :func:`config_params`, :func:`path_field`,
+:func:`wrap_angle`, :func:`goal_region`, :func:`rules_sampler`; the rules engine :class:`Rule`,
 :class:`Coupled`, :func:`sample_rules`) and the study statistics
 (:func:`bootstrap_ci`, :func:`paired_difference`). Plugins import nothing else of ``riskdr_core``.
 """
@@ -21,7 +21,15 @@ domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
 from importlib.metadata import PackageNotFoundError, version
 
 from riskdr_core.errors import ConfigError, PluginLoadError, PluginNotFoundError, RiskdrError
-from riskdr_core.plugin import EmptyConfig, Plugin, PluginConfig, config_params, plugin
+from riskdr_core.observers import Observer
+from riskdr_core.plugin import (
+    EmptyConfig,
+    Plugin,
+    PluginConfig,
+    config_params,
+    path_field,
+    plugin,
+)
 from riskdr_core.protocols import (
     Backend,
     DomainSampler,
@@ -126,6 +134,7 @@ __all__ = [
     "Episode",
     "ErrorSpec",
     "Executor",
+    "Observer",
     "HostStepper",
     "PRNGKey",
     "Params",
@@ -175,6 +184,7 @@ __all__ = [
     "over_worlds",
     "package_model",
     "paired_difference",
+    "path_field",
     "plugin",
     "ranks",
     "rules_sampler",

@@ -18,6 +18,10 @@ class PluginLoadError(RiskdrError):
     """A plugin that fails to import, breaks its protocol, or is registered twice."""
 
 
+class PluginRunError(RiskdrError):
+    """A plugin whose own code failed while a run called it (names the plugin and its line)."""
+
+
 class ConfigError(RiskdrError, ValueError):
     """Invalid configuration: names the field, the value and what is allowed."""
 

@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import math
 import numbers
+import typing
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
 import jax.numpy as jnp
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from riskdr_core.errors import ConfigError
 from riskdr_core.protocols import Params
@@ -34,6 +35,43 @@ class PluginConfig(BaseModel):
     """Base class of plugin configs: unknown keys are errors and floats must be finite."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+PATH_KEY = "path"
+"""The ``json_schema_extra`` key that marks a config field as a file path
+(:func:`path_field`)."""
+
+
+def path_field(default: Any = None, *, description: str = "", **kwargs: Any) -> Any:
+    """A pydantic ``Field`` holding a file path (a string, or a list of strings).
+
+    A relative path in a run or study file is resolved against that file's folder, one
+    given on the command line (``--set task.config.model=arm.xml``) against the current
+    directory, before the plugin's config is validated; the results record the absolute
+    path. Same as ``Field(default, json_schema_extra={"path": True})``::
+
+        class Config(PluginConfig):
+            model: str = path_field("arm.xml", description="the MJCF file")
+    """
+    return Field(default, description=description, json_schema_extra={PATH_KEY: True},
+                 **kwargs)
+
+
+def path_fields(model: type[BaseModel]) -> dict[str, type[BaseModel] | None]:
+    """The path fields of a config model (:func:`path_field`), and the fields that hold a
+    nested config model (field name -> that model) whose own path fields count too
+    (field name -> None for a path field itself)."""
+    out: dict[str, type[BaseModel] | None] = {}
+    for name, info in model.model_fields.items():
+        extra = info.json_schema_extra
+        if isinstance(extra, dict) and extra.get(PATH_KEY) is True:
+            out[name] = None
+            continue
+        args = [a for a in (*typing.get_args(info.annotation), info.annotation)
+                if isinstance(a, type) and issubclass(a, BaseModel)]
+        if args and args[0] is not model and path_fields(args[0]):
+            out[name] = args[0]
+    return out
 
 
 class EmptyConfig(PluginConfig):

@@ -102,7 +102,7 @@ def _probe(group: str, obj: Any, check: Any, funcs: Any) -> str:
         return _CACHE[key]
     try:
         problem = check(obj)
-    except Exception as exc:  # the plugin's own code failed on the probe input
+    except (Exception, SystemExit) as exc:  # the plugin's own code failed on the probe input
         problem = f"probe raised {type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
     if key is not None:
         _CACHE[key] = problem

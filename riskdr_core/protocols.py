@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
+from riskdr_core.observers import Observer
 from riskdr_core.task_errors import ErrorSpec, check_errors, declared_specs, inferred_specs
 
 if TYPE_CHECKING:  # the record of riskdr_core.spc.rollout, for annotations only
@@ -243,12 +244,22 @@ class DomainSampler:
     ``(num, *field.shape)``. Only randomized fields appear in ``theta``; see
     :func:`riskdr_core.spc.domains.batch_model` for turning it into a batched model with
     ``in_axes``. The same ``theta`` applies to any timestep of the same model.
+
+    ``sample_true(key, model, 1)``, if given, draws each seed's true model θ* (the model
+    the episode executes on) from rules of its own; None (the default): θ* is one draw of
+    ``sample``. Either way it uses a key of its own (``riskdr_core.episode.core.seed_setup``),
+    apart from the planner's ``R`` domains.
     """
 
     name: str
     sample: SampleFn
     summary: str = ""
     describe: Callable[[], str] | None = None
+    sample_true: SampleFn | None = None
+
+    def draw_true(self, key: PRNGKey, model: Any, num: int = 1) -> Mapping[str, Array]:
+        """``num`` true models θ* (``sample_true``, else ``sample``): ``{field: (num, ...)}``."""
+        return (self.sample_true or self.sample)(key, model, num)
 
 
 # ------------------------------------------------------------------------------- tasks
@@ -274,6 +285,11 @@ class Task:
       the goal before. None (the default): the task has no failure test.
     * ``trace_sites``: names of bodies or sites whose paths ``riskdr view`` draws for every
       sampled tape in every domain; empty (the default) means every body but the world.
+    * ``provenance``: what the task was built from that its config names but does not hold,
+      as JSON values (the ``mjcf`` task: ``{"model": path, "model_sha256": hex}``). A study
+      records it per cell in ``study.json`` and refuses to resume cells whose task's
+      provenance changed; ``riskdr run`` writes it into ``config.json``; the report shows
+      it. Empty (the default): nothing to record.
 
     Costs read positions/velocities only, so every simulation backend can evaluate them.
 
@@ -297,6 +313,7 @@ class Task:
     trace_sites: tuple[str, ...] = ()
     failed: RegionFn | None = None
     error_specs: tuple[ErrorSpec, ...] = ()
+    provenance: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         specs = self.error_specs
@@ -372,4 +389,5 @@ PROTOCOLS: dict[str, type] = {
     "tasks": Task,
     "backends": Backend,
     "executors": Executor,
+    "observers": Observer,
 }

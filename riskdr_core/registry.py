@@ -19,12 +19,22 @@ from __future__ import annotations
 import difflib
 import importlib.metadata as md
 import re
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
-from riskdr_core.errors import ConfigError, PluginLoadError, PluginNotFoundError
+from riskdr_core.errors import (
+    ConfigError,
+    PluginLoadError,
+    PluginNotFoundError,
+    PluginRunError,
+    RiskdrError,
+)
+from riskdr_core.faults import describe_exception, fault_site
 from riskdr_core.plugin import Plugin
 from riskdr_core.protocols import PROTOCOLS
 
@@ -187,10 +197,12 @@ def load_plugin(group: str, name: str, *, check_extras: bool = True) -> Plugin:
                               f"optional dependencies; install them with: {hint}")
     try:
         obj = ep.load()
-    except Exception as exc:  # a plugin that fails to import must not crash riskdr
+    # a plugin that fails to import must not crash riskdr: not even one that calls
+    # sys.exit() at import, or a slow import cut short with Ctrl-C
+    except (Exception, SystemExit, KeyboardInterrupt) as exc:
         raise PluginLoadError(
             f"{plugin_label(group, name)} from {dist} failed to import ({ep.value}): "
-            f"{type(exc).__name__}: {exc}") from exc
+            f"{describe_exception(exc)}") from exc
     if not isinstance(obj, Plugin):
         raise PluginLoadError(
             f"{plugin_label(group, name)} from {dist}: {ep.value} is a {type(obj).__name__}, "
@@ -226,7 +238,13 @@ def load(group: str, name: str, **config: Any) -> Any:
     except ValidationError as exc:
         raise ConfigError(format_validation_error(plugin_label(group, name), exc,
                                                   config_model)) from None
-    obj = spec.build(cfg)
+    try:
+        obj = spec.build(cfg)
+    except RiskdrError:  # the plugin's own message for the user (e.g. a missing file)
+        raise
+    except (Exception, SystemExit) as exc:  # its build function failed: name it, one line
+        raise PluginLoadError(f"{plugin_label(group, name)} failed to build: "
+                              f"{describe_exception(exc)}") from exc
     protocol = PROTOCOLS[group]
     if not isinstance(obj, protocol):
         raise PluginLoadError(
@@ -285,8 +303,53 @@ def inspect_plugins(group: str | None = None) -> list[PluginInfo]:
             spec = load_plugin(info.group, info.name)
             summary = spec.summary
             load(info.group, info.name)
-        except Exception as exc:  # report, never crash the listing
+        except (Exception, SystemExit) as exc:  # report, never crash the listing
             status, error = "broken", str(exc)
         out.append(PluginInfo(info.group, info.name, info.value, info.distribution,
                               info.version, status, summary, error, info.extra))
     return out
+
+
+def fault_plugin(exc: BaseException, names: Sequence[tuple[str, str]] = ()) -> str | None:
+    """``"riskdr.risk plugin 'x'"``: the third-party plugin whose code
+    raised ``exc`` (:func:`riskdr_core.faults.fault_site`), or None where the innermost
+    frame outside JAX, NumPy and MuJoCo is riskdr's own (a bug of riskdr keeps its traceback).
+
+    ``names``: the ``(group, name)`` plugins the failed run used; a module that registers
+    several plugins is named by those of them (all of them if none).
+    """
+    site = fault_site(exc)
+    if site is None:
+        return None
+    where = Path(site[0]).resolve()
+    found = []
+    for info in available():  # the plugins whose (imported) top-level package holds it
+        module = sys.modules.get(info.value.partition(":")[0].strip().split(".")[0])
+        spec = module.__spec__ if module is not None else None
+        if spec is None or spec.origin is None:
+            continue
+        roots = [Path(r).resolve() for r in spec.submodule_search_locations or ()]
+        if Path(spec.origin).resolve() == where or any(r in where.parents for r in roots):
+            if info.distribution == BUILTIN_DIST:
+                return None
+            found.append((info.group, info.name))
+    if not found:
+        return None
+    used = [f for f in found if f in set(names)] or found
+    return " or ".join(plugin_label(g, n) for g, n in used)
+
+
+def as_plugin_error(exc: Exception, names: Sequence[tuple[str, str]] = (),
+                    during: str = "the run") -> Exception:
+    """``exc`` as a one-line :class:`~riskdr_core.errors.PluginRunError` naming the plugin
+    (:func:`fault_plugin`) when a third-party plugin's code raised it; else ``exc`` itself
+    (a :class:`~riskdr_core.errors.RiskdrError` already speaks to the user, and riskdr's own
+    failures keep their traceback)."""
+    if isinstance(exc, RiskdrError):
+        return exc
+    who = fault_plugin(exc, names)
+    if who is None:
+        return exc
+    err = PluginRunError(f"{who} failed during {during}: {describe_exception(exc)}")
+    err.__cause__ = exc
+    return err

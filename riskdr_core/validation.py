@@ -5,8 +5,9 @@ The base layer's share of configuration (the registry needs :func:`format_errors
 planner and episode layers the strict :class:`StrictModel`); the run and study models
 themselves live in :mod:`riskdr_core.experiment.config`.
 
-* :func:`read_file`: a TOML, YAML or JSON file into a dict (bounded size, YAML aliases
-  capped), errors naming the file;
+* :func:`read_file` (from :mod:`riskdr_core.config_files`): a TOML, YAML or JSON file
+  into a dict (bounded size, YAML aliases capped, no key given twice), errors naming the
+  file;
 * :func:`parse_value` / :func:`apply_overrides`: ``a.b.c=value`` overrides;
 * :func:`parse_plugin_spec`: ``"cvar"``, ``"cvar:alpha=0.2,tail=lower"`` or ``{name, config}``;
 * :func:`format_errors`: a :class:`pydantic.ValidationError` as one line naming each bad
@@ -18,25 +19,21 @@ from __future__ import annotations
 import difflib
 import json
 import re
-import tomllib
 import typing
 from collections.abc import Collection, Mapping
-from pathlib import Path
 from typing import Any
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from riskdr_core.config_files import MAX_DEPTH, BoundedLoader, DuplicateKeyError, nesting_depth
+
+# the files' half of user input, in riskdr_core.config_files, imported from here too
+from riskdr_core.config_files import MAX_FILE_BYTES as MAX_FILE_BYTES
+from riskdr_core.config_files import MAX_YAML_ALIASES as MAX_YAML_ALIASES
+from riskdr_core.config_files import MAX_YAML_NODES as MAX_YAML_NODES
+from riskdr_core.config_files import read_file as read_file
 from riskdr_core.errors import ConfigError
-
-MAX_FILE_BYTES = 1 << 20
-"""Largest config / study file read (1 MiB): config files are small; bigger is a mistake."""
-
-MAX_YAML_ALIASES = 100
-"""Most YAML aliases (``*name``) one file may use."""
-
-MAX_YAML_NODES = 100_000
-"""Most values a YAML document may expand to through its aliases ("billion laughs")."""
 
 
 class StrictModel(BaseModel):
@@ -58,104 +55,20 @@ class PluginRef(StrictModel):
                                    description="the plugin's own options")
 
 
-# ------------------------------------------------------------------------------ files
-class _BoundedLoader(yaml.SafeLoader):
-    """PyYAML's safe loader with a cap on aliases (``*a``): no exponential expansion."""
-
-    def __init__(self, stream: Any) -> None:
-        super().__init__(stream)
-        self._aliases = 0
-
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            self._aliases += 1
-            if self._aliases > MAX_YAML_ALIASES:
-                raise yaml.YAMLError(f"more than {MAX_YAML_ALIASES} aliases (*name): "
-                                     "refusing to expand (a YAML alias bomb?)")
-        return super().compose_node(parent, index)
-
-    def construct_document(self, node: Any) -> Any:
-        size: dict[int, int] = {}
-
-        def expanded(n: Any) -> int:  # nodes after alias expansion, memoized: linear time
-            if id(n) not in size:
-                size[id(n)] = 1  # a cycle counts once
-                kids = n.value if isinstance(n, yaml.SequenceNode) else (
-                    [x for kv in n.value for x in kv] if isinstance(n, yaml.MappingNode)
-                    else [])
-                size[id(n)] = 1 + sum(expanded(k) for k in kids)
-            return size[id(n)]
-
-        if expanded(node) > MAX_YAML_NODES:
-            raise yaml.YAMLError(f"the document expands to more than {MAX_YAML_NODES} values "
-                                 "through its aliases (*name): refusing (a YAML alias bomb?)")
-        return super().construct_document(node)
-
-
-def _yaml_load(text: str) -> Any:
-    return yaml.load(text, Loader=_BoundedLoader)  # a SafeLoader subclass
-
-
-def read_file(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML, YAML or JSON file into a dict; errors name the file and the problem.
-
-    The file must be UTF-8 (a leading byte-order mark is ignored) and at most
-    :data:`MAX_FILE_BYTES`; YAML files may use at most :data:`MAX_YAML_ALIASES` aliases and
-    expand to at most :data:`MAX_YAML_NODES` values.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"config file {str(p)!r} does not exist or is not a file")
-    try:
-        size = p.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ConfigError(f"config file {str(p)!r} is {size} bytes; config files are "
-                              f"limited to {MAX_FILE_BYTES} bytes")
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"config file {str(p)!r} cannot be read: "
-                          f"{exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {str(p)!r} is not UTF-8 text (byte {exc.start}: "
-                          f"{raw[exc.start:exc.start + 1]!r}); save it as UTF-8") from None
-    suffix = p.suffix.lower()
-    try:
-        if suffix == ".toml":
-            data = tomllib.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            data = _yaml_load(text)
-            data = {} if data is None else data
-        elif suffix == ".json":
-            data = json.loads(text)
-        else:
-            raise ConfigError(f"config file {str(p)!r}: unknown format {p.suffix!r} "
-                              "(use .toml, .yaml, .yml or .json)")
-    except (tomllib.TOMLDecodeError, yaml.YAMLError, json.JSONDecodeError,
-            RecursionError) as exc:
-        msg = " ".join(str(exc).split()) if str(exc) else type(exc).__name__
-        raise ConfigError(f"config file {str(p)!r} is malformed: {msg}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config file {str(p)!r} must hold a table/mapping at top level")
-    try:  # dates, sets, ... are no config values: fail here, not deep in a JSON dump
-        json.dumps(data)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config file {str(p)!r} holds a value that is not a number, "
-                          f"string, bool, list or table: {exc}") from None
-    return data
-
-
 # ------------------------------------------------------------------ values and overrides
 _INLINE_KEY = re.compile(r"([{,]\s*)([A-Za-z_][\w.-]*)\s*=\s*")
 _FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
-def parse_value(text: str) -> Any:
+def parse_value(text: str, where: str = "value") -> Any:
     """An override value: a number, bool, list, inline table or else a string.
 
     Lists and tables use YAML flow syntax (``[mean, max]``, ``{alpha: 0.2}``) or TOML inline
     tables (``{alpha = 0.2, tail = "lower"}``); ``1e12`` is a float; ``null`` is None.
+
+    Raises:
+      ConfigError: a table that gives a key twice, or a value nested more than
+        :data:`MAX_DEPTH` levels (``where`` names it: ``--set planner.samples``).
     """
     text = text.strip()
     if text.lower().lstrip("+-") in ("nan", "inf", "infinity"):
@@ -164,15 +77,28 @@ def parse_value(text: str) -> Any:
         return float(text)
     if "{" in text and "=" in text:  # TOML inline table: {key = value, ...}
         text = _INLINE_KEY.sub(lambda m: f"{m.group(1)}{m.group(2)}: ", text)
+    too_deep = ConfigError(f"{where}: the value nests lists or tables more than "
+                           f"{MAX_DEPTH} levels deep")
     try:
-        value = yaml.load(text, Loader=_BoundedLoader)
+        value = yaml.load(text, Loader=BoundedLoader)
+    except DuplicateKeyError as exc:
+        raise ConfigError(f"{where}: {exc.problem} in {_short(text)!r}") from None
+    except RecursionError:  # far deeper than MAX_DEPTH
+        raise too_deep from None
     except yaml.YAMLError:
         return text
+    if nesting_depth(value) > MAX_DEPTH:
+        raise too_deep
     try:
         json.dumps(value)
     except (TypeError, ValueError):  # a YAML date or the like: keep the text
         return text
     return value
+
+
+def _short(text: str) -> str:
+    """``text``, or its first 60 characters and its length when it is over 80."""
+    return text if len(text) <= 80 else f"{text[:60]}... ({len(text)} characters)"
 
 
 def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
@@ -196,7 +122,7 @@ def parse_plugin_spec(value: Any, where: str = "plugin") -> dict[str, Any]:
         if "=" not in item:
             raise ConfigError(f"{where}: option {item!r} of {value!r} must look like key=value")
         k, v = item.split("=", 1)
-        config[k.strip()] = parse_value(v.strip())
+        config[k.strip()] = parse_value(v.strip(), f"{where}: option {k.strip()!r}")
     if not name.strip():
         raise ConfigError(f"{where}: {value!r} has no plugin name before ':'")
     return {"name": name.strip(), "config": config}
@@ -224,6 +150,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str],
         keys = [k for k in path.strip().split(".") if k]
         if not keys:
             raise ConfigError(f"override {item!r} has an empty key")
+        if len(keys) > MAX_DEPTH:
+            raise ConfigError(f"--set {_short(path.strip())}: a key path of more than "
+                              f"{MAX_DEPTH} parts")
         node = out
         for k in keys[:-1]:
             nxt = node.get(k)
@@ -232,7 +161,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str],
             if not isinstance(nxt, dict):
                 raise ConfigError(f"override {item!r}: {k!r} is not a table")
             node = nxt
-        value = parse_value(raw.strip())
+        value = parse_value(raw.strip(), f"--set {_short(path.strip())}")
         if len(keys) == 1 and keys[0] in plugin_fields and isinstance(value, str):
             value = parse_plugin_spec(value, f"--set {keys[0]}")  # risk=cvar:alpha=0.2
         node[keys[-1]] = value

@@ -12,10 +12,10 @@ EXAMPLES = ROOT / "examples"
 
 def run_file(example: str, name: str = "run.toml") -> dict[str, Any]:
     """The run file ``examples/<example>/<name>`` as a dict, its model path absolute (model
-    paths in run files are relative to the repository's root, where riskdr runs them)."""
+    paths in run files are relative to the file's folder)."""
     data = tomllib.loads((EXAMPLES / example / name).read_text())
     cfg = data["task"]["config"]
-    cfg["model"] = str(ROOT / cfg["model"])
+    cfg["model"] = str(EXAMPLES / example / cfg["model"])
     return data
 
 

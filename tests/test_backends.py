@@ -262,6 +262,32 @@ def test_plugin_loads_and_config_is_checked():
         registry.load("backends", "mujoco", nthread=-1)
 
 
+def test_nthread_is_bounded_by_the_cores(monkeypatch, pusht, cli_main, tmp_path):
+    """More threads than a few per core only cost memory (nthread=100000 once ran into the
+    process limit): the config, the library and the CLI refuse them, naming the bound."""
+    from riskdr_backends import mujoco_backend as mb
+    from riskdr_backends.mujoco_backend import make_mujoco_rollout
+
+    from riskdr_core.errors import ConfigError
+
+    monkeypatch.setattr(mb, "usable_cores", lambda: 2)
+    bound = mb.max_nthread()
+    assert bound == max(8, mb.default_nthread())
+    assert registry.load("backends", "mujoco", nthread=bound).name == "mujoco"
+    with pytest.raises(ConfigError, match=rf"nthread: must be at most {bound} \(4 x the 2 "
+                                          rf"CPU core\(s\).*got {bound + 1}"):
+        registry.load("backends", "mujoco", nthread=bound + 1)
+    task, _, model, fields = pusht
+    with pytest.raises(ValueError, match=rf"nthread must be at most {bound}"):
+        make_mujoco_rollout(task, model, fields, nthread=100000)
+    out = tmp_path / "run"
+    code, _, err = cli_main(["run", "--backend", "mujoco:nthread=100000", "--seconds", "0.02",
+                             "--no-video", "--out", str(out)])
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"nthread: must be at most {bound}" in err and "got 100000" in err
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------------ host episode
 def _cfg(backend: str, seconds: float = 0.1, domains: int = 2, iterations: int = 1):
     from riskdr_core.experiment.config import validate_run

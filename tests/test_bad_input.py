@@ -102,8 +102,10 @@ RUN = [
     (["--set", "planner.samples"], "must look like key.path=value"),
     (["--set", "=3"], "empty key"),
     (["--set", "planner=3"], "planner=3"),
-    # memory
+    # memory, wall time, threads
     (["--domains", "4096", "--samples", "4096"], "--force-memory"),
+    (["--seconds", "10000000"], "more than the bound of 24 h"),
+    (["--backend", "mujoco:nthread=100000"], "nthread: must be at most"),
 ]
 
 
@@ -195,6 +197,7 @@ STUDY = [
     (["--set", "episode.domains=4"], "grid axis 'episode.domains'"),
     (["--set", "risk.name=max"], "grid axis 'risk.name'"),
     (["--set", "study.grid.planner.samples=[100000]"], "--force-memory"),
+    (["--set", "episode.seconds=100000"], "pass --force-size to run it anyway"),
     (["--set", "study.figure_domains=[7]"], "study.figure_domains"),
     (["--set", "study.seed_batch=0"], "study.seed_batch=0"),
     (["--set", "study.seedz=3"], "did you mean 'seeds'?"),

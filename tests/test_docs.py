@@ -49,7 +49,7 @@ def test_cli_page_covers_every_command(hooks):
     ctx = typer.Context(root, info_name="riskdr")
     for name in root.list_commands(ctx):
         assert f"### `riskdr {name}`" in page
-    assert "`--set <list[str]>`" in page and "riskdr new-plugin [OPTIONS]" in page
+    assert "`--set PATH=VALUE`" in page and "riskdr new-plugin [OPTIONS]" in page
 
 
 OPTIONAL_MODULES = ("evosax", "warp", "mujoco_warp", "ray", "riskdr_evosax.strategies",

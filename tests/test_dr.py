@@ -325,8 +325,10 @@ def test_theta_applied_to_mjmodel_changes_the_physics(mj):
      "rules[0].rows: no pair named 'nope'; known: box_floor, link_floor"),
     (dict(field="pair_friction", rows=[9], low=0.0, high=1.0),
      "rules[0].rows: row 9 out of range for 'pair_friction' with 2 rows"),
-    (dict(field="dof_damping", rows=["hinge"], low=0.0, high=1.0),
-     "rules[0].rows: rows of 'dof_damping' cannot be given by name"),
+    (dict(field="qpos0", rows=["hinge"], low=0.0, high=1.0),
+     "rules[0].rows: rows of 'qpos0' cannot be given by name"),
+    (dict(field="dof_damping", rows=["hing"], low=0.0, high=1.0),
+     "rules[0].rows: no joint named 'hing'; known: hinge"),
     (dict(field="geom_friction", cols=[3], low=0.0, high=1.0),
      "rules[0].cols: col 3 out of range for 'geom_friction' with 3 cols (0..2)"),
     (dict(field="body_mass", cols=[0], low=0.0, high=1.0), "rules[0].cols: 'body_mass' is 1-D"),
@@ -346,6 +348,38 @@ def test_model_errors_are_one_line(mx, rule, msg):
         sampler(ok, rule).sample(jax.random.key(0), mx, 2)
     text = str(err.value).replace("rules[1]", "rules[0]")
     assert msg in text and "\n" not in text
+
+
+JOINTS = """<mujoco><worldbody>
+  <body name="a"><freejoint name="free"/><geom size="0.1"/>
+    <body name="b" pos="0.3 0 0"><joint name="ball" type="ball" damping="0.2"/>
+      <geom size="0.05"/>
+      <body name="c" pos="0.2 0 0"><joint name="hinge" axis="0 0 1" frictionloss="0.3"/>
+        <geom size="0.02"/></body></body></body>
+</worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("kind", ["MjModel", "mjx.Model"])
+def test_dof_rows_by_joint_name(kind):
+    """A joint's name selects its dofs' rows of a ``dof_*`` field: six for a free joint,
+    three for a ball, one for a hinge; the other rows keep their nominal values."""
+    m = mujoco.MjModel.from_xml_string(JOINTS)
+    model = m if kind == "MjModel" else mjx.put_model(m)
+    rules = [dict(field="dof_damping", rows=["ball"], mode="set", low=1.0, high=2.0),
+             dict(field="dof_frictionloss", rows=["hinge", "free"], mode="scale", low=2.0,
+                  high=3.0, per="field"),
+             dict(field="dof_armature", rows=["hinge"], mode="set", low=0.01, high=0.02)]
+    theta = jax.jit(lambda k: sampler(*rules).sample(k, model, 3))(jax.random.key(1))
+    damping = np.asarray(theta["dof_damping"])
+    assert damping.shape == (3, 10)
+    assert np.all((damping[:, 6:9] >= 1.0) & (damping[:, 6:9] <= 2.0))
+    np.testing.assert_array_equal(damping[:, [*range(6), 9]], 0.0)
+    friction = np.asarray(theta["dof_frictionloss"])
+    assert np.all((friction[:, 9] >= 0.6) & (friction[:, 9] <= 0.9))  # 0.3 x U(2, 3)
+    np.testing.assert_array_equal(friction[:, :9], 0.0)  # scale of a zero stays zero
+    armature = np.asarray(theta["dof_armature"])
+    assert np.all((armature[:, 9] >= 0.01) & (armature[:, 9] <= 0.02))
+    np.testing.assert_array_equal(armature[:, :9], 0.0)
 
 
 def test_three_d_field_is_refused(mx):

@@ -148,7 +148,7 @@ def test_without_evosax_the_strategies_say_how_to_install(monkeypatch, cli_main,
     for name in STRATEGIES:
         assert infos[name].status == "broken" and "not installed" in infos[name].error
     assert infos["cem"].status == "ok"
-    code, out, _ = cli_main(["list-plugins", "--group", "spc"])
+    code, out, _ = cli_main(["list-plugins", "--check", "--group", "spc"])
     assert code == 0 and out.count('"riskdr[evosax]"') == len(STRATEGIES)  # not markup
 
 

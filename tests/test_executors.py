@@ -257,3 +257,52 @@ def test_ray_killed_driver_resumes(local_run, tmp_path, wait_for_first_cell):
     assert all(p.stat().st_mtime_ns == kept[p.name] for p in cells_dir.glob("*.json")
                if p.name in kept)
     assert not list(cells_dir.glob(".*"))
+
+
+@pytest.mark.slow
+def test_ray_local_cluster_ends_with_its_killed_driver(tmp_path, wait_for_first_cell):
+    """SIGKILL of the driver alone (not its process group, as a crash or the OOM killer
+    does it): every process of the local Ray cluster it started (GCS, raylet, dashboard,
+    the raylet's DashboardAgent and RuntimeEnvAgent, the workers) ends within seconds."""
+    pytest.importorskip("ray")
+    psutil = pytest.importorskip("psutil")  # Ray vendors it
+    spec = tmp_path / "kill.toml"
+    spec.write_text(
+        "[backend]\nname = \"mujoco\"\n[planner]\nsamples = 8\nhorizon = 0.1\n"
+        "[episode]\nseconds = 0.2\ndomains = 2\n[study]\nseeds = 2\n[study.grid]\n"
+        "\"algorithm.config.sigma\" = [0.2, 0.3, 0.5, 0.6]\n\"risk.name\" = [\"mean\", \"max\"]\n")
+    out = tmp_path / "res"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "riskdr_core.cli.main", "study", str(spec), "--out", str(out),
+         "--no-progress", "--no-figures", "--executor", "ray", "--workers", "1"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    cluster: list = []
+    try:
+        wait_for_first_cell(proc, out / "cells", poll=0.05)
+        cluster = psutil.Process(proc.pid).children(recursive=True)
+        titles = " ".join(" ".join(p.cmdline()) for p in cluster if p.is_running())
+        assert "DashboardAgent" in titles and "RuntimeEnvAgent" in titles, titles
+        os.kill(proc.pid, signal.SIGKILL)  # the driver only
+        proc.wait(60)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and _running(psutil, cluster):
+            time.sleep(0.2)
+        left = [(p.pid, " ".join(p.cmdline())[:80]) for p in _running(psutil, cluster)]
+        assert not left, left
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        for p in _running(psutil, cluster):  # never leave a process behind
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+        proc.stdout.close()
+
+
+def _running(psutil, procs):
+    out = []
+    for p in procs:
+        with contextlib.suppress(psutil.Error):
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p)
+    return out

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mjcf_examples import EXAMPLES, ROOT, task_config
+from mjcf_examples import EXAMPLES, task_config
 from riskdr_mjcf.initial import contact_depths
 from riskdr_mjcf.kinematics import Frame, Kinematics
 from typer.testing import CliRunner
@@ -336,9 +336,10 @@ def test_there_are_at_least_fifteen_bad_inputs():
 
 # --------------------------------------------------------------------------------- CLI
 def test_riskdr_run_on_the_example_run_file(tmp_path, monkeypatch):
-    monkeypatch.chdir(ROOT)
+    monkeypatch.chdir(tmp_path)  # any directory: the model is relative to the run file
     out = tmp_path / "run"
-    res = CliRunner().invoke(app, ["run", "examples/mjcf_ledge/run.toml", "--seconds", "0.1",
+    run_file = str(EXAMPLES / "mjcf_ledge" / "run.toml")
+    res = CliRunner().invoke(app, ["run", run_file, "--seconds", "0.1",
                                    "--domains", "2", "--samples", "8", "--no-video",
                                    "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -347,17 +348,20 @@ def test_riskdr_run_on_the_example_run_file(tmp_path, monkeypatch):
             "failed"} <= set(metrics)
     assert "final position error" in res.output
     config = json.loads((out / "config.json").read_text())["config"]
-    assert config["task"]["config"]["model"] == "examples/mjcf_ledge/ledge.xml"
+    # the file's relative model path, against the file's folder: the absolute path used
+    assert config["task"]["config"]["model"] == str(EXAMPLES / "mjcf_ledge" / "ledge.xml")
 
 
-def test_riskdr_run_with_a_missing_model_is_one_line(tmp_path):
+def test_riskdr_run_with_a_missing_model_is_one_line(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a command-line path: against the current directory
     res = CliRunner().invoke(app, ["run", "--task", "mjcf", "--set",
                                    "task.config.model=nothere.xml", "--set",
                                    f"task.config.cost={json.dumps([GOAL])}",
                                    "--out", str(tmp_path / "x")])
     assert isinstance(res.exception, RiskdrError)
     msg = str(res.exception)
-    assert "\n" not in msg and "model file 'nothere.xml' not found" in msg
+    assert "\n" not in msg
+    assert f"model file '{tmp_path.resolve() / 'nothere.xml'}' not found" in msg
 
 
 def test_velocity_orientation_and_joint_terms(tmp_path):
@@ -385,12 +389,13 @@ def test_velocity_orientation_and_joint_terms(tmp_path):
 
 @pytest.mark.slow
 def test_the_ledge_study_reports_the_tasks_errors(tmp_path, monkeypatch):
-    """The example study (tiny: 2 seeds, 0.1 s, R in {0, 2} x {mean, min}) through the CLI:
-    trials.csv, summary.md and report.html carry the task's own error names."""
-    monkeypatch.chdir(ROOT)
+    """The example study (tiny: 2 seeds, 0.1 s, R in {0, 2} x {mean, min}) through the CLI,
+    from another directory: trials.csv, summary.md and report.html carry the task's own
+    error names."""
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / "ledge"
     res = CliRunner().invoke(app, [
-        "study", "examples/mjcf_ledge/study.toml", "--out", str(out), "--set",
+        "study", str(EXAMPLES / "mjcf_ledge" / "study.toml"), "--out", str(out), "--set",
         "study.seeds=2", "--set", "episode.seconds=0.1", "--set", "planner.samples=8",
         "--set", "study.grid.episode.domains=[0, 2]", "--set", "study.grid.risk=[mean, min]",
         "--set", "study.figure_domains=[0, 2]"])
@@ -403,4 +408,4 @@ def test_the_ledge_study_reports_the_tasks_errors(tmp_path, monkeypatch):
     report = (out / "report.html").read_text()
     assert "tilt" in report and "drop" in report and "position" in report
     study = json.loads((out / "study.json").read_text())
-    assert study["config"]["task"]["config"]["model"] == "examples/mjcf_ledge/ledge.xml"
+    assert study["config"]["task"]["config"]["model"] == str(EXAMPLES / "mjcf_ledge" / "ledge.xml")

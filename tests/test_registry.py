@@ -205,7 +205,7 @@ def test_import_failure_is_a_plugin_load_error(fake_plugins):
 
 
 def test_cli_lists_broken_and_exits_zero(fake_plugins):
-    res = CliRunner().invoke(app, ["list-plugins", "--json", "--group", "risk"])
+    res = CliRunner().invoke(app, ["list-plugins", "--check", "--json", "--group", "risk"])
     assert res.exit_code == 0, res.output
     rows = json.loads(res.output)
     assert {"group", "name", "distribution", "version", "status", "summary"} <= set(rows[0])

@@ -8,6 +8,7 @@ pixels; they are skipped, with the reason, where no Chromium is installed.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import shutil
@@ -62,11 +63,39 @@ def pixel_std(png: Path, box: tuple[int, int, int, int] | None = None) -> float:
 
 @pytest.fixture(scope="session")
 def tiny_results(tmp_path_factory):
+    """The tiny study's results directory; its log lines are in ``../study.log``."""
     from riskdr_core import run_study
 
     out = tmp_path_factory.mktemp("report") / "res"
-    run_study(TINY_STUDY, out, log=lambda m: None)
+    log: list[str] = []
+    run_study(TINY_STUDY, out, log=log.append)
+    (out.parent / "study.log").write_text("\n".join(log) + "\n")
     return out
+
+
+def copy_results(src: Path, dst: Path, *, leave_out: tuple[str, ...] = ()) -> Path:
+    """A copy of a results directory (its files but ``leave_out``, and its cells)."""
+    dst.mkdir()
+    for p in src.iterdir():
+        if p.is_file() and p.name not in leave_out:
+            shutil.copy(p, dst / p.name)
+    shutil.copytree(src / "cells", dst / "cells")
+    return dst
+
+
+def table_text(page: str, table_id: str) -> tuple[list[str], list[list[str]]]:
+    """A table of a page as text: (header, rows), tags and ``<wbr>`` removed."""
+    import html
+
+    m = re.search(rf'<table[^>]*id="{table_id}"[^>]*>(.*?)</table>', page, re.S)
+    assert m, table_id
+
+    def cells(row: str, tag: str) -> list[str]:
+        return [html.unescape(re.sub(r"<[^>]+>", "", c)).replace("\u00a0", " ").strip()
+                for c in re.findall(rf"<{tag}[^>]*>(.*?)</{tag}>", row, re.S)]
+
+    rows = re.findall(r"<tr>(.*?)</tr>", m.group(1), re.S)
+    return cells(rows[0], "th"), [cells(r, "td") for r in rows[1:]]
 
 
 @pytest.fixture(scope="session")
@@ -109,14 +138,10 @@ def test_report_is_self_contained(tiny_results, tmp_path):
     assert (tiny_results / "paired.csv").is_file()  # every study writes its paired table
     assert 'id="paired"' in text and "No paired.csv" not in text
     # without paired.csv the report says so and computes nothing in its place
-    (tmp_path / "res").mkdir()
-    for p in tiny_results.iterdir():
-        if p.is_file() and p.name != "paired.csv":
-            shutil.copy(p, tmp_path / "res" / p.name)
-    shutil.copytree(tiny_results / "cells", tmp_path / "res" / "cells")
+    copy_results(tiny_results, tmp_path / "res", leave_out=("paired.csv",))
     text = write_report(tmp_path / "res", log=lambda m: None).read_text()
-    assert "No paired.csv" in text and "<th>ci_low</th>" not in text
-    # paired.csv is shown as it is
+    assert "No paired.csv" in text and '<table class="sortable wrap" id="paired"' not in text
+    # a paired.csv of columns this version does not know is shown as written
     (tmp_path / "res" / "paired.csv").write_text(
         "cell,reference,metric,diff,ci_low,ci_high\n"
         f"{res.cells[1].id},{res.cells[0].id},time_avg_cost,0.5,0.25,0.75\n")
@@ -149,6 +174,149 @@ def test_report_in_chromium(tiny_results, tmp_path):
                          dom, re.S)
         assert body and body.group(1).count("<tr") == n, table
     assert pixel_std(shot) > 20
+
+
+def _summary_md_table(md: str, after: str) -> tuple[list[str], list[list[str]]]:
+    """The first markdown table after the line ``after``, cells without backticks."""
+    lines = md[md.index(after):].splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln.startswith("|"))
+    rows = list(itertools.takewhile(lambda ln: ln.startswith("|"), lines[first:]))
+    cells = [[c.strip().strip("`") for c in ln.strip("|").split("|")] for ln in rows
+             if not ln.startswith("|---")]
+    return cells[0], cells[1:]
+
+
+def test_report_paired_table_is_the_one_of_summary_md(tiny_results, tmp_path):
+    """The report shows paired.csv as summary.md's compact table (one formatter), with a
+    verdict where a CI excludes 0, and links the CSV itself."""
+    import base64
+    import csv
+
+    from riskdr_core.tools.report import write_report
+
+    page = write_report(tiny_results, tmp_path / "r.html", log=lambda m: None).read_text()
+    head, rows = table_text(page, "paired")
+    md_head, md_rows = _summary_md_table((tiny_results / "summary.md").read_text(),
+                                         "## Paired differences")
+    assert head == md_head and rows == md_rows
+    assert "Δ time-avg cost" in head and len(head) < 15
+    assert not any("_" in h for h in head)  # no snake_case csv columns
+    flat = " ".join(c for r in rows for c in r)
+    assert "nan" not in flat and not re.search(r"\d{6,}", flat)  # no 17-digit floats
+    # the CSV itself, every column, as a download in the page
+    link = re.search(r'<a href="data:text/csv;base64,([^"]+)" download="paired.csv">', page)
+    assert link and base64.b64decode(link.group(1)) == (tiny_results / "paired.csv").read_bytes()
+    # a CI that excludes 0 gets its verdict (a lower cost is better)
+    res = copy_results(tiny_results, tmp_path / "res")
+    with (res / "paired.csv").open(newline="") as f:
+        recs = list(csv.DictReader(f))
+    recs[0].update(time_avg_cost_mean_diff="-0.5", time_avg_cost_ci_low="-0.75",
+                   time_avg_cost_ci_high="-0.25", success_diff="0.5", success_ci_low="0.5",
+                   success_ci_high="0.5")
+    with (res / "paired.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(recs[0]))
+        w.writeheader()
+        w.writerows(recs)
+    head, rows = table_text(write_report(res, log=lambda m: None).read_text(), "paired")
+    assert rows[0][head.index("Δ time-avg cost")] == "-0.50 [-0.75, -0.25] better"
+    assert rows[0][head.index("Δ success")] == "+50% [+50%, +50%] better"
+
+
+def test_ci_text_and_verdicts():
+    from riskdr_core.study.paired import _ci_text, verdict
+    from riskdr_core.study.summary import mean_se_text
+
+    assert _ci_text(0.0402, 5.6e-6, 0.0805) == "+0.0402 [+0.0000, +0.0805]"  # one scale
+    assert _ci_text(1.0, 1.0, 1.0) == "+1 [+1, +1]"
+    assert verdict(-0.2, -0.1) == "better" and verdict(0.1, 0.2) == "worse"
+    assert verdict(-0.1, 0.1) == "" and verdict(0.0, 0.0) == ""
+    assert verdict(0.1, 0.2, lower_is_better=False) == "better"
+    # ± only where there is a spread (two finite values or more)
+    assert mean_se_text((1.5, 0.0), 1) == "1.5" and mean_se_text((1.5, 0.0), 2) == "1.5 ± 0"
+    assert mean_se_text((float("nan"), float("nan")), 0) == "—"
+
+
+def test_report_keeps_the_compile_marks(tiny_results, tmp_path):
+    """On a host backend the first cell of a group includes JIT compilation: the report
+    marks it † as summary.md does, and shows no spread for one measurement per cell."""
+    from riskdr_core import load_results
+    from riskdr_core.tools.report import write_report
+
+    res = load_results(tiny_results)
+    jit = [c.id for c in res.cells if res.timing[c.id]["includes_jit"]]
+    assert jit == [res.cells[0].id]  # the mujoco backend: the group's first cell
+    page = write_report(tiny_results, tmp_path / "r.html", log=lambda m: None).read_text()
+    head, rows = table_text(page, "summary")
+    ms = {r[0]: r[head.index("ms/replan")] for r in rows}
+    assert ms[jit[0]].endswith(" †") and all("†" not in v for c, v in ms.items()
+                                              if c not in jit)
+    assert all("±" not in v for v in ms.values())
+    md_head, md_rows = _summary_md_table((tiny_results / "summary.md").read_text(), "| cell")
+    assert {r[0]: r[md_head.index("ms/replan")] for r in md_rows} == ms
+    assert "excl. compile" not in page and "&dagger;" in page
+
+
+def test_study_log_says_where_compilation_is_counted(tiny_results):
+    log = (tiny_results.parent / "study.log").read_text()
+    group = next(ln for ln in log.splitlines() if ln.startswith("group 1/1"))
+    assert "compiled in" not in group and "counted in that cell's time" in group
+    first = next(ln for ln in log.splitlines() if ln.startswith("cell "))
+    assert "including JIT compilation" in first
+
+
+# measures the layout after load (the page's own script does not): tables wider than the
+# content column (folded ones unfolded), each figure's shown / natural width, the lightbox
+MEASURE = """<script>window.addEventListener("load", function () {
+  var folded = Array.prototype.filter.call(document.querySelectorAll("details"),
+    function (d) { return !d.open; });
+  folded.forEach(function (d) { d.open = true; });
+  var st = getComputedStyle(document.body);
+  var content = document.body.clientWidth - parseFloat(st.paddingLeft) -
+    parseFloat(st.paddingRight), wide = [];
+  document.querySelectorAll("table").forEach(function (t) {
+    var w = t.getBoundingClientRect().width;
+    if (w > content + 0.5) wide.push(t.id + ":" + Math.round(w));
+    if (t.id === "paired") document.body.setAttribute("data-paired-width", String(w));
+  });
+  var figs = [];
+  document.querySelectorAll("figure img").forEach(function (im) {
+    var link = im.closest("a"), cap = im.closest("figure").querySelector("figcaption");
+    figs.push([Math.round(im.getBoundingClientRect().width), im.naturalWidth,
+               link ? link.getAttribute("href") : "", cap.textContent.slice(0, 8)].join("|"));
+  });
+  var box = document.getElementById("lightbox"), big = box && box.querySelector("img");
+  document.body.setAttribute("data-content-width", String(content));
+  document.body.setAttribute("data-wide-tables", wide.join(","));
+  document.body.setAttribute("data-figs", figs.join(";"));
+  document.body.setAttribute("data-lightbox-img", box && !box.hidden ?
+    Math.round(big.getBoundingClientRect().width) + "|" + big.naturalWidth : "");
+});</script>"""
+
+
+@needs_chromium
+def test_report_layout_in_chromium(tiny_results, tmp_path):
+    """At 1400 px no table is wider than the content column (the paired table fits),
+    figures show at their own size up to the column's width with a caption that says what
+    they show, and each links to itself at full size."""
+    from riskdr_core.tools.report import write_report
+
+    page = write_report(tiny_results, tmp_path / "r.html", log=lambda m: None).read_text()
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.replace("</body>", MEASURE + "</body>"))
+    dom = chromium(probe.resolve().as_uri() + "#full-fig2b_position_error", tmp_path,
+                   size="1400,1600")
+    attrs = body_attrs(dom)
+    content = float(attrs["content-width"])
+    assert content > 1000
+    assert attrs["wide-tables"] == "" and float(attrs["paired-width"]) <= content + 0.5
+    figs = [f.split("|") for f in attrs["figs"].split(";")]
+    assert len(figs) == 3  # fig2a, fig2b per declared error
+    for shown, natural, href, caption in figs:
+        assert abs(int(shown) - min(int(natural), content)) <= 1, figs  # not shrunk
+        assert href.startswith("#full-fig") and caption.startswith("Fig. 2"), figs
+    assert attrs["lightbox"] == "fig2b_position_error"  # the link opens it at full size
+    shown, natural = attrs["lightbox-img"].split("|")
+    assert shown == natural and int(natural) > 0
 
 
 def test_tracer_agrees_with_the_episode(live_run):
@@ -196,6 +364,44 @@ def test_viewer_in_chromium(live_run, tmp_path):
     assert attrs["traces"] == str(4 * 2)  # K x R rollouts drawn
     assert int(attrs["painted"]) > 100
     assert pixel_std(shot, (0, 0, 740, 740)) > 10  # the scene canvas is not blank
+    # the episode has ended: the page says so, not "(live)"
+    assert attrs["phase"] == "finished"
+    mode = re.search(r'<span id="mode">([^<]*)</span>', dom).group(1)
+    assert mode == "(episode finished)", mode
+    # one zoom for every replan: the view is fitted to replan 0, whichever is shown first
+    views = {attrs["view"]}
+    for i in (0, 4):
+        views.add(body_attrs(chromium(f"{server.url}?frame={i}", tmp_path,
+                                      size="1150,760"))["view"])
+    assert len(views) == 1, views
+
+
+@needs_chromium
+def test_viewer_says_it_is_compiling(tmp_path):
+    """Before a live episode's first replan the page says it is compiling, on the canvas
+    and in its note, instead of a blank canvas and "episode running…"."""
+    from riskdr_core.experiment.runner import load_config
+    from riskdr_core.tools.viewer import LiveEpisode, ViewerServer
+
+    cfg = load_config(None, [], {"backend.name": "mujoco", "planner.samples": 4,
+                                 "episode.domains": 2, "episode.seconds": 0.2})
+    live = LiveEpisode(cfg)  # not run: the state while the episode compiles
+    assert live.recording.status() == {"frames": 0, "done": False, "phase": "compiling",
+                                       "note": live.recording.note}
+    assert "compiling" in live.recording.note
+    server = ViewerServer(live.recording, port=0).start()
+    try:
+        shot = tmp_path / "compiling.png"
+        dom = chromium(server.url, tmp_path, screenshot=shot, size="1150,760")
+    finally:
+        server.stop()
+    attrs = body_attrs(dom)
+    assert attrs["phase"] == "compiling" and attrs["frames"] == "0"
+    note = re.search(r'<div id="note" class="row">([^<]*)</div>', dom).group(1)
+    assert "compiling" in note and "running" not in note
+    assert "compiling" in re.search(r'<span id="mode">([^<]*)</span>', dom).group(1)
+    assert int(attrs["painted"]) > 0  # the canvas says it, too
+    assert pixel_std(shot, (0, 0, 740, 740)) > 1
 
 
 @pytest.mark.slow

@@ -107,8 +107,8 @@ def test_generated_package_installs_tests_and_lists(kind, name, tmp_path):
     assert " passed" in test.stdout
     for group in S.GROUPS[kind]:
         listing = subprocess.run([sys.executable, "-m", "riskdr_core.cli.main", "list-plugins",
-                                  "--group", group, "--json"], env=env, capture_output=True,
-                                 text=True, timeout=120)
+                                  "--check", "--group", group, "--json"], env=env,
+                                 capture_output=True, text=True, timeout=120)
         assert listing.returncode == 0, listing.stderr[-2000:]
         rows = [r for r in json.loads(listing.stdout) if r["name"] == name]
         assert len(rows) == 1, listing.stdout

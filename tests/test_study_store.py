@@ -179,9 +179,10 @@ def test_cell_schema_and_record_hash(tmp_path):
         js.write_text(json.dumps(rec))
         rec2, why = S.read_cell(out, cells[0], seeds)
         assert rec2 is None and needle in why, (needle, why)
-    # a record without its hash (an older file) is still read
+    # a record without its hash is not trusted (riskdr 0.2 wrote it on every record)
     js.write_text(json.dumps({k: v for k, v in good.items() if k != "record_sha256"}))
-    assert S.read_cell(out, cells[0], seeds)[0] is not None
+    rec2, why = S.read_cell(out, cells[0], seeds)
+    assert rec2 is None and "no record_sha256" in why
     # plot on a directory with a broken cell: the cell is missing, not a traceback
     js.write_text(json.dumps(dict(good, trials="oops")))
     res = S.load_results(out)

@@ -30,7 +30,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from riskdr_core import (
     Backend,
@@ -42,11 +42,45 @@ from riskdr_core import (
 )
 
 DEFAULT_CHUNK = 2  # rollouts per thread-pool task
+THREADS_PER_CORE = 4
+"""``nthread`` may ask for at most this many threads per usable CPU core
+(:func:`max_nthread`): past the cores, threads add no speed, only memory (each has its own
+``MjData`` and stack: ``nthread=10000`` took 5.2 GB and 22 s for a 0.1 s episode, and
+``nthread=100000`` ran into the machine's process limit)."""
 
 
 def default_nthread() -> int:
     """Threads used when the config leaves ``nthread`` unset: ``os.cpu_count()``."""
     return max(1, os.cpu_count() or 1)
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, else ``os.cpu_count()``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no sched_getaffinity (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
+def max_nthread() -> int:
+    """The most rollout threads ``nthread`` may ask for: ``THREADS_PER_CORE`` × the usable
+    cores (:func:`usable_cores`), and never fewer than the default (:func:`default_nthread`)."""
+    return max(THREADS_PER_CORE * usable_cores(), default_nthread())
+
+
+def check_nthread(nthread: int, name: str = "nthread") -> int:
+    """``nthread`` if it is within ``0 .. max_nthread()``; else a ``ValueError`` that starts
+    with ``name`` (``""``: none, where the caller names the option) and names the bound."""
+    lead = f"{name} " if name else ""
+    if nthread < 0:
+        raise ValueError(f"{lead}must be >= 0, got {nthread}")
+    bound = max_nthread()
+    if nthread > bound:
+        raise ValueError(f"{lead}must be at most {bound} ({THREADS_PER_CORE} x the "
+                         f"{usable_cores()} CPU core(s) this process may use), got {nthread}: "
+                         "more threads than cores add memory, not speed (leave it unset for "
+                         "one thread per core)")
+    return nthread
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,9 +123,7 @@ class HostRun:
 
         self.task = task
         self.mj_model = mj_model
-        self.nthread = default_nthread() if nthread is None else int(nthread)
-        if self.nthread < 0:
-            raise ValueError(f"nthread must be >= 0, got {self.nthread}")
+        self.nthread = default_nthread() if nthread is None else check_nthread(int(nthread))
         # Small chunks let idle threads take over the work of a descheduled one: on a
         # shared 2-core CPU mujoco.rollout's default (B / (10 nthread) rollouts per task)
         # was up to 2x slower at R = 32 (docs/performance.md); on an idle one it made no
@@ -258,10 +290,16 @@ class MujocoConfig(PluginConfig):
     """Options of the native MuJoCo backend."""
 
     nthread: int | None = Field(None, ge=0, description="rollout threads (default: "
-                                "os.cpu_count(); 0 runs on the calling thread)")
+                                "os.cpu_count(); 0 runs on the calling thread; at most "
+                                f"{THREADS_PER_CORE} per usable CPU core)")
     chunk_size: int | None = Field(None, ge=1, description="rollouts per thread-pool task "
                                    f"(default {DEFAULT_CHUNK}: balances threads on shared "
                                    "cores)")
+
+    @field_validator("nthread")
+    @classmethod
+    def _bounded(cls, v: int | None) -> int | None:
+        return None if v is None else check_nthread(v, name="")
 
 
 @plugin(MujocoConfig, summary="native MuJoCo (C) on CPU threads via mujoco.rollout")
@@ -276,5 +314,5 @@ def mujoco(config: MujocoConfig) -> Backend:
                    summary="native MuJoCo via mujoco.rollout (host)")
 
 
-__all__ = ["HostModels", "HostRun", "MujocoConfig", "make_mjmodels", "make_mujoco_rollout",
-           "mujoco"]
+__all__ = ["THREADS_PER_CORE", "HostModels", "HostRun", "MujocoConfig", "check_nthread",
+           "make_mjmodels", "make_mujoco_rollout", "max_nthread", "mujoco", "usable_cores"]

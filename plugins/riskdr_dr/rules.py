@@ -15,6 +15,10 @@ class DeclarativeConfig(PluginConfig):
     """Config of the declarative sampler: an ordered list of rules."""
 
     rules: tuple[Rule, ...] = Field((), description="randomization rules, applied in order")
+    true_rules: tuple[Rule, ...] | None = Field(
+        None, description="rules of each seed's true model, the one the episode executes on "
+                          "(default: drawn from `rules`, independently of the planner's "
+                          "domains; [] for the nominal model)")
 
 
 __all__ = ["Coupled", "DeclarativeConfig", "Rule"]

@@ -8,9 +8,10 @@ from riskdr_dr.rules import DeclarativeConfig
 
 def make_sampler(name: str, config: DeclarativeConfig, summary: str,
                  note: str = "") -> DomainSampler:
-    """A :class:`~riskdr_core.DomainSampler` applying ``config.rules`` in order
-    (:func:`riskdr_core.rules_sampler`)."""
-    return rules_sampler(name, config.rules, summary=summary, note=note)
+    """A :class:`~riskdr_core.DomainSampler` applying ``config.rules`` in order, the true
+    model drawn from ``config.true_rules`` when given (:func:`riskdr_core.rules_sampler`)."""
+    return rules_sampler(name, config.rules, summary=summary, note=note,
+                         true_rules=config.true_rules)
 
 
 @plugin(DeclarativeConfig, summary="Declarative randomization of model fields")

@@ -18,6 +18,7 @@ driver as is, and nothing more is submitted.
 from __future__ import annotations
 
 import os
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -25,6 +26,7 @@ from typing import Any
 from pydantic import Field
 
 import riskdr_core as rd
+from riskdr_ray import watchdog
 
 INSTALL_HINT = 'executor "ray" needs Ray: pip install "riskdr[ray]"'
 
@@ -95,9 +97,14 @@ def _make_run(cfg: RayConfig) -> Callable[..., None]:
         from ray import exceptions as rex
 
         started = not ray.is_initialized()
+        guard = None
         if started:
+            t0 = time.time()
             ray.init(address=cfg.address, log_to_driver=False, logging_level="WARNING",
                      configure_logging=False)
+            # a local cluster started here (processes of this driver's): it ends with the
+            # driver, even a killed one (a cluster joined at an address has none)
+            guard = watchdog.start(watchdog.new_children(t0))
         actors: list[Any] = []
         try:
             queues: dict[int, deque[tuple[rd.WorkUnit, int]]] = {
@@ -191,6 +198,7 @@ def _make_run(cfg: RayConfig) -> Callable[..., None]:
                 ray.kill(a, no_restart=True)
             if started:
                 ray.shutdown()
+            watchdog.stop(guard)  # ends what ray.shutdown left of the local cluster
 
     return run
 

@@ -212,4 +212,5 @@ def _table(rows: list[dict]) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    app.command("bench")(bench)
+    app.command("bench", short_help="Time a replan against the physics floor, per backend and R.")(
+        bench)

@@ -1,7 +1,8 @@
 """The ``riskdr`` command: a thin typer shell over library functions.
 
 Each command group lives in its own module and is registered here. User errors
-(:class:`riskdr_core.RiskdrError`) print one line and exit with status 2, no traceback; running
+(:class:`riskdr_core.RiskdrError`, and an OS error on a path such as a name too long for the
+filesystem) print one line and exit with status 2, no traceback; running
 out of host or device memory prints one line (with what to lower) and exits with status 1.
 """
 
@@ -24,6 +25,10 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # click's plain help: option names in a column of at most 30 characters, descriptions
+    # wrapped in the rest of the terminal's width (rich's six-column panels left them
+    # about 19 characters at 80 columns) and flags without a value placeholder
+    rich_markup_mode=None,
     context_settings={"max_content_width": HELP_WIDTH},
 )
 
@@ -83,6 +88,13 @@ def main() -> None:
         sys.exit(exc.exit_code)
     except RiskdrError as exc:
         typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except OSError as exc:  # a path the OS refused (name too long, ...) past the checks
+        if exc.filename is None:
+            raise
+        from riskdr_core.user_paths import os_reason, shown
+
+        typer.echo(f"error: {shown(exc.filename)}: {os_reason(exc)}", err=True)
         sys.exit(2)
     except (MemoryError, RuntimeError) as exc:  # out of host or device memory: one line
         from riskdr_core.experiment.memory import OOM_ADVICE, out_of_memory

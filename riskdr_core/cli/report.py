@@ -26,4 +26,4 @@ def report(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("report")(report)
+    app.command("report", short_help="Write a study's self-contained report.html.")(report)

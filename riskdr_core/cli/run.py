@@ -8,8 +8,11 @@ from typing import Annotated, Any
 
 import typer
 
+from riskdr_core.experiment.workload import OUTPUT_BOUND, TIME_BOUND_S, duration
+
 Set = Annotated[list[str] | None, typer.Option(
-    "--set", help="Override any config field: --set risk.config.alpha=0.1, --set "
+    "--set", metavar="PATH=VALUE",
+    help="Override any config field: --set risk.config.alpha=0.1, --set "
                   "risk=cvar:alpha=0.2, with --algorithm mppi --set "
                   "'algorithm.config={temperature = 0.5}' (repeatable).")]
 AUTO = " Default auto: mujoco on a CPU, warp on a GPU with MuJoCo Warp, else mjx."
@@ -20,24 +23,63 @@ def _plugin_help(what: str, group: str, example: str, extra: str = "") -> str:
             f"(e.g. {example}).{extra}")
 
 
+def run_defaults() -> dict[str, object]:
+    """riskdr's defaults of the fields the flags of ``riskdr run`` set (they apply where
+    neither a flag nor the config file sets the field), read from the config models."""
+    from riskdr_core.episode.config import EpisodeConfig
+    from riskdr_core.experiment.config import RunConfig
+    from riskdr_core.spc.config import PlannerConfig
+
+    run, ep = RunConfig.model_fields, EpisodeConfig.model_fields
+    out: dict[str, object] = {k: run[k].get_default(call_default_factory=True).name
+                              for k in ("task", "risk", "algorithm")}
+    return out | {"sampler": "the task's own", "domains": ep["domains"].default,
+                  "samples": PlannerConfig.model_fields["samples"].default,
+                  "seconds": ep["seconds"].default, "seed": run["seed"].default}
+
+
+_DEFAULTS = run_defaults()
+
+
+def _default(field: str) -> str:
+    return f"  [default: {_DEFAULTS[field]}]"
+
+
 # Option aliases shared by `riskdr run` and `riskdr view`.
 ConfigArg = Annotated[Path | None, typer.Argument(help="TOML/YAML run config (optional).")]
-Task = Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks", "pivot"))]
+Task = Annotated[str | None, typer.Option(help=_plugin_help("Task", "tasks", "pivot")
+                                          + _default("task"))]
 Sampler = Annotated[str | None, typer.Option(help=_plugin_help("Domain sampler", "samplers",
-                                                                  "uniform"))]
+                                                                  "uniform")
+                                             + _default("sampler"))]
 Risk = Annotated[str | None, typer.Option(help=_plugin_help("Risk operator", "risk",
-                                                               "cvar:alpha=0.2,tail=lower"))]
+                                                               "cvar:alpha=0.2,tail=lower")
+                                          + _default("risk"))]
 Algorithm = Annotated[str | None, typer.Option(help=_plugin_help("SPC algorithm", "spc",
-                                                                    "mppi:temperature=0.5"))]
+                                                                    "mppi:temperature=0.5")
+                                               + _default("algorithm"))]
 BackendOpt = Annotated[str | None, typer.Option(
     help=_plugin_help("Rollout backend", "backends", "mujoco:nthread=2", AUTO))]
-Domains = Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal).")]
-Samples = Annotated[int | None, typer.Option(help="K sampled tapes.")]
-Seconds = Annotated[float | None, typer.Option(help="Simulated seconds.")]
-Seed = Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1).")]
+Domains = Annotated[int | None, typer.Option(help="R randomized domains (0 = nominal)."
+                                             + _default("domains"))]
+Samples = Annotated[int | None, typer.Option(help="K sampled tapes." + _default("samples"))]
+Seconds = Annotated[float | None, typer.Option(help="Simulated seconds."
+                                               + _default("seconds"))]
+Seed = Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1)." + _default("seed"))]
 Video = Annotated[bool, typer.Option(help="Render episode.mp4 headless.")]
+Realtime = Annotated[bool, typer.Option(
+    "--realtime", help="Real-time episode: the plant runs on while the planner computes "
+                       "(episode.mode=realtime; docs/robot.md#timing-model).")]
+Latency = Annotated[str | None, typer.Option(
+    metavar="SECONDS|measured",
+    help="With --realtime: each replan's latency, `measured` (the default: wall time) or "
+         "simulated seconds (episode.latency).")]
 ForceMemory = Annotated[bool, typer.Option(
     "--force-memory", help="Run even if the memory estimate exceeds the available memory.")]
+Force = Annotated[bool, typer.Option(
+    "--force", help=f"Run even past the up-front estimates: a wall time over "
+                    f"{duration(TIME_BOUND_S)}, an output over {OUTPUT_BOUND / 2**30:g} GiB or "
+                    "the free disk space, and the memory estimate.")]
 
 
 PLUGIN_FLAG_GROUPS = (("risk", "risk"), ("spc", "algorithm"))
@@ -50,13 +92,18 @@ def run_config(config: Path | None, task: str | None, sampler: str | None, risk:
                algorithm: str | None, backend: str | None, domains: int | None,
                samples: int | None, seconds: float | None, seed: int | None,
                overrides: list[str] | None, force_memory: bool = False,
-               plugin_options: dict[Any, Any] | None = None) -> Any:
+               plugin_options: dict[Any, Any] | None = None, *, out: Path | None = None,
+               video: bool = True, traces: bool = False, force: bool = False,
+               realtime: bool = False, latency: str | None = None) -> Any:
     """The :class:`~riskdr_core.experiment.resolve.ResolvedRun` of ``riskdr run``'s options
     (its ``config`` is the run config), resolved once.
 
     Refuses (one line, exit 2) bad names and configs, a plugin flag the chosen plugin does
-    not take, and a run whose memory estimate exceeds the available memory (unless
-    ``force_memory``); prints the backend choice of ``auto``.
+    not take, a run whose memory estimate exceeds the available memory (unless
+    ``force_memory`` or ``force``) and, for an episode written to ``out`` (with ``video``;
+    ``traces``: ``riskdr view``'s), one whose estimated wall time or output size is past
+    its bound (:mod:`riskdr_core.experiment.workload`; unless ``force``); prints the
+    backend choice of ``auto``.
     """
     from riskdr_core.cli.plugin_flags import check_flags
     from riskdr_core.experiment import memory
@@ -72,11 +119,23 @@ def run_config(config: Path | None, task: str | None, sampler: str | None, risk:
     explicit = {"episode.domains": domains, "planner.samples": samples,
                 "episode.seconds": seconds, "seed": seed}
     flags.update({k: v for k, v in explicit.items() if v is not None})
+    if realtime:
+        flags["episode.mode"] = "realtime"
+    if latency is not None:
+        from riskdr_core.validation import parse_value
+
+        flags["episode.latency"] = parse_value(latency)
     cfg = load_config(str(config) if config else None, overrides or [], flags)
     for group, field in PLUGIN_FLAG_GROUPS:  # --alpha with `mean`: one line, not a key error
         check_flags(options, group, getattr(cfg, field).name)
     resolved = check_config(cfg)  # bad names / configs fail here, before any output
-    memory.check_run(cfg, force=force_memory, resolved=resolved)
+    memory.check_run(cfg, force=force_memory or force, resolved=resolved)
+    if out is not None:  # an episode of episode.seconds, written to out
+        from riskdr_core.experiment import workload
+
+        workload.check(workload.run_workload(resolved, video=video, traces=traces), out,
+                       force=force, lower="episode.seconds (--seconds), planner.samples or "
+                                         "episode.domains")
     note = cfg.backend_note()
     if note:  # information, not an error: stdout (stderr holds only the one error line)
         typer.echo(note)
@@ -96,19 +155,28 @@ def run(
     seconds: Seconds = None,
     seed: Seed = None,
     video: Video = True,
+    realtime: Realtime = False,
+    latency: Latency = None,
     force_memory: ForceMemory = False,
+    force: Force = False,
     overrides: Set = None,
     plugin_options: dict[Any, Any] | None = None,
 ) -> None:
     """Run one episode from flags or a config file; writes config, trajectory, metrics,
-    an error plot and a video to OUT."""
+    an error plot and a video to OUT.
+
+    A flag overrides the config file; a default shown applies where neither sets the
+    field."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from riskdr_core.experiment.plugin_checks import nonfinite_note, plugin_names
     from riskdr_core.experiment.results import prepare_out_dir
     from riskdr_core.experiment.runner import run_episode
+    from riskdr_core.registry import as_plugin_error
 
     resolved = run_config(config, task, sampler, risk, algorithm, backend, domains, samples,
-                          seconds, seed, overrides, force_memory, plugin_options)
+                          seconds, seed, overrides, force_memory, plugin_options, out=out,
+                          video=video, force=force, realtime=realtime, latency=latency)
     cfg = resolved.config
     prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
@@ -119,8 +187,11 @@ def run(
         def progress(i: int, n: int) -> None:
             bar.update(job, completed=i, total=n, description="planning")
 
-        result = run_episode(cfg, out, video=video, progress=progress, log=bar.console.print,
-                             comps=resolved)
+        try:
+            result = run_episode(cfg, out, video=video, progress=progress,
+                                 log=bar.console.print, comps=resolved)
+        except Exception as exc:  # a plugin's own code failed: one line naming it
+            raise as_plugin_error(exc, plugin_names(cfg), "the episode") from exc
     m = result.metrics
     ms = m.get("planning_ms")
     # one replan only: it compiled, so there is no warm replan to time
@@ -128,12 +199,18 @@ def run(
               else "ms/replan not timed (one replan)")
     typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | {result.final_errors_line()} | "
                f"{timing} | compile {m['compile_s']:.1f} s")
+    if "replan_hz" in m:
+        typer.echo(f"realtime: {m['replan_hz']:.1f} Hz achieved | latency median "
+                   f"{m['latency_ms_median']:.1f} ms, p95 {m['latency_ms_p95']:.1f} ms, max "
+                   f"{m['latency_ms_max']:.1f} ms | {m['missed_deadlines']} missed deadlines")
     if m.get("diverged"):
         typer.echo("diverged: the true model's physics became unstable; the trial is a "
                    "failure and its metrics are NaN")
     elif m.get("failed"):
         typer.echo("failed: the task's failure test held (e.g. the object was dropped); the "
                    "trial is not a success")
+    if warning := nonfinite_note(cfg, [m], m["replans"]):
+        typer.echo(warning)
     typer.echo(f"wrote {out}")
 
 
@@ -153,4 +230,5 @@ def register(app: typer.Typer) -> None:
     from riskdr_core.cli.plugin_flags import with_plugin_flags
 
     groups = [g for g, _ in PLUGIN_FLAG_GROUPS]
-    app.command("run")(with_plugin_flags(groups, before="backend")(run))
+    app.command("run", short_help="Run one closed-loop episode into a run directory.")(
+        with_plugin_flags(groups, before="backend")(run))

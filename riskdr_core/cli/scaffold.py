@@ -28,4 +28,4 @@ def new_plugin(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("new-plugin")(new_plugin)
+    app.command("new-plugin", short_help="Write a plugin package to start from.")(new_plugin)

@@ -131,4 +131,5 @@ def register(app: typer.Typer) -> None:
     from riskdr_core.cli.plugin_flags import with_plugin_flags
 
     groups = [g for g, _ in PLUGIN_FLAG_GROUPS]
-    app.command("serve")(with_plugin_flags(groups, before="backend")(serve))
+    app.command("serve", short_help="Serve the planner to a robot over gRPC.")(
+        with_plugin_flags(groups, before="backend")(serve))

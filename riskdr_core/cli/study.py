@@ -8,15 +8,17 @@ from typing import Annotated, Any
 import typer
 
 from riskdr_core.errors import ConfigError
+from riskdr_core.experiment.workload import OUTPUT_BOUND, TIME_BOUND_S, duration
 
 Set = Annotated[list[str] | None, typer.Option(
-    "--set", help="Override a field: --set risk.config.alpha=0.1 (base config), "
-                  r"--set study.seeds=3, --set 'study.grid.risk.name=\[mean,max]' (repeatable).")]
+    "--set", metavar="PATH=VALUE",
+    help="Override a field: --set risk.config.alpha=0.1 (base config), "
+         "--set study.seeds=3, --set 'study.grid.risk.name=[mean,max]' (repeatable).")]
 
 
 def study(
     config: Annotated[Path | None, typer.Argument(
-        help=r"Study file (TOML/YAML): a run config plus a \[study] table.")] = None,
+        help="Study file (TOML/YAML): a run config plus a [study] table.")] = None,
     preset: Annotated[str | None, typer.Option(
         help="Run a shipped preset instead of a file (see --list-presets).")] = None,
     out: Annotated[Path | None, typer.Option(
@@ -45,6 +47,11 @@ def study(
     force_memory: Annotated[bool, typer.Option(
         "--force-memory", help="Run even if the memory estimate of a cell exceeds the "
                                "available memory.")] = False,
+    force_size: Annotated[bool, typer.Option(
+        "--force-size", help=f"Run even if the study's estimated wall time (over "
+                             f"{duration(TIME_BOUND_S)}) or output (over "
+                             f"{OUTPUT_BOUND / 2**30:g} GiB or the free disk space) is past "
+                             "its bound; unlike --force, recomputes nothing.")] = False,
     overrides: Set = None,
     plugin_options: dict[Any, Any] | None = None,
 ) -> None:
@@ -86,6 +93,11 @@ def study(
         memory.keep_jax_on_cpu()
     plan = grid.plan_study(cfg, execution)  # every cell resolved, once
     memory.check_study(plan, force=force_memory)
+    from riskdr_core.experiment import workload
+
+    workload.check(workload.study_workload(plan), out_dir, force=force_size, what="the study",
+                   hint="--force-size",
+                   lower="study.seeds, episode.seconds or the grid's K and R")
     note = cfg.backend_note()
     if note:  # information, not an error: stdout (stderr holds only the one error line)
         typer.echo(note)
@@ -190,9 +202,11 @@ def landscape(
 def register(app: typer.Typer) -> None:
     from riskdr_core.cli.plugin_flags import with_plugin_flags
 
-    app.command("study")(with_plugin_flags(["executors"], before="reuse")(study))
-    app.command("plot")(plot)
-    app.command("landscape")(landscape)
+    app.command("study", short_help="Run a resumable grid of cells x seeds.")(
+        with_plugin_flags(["executors"], before="reuse")(study))
+    app.command("plot", short_help="Redraw a study's figures and tables from its cells.")(plot)
+    app.command("landscape", short_help="Fig. 3: risk operators on a 1-D cost landscape.")(
+        landscape)
 
 
 def counts_line(res: Any) -> str:

@@ -14,6 +14,7 @@ from riskdr_core.cli.run import (
     BackendOpt,
     ConfigArg,
     Domains,
+    Force,
     ForceMemory,
     Risk,
     Sampler,
@@ -42,6 +43,7 @@ def view(
     seed: Seed = None,
     video: Video = False,
     force_memory: ForceMemory = False,
+    force: Force = False,
     overrides: Set = None,
     replay: Annotated[Path | None, typer.Option(
         help="Replay a finished run directory instead of running an episode.")] = None,
@@ -61,7 +63,8 @@ def view(
         _wait(server, True)
         return
     cfg = run_config(config, task, sampler, risk, algorithm, backend, domains, samples,
-                     seconds, seed, overrides, force_memory, plugin_options).config
+                     seconds, seed, overrides, force_memory, plugin_options, out=out,
+                     video=video, traces=True, force=force).config
     from riskdr_core.experiment.results import prepare_out_dir
 
     prepare_out_dir(out)
@@ -93,4 +96,5 @@ def register(app: typer.Typer) -> None:
     from riskdr_core.cli.plugin_flags import with_plugin_flags
 
     groups = [g for g, _ in PLUGIN_FLAG_GROUPS]
-    app.command("view")(with_plugin_flags(groups, before="backend")(view))
+    app.command("view", short_help="Watch an episode's rollouts in every domain in a browser.")(
+        with_plugin_flags(groups, before="backend")(view))

@@ -6,8 +6,8 @@ Each trial seed fixes, through one key tree (``docs/concepts.md#seed-tree``)::
     k_init, k_true, k_domains, k_plan = split(key, 4)
 
 * ``k_init``: the initial state (``task.initial_state``),
-* ``k_true``: the "true" model θ* ~ D that executes the plan (same distribution as the
-  planner's domains, drawn independently, so it is never one of them),
+* ``k_true``: the "true" model θ* ~ D that executes the plan (drawn independently of the
+  planner's domains, so it is never one of them; ``DomainSampler.sample_true``: its own D*),
 * ``k_domains``: the planner's ``R`` domains θ⁽ʳ⁾ ~ D, drawn once per episode (``R = 0``:
   the nominal model, as a single domain),
 * ``k_plan``: split once per replan for the SPC samples.
@@ -143,9 +143,14 @@ class StepRecord(NamedTuple):
     qpos: jax.Array  # (nq,)
     ctrl: jax.Array  # first executed control (nu,)
     best_score: jax.Array
-    nonfinite: jax.Array
+    nonfinite: jax.Array  # tapes whose risk score was non-finite ()
     all_nonfinite: jax.Array
     diverged: Any = False  # the true model diverged during this period () bool
+    # realtime episodes: the latency [s] of the replan started at this tick (NaN: none
+    # started, the planner was busy; lock-step episodes record NaN everywhere)
+    latency: Any = float("nan")
+    replanned: Any = True  # a replan started at this tick () bool
+    nonfinite_costs: Any = 0  # rollouts (tape × domain) with a non-finite total cost ()
 
     def __getattr__(self, attr: str) -> Any:  # riskdr 0.2's <name>_error fields
         return _renamed_error(self.errors, attr, "", "StepRecord")
@@ -177,7 +182,7 @@ def seed_setup(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
     """Derive everything a seed fixes from its key (see the module docstring). Jittable."""
     k_init, k_true, k_dom, k_plan = jax.random.split(key, 4)
     qpos0, qvel0 = planner.task.initial_state(k_init)
-    theta_true = domains.select(sampler.sample(k_true, planner_model, 1), 0)
+    theta_true = domains.select(sampler.draw_true(k_true, planner_model, 1), 0)
     if spec.num_domains == 0:
         theta_dom = domains.nominal_theta(planner_model, fields)
     else:
@@ -201,11 +206,12 @@ def after_plan(planner: Planner, exec_grid: Any, period: float, state: SPCState,
 
 
 def step_record(cost: Any, errors: dict[str, Any], qpos: Any, u: Any, best: Any, info: Any,
-                diverged: Any) -> StepRecord:
+                diverged: Any, latency: Any = float("nan"), replanned: Any = True) -> StepRecord:
     """The record of one replan (``u``: the period's controls, ``(..., E, nu)``)."""
     return StepRecord(cost=cost, errors=dict(errors), qpos=qpos, ctrl=u[..., 0, :],
                       best_score=best, nonfinite=info.nonfinite,
-                      all_nonfinite=info.all_nonfinite, diverged=diverged)
+                      all_nonfinite=info.all_nonfinite, diverged=diverged, latency=latency,
+                      replanned=replanned, nonfinite_costs=info.nonfinite_costs)
 
 
 def final_errors(task: Task, final_qpos: Any, nv: int) -> dict[str, jax.Array]:

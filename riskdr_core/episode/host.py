@@ -115,7 +115,11 @@ def host_plan_step(planner: Planner, state: SPCState, params: PlannerParams, mod
     return planner.step(state, params, evaluate, keys, stages=host_stages(planner)["one"])
 
 
-def _episode_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[str, Any]:
+def period_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[str, Any]:
+    """The jitted per-period pieces of a host loop: ``post`` (:func:`after_plan`) and
+    ``exec_cost`` (the mean running cost of an executed period, from the states before
+    each step ``(E, nq)``, ``(E, nv)`` and the controls ``(E, nu)``); ``*_s``: vmapped over
+    seeds."""
     grid = jnp.asarray(exec_grid)
 
     def post(state: SPCState, info: PlannerInfo, qpos: jax.Array, qvel: jax.Array,
@@ -170,7 +174,7 @@ class HostEpisode:
         fns = self._cache.get("fns")
         if fns is None:
             fns = {**host_stages(self.planner),
-                   **_episode_fns(self.planner, self.exec_grid, self.spec.replan_period)}
+                   **period_fns(self.planner, self.exec_grid, self.spec.replan_period)}
             self._cache["fns"] = fns
         return fns
 
@@ -315,7 +319,9 @@ class HostEpisode:
             vs = jnp.asarray(np.stack([e[2] for e in ex]), jnp.float32)
             cost = fns["exec_cost_s"](qs, vs, u, params.task)
             bad = np.array([e[3] for e in ex], bool)
-            records.append(step_record(cost, errors, qpos, u, best, info, bad))
+            records.append(step_record(cost, errors, qpos, u, best, info, bad,
+                                       latency=np.full(S, np.nan, np.float32),
+                                       replanned=np.ones(S, bool)))
         recs = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)  # (S, N, ...)
         final_qpos = jnp.stack([jnp.asarray(self._qpos_qvel(d)[0], jnp.float32)
                                 for d in data])
@@ -349,4 +355,4 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
 
 
 __all__ = ["HostEpisode", "diverged_data", "host_evaluate", "host_plan_step", "host_stages",
-           "make_host_episode"]
+           "make_host_episode", "period_fns"]

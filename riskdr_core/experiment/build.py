@@ -102,13 +102,27 @@ def build_episode(cfg: RunConfig | ResolvedRun, risks: Sequence[RiskOperator] | 
     planner, mj_model = build_planner(cfg, risks, run, devices)
     espec = run.episode_spec
     exec_mj = run.exec_model()
+    if cfg.episode.mode == "realtime":
+        from riskdr_core.episode.realtime import Timing, make_realtime_episode
+
+        lat = cfg.episode.latency
+        timing = Timing(None if lat == "measured" else float(lat), cfg.episode.latency_jitter)
+        model = planner.rollout.model if planner.rollout.jittable else mj_model
+        return make_realtime_episode(planner, run.sampler, espec, model, exec_mj, timing,
+                                     run.observers)
     if not planner.rollout.jittable:
         from riskdr_core.episode.host import make_host_episode
 
         return make_host_episode(planner, run.sampler, espec, mj_model, exec_mj)
     from mujoco import mjx
 
-    exec_model = mjx.put_model(exec_mj, impl="jax")
+    try:
+        exec_model = mjx.put_model(exec_mj, impl="jax")
+    except NotImplementedError as exc:  # a plant option MJX lacks (episode.true_model)
+        raise ConfigError(f"episode.true_model: backend {cfg.backend.name!r} cannot run this "
+                          f"true model ({exc}); change the option, use "
+                          "episode.mode=\"realtime\" (a native MuJoCo plant) or the "
+                          "mujoco backend") from None
     return make_episode(planner, run.sampler, espec, planner.rollout.model, exec_model)
 
 

@@ -30,11 +30,12 @@ where they run is :class:`ExecutionConfig`, kept out of a study's identity.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import (
     Field,
     PrivateAttr,
+    StringConstraints,
     ValidationError,
     field_serializer,
     field_validator,
@@ -44,6 +45,8 @@ from pydantic import (
 from riskdr_core.episode.config import EpisodeConfig
 from riskdr_core.errors import ConfigError
 from riskdr_core.spc.config import PlannerConfig
+from riskdr_core.spc.mismatch import NAME_PATTERN as MISMATCH_NAME
+from riskdr_core.spc.mismatch import Mismatch
 from riskdr_core.validation import (
     MAX_FILE_BYTES,
     MAX_YAML_ALIASES,
@@ -86,6 +89,11 @@ class RunConfig(StrictModel):
                                            "`warp` on a GPU with MuJoCo Warp, else `mjx`")
     planner: PlannerConfig = Field(default_factory=PlannerConfig)
     episode: EpisodeConfig = Field(default_factory=EpisodeConfig)
+    mismatch: dict[Annotated[str, StringConstraints(pattern=MISMATCH_NAME)], Mismatch] = Field(
+        default_factory=dict,
+        description="named changes of every seed's true model after it is drawn: a model "
+                    "field scaled or set, the planner's domains unchanged (a study sweeps one "
+                    "with the grid axis `mismatch.<name>.value`)")
     seed: int = Field(1, ge=1, le=SEED_MAX,
                       description="trial seed in 1..2**32-1 (fixes initial state and true "
                                   "model)")

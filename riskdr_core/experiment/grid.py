@@ -44,13 +44,19 @@ import re
 import types
 import typing
 from dataclasses import dataclass, field
-from itertools import product
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
 from riskdr_core.errors import ConfigError, RiskdrError
-from riskdr_core.experiment.config import PLUGIN_GROUPS, ExecutionConfig, PluginRef, RunConfig
+from riskdr_core.experiment.config import (
+    PLUGIN_GROUPS,
+    EpisodeConfig,
+    ExecutionConfig,
+    PlannerConfig,
+    PluginRef,
+    RunConfig,
+)
 from riskdr_core.experiment.presets import (
     PRESET_GROUP,
     list_presets,
@@ -99,14 +105,27 @@ class Cell:
                 "labels": self.labels, "config": self.config.model_dump(mode="json")}
 
 
+HASH_NEUTRAL: tuple[tuple[str, str], ...] = (
+    ("planner", "shard_rollouts"), ("episode", "mode"), ("episode", "latency"),
+    ("episode", "latency_jitter"), ("episode", "observers"), ("episode", "true_model"))
+"""``(table, key)`` of the run options added after riskdr 0.2.0 that :func:`config_hash`
+leaves out while they are at their defaults."""
+
+_TABLES = {"planner": PlannerConfig, "episode": EpisodeConfig}
+
+
 def config_hash(cfg: RunConfig) -> str:
     """A stable hash of a resolved run config, ignoring its seed."""
     d = cfg.model_dump(mode="json")
     d.pop("seed", None)
-    if not d["planner"].get("shard_rollouts"):
-        # a device-layout option added after 0.2.0: at its default it leaves the hash, and so
-        # the cell ids of results computed before it existed, unchanged
-        d["planner"].pop("shard_rollouts", None)
+    # options added after 0.2.0 leave the hash (and so the cell ids of results computed
+    # before they existed) unchanged while at their defaults
+    for table, key in HASH_NEUTRAL:
+        default = _TABLES[table]().model_dump(mode="json")[key]
+        if d[table].get(key, default) == default:
+            d[table].pop(key, None)
+    if not d.get("mismatch"):  # a top-level table added after 0.2.0, empty by default
+        d.pop("mismatch", None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
@@ -120,6 +139,13 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
             m = _model_in(arg)
             if m is not None:
                 return m
+    return None
+
+
+def _entry_model(annotation: Any) -> type[BaseModel] | None:
+    """The model of the entries of a ``dict[str, Model]`` field (``mismatch``), else None."""
+    if typing.get_origin(annotation) is dict:
+        return _model_in(typing.get_args(annotation)[1])
     return None
 
 
@@ -142,10 +168,14 @@ def check_path(path: str) -> None:
         raise ConfigError("study.grid: 'seed' cannot be a grid axis; set study.seeds instead")
     parts = path.split(".")
     model: type[BaseModel] = RunConfig
-    for i, part in enumerate(parts):
+    i = -1
+    while i + 1 < len(parts):
+        i += 1
+        part = parts[i]
         fields = model.model_fields
         if part not in fields:
-            close = difflib.get_close_matches(path, _all_paths(), n=1)
+            close = difflib.get_close_matches(path, _all_paths(), n=1) or [
+                ".".join([*parts[:i], c]) for c in difflib.get_close_matches(part, fields, n=1)]
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigError(f"study.grid: unknown grid field {path!r}{hint}; grid fields "
                               "are dotted RunConfig paths such as 'episode.domains', "
@@ -153,6 +183,12 @@ def check_path(path: str) -> None:
         if model is PluginRef and part == "config":
             return  # plugin options: checked per cell against the plugin's own config model
         sub = _model_in(fields[part].annotation)
+        entry = _entry_model(fields[part].annotation) if sub is None else None
+        if entry is not None and i + 1 < len(parts):  # a table of named entries
+            i += 1  # parts[i] names the entry (``mismatch.friction``): checked per study
+            if i == len(parts) - 1:
+                return
+            sub = entry
         if sub is None:
             if i != len(parts) - 1:
                 raise ConfigError(f"study.grid: {'.'.join(parts[:i + 1])!r} is a value, not "
@@ -171,6 +207,9 @@ def value_label(path: str, value: Any) -> str:
         return format_plugin_spec(value)
     if path in _LABELS:
         return _LABELS[path].format(value)
+    parts = path.split(".")
+    if len(parts) == 3 and parts[0] == "mismatch" and isinstance(value, int | float):
+        return f"{parts[1]}{value:g}" if parts[2] == "value" else f"{parts[1]}-{parts[2]}{value}"
     if path.endswith(".name"):
         return str(value)
     if isinstance(value, str | int | float | bool):
@@ -228,6 +267,24 @@ def check_axes(paths: list[str]) -> None:
                     "('cvar:alpha=0.2' for a plugin axis)")
 
 
+def check_entries(base: RunConfig, paths: list[str]) -> None:
+    """Refuse axes into a named entry the base config lacks (``mismatch.frction.value``):
+    a table of named entries (``[mismatch.<name>]``) is defined in the base, and an axis
+    sweeps one of its keys."""
+    for path in paths:
+        parts = path.split(".")
+        info = RunConfig.model_fields.get(parts[0])
+        if len(parts) < 3 or info is None or _entry_model(info.annotation) is None:
+            continue
+        have = base.model_dump()[parts[0]]
+        if parts[1] not in have:
+            known = ", ".join(sorted(have)) or "none"
+            raise ConfigError(
+                f"study.grid.{path!r}: the base config has no [{parts[0]}.{parts[1]}] table "
+                f"(its {parts[0]} entries: {known}); define it in the study file (field, "
+                f"mode, value) or sweep one of those")
+
+
 def expand(study: StudyConfig, *, check_plugins: bool = True,
            cache: PluginCache | None = None) -> list[Cell]:
     """The grid's cells (cartesian product in axis order), each validated.
@@ -244,6 +301,7 @@ def expand(study: StudyConfig, *, check_plugins: bool = True,
     for path, _ in axes:
         check_path(path)
     check_axes([p for p, _ in axes])
+    check_entries(study.base, [p for p, _ in axes])
     for path, values in axes:
         if not values:
             raise ConfigError(f"study.grid.{path!r}: empty list of values (give at least one)")
@@ -255,9 +313,7 @@ def expand(study: StudyConfig, *, check_plugins: bool = True,
     base["seed"] = study.seed_list()[0]
     cells: list[Cell] = []
     seen: dict[str, str] = {}
-    combos = product(*[values for _, values in axes]) if axes else [()]
-    for i, combo in enumerate(combos):
-        values = {path: v for (path, _), v in zip(axes, combo, strict=True)}
+    for i, values in enumerate(study.cell_values()):
         labels = {path: value_label(path, v) for path, v in values.items()}
         name = _slug("-".join(labels.values())) if labels else "base"
         where = (f"grid cell #{i + 1} ({', '.join(f'{p}={labels[p]}' for p in values)})"

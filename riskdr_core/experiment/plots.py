@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -159,6 +159,76 @@ def sweep_plot(lines: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], stem
     ax.grid(alpha=0.3)
     if len(lines) > 1 or (lines and lines[0][0] != "all"):
         ax.legend(fontsize=8, frameon=False)
+    fig.tight_layout()
+    return save(fig, stem)
+
+
+def panel_plot(panels: Sequence[Sequence[Mapping[str, Any]]], stem: Path, *,
+               title: str | None = None) -> list[Path]:
+    """A grid of line panels, ``panels[row][col]``, each a mapping with:
+
+    * ``lines``: ``(label, x (n,), y (n,), low (n,), high (n,))``, drawn with error bars
+      from ``low`` to ``high`` (a CI; NaN draws none); a label ending in ``(nominal)`` is
+      dashed;
+    * ``refs``: ``(label, y)``: dashed horizontal reference lines;
+    * ``title``, ``xlabel``, ``ylabel``; ``xscale`` (``linear``, ``log`` base 2 or
+      ``symlog``); ``xticks``: ``(values, labels)``; ``vline``: x of a dotted line.
+
+    A label keeps its colour in every panel; one legend, right of the panels.
+    """
+    plt = _plt()
+    rows, cols = max(len(panels), 1), max((len(r) for r in panels), default=1)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols + 0.4, 2.8 * rows + 0.4),
+                             squeeze=False)
+    labels: list[str] = []
+
+    def color(label: str) -> str:
+        if label not in labels:
+            labels.append(label)
+        return f"C{labels.index(label) % 10}"
+
+    for r, row in enumerate(panels):
+        for c in range(cols):
+            ax = axes[r][c]
+            if c >= len(row):
+                ax.set_visible(False)
+                continue
+            p = row[c]
+            for label, x, y, lo, hi in p.get("lines", ()):
+                x, y = np.asarray(x, float), np.asarray(y, float)
+                err = np.nan_to_num(np.abs(np.stack([y - np.asarray(lo, float),
+                                                     np.asarray(hi, float) - y])))
+                order = np.argsort(x)
+                ax.errorbar(x[order], y[order], yerr=err[:, order], marker="o", ms=3.5,
+                            capsize=2.5, lw=1.2, color=color(label), label=label,
+                            ls="--" if label.endswith("(nominal)") else "-")
+            for label, y in p.get("refs", ()):
+                ax.axhline(float(y), color=color(label), lw=1.0, ls="--", label=label)
+            scale = p.get("xscale", "linear")
+            if scale == "log":
+                ax.set_xscale("log", base=2)
+            elif scale == "symlog":
+                xs = [abs(v) for line in p.get("lines", ()) for v in np.asarray(line[1])
+                      if v != 0]
+                ax.set_xscale("symlog", linthresh=min(xs) if xs else 1.0)
+            if p.get("xticks") is not None:
+                ax.set_xticks(*p["xticks"])
+                ax.minorticks_off()
+            if p.get("vline") is not None:
+                ax.axvline(float(p["vline"]), color="0.5", lw=0.8, ls=":")
+            ax.set_title(p.get("title", ""), fontsize=9)
+            ax.set_xlabel(p.get("xlabel", ""))
+            ax.set_ylabel(p.get("ylabel", ""))
+            ax.grid(alpha=0.3)
+    handles: dict[str, Any] = {}
+    for ax in axes.ravel():
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    if handles:
+        fig.legend(list(handles.values()), list(handles), fontsize=8, frameon=False,
+                   loc="center left", bbox_to_anchor=(1.0, 0.5))
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save(fig, stem)
 

@@ -30,7 +30,10 @@ from riskdr_core import registry
 from riskdr_core.episode.core import EpisodeSpec
 from riskdr_core.errors import ConfigError
 from riskdr_core.experiment.config import PLUGIN_GROUPS, PluginRef, RunConfig
+from riskdr_core.experiment.plugin_checks import check_draws, check_risk, check_update
+from riskdr_core.observers import Observer
 from riskdr_core.protocols import Backend, DomainSampler, RiskOperator, SPCAlgorithm, Task
+from riskdr_core.spc.mismatch import check_mismatch, mismatch_sampler
 from riskdr_core.spc.planner import PlannerSpec, control_limits
 
 
@@ -41,11 +44,13 @@ class ResolvedRun:
     Attributes:
       config: the run config.
       task, sampler, spc, backend: the loaded plugins (``sampler`` is the task's default
-        sampler when ``config.sampler`` is unset; ``sampler_ref`` names it).
+        sampler when ``config.sampler`` is unset; ``sampler_ref`` names it; with
+        ``config.mismatch`` its true models are changed, :mod:`riskdr_core.spc.mismatch`).
       risks: the planner's risk bank (default: ``(config.risk,)``).
       planner_spec, episode_spec: the static specs (from ``config.planner`` /
         ``config.episode``).
       planner_model: the task's native ``MjModel`` at the planner's timestep.
+      observers: the observers of ``config.episode.observers``, in order.
     """
 
     config: RunConfig
@@ -58,6 +63,7 @@ class ResolvedRun:
     planner_spec: PlannerSpec
     episode_spec: EpisodeSpec
     planner_model: Any
+    observers: tuple[Observer, ...] = ()
 
     @property
     def nu(self) -> int:
@@ -65,8 +71,10 @@ class ResolvedRun:
         return int(self.planner_model.nu)
 
     def exec_model(self) -> Any:
-        """A new native ``MjModel`` of the task at the true model's timestep."""
-        return _model(self.task, self.episode_spec.exec_dt)
+        """A new native ``MjModel`` of the task at the true model's timestep, with the
+        plant's physics options (``episode.true_model``)."""
+        return self.config.episode.true_model.apply(_model(self.task,
+                                                           self.episode_spec.exec_dt))
 
 
 def _ref_key(group: str, ref: PluginRef) -> tuple[str, str, str]:
@@ -135,6 +143,15 @@ def check_task_model(task: Task, timestep: float) -> Any:
     return model
 
 
+def check_sampler(sampler: DomainSampler, model: Any) -> None:
+    """Trace the sampler's draws of the planner's domains and of the true model on the
+    task's model (shapes only), so that a rule naming a field, row or col the model lacks
+    fails before any output is written."""
+    for draw in (sampler.sample, sampler.sample_true):
+        if draw is not None:
+            jax.eval_shape(lambda k, d=draw: d(k, model, 1), jax.random.PRNGKey(0))
+
+
 def check_spc(spc: SPCAlgorithm, samples: int, knots: int, nu: int) -> None:
     """Trace the algorithm's ``init`` on a ``(knots, nu)`` tape and its ``ask`` for
     ``samples`` tapes (shapes only, nothing is computed), so that a plugin's own size checks
@@ -174,7 +191,8 @@ def resolve(cfg: RunConfig, *, risks: Sequence[RiskOperator | PluginRef] | None 
     Raises:
       ConfigError, PluginNotFoundError, PluginLoadError: a plugin that cannot be loaded,
         an invalid plugin config (naming the field), a task model without control limits,
-        sizes the algorithm refuses, ``planner.shard_rollouts`` with a host backend.
+        sizes the algorithm refuses, sampler rules the task's model does not fit,
+        ``planner.shard_rollouts`` with a host backend.
     """
     cache = cache if cache is not None else PluginCache()
     groups = PLUGIN_GROUPS
@@ -189,15 +207,32 @@ def resolve(cfg: RunConfig, *, risks: Sequence[RiskOperator | PluginRef] | None 
     spc = cache.load(groups["algorithm"], cfg.algorithm, "algorithm")
     backend = cache.load(groups["backend"], cfg.backend, "backend")
     check_shard_rollouts(cfg, backend)
+    observers = tuple(cache.load("observers", ref, f"episode.observers[{i}]")
+                      for i, ref in enumerate(cfg.episode.observers))
     pspec = PlannerSpec.from_config(cfg.planner)
     espec = EpisodeSpec.from_config(cfg.episode)
     task_key = (_ref_key("tasks", cfg.task), pspec.dt)
     model = cache.check(task_key, check_task_model, task, pspec.dt)
     if model is None:  # checked before: a new model of the same task
         model = _model(task, pspec.dt)
+    R = espec.num_domains  # the plugins at the run's real sizes (a probe used tiny ones)
+    cache.check((_ref_key("samplers", sref), task_key, R), check_draws, sampler, sref.name,
+                model, R)
+    cache.check((_ref_key("samplers", sref), task_key), check_sampler, sampler, model)
     cache.check((_ref_key("spc", cfg.algorithm), task_key, pspec.num_samples,
                  pspec.num_knots), check_spc, spc, pspec.num_samples, pspec.num_knots,
                 int(model.nu))
+    cache.check((_ref_key("spc", cfg.algorithm), pspec, int(model.nu)), check_update, spc,
+                cfg.algorithm.name, pspec, int(model.nu))
+    for ref, op in zip(risks or (cfg.risk,), bank, strict=True):
+        name = ref.name if isinstance(ref, PluginRef) else op.name
+        key = _ref_key("risk", ref) if isinstance(ref, PluginRef) else id(op)
+        cache.check(("risk", key, pspec, R), check_risk, op, name, pspec, R)
+    if cfg.mismatch:  # each seed's true model, changed after it is drawn (spc.mismatch)
+        sampler = mismatch_sampler(sampler, cfg.mismatch)
+        changes = json.dumps(cfg.model_dump(mode="json")["mismatch"], sort_keys=True)
+        cache.check(("mismatch", _ref_key("samplers", sref), task_key, changes),
+                    check_mismatch, sampler, model)
     return ResolvedRun(config=cfg, task=task, sampler=sampler, sampler_ref=sref, spc=spc,
                        backend=backend, risks=bank, planner_spec=pspec, episode_spec=espec,
-                       planner_model=model)
+                       planner_model=model, observers=observers)

@@ -14,24 +14,47 @@ from pathlib import Path
 from typing import Any
 
 from riskdr_core.errors import ConfigError, OutputError
+from riskdr_core.user_paths import os_reason, path_kind, shown
 
 
 def prepare_out_dir(path: str | Path) -> Path:
     """Create an output folder; a path that is an existing file is a user error."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ConfigError(f"output path {str(p)!r} is a file, not a directory")
+    kind = path_kind(p, "output directory")
+    if kind not in ("missing", "dir"):
+        raise ConfigError(f"output path {shown(p)} is a file, not a directory")
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError(f"cannot create output directory {str(p)!r}: {exc.strerror}") from None
+        raise ConfigError(f"cannot create output directory {shown(p)}: {os_reason(exc)}"
+                          ) from None
+    return p
+
+
+def prepare_out_file(path: str | Path, what: str = "--out") -> Path:
+    """Check an output file's path and create its folder (``what`` names it in errors).
+
+    Raises:
+      ConfigError: ``path`` is a directory, its folder is a file (``/dev/null/x.html``), or
+        the OS cannot look the path up (a name too long): one line.
+      OutputError: its folder cannot be created.
+    """
+    p = Path(path)
+    if path_kind(p, what) == "dir":
+        raise ConfigError(f"{what} {shown(p)} is a directory; give a file name")
+    if path_kind(p.parent, what) not in ("missing", "dir"):
+        raise ConfigError(f"{what} {shown(p)}: {shown(p.parent)} is not a directory")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        why = "a file is in the way" if isinstance(exc, FileExistsError) else os_reason(exc)
+        raise OutputError(f"cannot create the folder of {what} {shown(p)}: {why}") from None
     return p
 
 
 def output_error(path: str | Path, exc: OSError) -> OutputError:
     """An :class:`OSError` while writing ``path`` as a one-line user error."""
-    why = exc.strerror or type(exc).__name__
-    return OutputError(f"cannot write {str(path)!r}: {why}")
+    return OutputError(f"cannot write {shown(path)}: {os_reason(exc)}")
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

@@ -2,7 +2,8 @@
 
 The run directory holds::
 
-    config.json        resolved config (every default filled in) + plugin versions
+    config.json        resolved config (every default filled in) + plugin versions, and
+                       the task's provenance if it declares one (its model file, sha256)
     trajectory.npz     per replan: time, qpos, ctrl, cost, ``<name>_error`` per declared
                        error (Task.error_specs), planner diagnostics
     metrics.json       trial metrics (riskdr_core.episode.metrics) and planning time per replan
@@ -140,8 +141,10 @@ def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
     out = run.out_dir
     assert out is not None
     cfg = run.config
-    atomic_write_json(out / "config.json", {"config": cfg.model_dump(mode="json"),
-                                            "environment": environment()})
+    record = {"config": cfg.model_dump(mode="json"), "environment": environment()}
+    if task.provenance:  # what the task was built from (e.g. its model file and sha256)
+        record["provenance"] = dict(task.provenance)
+    atomic_write_json(out / "config.json", record)
     r = run.result.records
     period = cfg.episode.replan_period
     n = np.asarray(r.cost).shape[1]
@@ -168,11 +171,23 @@ def write_run_dir(run: EpisodeRun, task: Any, *, video: bool = True,
 
 
 def load_config(path: str | None, overrides: list[str], flags: dict[str, Any]) -> RunConfig:
-    """A :class:`RunConfig` from an optional file, CLI flags (non-None) and ``--set`` items."""
+    """A :class:`RunConfig` from an optional file, CLI flags (non-None) and ``--set`` items.
+
+    Relative paths in the plugins' path fields (:func:`riskdr_core.path_field`) are made
+    absolute: the file's against its folder, the flags' and overrides' against the current
+    directory (:func:`~riskdr_core.experiment.paths.resolve_paths`).
+    """
     from riskdr_core.experiment.config import apply_overrides, read_file, validate_run
+    from riskdr_core.experiment.paths import resolve_paths
 
     data: dict[str, Any] = read_file(path) if path else {}
     flag_items = [f"{k}={json.dumps(v) if not isinstance(v, str) else v}"
                   for k, v in flags.items() if v is not None]
-    data = apply_overrides(data, flag_items + list(overrides))
+    items = flag_items + list(overrides)
+    if path:
+        data = resolve_paths(data, Path(path).parent,
+                             names_from=apply_overrides(data, items))
+    data = apply_overrides(data, items)
+    if items:
+        data = resolve_paths(data, Path.cwd())
     return validate_run(data)

@@ -11,6 +11,7 @@ file, a dict or a config, with ``--set`` overrides; the grid itself is expanded 
 from __future__ import annotations
 
 import json
+from itertools import product
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,8 @@ from riskdr_core.experiment.config import (
     RunConfig,
     apply_overrides,
 )
+from riskdr_core.experiment.frontier import BUDGET_AXES, BudgetSpec, budget_axes, in_budget
+from riskdr_core.experiment.paths import resolve_paths
 from riskdr_core.validation import (
     StrictModel,
     format_errors,
@@ -55,6 +58,10 @@ class _StudyTable(StrictModel):
         None, description="grid axis -> value naming each cell's reference for paired.csv: "
                           "the cell with these values and the same values on the other axes "
                           "(default: the first value of the risk axis, if any; {} for none)")
+    budget: BudgetSpec | None = Field(
+        None, description="compute-budget frontiers: K x R pairs at fixed K·R "
+                          "(planner.samples and episode.domains axes that run only those "
+                          "pairs, plus R = 0 at each K; docs/study.md)")
 
 
 class StudySpec(ExecutionConfig, _StudyTable):
@@ -93,8 +100,22 @@ class StudyConfig(RunConfig):
         return list(s)
 
     def axes(self) -> list[tuple[str, list[Any]]]:
-        """Grid axes ``(path, normalized values)`` in file order."""
-        return [(p, normalize_values(p, v)) for p, v in self.study.grid.items()]
+        """Grid axes ``(path, normalized values)``: ``study.budget``'s two
+        (:func:`~riskdr_core.experiment.frontier.budget_axes`), then the grid's in file
+        order."""
+        grid = self.study.grid
+        lead = budget_axes(self.study.budget, grid) if self.study.budget is not None else []
+        return lead + [(p, normalize_values(p, v)) for p, v in grid.items()]
+
+    def cell_values(self) -> list[dict[str, Any]]:
+        """Each cell's grid values (path -> value), in grid order: the cartesian product of
+        :meth:`axes`, less the (K, R) pairs that ``study.budget`` does not run."""
+        axes = self.axes()
+        cells = [dict(zip([p for p, _ in axes], combo, strict=True))
+                 for combo in product(*[v for _, v in axes])]
+        if self.study.budget is not None:
+            cells = [c for c in cells if in_budget(self.study.budget, c)]
+        return cells
 
     def file_dict(self) -> dict[str, Any]:
         """The study as a file would hold it (JSON-safe); ``load_study`` reads it back."""
@@ -149,7 +170,7 @@ def _split_overrides(overrides: list[str]) -> tuple[list[str], list[tuple[str, A
         key = item.split("=", 1)[0].strip()
         if key.startswith("study.grid.") and "=" in item:
             path = key.removeprefix("study.grid.")
-            value = parse_value(item.split("=", 1)[1].strip())
+            value = parse_value(item.split("=", 1)[1].strip(), f"--set {key}")
             grid.append((path, value if isinstance(value, list) else [value]))
         else:
             plain.append(item)
@@ -163,11 +184,17 @@ def _check_set_vs_axes(data: dict[str, Any], plain: list[str],
     axes = list(st.get("grid", {})) if isinstance(st, dict) and isinstance(
         st.get("grid"), dict) else []
     axes += [p for p, _ in grid]
+    budget = list(BUDGET_AXES) if isinstance(st, dict) and st.get("budget") else []
     for item in plain:
         key = item.split("=", 1)[0].strip()
-        for axis in axes:
+        for axis in axes + budget:
             if overlaps(key, axis):
                 inner = max(key, axis, key=len)
+                if axis not in axes:
+                    raise ConfigError(
+                        f"--set {item!r}: study.budget sets {inner!r} in every cell, so "
+                        "this override would be lost; change study.budget instead (--set "
+                        "'study.budget.samples=[...]')")
                 raise ConfigError(
                     f"--set {item!r}: the grid axis {axis!r} sets {inner!r} in every cell, "
                     "so this override would be lost; change the axis "
@@ -182,15 +209,40 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
     Overrides are ``path=value``: ``risk.config.alpha=0.1`` changes the base,
     ``study.seeds=3`` the study, ``study.grid.risk.name=[mean,max]`` sets (or adds) a grid
     axis (the rest of the key after ``study.grid.`` is the axis path).
+
+    Relative paths in the plugins' path fields (:func:`riskdr_core.path_field`) are made
+    absolute (:func:`~riskdr_core.experiment.paths.resolve_paths`): a file's against its
+    folder, the overrides' against the current directory.
     """
+    folder = None
     if isinstance(source, StudyConfig):
         data = source.file_dict()
     elif isinstance(source, dict):
         data = json.loads(json.dumps(source))
     else:
         data = read_file(source)
+        folder = Path(source).parent
     plain, grid = _split_overrides(list(overrides))
     _check_set_vs_axes(data, plain, grid)
+    if folder is not None:  # the file's paths: against its folder
+        data = resolve_paths(data, folder, names_from=_overridden(data, plain, grid))
+    data = _overridden(data, plain, grid)
+    if overrides:  # the command line's paths: against the current directory
+        data = resolve_paths(data, Path.cwd())
+    if "study" in data and not isinstance(data["study"], dict):
+        raise ConfigError("study: must be a table ([study] with seeds and [study.grid])")
+    try:
+        study = StudyConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_errors(exc, "study config", StudyConfig)) from None
+    _check_seeds(study)
+    study.axes()  # study.budget's pairs and axes, checked before anything runs
+    return study
+
+
+def _overridden(data: dict[str, Any], plain: list[str], grid: list[tuple[str, Any]]
+                ) -> dict[str, Any]:
+    """``data`` with the plain overrides applied and the ``study.grid.*`` ones set."""
     data = apply_overrides(data, plain)
     if grid:
         st = data.setdefault("study", {})
@@ -201,11 +253,4 @@ def load_study(source: str | Path | dict[str, Any] | StudyConfig,
             raise ConfigError("study.grid: must be a table")
         for path, values in grid:
             g[path] = values
-    if "study" in data and not isinstance(data["study"], dict):
-        raise ConfigError("study: must be a table ([study] with seeds and [study.grid])")
-    try:
-        study = StudyConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(format_errors(exc, "study config", StudyConfig)) from None
-    _check_seeds(study)
-    return study
+    return data

@@ -99,9 +99,34 @@ def name_table(model: Any, field: str) -> tuple[str, dict[str, int]] | None:
     return None
 
 
+DOF_COUNT = {0: 6, 1: 3, 2: 1, 3: 1}
+"""Degrees of freedom of each joint type (``mjtJoint``: free, ball, slide, hinge)."""
+
+
+def dof_table(model: Any) -> tuple[str, dict[str, tuple[int, ...]]] | None:
+    """``("joint", {joint name: its dof rows})`` for the ``dof_*`` fields: one row for a hinge
+    or slide joint, three for a ball, six for a free joint (None: no name table)."""
+    table = name_table(model, "jnt_")
+    if table is None:
+        return None
+    adr, types = np.asarray(model.jnt_dofadr), np.asarray(model.jnt_type)
+    return "joint", {name: tuple(range(int(adr[j]), int(adr[j]) + DOF_COUNT[int(types[j])]))
+                     for name, j in table[1].items()}
+
+
+def _row_names(model: Any, field: str) -> tuple[str, dict[str, tuple[int, ...]]] | None:
+    if field.startswith("dof_"):
+        return dof_table(model)
+    table = name_table(model, field)
+    return None if table is None else (table[0], {k: (v,) for k, v in table[1].items()})
+
+
 def resolve_rows(model: Any, field: str, rows: Sequence[int | str] | None, n: int,
                  where: str) -> np.ndarray:
-    """Row indices ``(nrow,)`` of ``rows`` (ints or object names) in a field of ``n`` rows."""
+    """Row indices ``(nrow,)`` of ``rows`` (ints or object names) in a field of ``n`` rows.
+
+    A name selects its object's row; for a ``dof_*`` field a joint's name selects its dofs'
+    rows (:func:`dof_table`)."""
     if rows is None:
         return np.arange(n)
     table = None
@@ -109,16 +134,16 @@ def resolve_rows(model: Any, field: str, rows: Sequence[int | str] | None, n: in
     for r in rows:
         if isinstance(r, str):
             if table is None:
-                table = name_table(model, field)
+                table = _row_names(model, field)
                 if table is None:
-                    prefixes = ", ".join(p + "*" for p in NAME_TABLES)
+                    prefixes = ", ".join(p + "*" for p in (*NAME_TABLES, "dof_"))
                     raise ConfigError(f"{where}.rows: rows of {field!r} cannot be given by "
                                       f"name (names work for {prefixes}); use indices")
             kind, names = table
             if r not in names:
                 raise ConfigError(f"{where}.rows: no {kind} named {r!r}; known: "
                                   f"{', '.join(sorted(names)) or 'none'}")
-            out.append(names[r])
+            out.extend(names[r])
         else:
             if not -n <= r < n:
                 raise ConfigError(f"{where}.rows: row {r} out of range for {field!r} with "

@@ -7,7 +7,7 @@ names and shapes are static; only the key (and the model's nominal values) are t
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import jax
@@ -64,15 +64,19 @@ def _row_factor(rule: Rule, u: Array, before: Array, after: Array, num: int, nro
     return jnp.where(b == 0, jnp.ones_like(b), a / safe)
 
 
-def sample_rules(rules: Sequence[Rule], key: Array, model: Any, num: int) -> dict[str, Array]:
+def sample_rules(rules: Sequence[Rule], key: Array, model: Any, num: int, *,
+                 label: str = "rules", start: Mapping[str, Array] | None = None
+                 ) -> dict[str, Array]:
     """Apply ``rules`` to ``model``'s nominal fields for ``num`` domains (jittable).
 
     Rule ``i`` draws with ``jax.random.fold_in(key, i)``. Returns ``{field: (num, *shape)}``
-    for exactly the fields a rule or its ``also_scale`` touches.
+    for exactly the fields a rule or its ``also_scale`` touches. ``start``: values
+    ``{field: (num, *shape)}`` the rules apply to instead of the nominal ones (e.g. a drawn
+    true model, :mod:`riskdr_core.spc.mismatch`).
 
     Raises:
       ConfigError: a field, row, col or coupling that the model does not have (one line
-        naming ``rules[i]``, the key and what is allowed).
+        naming ``<label>[i]``, the key and what is allowed).
     """
     num = int(num)
     theta: dict[str, Array] = {}
@@ -80,12 +84,13 @@ def sample_rules(rules: Sequence[Rule], key: Array, model: Any, num: int) -> dic
     def current(field: str, where: str) -> tuple[Array, tuple[int, ...]]:
         shape, _ = nominal_shape(model, field, where)
         if field not in theta:
-            base = jnp.asarray(getattr(model, field))
+            base = jnp.asarray(start[field] if start is not None and field in start
+                               else getattr(model, field))
             theta[field] = jnp.broadcast_to(base, (num, *shape))
         return theta[field], shape
 
     for i, rule in enumerate(rules):
-        where = f"rules[{i}]"
+        where = f"{label}[{i}]"
         k = jax.random.fold_in(key, i)
         value, shape = current(rule.field, where)
         rows = resolve_rows(model, rule.field, rule.rows, shape[0], where)

@@ -121,6 +121,9 @@ class PlannerInfo(NamedTuple):
       nonfinite: number of tapes with a non-finite score ``()``, summed over iterations.
       all_nonfinite: whether, in some iteration, every tape was non-finite and the nominal
         was kept ``()``.
+      nonfinite_costs: number of rollouts (tape × domain) with a non-finite total cost
+        ``()``, summed over iterations: with ``nonfinite`` it tells a risk operator that
+        returns non-finite scores for finite costs from rollouts that blew up.
     """
 
     costs: jax.Array
@@ -129,6 +132,7 @@ class PlannerInfo(NamedTuple):
     best_index: jax.Array
     nonfinite: jax.Array
     all_nonfinite: jax.Array
+    nonfinite_costs: Any = 0
 
 
 class Evaluate(Protocol):
@@ -265,9 +269,11 @@ class Planner:
         finite = jnp.isfinite(scores)
         scores = jnp.where(finite, scores, jnp.inf)
         new_state, sinfo = self.spc.tell(state, samples, scores, params.spc)
-        info = PlannerInfo(costs=running.sum(-1) + terminal, scores=scores,
+        costs = running.sum(-1) + terminal
+        info = PlannerInfo(costs=costs, scores=scores,
                            weights=sinfo.weights, best_index=sinfo.best_index,
-                           nonfinite=jnp.sum(~finite), all_nonfinite=~jnp.any(finite))
+                           nonfinite=jnp.sum(~finite), all_nonfinite=~jnp.any(finite),
+                           nonfinite_costs=jnp.sum(~jnp.isfinite(costs)))
         return new_state, info
 
     def stages(self) -> PlannerStages:
@@ -295,7 +301,8 @@ class Planner:
 
         Returns:
           the updated state and the last iteration's :class:`PlannerInfo`, with
-          ``nonfinite`` summed and ``all_nonfinite`` or-ed over the iterations.
+          ``nonfinite`` and ``nonfinite_costs`` summed and ``all_nonfinite`` or-ed over the
+          iterations.
 
         The 0.2 form ``step(state, params, models, qpos, qvel, key)`` (a jittable rollout,
         ``key`` split into the iterations) still works, with a DeprecationWarning.
@@ -311,15 +318,17 @@ class Planner:
             evaluate = self.evaluator(models, qpos, qvel, params)
             keys = iteration_keys(key, self.spec.iterations)
         stages = stages or self.stages()
-        nonfinite, all_bad, info = 0, False, None
+        nonfinite, bad_costs, all_bad, info = 0, 0, False, None
         for i in range(self.spec.iterations):
             samples, controls = stages.propose(state, params, keys[..., i, :])
             running, terminal = evaluate(controls)
             state, info = stages.update(state, params, samples, running, terminal)
             nonfinite = nonfinite + info.nonfinite
+            bad_costs = bad_costs + info.nonfinite_costs
             all_bad = all_bad | info.all_nonfinite
         assert info is not None
-        return state, info._replace(nonfinite=nonfinite, all_nonfinite=all_bad)
+        return state, info._replace(nonfinite=nonfinite, all_nonfinite=all_bad,
+                                    nonfinite_costs=bad_costs)
 
     def evaluator(self, models: Any, qpos: jax.Array, qvel: jax.Array,
                   params: PlannerParams) -> Evaluate:

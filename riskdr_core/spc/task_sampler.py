@@ -25,13 +25,17 @@ from riskdr_core.spc.dr_sample import sample_rules
 
 
 def rules_sampler(name: str, rules: Sequence[Rule | Mapping[str, Any]], *, summary: str = "",
-                  note: str = "") -> DomainSampler:
+                  note: str = "", true_rules: Sequence[Rule | Mapping[str, Any]] | None = None
+                  ) -> DomainSampler:
     """A :class:`DomainSampler` named ``name`` applying ``rules`` in order.
 
     ``sample(key, model, num) -> {field: (num, *field.shape)}`` is
     :func:`~riskdr_core.spc.dr_sample.sample_rules` (the ``uniform`` sampler draws the same
     for the same key and rules); ``describe()`` lists the rules under ``name``
     (``"name: per domain, independently: ..."``), followed by ``note`` when there are rules.
+    ``true_rules``, if given, are the rules of each seed's true model
+    (``DomainSampler.sample_true``; ``[]``: the nominal model), listed by ``describe()``
+    too; None (the default): the true model is drawn from ``rules``.
 
     Args:
       name: the sampler's name (usually its task's).
@@ -45,17 +49,29 @@ def rules_sampler(name: str, rules: Sequence[Rule | Mapping[str, Any]], *, summa
       ConfigError: a rule the schema refuses (names ``rules.<i>`` and the key).
     """
     typed = parse_rules(rules, f"rules of sampler {name!r}")
+    true = None if true_rules is None else parse_rules(
+        true_rules, f"true_rules of sampler {name!r}")
 
     def sample(key: Any, model: Any, num: int) -> Mapping[str, Any]:
         return sample_rules(typed, key, model, num)
 
+    def sample_true(key: Any, model: Any, num: int) -> Mapping[str, Any]:
+        assert true is not None
+        return sample_rules(true, key, model, num, label="true_rules")
+
     def describe() -> str:
         if not typed:
-            return f"{name}: no randomization (nominal model)"
-        lines = [f"{name}: per domain, independently:"]
-        lines += [f"  {j + 1}. {r.describe()}" for j, r in enumerate(typed)]
-        if note:
-            lines.append(note)
+            lines = [f"{name}: no randomization (nominal model)"]
+        else:
+            lines = [f"{name}: per domain, independently:"]
+            lines += [f"  {j + 1}. {r.describe()}" for j, r in enumerate(typed)]
+            if note:
+                lines.append(note)
+        if true is not None:
+            lines.append("true model per seed: " + ("the nominal model" if not true else
+                                                    "its own rules:"))
+            lines += [f"  {j + 1}. {r.describe()}" for j, r in enumerate(true)]
         return "\n".join(lines)
 
-    return DomainSampler(name=name, sample=sample, summary=summary, describe=describe)
+    return DomainSampler(name=name, sample=sample, summary=summary, describe=describe,
+                         sample_true=None if true is None else sample_true)

@@ -9,7 +9,8 @@ runs each cell's seeds in one ``vmap``-ed call, cell after cell. Each finished c
 committed at once, atomically::
 
     RESULTS/
-      study.json          resolved study config, the expanded cells, groups and risk banks
+      study.json          resolved study config, the expanded cells, groups and risk banks,
+                          each cell's task provenance (e.g. its model file and sha256)
       environment.json    versions, devices, git revision
       cells/<id>.npz      per-step curves of a cell (cost, each declared error)
       cells/<id>.json     the cell's resolved config, hash, seeds, per-trial metrics and
@@ -28,8 +29,10 @@ keeps the file names and columns of riskdr 0.2.
 
 Re-running the same command resumes: finished cells whose config hash and seeds match are
 skipped; a cell file made with other seeds or another config is never mixed in (it is
-recomputed, with a note). ``force=True`` recomputes every cell. A killed run (SIGINT,
-SIGKILL) loses at most the cell in progress.
+recomputed, with a note). Finished cells whose task was built from something else than
+now (its ``Task.provenance``: a model file edited in between) are refused, in one line
+(:mod:`riskdr_core.study.provenance`). ``force=True`` recomputes every cell. A killed run
+(SIGINT, SIGKILL) loses at most the cell in progress.
 
 Timing: ``planning_ms`` is the wall time of a cell's run divided by its number of replans,
 with the ``S`` seeds batched in one call (it includes the execution steps on the true model
@@ -54,6 +57,7 @@ The package holds one concept per module:
 
 * :mod:`riskdr_core.study.groups`: compile groups and the runner of a group's episode;
 * :mod:`riskdr_core.study.run`: :func:`run_study`, the resumable loop over the groups;
+* :mod:`riskdr_core.study.provenance`: the cells' task provenance, recorded and checked;
 * :mod:`riskdr_core.study.tables`: :class:`StudyResults` and the pure tables on it
   (:func:`summarize`, the metric columns);
 * :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks and

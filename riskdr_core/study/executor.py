@@ -121,9 +121,36 @@ Log = Callable[[str], None]
 
 
 def _run_local(units: Sequence[WorkUnit], commit: Commit, log: Log) -> None:
+    """Run the units one after another; a unit that fails (a plugin that breaks at run
+    time, a group too large for the device) is logged in one line and the other units still
+    run; the first failure is raised once all have run (what ``commit`` raises stops at
+    once)."""
+    from riskdr_core.experiment.plugin_checks import plugin_names
+    from riskdr_core.faults import describe_exception
+    from riskdr_core.registry import as_plugin_error
+
+    failures: list[Exception] = []
     for unit in units:
-        for result in run_unit(unit):
+        results, done = run_unit(unit), 0
+        while True:
+            try:
+                result = next(results)
+            except StopIteration:
+                break
+            except Exception as exc:  # this group only: the others' cells still count
+                where = f"group {unit.group_index + 1} (risk bank " \
+                        f"{[r.name for r in unit.group.bank]})"
+                err = as_plugin_error(exc, plugin_names(unit.group.cells[0].config,
+                                                        unit.group.bank), where)
+                failures.append(err)
+                what = err if err is not exc else f"{where} failed: {describe_exception(exc)}"
+                log(f"{what}; {len(unit.cells) - done} of its {len(unit.cells)} cell(s) are "
+                    "not computed, the other groups go on")
+                break
+            done += 1
             commit(result)
+    if failures:
+        raise failures[0]
 
 
 @plugin(summary="Run the study in this process, one compile group after another "

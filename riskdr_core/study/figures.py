@@ -2,17 +2,26 @@
 
 Each figure is written as PNG and PDF by :mod:`riskdr_core.experiment.plots` from a study's
 :class:`~riskdr_core.study.tables.StudyResults`. Fig. 2b is drawn once per error the task
-declares (:class:`~riskdr_core.ErrorSpec`): ``fig2b_<name>_error``.
+declares (:class:`~riskdr_core.ErrorSpec`): ``fig2b_<name>_error``. The robustness, budget
+and risk-spectrum figures are :mod:`riskdr_core.study.sweep_figures`'.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from riskdr_core.experiment.grid import DOMAINS_AXIS, Cell, plugin_field
+from riskdr_core.protocols import ErrorSpec
 from riskdr_core.study.stats import curve_mean_se
+from riskdr_core.study.sweep_figures import (
+    make_sweep_figures,
+    mismatch_name,
+    sweep_caption,
+    sweep_stems,
+)
 from riskdr_core.study.tables import StudyResults, summarize
 
 # ------------------------------------------------------------------------------ figures
@@ -52,7 +61,8 @@ def _axis_title(path: str) -> str:
 def _numeric_axes(axes: list[tuple[str, list]]) -> list[str]:
     out = []
     for path, values in axes:
-        if path == DOMAINS_AXIS or len(values) < 2 or plugin_field(path):
+        if path == DOMAINS_AXIS or len(values) < 2 or plugin_field(path) or mismatch_name(
+                path):  # a mismatch axis has its robustness figure
             continue
         if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
             out.append(path)
@@ -72,8 +82,26 @@ def figure_files(axes: list[tuple[str, list]], errors: list[str] | tuple[str, ..
     """The file names :func:`make_figures` writes for a study with these grid axes whose
     task declares the errors ``errors`` (names, in order)."""
     stems = ["fig2a_cost", *(f"fig2b_{n}_error" for n in errors),
-             *_sweep_stems(axes).values()]
+             *_sweep_stems(axes).values(), *sweep_stems(axes)]
     return [f"{s}.{ext}" for s in stems for ext in ("png", "pdf")]
+
+
+def figure_caption(stem: str, errors: Sequence[ErrorSpec] = ()) -> str:
+    """What the figure ``stem`` (``fig2a_cost``, ``fig2b_<name>_error``,
+    ``cost_vs_<param>``) shows, in a sentence; ``errors``: the declared errors (their
+    labels). Another stem is its own caption."""
+    if stem == "fig2a_cost":
+        return ("Fig. 2a: time-averaged total cost of each cell (mean ± SE over seeds), one "
+                "cluster of bars per R (or per value of the first grid axis)")
+    for e in errors:
+        if stem == f"fig2b_{e.curve}":
+            goal = f"; dashed: the goal bound {e.goal:g}" if e.goal is not None else ""
+            return (f"Fig. 2b: {e.label} over time (mean ± SE over seeds; with an R axis "
+                    f"one panel per selected R){goal}")
+    if stem.startswith("cost_vs_"):
+        return (f"Time-averaged total cost against {stem.removeprefix('cost_vs_')} "
+                "(mean ± SE over seeds), one line per value of the other axes")
+    return sweep_caption(stem) or stem
 
 
 def default_figure_domains(values: list[int]) -> list[int]:
@@ -157,4 +185,6 @@ def make_figures(results: StudyResults) -> list[Path]:
         written += plots.sweep_plot(lines, out / stem, xlabel=path,
                                     ylabel="time-averaged total cost",
                                     title=f"cost vs {name} (± SE)")
+    # robustness, compute-budget frontier and risk spectrum, where the grid has them
+    written += make_sweep_figures(results, _series_label)
     return written

@@ -7,9 +7,14 @@ runs, one process (an exclusive lock).
   *grows* the recorded one (the same seeds and every recorded cell among its own, e.g.
   more values on a grid axis) is let in: its tables hold every recorded cell, so nothing
   is replaced, and the finished cells are kept.
+  A damaged ``study.json`` (cut short, not JSON, a key missing) is named in a note and
+  rebuilt from this study's config, its intact cell files resumed, as long as every
+  intact cell file there is one of this study's (its id, config hash and seeds); else
+  it is refused like another study.
 * :func:`exclusive_lock` takes ``fcntl.flock`` on ``RESULTS/.riskdr-study.lock`` for the
   whole run and writes the holder's PID into it; a second process gets a one-line error
-  naming that PID. The OS releases the lock when the holder exits, however it exits.
+  naming that PID. The OS releases the lock when the holder exits, however it exits; a
+  holder that ends normally also removes the file.
 """
 
 from __future__ import annotations
@@ -18,14 +23,17 @@ import contextlib
 import hashlib
 import json
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from riskdr_core.errors import ConfigError, OutputError, RiskdrError
 from riskdr_core.experiment.config import ExecutionConfig
-from riskdr_core.experiment.grid import StudyConfig, load_study
+from riskdr_core.experiment.grid import Cell, StudyConfig, load_study
 from riskdr_core.experiment.results import json_safe
+from riskdr_core.study.record import read_record
+from riskdr_core.study.store import CELL_FORMAT
+from riskdr_core.user_paths import os_reason
 
 LOCK_FILE = ".riskdr-study.lock"
 OUTPUT_ONLY = ("description", "figure_domains", "reference")
@@ -47,12 +55,36 @@ def study_identity(study: StudyConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _read_record(path: Path) -> dict[str, Any] | None:
-    try:
-        rec = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return rec if isinstance(rec, dict) else None
+def _cell_files(out: Path) -> Iterator[tuple[str, str, Any]]:
+    """``(id, config hash, seeds)`` of each readable cell record in ``out/cells``."""
+    for path in sorted((out / "cells").glob("*.json")):
+        try:
+            rec = json.loads(path.read_bytes().decode("utf-8"))
+        except (OSError, ValueError):
+            continue  # a damaged cell file is recomputed, whoever made it
+        if isinstance(rec, dict) and rec.get("format") == CELL_FORMAT:
+            yield str(rec.get("id")), str(rec.get("config_hash")), rec.get("seeds")
+
+
+def _damaged_record(out: Path, why: str, study: StudyConfig, cells: Sequence[Cell] | None,
+                    force: bool, log: Callable[[str], None] | None) -> bool:
+    """:func:`check_owner` for a damaged ``study.json``: resume (False) if every intact
+    cell file in ``out`` is one of ``cells`` with this study's seeds, else another
+    study's (True with ``force``)."""
+    sj, seeds = out / "study.json", study.seed_list()
+    ours = {c.id: c.hash for c in cells or ()}
+    foreign = [cid for cid, h, s in _cell_files(out) if ours.get(cid) != h or s != seeds]
+    if not foreign:
+        if log is not None:
+            log(f"note: {str(sj)!r} is damaged ({why}); rebuilding it from this study's "
+                "config and resuming from the intact cell files")
+        return False
+    if force:
+        return True
+    raise ConfigError(f"{str(sj)!r} is damaged ({why}) and {str(out)!r} holds "
+                      f"{len(foreign)} cell file(s) of another config or seeds "
+                      f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}); use "
+                      "--force to replace them, or give a new --out directory")
 
 
 def _recorded_identity(rec: dict[str, Any]) -> str | None:
@@ -77,22 +109,29 @@ def grown_from(rec: dict[str, Any], cell_ids: list[str], seeds: list[int]) -> li
 
 def check_owner(out: Path, study: StudyConfig, *, force: bool = False,
                 cell_ids: list[str] | None = None,
-                log: Callable[[str], None] | None = None) -> bool:
+                log: Callable[[str], None] | None = None,
+                cells: Sequence[Cell] | None = None) -> bool:
     """Whether ``out`` already belongs to another study that ``force`` lets this one
     replace (False: new or same study, or one that grows it).
 
     Args:
-      cell_ids: this study's cell ids; with them, a study that grows the recorded one
-        (:func:`grown_from`) is let in, with a note to ``log``.
+      cell_ids: this study's cell ids (default: those of ``cells``); with them, a study
+        that grows the recorded one (:func:`grown_from`) is let in, with a note to ``log``.
+      cells: this study's cells: with them, a damaged ``study.json`` is rebuilt when every
+        intact cell file in ``out`` is one of them (with a note to ``log``).
 
     Raises:
-      ConfigError: ``out/study.json`` records another study (or is unreadable) and
-        ``force`` is False.
+      ConfigError: ``out/study.json`` records another study, or is damaged while ``out``
+        holds cell files of another config or seeds, and ``force`` is False.
     """
     sj = out / "study.json"
     if not sj.exists():
         return False
-    rec = _read_record(sj) or {}
+    rec, why = read_record(sj)
+    if rec is None:
+        return _damaged_record(out, str(why), study, cells, force, log)
+    if cell_ids is None and cells is not None:
+        cell_ids = [c.id for c in cells]
     if _recorded_identity(rec) == study_identity(study):
         return False
     if cell_ids is not None and (old := grown_from(rec, cell_ids, study.seed_list())) is not None:
@@ -123,7 +162,8 @@ def exclusive_lock(out: Path) -> Iterator[None]:
 
     Raises:
       ConfigError: another process holds it (the message names its PID).
-      OutputError: the lock file cannot be created.
+      OutputError: the lock file cannot be created, locked or written (a full disk):
+        one line, before anything in the directory has changed.
     """
     try:
         import fcntl
@@ -131,24 +171,56 @@ def exclusive_lock(out: Path) -> Iterator[None]:
         yield
         return
     path = out / LOCK_FILE
+    fd = _take_lock(path, out, fcntl)
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise OutputError(f"cannot create the lock file {str(path)!r}: "
-                          f"{exc.strerror or type(exc).__name__}") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as exc:  # a full disk (ENOSPC), a quota: nothing was written yet
+            raise OutputError(f"cannot write the lock file {str(path)!r}: "
+                              f"{os_reason(exc)}") from None
+        yield
+    finally:
+        # removed while still held: a process that opens it meanwhile finds the file gone
+        # after taking the lock (_take_lock) and takes a new one
+        if _same_file(fd, path):
+            with contextlib.suppress(OSError):
+                path.unlink()
+        os.close(fd)  # releases the lock
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` still names the file open as ``fd``."""
     try:
+        a, b = os.fstat(fd), os.stat(path)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
+def _take_lock(path: Path, out: Path, fcntl: Any) -> int:
+    """Open ``path`` and take its lock without waiting; returns the open descriptor.
+
+    A holder removes the file on release, so a lock taken on a file that ``path`` no
+    longer names is let go and taken again on the file there now.
+    """
+    for _ in range(100):
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise OutputError(f"cannot create the lock file {str(path)!r}: "
+                              f"{os_reason(exc)}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            os.close(fd)
             raise ConfigError(f"results directory {str(out)!r} is in use by another riskdr "
                               f"study (PID {_holder(path)}); wait for it to finish or give a "
                               "new --out directory") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        try:
-            yield
-        finally:
-            os.ftruncate(fd, 0)
-            fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
+        except OSError as exc:  # a filesystem without locks
+            os.close(fd)
+            raise OutputError(f"cannot lock {str(path)!r}: {os_reason(exc)}") from None
+        if _same_file(fd, path):
+            return fd
         os.close(fd)
+    raise OutputError(f"cannot lock {str(path)!r}: other processes keep replacing it")

@@ -231,48 +231,139 @@ def _num(x: float, digits: int = 3, sign: bool = False) -> str:
     return f"{x:+.{digits}g}" if sign else f"{x:.{digits}g}"
 
 
-def _diff(d: stats.PairedDifference) -> str:
-    if d.n == 0:
+def _ci_text(mean: float, low: float, high: float, digits: int = 3) -> str:
+    """``mean [low, high]`` with one number of decimals for all three (``digits``
+    significant digits of the largest), so the CI's sign and width read at a glance."""
+    finite = [abs(v) for v in (mean, low, high) if math.isfinite(v)]
+    big = max(finite, default=0.0)
+    places = 0 if big == 0 else digits - 1 - math.floor(math.log10(big))
+    if places > 6:  # tiny values: significant digits read better than a row of zeros
+        return f"{_num(mean, sign=True)} [{_num(low, sign=True)}, {_num(high, sign=True)}]"
+
+    def f(v: float, p: int) -> str:
+        return f"{v:+.{max(p, 0)}f}" if math.isfinite(v) else "—"
+
+    places = max(places, 0)
+    # zeros that every number ends with say nothing: +1 [+1, +1], not +1.00 [+1.00, +1.00]
+    while places > 0 and all(f(v, places).endswith("0") for v in (mean, low, high)
+                             if math.isfinite(v)):
+        places -= 1
+    return f"{f(mean, places)} [{f(low, places)}, {f(high, places)}]"
+
+
+def verdict(low: float, high: float, *, lower_is_better: bool = True) -> str:
+    """``"better"`` / ``"worse"`` when the CI ``[low, high]`` of a difference (cell −
+    reference) lies entirely on one side of 0, ``""`` when it includes 0 (no clear
+    difference)."""
+    if not (math.isfinite(low) and math.isfinite(high)) or low <= 0 <= high:
+        return ""
+    return "better" if (high < 0) == lower_is_better else "worse"
+
+
+def _number(v: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _count(v: Any) -> int:
+    x = _number(v)
+    return int(x) if math.isfinite(x) else 0
+
+
+def flat_record(results: StudyResults, rec: dict[str, Any]) -> dict[str, Any]:
+    """A record of :func:`paired_rows` as one row of ``paired.csv``: ``cell``,
+    ``reference`` and the columns of :func:`paired_columns`."""
+    return {"cell": rec["cell"], "reference": rec["reference"],
+            **_flat(rec, paired_metrics(results))}
+
+
+def paired_table(results: StudyResults, flats: list[dict[str, Any]]
+                 ) -> tuple[list[str], list[list[str]]]:
+    """The table of paired differences, as text: ``(header, rows)``, one row per record of
+    ``flats`` (rows of ``paired.csv``, as :func:`flat_record` gives them or as read back from
+    the file, numbers as numbers or text). ``summary.md`` and the report both show this
+    table. A difference reads ``mean [CI]`` plus its :func:`verdict`; a column a row does not
+    have (an error its study did not declare) reads ``—``."""
+    names = {c.id: c.name for c in results.cells}
+    errs = results.errors
+    head = ["cell", "reference", "n", "Δ time-avg cost", "median Δ cost",
+            *(h for e in errs for h in (f"Δ final {e.label}", f"median Δ {e.name} error")),
+            "success (cell vs ref)", "Δ success", "time to goal [s]"]
+    return head, [_table_row(results, names, f) for f in flats]
+
+
+def _diff_text(f: dict[str, Any], m: str) -> str:
+    if _count(f.get(f"{m}_n")) == 0:
         return "—"
-    return f"{_num(d.mean, sign=True)} [{_num(d.ci_low, sign=True)}, {_num(d.ci_high, sign=True)}]"
+    lo, hi = _number(f.get(f"{m}_ci_low")), _number(f.get(f"{m}_ci_high"))
+    word = verdict(lo, hi)
+    return _ci_text(_number(f.get(f"{m}_mean_diff")), lo, hi) + (f" {word}" if word else "")
+
+
+def _table_row(results: StudyResults, names: dict[str, str], f: dict[str, Any]
+               ) -> list[str]:
+    def g(key: str) -> float:
+        return _number(f.get(key))
+
+    errs = results.errors
+    metrics = [m for m in paired_metrics(results) if f"{m}_n" in f]
+    n = min((_count(f[f"{m}_n"]) for m in metrics), default=0)
+    lo, hi = g("success_ci_low"), g("success_ci_high")
+    word = verdict(lo, hi, lower_is_better=False)
+    pct = [f"{x:+.0%}" if math.isfinite(x) else "—" for x in
+           (g("success_diff"), lo, hi)]
+    rate, ref_rate = (f"{x:.0%}" if math.isfinite(x) else "—"
+                      for x in (g("success_rate"), g("reference_success_rate")))
+    trials = _count(f.get("success_n")) or _count(f.get("n_trials"))
+    return [names.get(str(f["cell"]), str(f["cell"])),
+            names.get(str(f["reference"]), str(f["reference"])),
+            f"{n}/{_count(f.get('n_trials'))}", _diff_text(f, "time_avg_cost"),
+            _num(g("time_avg_cost_median_diff"), sign=True),
+            *(x for e in errs for x in (_diff_text(f, error_metric(e.name)), _num(
+                g(f"{error_metric(e.name)}_median_diff"), sign=True))),
+            f"{rate} vs {ref_rate}",
+            f"{pct[0]} [{pct[1]}, {pct[2]}]" + (f" {word}" if word else ""),
+            f"{_num(g('time_to_goal_median'))} ({_count(f.get('time_to_goal_reached'))}/"
+            f"{trials}) vs {_num(g('reference_time_to_goal_median'))} "
+            f"({_count(f.get('reference_time_to_goal_reached'))}/{trials})"]
+
+
+def paired_notes(results: StudyResults) -> list[str]:
+    """What the table of :func:`paired_table` shows, one sentence each (``code`` in
+    backticks); ``[]`` when the study makes no paired comparisons."""
+    spec = reference_spec(results.config)
+    if not spec:
+        return []
+    return [f"reference: the cell with {_describe(spec, results.config)} and the same "
+            "values on the other axes (`study.reference`)",
+            "Δ = cell − reference per seed (same true model and start), mean "
+            f"[{stats.BOOTSTRAP_LEVEL:.0%} percentile bootstrap CI, "
+            f"{stats.BOOTSTRAP_RESAMPLES} resamples] and median; pairs with a non-finite "
+            "value are left out (n counts the pairs used)",
+            "better / worse: the CI lies entirely on that side of 0 (a lower cost or error, "
+            "a higher success rate is better); no word: the CI includes 0, no clear "
+            "difference",
+            "success: cell vs reference rate and their difference [CI]; time to goal: "
+            "median over the seeds reaching the goal (reached / trials)"]
 
 
 def paired_markdown(results: StudyResults, rows: list[dict[str, Any]] | None = None
                     ) -> list[str]:
     """The ``summary.md`` section of paired differences (no lines when there are none)."""
-    rows = paired_rows(results) if rows is None else rows
-    spec = reference_spec(results.config)
-    if not spec:
+    notes = paired_notes(results)
+    if not notes:
         return []
-    names = {c.id: c.name for c in results.cells}
+    rows = paired_rows(results) if rows is None else rows
     lines = ["", "## Paired differences against the reference", "",
-             f"- reference: the cell with {_describe(spec, results.config)} and the same "
-             "values on the other axes (`study.reference`)",
-             "- Δ = cell − reference per seed (same true model and start), mean "
-             f"[{stats.BOOTSTRAP_LEVEL:.0%} percentile bootstrap CI, "
-             f"{stats.BOOTSTRAP_RESAMPLES} resamples] and median; pairs with a non-finite "
-             "value are left out (n counts the pairs used)",
-             "- success: cell vs reference rate and their difference [CI]; time to goal: "
-             "median over the seeds reaching the goal (reached / trials)", ""]
+             *(f"- {n}" for n in notes), ""]
     if not rows:
         return [*lines, "No finished cell has a finished reference yet."]
-    errs = results.errors
-    head = ["cell", "reference", "n", "Δ time-avg cost", "median Δ cost",
-            *(h for e in errs for h in (f"Δ final {e.label}", f"median Δ {e.name} error")),
-            "success (cell vs ref)", "Δ success", "time to goal [s]"]
+    head, table = paired_table(results, [flat_record(results, r) for r in rows])
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join("---" for _ in head) + "|")
-    for rec in rows:
-        cost = rec["time_avg_cost"]
-        diffs = [rec[error_metric(e.name)] for e in errs]
-        s, t = rec["success"], rec["time_to_goal"]
-        n = min([cost.n, *(d.n for d in diffs)])
-        row = [f"`{names[rec['cell']]}`", f"`{names[rec['reference']]}`",
-               f"{n}/{rec['n_trials']}", _diff(cost), _num(cost.median, sign=True),
-               *(x for d in diffs for x in (_diff(d), _num(d.median, sign=True))),
-               f"{s.rate:.0%} vs {s.reference_rate:.0%}",
-               f"{s.diff:+.0%} [{s.ci_low:+.0%}, {s.ci_high:+.0%}]",
-               f"{_num(t.median)} ({t.reached}/{t.n}) vs {_num(t.reference_median)} "
-               f"({t.reference_reached}/{t.n})"]
+    for row in table:
+        row[:2] = [f"`{x}`" for x in row[:2]]
         lines.append("| " + " | ".join(row) + " |")
     return lines

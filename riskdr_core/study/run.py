@@ -29,14 +29,18 @@ from riskdr_core.experiment.grid import (
     load_study,
     plan_study,
 )
+from riskdr_core.experiment.plugin_checks import nonfinite_note
 from riskdr_core.experiment.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.protocols import Executor
 from riskdr_core.study.executor import CellResult, WorkUnit
 from riskdr_core.study.groups import Group, group_cells
 from riskdr_core.study.owner import check_owner, exclusive_lock
 from riskdr_core.study.paired import reference_map
+from riskdr_core.study.provenance import cell_provenance, check_provenance
 from riskdr_core.study.store import (
     STUDY_FORMAT,
+    cell_json,
+    cell_task,
     clean_temp_files,
     code_version,
     collect,
@@ -96,11 +100,12 @@ def _executor(executor: Executor | PluginRef | str) -> Executor:
     return registry.load("executors", executor)
 
 
-def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
-                 ) -> dict[str, Any]:
-    """What ``study.json`` holds."""
+def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group],
+                 provenance: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """What ``study.json`` holds (``provenance``: cell id -> its task's, where declared)."""
     from riskdr_core import __version__
 
+    prov = provenance or {}
     gid = {c.id: i for i, g in enumerate(groups) for c in g.cells}
     return {"format": STUDY_FORMAT, "riskdr_version": __version__,
             "config": study.file_dict(), "seeds": study.seed_list(),
@@ -109,7 +114,9 @@ def study_record(study: StudyConfig, cells: list[Cell], groups: list[Group]
                         "risk_bank": [r.model_dump(mode="json") for r in g.bank]}
                        for i, g in enumerate(groups)],
             "cells": [dict(c.as_dict(), group=gid[c.id],
-                           risk_index=groups[gid[c.id]].risk_index[c.id]) for c in cells]}
+                           risk_index=groups[gid[c.id]].risk_index[c.id],
+                           **({"provenance": prov[c.id]} if c.id in prov else {}))
+                      for c in cells]}
 
 
 def _plan(out: Path, cells: list[Cell], seeds: list[int], code: dict[str, Any], *,
@@ -246,7 +253,8 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
       force: recompute every cell, even finished ones, and replace another study found in
         ``out_dir`` (without it, a directory holding another study is refused).
       progress: show a rich progress bar (with ETA) over cells.
-      log: where notes go (skipped / recomputed cells, compile times).
+      log: where notes go (skipped / recomputed cells, compile times). A Ctrl-C
+        (``KeyboardInterrupt``, raised again) says on stderr how many cells are saved.
       on_cell: called as ``on_cell(cell, timing)`` after each *computed* cell is committed.
       figures: write figures (trials.csv, curves.npz and summary.md are always written).
       executor: where the cells run: an :class:`~riskdr_core.protocols.Executor`, or the
@@ -266,6 +274,9 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
         (nothing runs).
       OutputError: an output path cannot be written (checked before anything runs; a
         write that fails at the end loses no committed cell).
+      Exception: what a compile group raised while running (a plugin that breaks at run
+        time, running out of memory), once the other groups have run (with the ``local``
+        executor) and the finished cells' tables are written.
     """
     given = config if isinstance(config, StudyPlan) else None
     study = given.config if given is not None else _resolve(config)
@@ -282,12 +293,14 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
     names = list(dict.fromkeys(n for c in cells for n in declared_errors(c, tasks) or ()))
     check_output_paths(out, study.axes(), figures=figures, errors=names)
     with exclusive_lock(out):
-        if check_owner(out, study, force=force, cell_ids=[c.id for c in cells], log=log):
+        if check_owner(out, study, force=force, cells=cells, log=log):
             log(f"note: {out} held another study; replacing it (--force)")
         cells_dir = out / "cells"
         cells_dir.mkdir(exist_ok=True)
         clean_temp_files(cells_dir)
-        atomic_write_json(out / "study.json", study_record(study, cells, groups))
+        prov = cell_provenance(cells, lambda c: cell_task(c, tasks))
+        check_provenance(out, prov, lambda cid: cell_json(out, cid).is_file(), force=force)
+        atomic_write_json(out / "study.json", study_record(study, cells, groups, prov))
         env = environment()
         code = code_version(env)
         atomic_write_json(out / "environment.json", env)
@@ -310,6 +323,7 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
         computed: list[str] = []
         committed: set[str] = set()
         ctrl_c = threading.Event()
+        failure: Exception | None = None
         try:
             with _progress(progress, len(cells), log) as (update, say):
                 update(completed=len(skipped) + len(reused), description="study")
@@ -323,13 +337,20 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
                     committed.add(c.id)
                     computed.append(c.id)
                     g = groups[r.group_index]
-                    if timing.get("compile_s"):
+                    jit = bool(timing.get("includes_jit"))
+                    if timing.get("compile_s") or jit:
                         say(f"group {r.group_index + 1}/{len(groups)} ({len(g.cells)} cells, "
-                            f"risk bank {[b.name for b in g.bank]}): compiled in "
-                            f"{timing['compile_s']:.1f} s")
+                            f"risk bank {[b.name for b in g.bank]}): "
+                            + (f"built in {timing['compile_s']:.1f} s; its JIT compilation "
+                               "runs in its first cell and is counted in that cell's time "
+                               "(marked † in summary.md)" if jit else
+                               f"compiled in {timing['compile_s']:.1f} s"))
                     update(advance=1, description=c.name)
-                    say(f"cell {c.id}: {timing['wall_s']:.1f} s, "
-                        f"{timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
+                    say(f"cell {c.id}: {timing['wall_s']:.1f} s"
+                        + (" including JIT compilation" if jit else "")
+                        + f", {timing['planning_ms']:.1f} ms/replan for {len(seeds)} seeds")
+                    if warning := nonfinite_note(c.config, r.trials, timing.get("num_replans", 0)):
+                        say(f"cell {c.id}: {warning}")
                     if on_cell is not None:
                         on_cell(c, timing)
                     for t in twins_of.get(c.id, []):
@@ -351,12 +372,21 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
                 if units:
                     with _sigint_flag(ctrl_c):
                         exe.run(units, commit, say)
-        except KeyboardInterrupt:
-            log(f"interrupted: {len(skipped) + len(reused) + len(computed)} of {len(cells)} "
-                f"cells are saved in "
-                f"{out}; run the same command again to resume")
+        except KeyboardInterrupt:  # on stderr: stdout may be a pipe or a log file
+            sys.stderr.write(f"interrupted: {len(skipped) + len(reused) + len(computed)} of "
+                             f"{len(cells)} cells are saved in {out}; run the same command "
+                             "again to resume\n")
+            sys.stderr.flush()
             raise
+        except Exception as exc:  # a failed group: the tables of the finished cells first
+            failure = exc
         results = collect(out, study, cells, seeds)
         results.computed, results.skipped, results.reused = computed, skipped, reused
-        write_outputs(results, figures=figures)
+        try:
+            write_outputs(results, figures=figures)
+        finally:
+            if failure is not None:  # raised by a group, once the finished cells are tabulated
+                log(f"{len(results.missing)} of {len(cells)} cells are not finished (the "
+                    f"failure below); the finished ones are saved and tabulated in {out}")
+                raise failure
         return results

@@ -32,6 +32,7 @@ __all__ = [
     "curve_mean_se",
     "mean_se",
     "paired_difference",
+    "proportion_ci",
     "success_difference",
     "time_to_goal_comparison",
 ]
@@ -50,6 +51,21 @@ def curve_mean_se(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         sd = np.nanstd(v, axis=0, ddof=1)
     se = np.where(n > 1, sd / np.sqrt(np.maximum(n, 1)), 0.0)
     return m, se
+
+
+def proportion_ci(successes: int, n: int, level: float = BOOTSTRAP_LEVEL
+                  ) -> tuple[float, float]:
+    """Wilson score interval of a success rate ``successes / n`` (unlike a bootstrap, it
+    does not collapse to a point at 0 % or 100 %); ``(nan, nan)`` for ``n = 0``."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf((1 + level) / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
 
 
 def _percentiles(stats: np.ndarray, level: float) -> tuple[float, float]:

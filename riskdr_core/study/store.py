@@ -34,21 +34,23 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
 from riskdr_core.errors import ConfigError
-from riskdr_core.experiment.config import RunConfig
-from riskdr_core.experiment.grid import Cell, StudyConfig, load_study
+from riskdr_core.experiment.grid import Cell, StudyConfig
 from riskdr_core.experiment.results import atomic_write_bytes, atomic_write_json, json_safe
 from riskdr_core.protocols import ErrorSpec
+from riskdr_core.study.record import STUDY_FORMAT as STUDY_FORMAT  # here since riskdr 0.2
+from riskdr_core.study.record import read_record, recorded_study
 from riskdr_core.study.tables import (
     BASE_CURVES,
+    OPTIONAL_METRICS,
     StudyResults,
     error_metric,
     merge_errors,
     metric_columns,
     row_value,
 )
+from riskdr_core.user_paths import path_kind, shown
 
 CELL_FORMAT = "riskdr-study-cell/1"
-STUDY_FORMAT = "riskdr-study/1"
 _TRIAL_KEYS = {"nonfinite": "nonfinite_rollouts"}  # trials.csv column -> cell record key
 _NAN = float("nan")  # one object, as json's NaN: rows with a missing value compare equal
 _FLAGS = ("success", "diverged", "failed")  # booleans; a record without one is False
@@ -82,7 +84,8 @@ class CellRecord(BaseModel):
     """The schema of ``cells/<id>.json`` (more keys are allowed).
 
     ``record_sha256`` is the sha256 of the record's other keys (canonical JSON), so an edited
-    or damaged record is recomputed; ``curves_sha256`` that of the .npz.
+    or damaged record is recomputed (a record without it is not finished: riskdr 0.2 and
+    later write it on every record); ``curves_sha256`` that of the .npz.
     """
 
     model_config = ConfigDict(extra="allow")
@@ -97,7 +100,7 @@ class CellRecord(BaseModel):
     timing: dict[str, Any]
     curves_file: str
     curves_sha256: str
-    record_sha256: str | None = None
+    record_sha256: str
     errors: list[_Error] | None = None  # None: a record of riskdr 0.2
 
 
@@ -215,6 +218,8 @@ def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = 
         return None, f"unreadable cell file ({type(exc).__name__})"
     if not isinstance(rec, dict) or rec.get("format") != CELL_FORMAT:
         return None, "unknown cell file format"
+    if not isinstance(rec.get("record_sha256"), str):  # edited, or its digest deleted
+        return None, "it has no record_sha256 (its record cannot be checked)"
     try:
         CellRecord.model_validate(rec)
         stored_errors(rec)
@@ -226,7 +231,7 @@ def read_cell(out: Path, cell: Cell, seeds: list[int], *, cell_id: str | None = 
         return None, "it was made with another config (hash mismatch)"
     if rec["seeds"] != seeds:
         return None, f"it was made with seeds {rec['seeds']} (now {seeds})"
-    if rec.get("record_sha256") is not None and rec["record_sha256"] != record_digest(rec):
+    if rec["record_sha256"] != record_digest(rec):
         return None, "its record does not match its sha256 (edited or damaged)"
     if [t["seed"] for t in rec["trials"]] != seeds:
         return None, "it lacks trials for every seed"
@@ -364,6 +369,7 @@ def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
                     row[m] = bool(v)
                 else:
                     row[m] = _NAN if v is None else v
+            row.update({m: t[m] for m in OPTIONAL_METRICS if m in t})  # 0.3 and later
             trials.append(row)
     return StudyResults(out, study, cells, trials, curves, timing, missing=missing,
                         errors=errors)
@@ -373,24 +379,21 @@ def load_results(path: str | Path) -> StudyResults:
     """Load a study results directory (finished cells; the rest is listed in ``missing``).
 
     Raises:
-      ConfigError: ``path`` is not a directory or holds no valid ``study.json``.
+      ConfigError: ``path`` is not a directory, or its ``study.json`` is missing or damaged
+        (:func:`~riskdr_core.study.record.read_record`; the message names it).
     """
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ConfigError(f"results path {str(p)!r} is a file, not a study results directory")
-    if not p.is_dir():
-        raise ConfigError(f"results directory {str(p)!r} does not exist")
+    kind = path_kind(p, "results directory")
+    if kind == "missing":
+        raise ConfigError(f"results directory {shown(p)} does not exist")
+    if kind != "dir":
+        raise ConfigError(f"results path {shown(p)} is a file, not a study results directory")
     sj = p / "study.json"
     if not sj.is_file():
-        raise ConfigError(f"{str(p)!r} is not a study results directory (no study.json)")
-    try:
-        rec = json.loads(sj.read_text())
-    except ValueError as exc:
-        raise ConfigError(f"{str(sj)!r} is malformed: {exc}") from None
-    if not isinstance(rec, dict) or rec.get("format") != STUDY_FORMAT:
-        raise ConfigError(f"{str(sj)!r} is not a riskdr study record")
-    study = load_study(rec["config"])
-    cells = [Cell(id=c["id"], name=c["name"], hash=c["hash"], values=c["values"],
-                  labels=c["labels"], config=RunConfig.model_validate(c["config"]))
-             for c in rec["cells"]]
-    return collect(p, study, cells, list(rec["seeds"]))
+        raise ConfigError(f"{shown(p)} is not a study results directory (no study.json)")
+    rec, why = read_record(sj)
+    if rec is None:
+        raise ConfigError(f"{str(sj)!r} is damaged: {why}; run the study again (the same "
+                          "command) to rebuild it, keeping the finished cells")
+    study, cells, seeds = recorded_study(rec, sj)
+    return collect(p, study, cells, seeds)

@@ -26,11 +26,26 @@ from riskdr_core.study.store import atomic_write_npz
 from riskdr_core.study.tables import StudyResults, error_metric, summarize
 
 
-def _fmt(ms: tuple[float, float], digits: int = 4) -> str:
+def mean_se_text(ms: tuple[float, float], n: int = 2, digits: int = 4) -> str:
+    """``"mean ± se"`` (``digits`` significant digits of the mean); the mean alone where
+    there is no spread to show (``n``, the finite values, below 2), ``—`` without one."""
     m, se = ms
     if not math.isfinite(m):
         return "—"
+    if n < 2 or not math.isfinite(se):
+        return f"{m:.{digits}g}"
     return f"{m:.{digits}g} ± {se:.2g}"
+
+
+def planning_text(d: dict[str, Any]) -> str:
+    """A cell's ms/replan (one wall-time measurement of all seeds batched, so no spread),
+    marked ``†`` where it includes JIT compilation; ``d`` a row of :func:`summarize`."""
+    ms = d["planning_ms"][0]
+    return (f"{ms:.1f}" if math.isfinite(ms) else "—") + (" †" if d["includes_jit"] else "")
+
+
+def _fmt(d: dict[str, Any], metric: str, digits: int = 4) -> str:
+    return mean_se_text(d[metric], d["counts"][metric], digits)
 
 
 def summary_markdown(results: StudyResults,
@@ -42,35 +57,40 @@ def summary_markdown(results: StudyResults,
     seeds = results.config.seed_list()
     axes = [p for p, _ in results.axes]
     lines = ["# Study summary", ""]
+    rows = summarize(results)
+    show_scores = any(d["nonfinite_scores_total"] is not None for d in rows)  # riskdr 0.3+
     if st.description:
         lines += [st.description, ""]
     lines += [f"- cells: {len(results.cells)} ({len(results.cells) - len(results.missing)} "
               f"finished), seeds per cell: S = {len(seeds)}",
               f"- grid: {', '.join(f'`{p}` ({len(v)})' for p, v in results.axes) or 'none'}",
-              "- mean ± standard error over seeds; time to goal over successful trials only; "
+              "- mean ± standard error over seeds (the mean alone where one value is "
+              "finite); time to goal over successful trials only; "
               "diverged: trials whose true-model simulation diverged (never a success, "
               "metrics NaN); failed (where a trial failed): trials that met the task's "
               "failure test (never a success); non-finite: planner rollouts with a "
-              "non-finite cost, summed over trials",
+              "non-finite cost, summed over trials"
+              + ("; non-finite scores: tapes whose risk score was non-finite (never "
+                 "chosen), summed over trials" if show_scores else ""),
               "- ms/replan: wall time per replan with all S seeds batched, excluding "
               "compilation; † marks a cell whose time includes JIT compilation (the first "
               "cell of a compile group on a host backend)", ""]
-    rows = summarize(results)
     show_failed = any(d["failed"] for d in rows)  # only tasks with a failure test fail
     head = ["cell", *axes, "time-avg cost", *(f"final {e.label}" for e in results.errors),
             "success", "time to goal [s]", "diverged", *(["failed"] if show_failed else []),
-            "non-finite", "ms/replan"]
+            "non-finite", *(["non-finite scores"] if show_scores else []), "ms/replan"]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join("---" for _ in head) + "|")
     for d in rows:
         rate = d["success"][0]
-        ms = d["planning_ms"][0]
-        row = [f"`{d['cell']}`", *[str(d["values"][p]) for p in axes], _fmt(d["time_avg_cost"]),
-               *(_fmt(d[error_metric(e.name)], 3) for e in results.errors),
-               f"{rate:.0%} ({d['successes']}/{d['n']})", _fmt(d["time_to_goal"], 3),
+        row = [f"`{d['cell']}`", *[str(d["values"][p]) for p in axes],
+               _fmt(d, "time_avg_cost"), *(_fmt(d, error_metric(e.name), 3)
+                                           for e in results.errors),
+               f"{rate:.0%} ({d['successes']}/{d['n']})", _fmt(d, "time_to_goal", 3),
                f"{d['diverged']}/{d['n']}",
                *([f"{d['failed']}/{d['n']}"] if show_failed else []), str(d["nonfinite_total"]),
-               (f"{ms:.1f}" if math.isfinite(ms) else "—") + (" †" if d["includes_jit"] else "")]
+               *([_or_dash(d["nonfinite_scores_total"])] if show_scores else []),
+               planning_text(d)]
         lines.append("| " + " | ".join(row) + " |")
     if results.missing:
         lines += ["", f"Not finished: {len(results.missing)} cell(s): "
@@ -78,6 +98,10 @@ def summary_markdown(results: StudyResults,
     lines += _errors_note(results.errors)
     lines += paired.paired_markdown(results, paired_rows)
     return "\n".join(lines) + "\n"
+
+
+def _or_dash(value: int | None) -> str:
+    return "—" if value is None else str(value)
 
 
 def _errors_note(errors: tuple[ErrorSpec, ...]) -> list[str]:
@@ -183,5 +207,5 @@ def write_outputs(results: StudyResults, *, figures: bool = True) -> list[Path]:
     return written
 
 
-__all__ = ["check_output_paths", "output_files", "summarize", "summary_markdown",
-           "trials_csv", "write_outputs"]
+__all__ = ["check_output_paths", "mean_se_text", "output_files", "planning_text", "summarize",
+           "summary_markdown", "trials_csv", "write_outputs"]

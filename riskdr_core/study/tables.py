@@ -32,11 +32,18 @@ def error_metric(name: str) -> str:
     return f"final_{name}_error"
 
 
-def metric_columns(errors: Iterable[str]) -> tuple[str, ...]:
+OPTIONAL_METRICS = ("nonfinite_scores",)
+"""Trial metrics of riskdr 0.3 that older cell records lack: a ``trials.csv`` column only
+where every finished trial has it (so a riskdr 0.2 results directory keeps its columns)."""
+
+
+def metric_columns(errors: Iterable[str], optional: Iterable[str] = ()) -> tuple[str, ...]:
     """The metric columns of ``trials.csv`` (after ``cell``, the grid axes and ``seed``)
-    for a study whose task declares the errors ``errors`` (names, in order)."""
+    for a study whose task declares the errors ``errors`` (names, in order); ``optional``:
+    the :data:`OPTIONAL_METRICS` that every trial reports (after ``nonfinite``)."""
+    extra = tuple(m for m in OPTIONAL_METRICS if m in set(optional))
     return ("time_avg_cost", *(error_metric(n) for n in errors), "time_to_goal", "success",
-            "planning_ms", "planning_ms_per_seed", "nonfinite", "diverged", "failed")
+            "planning_ms", "planning_ms_per_seed", "nonfinite", *extra, "diverged", "failed")
 
 
 def merge_errors(groups: Iterable[Sequence[ErrorSpec]]) -> tuple[ErrorSpec, ...]:
@@ -62,8 +69,9 @@ class StudyResults:
         per grid axis (its path), ``seed`` and the metrics (:attr:`metrics`):
         ``time_avg_cost``, ``final_<name>_error`` for each declared error (:attr:`errors`),
         ``time_to_goal``, ``success``, ``planning_ms``, ``planning_ms_per_seed``,
-        ``nonfinite``: non-finite planner rollouts, ``diverged``: the true-model simulation
-        diverged, ``failed``: the task's failure test held at some replan.
+        ``nonfinite``: non-finite planner rollouts, ``nonfinite_scores`` (cells of riskdr
+        0.3 and later): tapes whose risk score was non-finite, ``diverged``: the true-model
+        simulation diverged, ``failed``: the task's failure test held at some replan.
       curves: cell id -> ``{"time": (N,), "cost" | "<name>_error": (S, N)}``.
       timing: cell id -> ``{wall_s, compile_s, num_replans, planning_ms, ...}``.
       computed / skipped / missing: cell ids computed by this call, found finished, and
@@ -101,8 +109,10 @@ class StudyResults:
 
     @property
     def metrics(self) -> tuple[str, ...]:
-        """The metric columns of ``trials.csv`` (:func:`metric_columns`)."""
-        return metric_columns(self.error_names)
+        """The metric columns of ``trials.csv`` (:func:`metric_columns`; an optional
+        metric where every trial has it)."""
+        return metric_columns(self.error_names, [m for m in OPTIONAL_METRICS if self.trials
+                                                 and all(m in t for t in self.trials)])
 
     def cell(self, **labels: Any) -> Cell:
         """The cell with these grid labels, keyed by last path component: ``cell(domains=
@@ -145,7 +155,10 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
     ``final_<name>_error`` (NaN for a cell that does not report it). Counts: ``successes``,
     ``diverged`` (trials whose true-model simulation diverged; never successes), ``failed``
     (trials that met the task's failure test; never successes), ``nonfinite_total``
-    (non-finite planner rollouts over all trials); ``includes_jit``:
+    (non-finite planner rollouts over all trials), ``nonfinite_scores_total`` (tapes whose
+    risk score was non-finite, over the trials that report it; None where none does),
+    ``counts`` (metric -> its finite values: an SE of fewer than two has no spread to
+    show); ``includes_jit``:
     the cell's ``planning_ms`` includes JIT compilation (see :mod:`riskdr_core.study`).
     """
     out = []
@@ -158,8 +171,12 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
         d: dict[str, Any] = {"cell": c.id, "labels": dict(c.labels),
                              "values": {p: row_value(p, v, c.labels[p])
                                         for p, v in c.values.items()}, "n": len(rows)}
+        d["counts"] = {}
         for m in means:
-            d[m] = mean_se([r.get(m, math.nan) for r in rows])
+            values = [r.get(m, math.nan) for r in rows]
+            d[m] = mean_se(values)
+            d["counts"][m] = sum(isinstance(v, int | float) and math.isfinite(v)
+                                 for v in values)
         d["success"] = mean_se([1.0 if r["success"] else 0.0 for r in rows])
         d["successes"] = sum(bool(r["success"]) for r in rows)
         d["diverged"] = sum(bool(r.get("diverged", False)) for r in rows)
@@ -167,10 +184,12 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
         d["nonfinite_total"] = int(sum(r["nonfinite"] for r in rows
                                        if isinstance(r["nonfinite"], int | float)
                                        and math.isfinite(r["nonfinite"])))
+        scores = [r["nonfinite_scores"] for r in rows if "nonfinite_scores" in r]
+        d["nonfinite_scores_total"] = int(sum(scores)) if scores else None
         d["includes_jit"] = bool(results.timing.get(c.id, {}).get("includes_jit", False))
         out.append(d)
     return out
 
 
-__all__ = ["BASE_CURVES", "StudyResults", "error_metric", "merge_errors", "metric_columns",
-           "row_value", "summarize"]
+__all__ = ["BASE_CURVES", "OPTIONAL_METRICS", "StudyResults", "error_metric", "merge_errors",
+           "metric_columns", "row_value", "summarize"]

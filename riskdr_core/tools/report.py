@@ -16,12 +16,13 @@ import csv
 import html
 import json
 import math
+import re
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from riskdr_core.errors import ConfigError
+from riskdr_core.tools.report_inputs import csv_readable, optional_json
 
 FIGURE_ORDER = ("fig2a", "fig2b", "cost_vs_")
 
@@ -29,6 +30,14 @@ FIGURE_ORDER = ("fig2a", "fig2b", "cost_vs_")
 def data_uri(path: Path, mime: str) -> str:
     """The file's bytes as a ``data:`` URI."""
     return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
+
+
+def png_width(path: Path) -> int | None:
+    """A PNG's width in pixels, from its header (None: not a PNG)."""
+    head = path.read_bytes()[:24]
+    if head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big")
 
 
 def figure_files(out: Path, errors: Sequence[str] = ()) -> list[Path]:
@@ -62,21 +71,19 @@ def _fmt(x: Any, digits: int = 4) -> str:
     return f"{v:.{digits}g}"
 
 
-def _ms(ms: tuple[float, float], digits: int = 4) -> tuple[str, float | None]:
-    m, se = ms
-    if not math.isfinite(m):
-        return "—", None
-    return f"{m:.{digits}g} ± {se:.2g}", m
-
-
-def html_table(head: Sequence[str], rows: Sequence[Sequence[Any]], table_id: str) -> str:
-    """A sortable table. A cell is a value or ``(text, sort_key)``; strings align left."""
-    out = [f'<table class="sortable" id="{html.escape(table_id)}"><thead><tr>']
+def html_table(head: Sequence[str], rows: Sequence[Sequence[Any]], table_id: str, *,
+               wrap: bool = False) -> str:
+    """A sortable table. A cell is a value or ``(text, sort_key)``; strings align left.
+    Column names may break after ``_`` and ``.``; with ``wrap`` the cells' text may break
+    at spaces too (a table of long entries that must fit the page)."""
+    cls = "sortable wrap" if wrap else "sortable"
+    out = [f'<table class="{cls}" id="{html.escape(table_id)}"><thead><tr>']
     first = rows[0] if rows else [None] * len(head)
-    for h, c in zip(head, first, strict=True):
+    for h, c in zip(head, first, strict=False):
         text = isinstance(c, str) or (isinstance(c, tuple) and c[1] is None
                                       and _num(c[0]) is None)
-        out.append(f'<th class="{"text" if text else ""}">{html.escape(h)}</th>')
+        name = re.sub(r"([_.])", r"\1<wbr>", html.escape(h))
+        out.append(f'<th class="{"text" if text else ""}">{name}</th>')
     out.append("</tr></thead><tbody>")
     for r in rows:
         out.append("<tr>")
@@ -93,6 +100,14 @@ def html_table(head: Sequence[str], rows: Sequence[Sequence[Any]], table_id: str
 
 
 def _summary_table(results: Any) -> str:
+    """The summary table of ``summary.md``: mean ± SE where there is a spread, ms/replan
+    with its ``†`` (time that includes JIT compilation)."""
+    from riskdr_core.study.summary import mean_se_text, planning_text
+
+    def ms(d: dict[str, Any], metric: str, digits: int = 4) -> tuple[str, float | None]:
+        return (mean_se_text(d[metric], d["counts"][metric], digits),
+                _num(d[metric][0]))
+
     axes = [p for p, _ in results.axes]
     head = ["cell", *axes, "n", "time-avg cost", *(f"final {e.label}" for e in results.errors),
             "success", "time to goal [s]", "ms/replan"]
@@ -100,10 +115,10 @@ def _summary_table(results: Any) -> str:
     for d in results.summary():
         rate = d["success"][0]
         rows.append([d["cell"], *[str(d["values"][p]) for p in axes], d["n"],
-                     _ms(d["time_avg_cost"]),
-                     *(_ms(d[e.metric], 3) for e in results.errors),
+                     ms(d, "time_avg_cost"), *(ms(d, e.metric, 3) for e in results.errors),
                      (f"{rate:.0%} ({d['successes']}/{d['n']})", rate),
-                     _ms(d["time_to_goal"], 3), _ms(d["planning_ms"], 4)])
+                     ms(d, "time_to_goal", 3),
+                     (planning_text(d), _num(d["planning_ms"][0]))])
     return html_table(head, rows, "summary")
 
 
@@ -146,22 +161,50 @@ def _trials_table(results: Any) -> str:
     return html_table(cols, rows, "trials")
 
 
-def _paired_table(out: Path) -> tuple[str | None, str]:
+def _csv_number(v: str) -> Any:
+    """A ``paired.csv`` field as written: an int, a float (``nan`` too) or the text."""
+    for kind in (int, float):
+        try:
+            return kind(v)
+        except ValueError:
+            pass
+    return v
+
+
+def _code(text: str) -> str:
+    """Plain text with ``code`` spans in backticks, as HTML."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def _paired_table(out: Path, results: Any) -> dict[str, Any] | None:
+    """``paired.csv`` as the table of ``summary.md``
+    (:func:`riskdr_core.study.paired.paired_table`), its notes and the file as a
+    ``data:`` link; a file whose columns this version does not know is shown as written
+    (numbers rounded). None without ``paired.csv``."""
+    from riskdr_core.study import paired
+
     path = out / "paired.csv"
     if not path.is_file():
-        return None, ""
+        return None
     with path.open(newline="") as f:
-        reader = csv.reader(f)
-        rows = [r for r in reader if r]
+        rows = [r for r in csv.reader(f) if r]
     if not rows:
-        return None, ""
+        return None
     head, body = rows[0], rows[1:]
-    table = [[(v, _num(v)) if _num(v) is not None else v for v in r] for r in body]
-    note = ""
-    if "reference" in head:
-        refs = sorted({r[head.index("reference")] for r in body})
-        note = "reference " + ", ".join(refs)
-    return html_table(head, table, "paired"), note
+    notes = [_code(n) for n in paired.paired_notes(results)]
+    known = {"cell", "reference", "n_trials", "time_avg_cost_mean_diff"} <= set(head)
+    if known:
+        flats = [dict(zip(head, map(_csv_number, r), strict=False)) for r in body]
+        head, table = paired.paired_table(results, flats)
+        # a CI breaks after its mean, never inside its brackets
+        cells: list[list[Any]] = [[t.replace(", ", ",\u00a0") for t in r] for r in table]
+    else:
+        notes = ["paired.csv has columns this version of riskdr does not know; shown as "
+                 "written"]
+        cells = [[(_fmt(v), _num(v)) if _num(v) is not None else v for v in r] for r in body]
+    return {"table": html_table(head, cells, "paired", wrap=True), "notes": notes,
+            "csv": data_uri(path, "text/csv")}
 
 
 def _videos(results: Any, log: Callable[[str], None]) -> tuple[list[dict[str, Any]], str]:
@@ -205,13 +248,16 @@ def render_report(results_dir: str | Path, *, videos: bool = False,
     import jinja2
 
     from riskdr_core import load_results
+    from riskdr_core.study.figures import figure_caption
+    from riskdr_core.study.provenance import distinct_provenance
 
     out = Path(results_dir)
     results = load_results(out)
     rec = json.loads((out / "study.json").read_text())
-    env_path = out / "environment.json"
-    env = json.loads(env_path.read_text()) if env_path.is_file() else None
-    paired, paired_note = _paired_table(out)
+    # optional files: a damaged one is left out with a note (report_inputs)
+    env = optional_json(out / "environment.json", log, "the study's next run rewrites it")
+    paired = (_paired_table(out, results) if csv_readable(
+        out / "paired.csv", log, "riskdr plot rewrites it") else None)
     strips, note = (_videos(results, log) if videos else (None, ""))
     if videos and note:
         log(note)
@@ -225,11 +271,15 @@ def render_report(results_dir: str | Path, *, videos: bool = False,
         n_cells=len(results.cells), n_finished=len(results.cells) - len(results.missing),
         n_seeds=len(rec.get("seeds", [])), axes=rec.get("axes", []),
         results_dir=str(out), missing=results.missing, env=env,
+        provenance=distinct_provenance(rec),
         riskdr_version=rec.get("riskdr_version", "unknown"),
-        figures=[{"name": p.stem, "uri": data_uri(p, "image/png")}
+        figures=[{"name": p.stem, "file": p.name, "uri": data_uri(p, "image/png"),
+                  "width": png_width(p), "caption": figure_caption(p.stem, results.errors)}
                  for p in figure_files(out, results.error_names)],
         summary_table=safe(_summary_table(results)), errors=results.errors,
-        paired_table=safe(paired) if paired else None, paired_note=paired_note,
+        any_jit=any(bool((t or {}).get("includes_jit")) for t in results.timing.values()),
+        paired=paired and {**paired, "table": safe(paired["table"]),
+                           "notes": [safe(n) for n in paired["notes"]]},
         outcomes_table=safe(_outcomes_table(results)), n_trials=len(results.trials),
         trials_table=safe(_trials_table(results)), videos=strips, videos_note=note,
         config_json=json.dumps(rec.get("config", {}), indent=2, sort_keys=True))
@@ -240,15 +290,17 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     """Write ``report.html`` (default: into the results directory); returns its path.
 
     Raises:
-      ConfigError: not a study results directory, or ``out`` is a directory.
+      ConfigError: not a study results directory (or its ``study.json`` is damaged), or
+        ``out`` is a directory or lies in something that is not one.
+      OutputError: the file or its folder cannot be written.
     """
-    from riskdr_core.experiment.results import atomic_write_text
+    from riskdr_core.experiment.results import atomic_write_text, prepare_out_file
 
     path = Path(out) if out is not None else Path(results_dir) / "report.html"
-    if path.is_dir():
-        raise ConfigError(f"--out {str(path)!r} is a directory; give a file name")
+    if out is not None:  # before the page is drawn (--videos simulates)
+        prepare_out_file(path)
     text = render_report(results_dir, videos=videos, log=log)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    prepare_out_file(path, "--out" if out is not None else "report file")
     atomic_write_text(path, text)
     return path
 

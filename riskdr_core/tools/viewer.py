@@ -19,7 +19,9 @@ plus ``traces.npz``. ``riskdr view --replay RUN_DIR`` serves a finished run dire
 traces are shown when it holds ``traces.npz`` (a run written by ``riskdr view``).
 
 JSON API (what the page reads): ``/api/meta`` (scene, sizes, names), ``/api/status``
-(``{"frames": n, "done": bool, "note": str}``), ``/api/frame/<i>`` (one replan).
+(``{"frames": n, "done": bool, "note": str, "phase": str}``: ``phase`` is ``compiling``
+until a live episode's first replan, then ``running``, ``finished`` / ``stopped``; or
+``replay``), ``/api/frame/<i>`` (one replan).
 """
 
 from __future__ import annotations
@@ -141,16 +143,27 @@ def _finite(x: Any) -> float | None:
     return x if np.isfinite(x) else None
 
 
+COMPILING_NOTE = ("compiling the episode (JAX JIT) before its first replan; the scene "
+                  "appears when it is done")  # a live episode's note until its first replan
+
+
 class Recording:
     """Replans of one episode as the page sees them (thread-safe: the episode appends while
-    the server reads)."""
+    the server reads). ``phase``: ``"compiling"`` (before a live episode's first frame),
+    ``"running"``, ``"finished"``, ``"stopped"`` (the episode raised) or ``"replay"``."""
 
-    def __init__(self, meta: dict[str, Any]) -> None:
+    def __init__(self, meta: dict[str, Any], phase: str = "running") -> None:
         self.meta = meta
         self.frames: list[str] = []  # JSON text: a long episode stays compact
         self.done = False
-        self.note = ""
+        self.phase = phase
+        self.note = COMPILING_NOTE if phase == "compiling" else ""
         self._lock = threading.Lock()
+
+    def finish(self, phase: str, note: str) -> None:
+        """The episode ended (``phase`` ``"finished"``, ``"stopped"`` or ``"replay"``)."""
+        with self._lock:
+            self.phase, self.note, self.done = phase, note, True
 
     def add(self, time: float, footprints: list[dict[str, Any]],
             traces: ReplanTraces | None, errors: dict[str, Any] | None = None) -> None:
@@ -166,6 +179,8 @@ class Recording:
         text = json.dumps(frame, allow_nan=True).replace("NaN", "null")
         with self._lock:
             self.frames.append(text)
+            if self.phase == "compiling":
+                self.phase, self.note = "running", ""
 
     def frame_json(self, i: int) -> str | None:
         with self._lock:
@@ -175,7 +190,8 @@ class Recording:
 
     def status(self) -> dict[str, Any]:
         with self._lock:
-            return {"frames": len(self.frames), "done": self.done, "note": self.note}
+            return {"frames": len(self.frames), "done": self.done, "note": self.note,
+                    "phase": self.phase}
 
 
 # ------------------------------------------------------------------------------ the server
@@ -283,7 +299,7 @@ class LiveEpisode:
         m = task.make_model(cfg.planner.dt)
         sites = site_names(m, resolve_sites(m, task.trace_sites))
         self.recording = Recording(_meta(cfg, true_scene(cfg), sites, K, R, H, "live",
-                                         task.error_specs))
+                                         task.error_specs), phase="compiling")
         import jax
 
         self.errors = jax.jit(task.errors)  # shown per replan
@@ -316,13 +332,11 @@ class LiveEpisode:
                               on_replan=self.on_replan)
             if out is not None:
                 write_traces(out / "traces.npz", self.saved)
-            self.recording.note = "episode finished"
+            self.recording.finish("finished", "episode finished")
             return run
         except BaseException as exc:
-            self.recording.note = f"episode stopped: {exc}"
+            self.recording.finish("stopped", f"episode stopped: {exc}")
             raise
-        finally:
-            self.recording.done = True
 
 
 def write_traces(path: Path, traces: Sequence[ReplanTraces]) -> None:
@@ -373,10 +387,9 @@ def replay(run_dir: str | Path) -> Recording:
                                   costs=tr["costs"][i], scores=tr["scores"][i],
                                   chosen=int(tr["chosen"][i]), sites=tuple(sites))
         rec.add(float(t), scene.footprints(q), traces, errors)
-    rec.done = True
-    rec.note = ("replay" if tr is not None else
-                "replay without traces: this run directory has no traces.npz (record one "
-                "with riskdr view)")
+    rec.finish("replay", "replay" if tr is not None else
+               "replay without traces: this run directory has no traces.npz (record one "
+               "with riskdr view)")
     return rec
 
 

@@ -6,7 +6,7 @@ unit and a goal bound), the failure region, the initial-state ranges, the camera
     [task]
     name = "mjcf"
     [task.config]
-    model = "arm.xml"
+    model = "arm.xml"                   # relative: to this file's folder
     terminal_weight = 1.0
 
     [task.config.cost.reach]            # a table of named terms (or a list [[...cost]])
@@ -30,7 +30,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from riskdr_core import PluginConfig
+from riskdr_core import PluginConfig, path_field
 
 KINDS = ("position", "orientation", "yaw", "joint", "velocity", "effort", "distance")
 """The cost term kinds (``kind = ...``)."""
@@ -252,13 +252,15 @@ class MjcfConfig(PluginConfig):
     recompiles); the rest is static.
     """
 
-    model: str | None = Field(
-        None, description="path of the MJCF file (relative: to the current directory); "
-                          "none: the bundled two-link arm (reach.xml) with its cost, "
-                          "initial ranges and camera as defaults")
+    model: str | None = path_field(
+        None, description="path of the MJCF file (relative: to the folder of the run or "
+                          "study file that gives it; on the command line, to the current "
+                          "directory); none: the bundled two-link arm (reach.xml) with its "
+                          "cost, initial ranges and camera as defaults")
     model_sha256: str | None = Field(
         None, pattern=r"^[0-9a-fA-F]{64}$",
-        description="pin the model file: its SHA-256 must be this (a study records it)")
+        description="pin the model file: its SHA-256 must be this (a study records "
+                    "the file's SHA-256 either way)")
     cost: tuple[CostTerm, ...] | None = Field(
         None, description="cost terms: a list, or a table of named terms (required with a "
                           "model of your own)")

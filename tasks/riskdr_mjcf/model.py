@@ -81,7 +81,8 @@ def load_model(model: str | Path, base: Path | None = None, pin: str | None = No
     """
     path = resolve_path(model, base)
     if not path.exists():
-        raise fail(f"model file {str(model)!r} not found (looked for {path})")
+        looked = f" (looked for {path})" if str(path) != str(model) else ""
+        raise fail(f"model file {str(model)!r} not found{looked}")
     if not path.is_file():
         raise fail(f"model {str(model)!r} is not a file ({path})")
     try:

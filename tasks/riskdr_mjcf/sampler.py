@@ -14,6 +14,9 @@ its own, on the model's named bodies, geoms, pairs, actuators and joints (``docs
     cols = [0, 1]
     low = 0.3
     high = 0.9
+
+``true_rules`` gives each seed's true model rules of its own (default: one more draw of
+``rules``, independent of the planner's domains).
 """
 
 from __future__ import annotations
@@ -42,21 +45,29 @@ class MjcfSamplerConfig(PluginConfig):
     rules: tuple[dict[str, Any], ...] = Field(
         GENERIC_RULES, description="randomization rules (default: every body's mass and "
                                    "every geom's and pair's sliding friction x U(0.8, 1.2))")
+    true_rules: tuple[dict[str, Any], ...] | None = Field(
+        None, description="rules of each seed's true model, the one the episode executes on "
+                          "(default: drawn from `rules`, independently of the planner's "
+                          "domains; [] for the nominal model)")
 
 
 @plugin(MjcfSamplerConfig, summary="Generic randomization of any MJCF model: masses and "
                                    "sliding frictions x U(0.8, 1.2)")
 def mjcf(config: MjcfSamplerConfig) -> DomainSampler:
     """Generic randomization of any MJCF model: masses and sliding frictions x U(0.8, 1.2)."""
-    inner = rd.rules_sampler("mjcf", config.rules,
+    inner = rd.rules_sampler("mjcf", config.rules, true_rules=config.true_rules,
                              summary="masses, sliding frictions x U(0.8, 1.2)")
 
-    def sample(key: Any, model: Any, num: int) -> Mapping[str, Any]:
-        theta = inner.sample(key, model, num)
-        return {k: v for k, v in theta.items() if v.size}  # a field the model has no rows of
+    def present(draw: Any) -> Any:
+        def sample(key: Any, model: Any, num: int) -> Mapping[str, Any]:
+            theta = draw(key, model, num)
+            return {k: v for k, v in theta.items() if v.size}  # a field without rows here
 
-    return DomainSampler(name="mjcf", sample=sample, summary=inner.summary,
-                         describe=inner.describe)
+        return sample
+
+    true = None if inner.sample_true is None else present(inner.sample_true)
+    return DomainSampler(name="mjcf", sample=present(inner.sample), summary=inner.summary,
+                         describe=inner.describe, sample_true=true)
 
 
 __all__ = ["GENERIC_RULES", "MjcfSamplerConfig", "mjcf"]

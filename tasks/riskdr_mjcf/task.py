@@ -124,6 +124,7 @@ def build(config: MjcfConfig) -> Task:
                  f"terms; goal {goals}"),
         render_camera=_camera(config, names),
         trace_sites=_trace(config, names),
+        provenance={"model": str(mf.path), "model_sha256": mf.sha256},
     )
 
 

@@ -1,0 +1,1 @@
+"""riskdr's built-in observers (group ``riskdr.observers``): ``gaussian`` and ``delay``."""

@@ -1,0 +1,362 @@
+"""Realtime episodes: the plant runs on while the planner computes (``episode.mode =
+"realtime"``).
+
+The timing model (``docs/robot.md#timing-model``), per seed, on a simulated plant whose
+clock is the true model's (native MuJoCo at ``exec_dt``, whatever the planner's backend):
+
+* the controller ticks every ``replan_period`` (tick ``i`` at ``t_i = i P``). At a tick
+  where the planner is free, a replan starts from the latest *observation* (the plant's
+  state through ``episode.observers``; the planner never reads the plant's state itself),
+  warm-started as in lock-step;
+* the replan takes a latency ``L``: the measured wall time of the planner's call
+  (``episode.latency = "measured"``, compilation excluded) or a simulated one (a number of
+  seconds, plus a uniform draw from ``[0, latency_jitter]`` seeded by the trial seed);
+* meanwhile the plant advances with the last finished plan, evaluated at the current time
+  (a plan made from the observation at ``t_s`` gives ``u(t) = tape(t - t_s)``). The new
+  plan takes over at the first plant step at or after ``t_i + L``;
+* a replan that has not finished by the next tick misses its deadline: the planner is busy
+  at that tick, which starts no replan (its warm start is shifted by one more period).
+
+With ``latency = 0`` and no observers this is the lock-step episode, to the bit on the
+``mujoco`` backend (a test). Records are per tick, as in lock-step (``StepRecord`` with
+``latency`` and ``replanned``); :func:`riskdr_core.episode.metrics.trial_metrics` adds the
+achieved replan rate, the latency distribution and the missed deadlines.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from riskdr_core.episode.core import (
+    MAX_STATE,
+    EpisodeResult,
+    EpisodeSpec,
+    SeedSetup,
+    StepRecord,
+    execution_grid,
+    final_errors,
+    seed_setup,
+    theta_fields,
+)
+from riskdr_core.episode.host import diverged_data, host_plan_step, host_stages, period_fns
+from riskdr_core.observers import Observer, observe_all
+from riskdr_core.protocols import DomainSampler, SPCState
+from riskdr_core.spc import domains, spline
+from riskdr_core.spc.planner import Planner, PlannerParams, replan_keys
+
+
+@dataclass(frozen=True)
+class Timing:
+    """How long a replan takes: ``latency`` seconds (None: the measured wall time) plus a
+    uniform draw from ``[0, jitter]``."""
+
+    latency: float | None = None
+    jitter: float = 0.0
+
+    def simulated(self, seed: int, tick: int) -> float:
+        """The simulated latency of the replan started at ``tick`` (seeded)."""
+        extra = 0.0
+        if self.jitter:
+            extra = float(np.random.default_rng((seed, tick)).uniform(0.0, self.jitter))
+        return float(self.latency or 0.0) + extra
+
+
+class Plan(NamedTuple):
+    """A finished (or pending) plan: its tape, the tick of its observation, the plant step
+    from which it applies, and its controls over its own first period (or None)."""
+
+    mean: Any  # (n, nu)
+    tick: int
+    ready: int
+    u0: Any  # (E, nu) or None
+
+
+class RealtimeCarry(NamedTuple):
+    """The state of a realtime episode between ticks (a value)."""
+
+    data: np.ndarray  # the plant's mjSTATE_INTEGRATION vector
+    state: SPCState  # the warm start of the next replan (aimed at the next tick)
+    key: jax.Array
+    tick: int
+    active: Plan
+    pending: Plan | None
+    obs: tuple[Any, np.ndarray, np.ndarray]  # observer states, observed qpos, qvel
+    last: tuple[Any, Any]  # the latest replan's best score and its info
+
+
+@dataclass(frozen=True, eq=False)
+class RealtimeEpisode:
+    """A realtime closed-loop episode, for any backend. Build with
+    :func:`make_realtime_episode` (or :func:`riskdr_core.build_episode` with
+    ``episode.mode = "realtime"``)."""
+
+    planner: Planner
+    sampler: DomainSampler
+    spec: EpisodeSpec
+    planner_model: Any  # the planner's model as its sampler reads it (planner dt)
+    exec_model: Any  # native MjModel of the plant (exec dt, plant options), nominal
+    fields: tuple[str, ...]
+    exec_grid: np.ndarray  # (E, n)
+    timing: Timing
+    observers: tuple[Observer, ...] = ()
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+    jittable: bool = False
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _fns(self) -> dict[str, Any]:
+        fns = self._cache.get("fns")
+        if fns is None:
+            planner, period = self.planner, self.spec.replan_period
+
+            def ctrl(mean: jax.Array, b: jax.Array) -> jax.Array:
+                return jnp.clip(b @ mean, planner.ctrl_low, planner.ctrl_high)
+
+            def errors(qpos: jax.Array, qvel: jax.Array) -> Any:
+                return planner.task.errors(qpos, qvel)
+
+            fns = {**period_fns(planner, self.exec_grid, period),
+                   "keys": host_stages(planner)["keys"] if not planner.rollout.jittable
+                   else jax.jit(lambda k: replan_keys(k, planner.spec.iterations)),
+                   "shift": jax.jit(lambda s, p: planner.shift(s, period, p)),
+                   "ctrl": jax.jit(ctrl), "errors": jax.jit(errors)}
+            if planner.rollout.jittable:
+                def plan(state: SPCState, params: PlannerParams, models: Any, qpos: Any,
+                         qvel: Any, keys: jax.Array) -> Any:
+                    evaluate = planner.evaluator(models, qpos, qvel, params)
+                    return planner.step(state, params, evaluate, keys)
+
+                fns["plan"] = jax.jit(plan)
+            self._cache["fns"] = fns
+        return fns
+
+    def _plan(self, state: SPCState, params: PlannerParams, models: Any, qpos: np.ndarray,
+              qvel: np.ndarray, keys: jax.Array) -> tuple[SPCState, Any]:
+        if self.planner.rollout.jittable:
+            return self._fns["plan"](state, params, models, jnp.asarray(qpos, jnp.float32),
+                                     jnp.asarray(qvel, jnp.float32), keys)
+        return host_plan_step(self.planner, state, params, models, qpos, qvel, keys)
+
+    def _basis(self, k: int) -> jax.Array:
+        """The tape on the plant steps of the period ``k`` periods after its start."""
+        memo = self._cache.setdefault("basis", {})
+        if k not in memo:
+            p, e = self.planner.spec, self.spec
+            times = k * e.replan_period + np.arange(e.exec_steps) * e.exec_dt
+            memo[k] = jnp.asarray(spline.basis(p.num_knots, p.horizon, p.interpolation,
+                                               times).astype(np.float32))
+        return memo[k]
+
+    def _controls(self, plan: Plan, tick: int) -> np.ndarray:
+        """A plan's controls over tick ``tick``'s period: ``(E, nu)`` float32."""
+        if tick == plan.tick and plan.u0 is not None:
+            return np.asarray(plan.u0)
+        return np.asarray(self._fns["ctrl"](plan.mean, self._basis(tick - plan.tick)))
+
+    def _seed_int(self, key: Any) -> int:
+        k = np.asarray(key, np.uint64).ravel()
+        return int(k[0]) << 32 | int(k[-1])
+
+    def domain_models(self, setup: SeedSetup) -> Any:
+        """The planner's ``R`` domain models of a seed (built once, then reused)."""
+        memo = self._cache.setdefault("domains", {})
+        key = tuple((k, id(v)) for k, v in sorted(setup.theta_domains.items()))
+        hit = memo.get(key)
+        if hit is None or any(hit[1][k] is not v for k, v in setup.theta_domains.items()):
+            if len(memo) > 64:
+                memo.clear()
+            hit = (self.planner.rollout.prepare(setup.theta_domains), dict(setup.theta_domains))
+            memo[key] = hit
+        return hit[0]
+
+    def true_model(self, setup: SeedSetup) -> Any:
+        """The plant: the exec-timestep ``MjModel`` with θ* applied."""
+        return domains.apply_theta(copy.copy(self.exec_model),
+                                   {k: np.asarray(v) for k, v in setup.theta_true.items()})
+
+    def _qpos_qvel(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nq, nv = self.exec_model.nq, self.exec_model.nv
+        return data[1:1 + nq], data[1 + nq:1 + nq + nv]
+
+    # ------------------------------------------------------------------ seed tree
+    def setup(self, key: jax.Array) -> SeedSetup:
+        """The seed tree of every episode (:func:`~riskdr_core.episode.core.seed_setup`)."""
+        return seed_setup(self.planner, self.sampler, self.spec, self.planner_model,
+                          self.fields, key)
+
+    # ------------------------------------------------------------------ one tick
+    def init_carry(self, setup: SeedSetup, params: PlannerParams) -> RealtimeCarry:
+        import mujoco
+
+        m = self.exec_model
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(setup.qpos0, np.float64)
+        d.qvel[:] = np.asarray(setup.qvel0, np.float64)
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION.value
+        data = np.empty(mujoco.mj_stateSize(m, kind))
+        mujoco.mj_getState(m, d, data, kind)
+        state = self.planner.init(params)
+        q, v = np.array(d.qpos), np.array(d.qvel)
+        seed = self._seed_int(setup.plan_key)
+        states = tuple(o.init(seed, 0.0, q, v) for o in self.observers)
+        states, q, v = observe_all(self.observers, states, 0.0, q, v)
+        if self.timing.latency is None and not self._cache.get("warm"):
+            # compile the planner's call before any latency is measured
+            _, keys = self._fns["keys"](setup.plan_key)
+            out = self._plan(state, params, self.domain_models(setup), q, v, keys)
+            jax.block_until_ready(self._fns["post"](*out, jnp.asarray(q, jnp.float32),
+                                                    jnp.asarray(v, jnp.float32), params))
+            self._cache["warm"] = True
+        nominal = Plan(mean=state.mean, tick=0, ready=0, u0=None)
+        last = (jnp.asarray(jnp.inf, jnp.float32), None)
+        return RealtimeCarry(data=data, state=state, key=setup.plan_key, tick=0,
+                             active=nominal, pending=None, obs=(states, q, v), last=last)
+
+    def chunk(self, carry: RealtimeCarry, params: PlannerParams, setup: SeedSetup
+              ) -> tuple[RealtimeCarry, StepRecord]:
+        """One controller tick: maybe start a replan, then run the plant for one period."""
+        fns, E, tick = self._fns, self.spec.exec_steps, carry.tick
+        step0 = tick * E
+        qpos64, qvel64 = self._qpos_qvel(carry.data)
+        qpos, qvel = jnp.asarray(qpos64, jnp.float32), jnp.asarray(qvel64, jnp.float32)
+        active, pending, key, state = carry.active, carry.pending, carry.key, carry.state
+        if pending is not None and pending.ready <= step0:
+            active, pending = pending, None
+        latency = float("nan")
+        if pending is None:  # the planner is free: replan from the latest observation
+            key, keys = fns["keys"](key)
+            _, q_obs, v_obs = carry.obs
+            t = time.perf_counter()
+            planned, info = self._plan(state, params, self.domain_models(setup), q_obs, v_obs,
+                                       keys)
+            state, u0, errors, best = fns["post"](planned, info, qpos, qvel, params)
+            jax.block_until_ready((state, u0))
+            wall = time.perf_counter() - t
+            latency = (wall if self.timing.latency is None
+                       else self.timing.simulated(self._seed_int(setup.plan_key), tick))
+            ready = step0 + math.ceil(latency / self.spec.exec_dt - 1e-6)
+            pending = Plan(mean=planned.mean, tick=tick, ready=ready, u0=u0)
+            last = (best, info)
+            nonfinite, all_nonfinite = info.nonfinite, info.all_nonfinite
+        else:  # busy: the warm start moves on by one period
+            state = fns["shift"](state, params)
+            errors = fns["errors"](qpos, qvel)
+            last = carry.last
+            nonfinite, all_nonfinite = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+        u = self._controls(active, tick)
+        if pending is not None and pending.ready < step0 + E:
+            cut = pending.ready - step0
+            u = np.concatenate([u[:cut], self._controls(pending, tick)[cut:]])
+            active, pending = pending, None
+        data, qs, vs, obs, bad = self._execute(setup, carry, u, step0)
+        cost = fns["exec_cost"](jnp.asarray(qs, jnp.float32), jnp.asarray(vs, jnp.float32),
+                                jnp.asarray(u), params.task)
+        record = StepRecord(cost=cost, errors=dict(errors), qpos=qpos,
+                            ctrl=jnp.asarray(u[0]), best_score=last[0], nonfinite=nonfinite,
+                            all_nonfinite=all_nonfinite, diverged=np.bool_(bad),
+                            latency=np.float32(latency),
+                            replanned=np.bool_(math.isfinite(latency)))
+        return RealtimeCarry(data, state, key, tick + 1, active, pending, obs, last), record
+
+    def _execute(self, setup: SeedSetup, carry: RealtimeCarry, u: np.ndarray, step0: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any, bool]:
+        """Step the plant one period with controls ``u (E, nu)``, observing after each
+        step: the new state vector, the states before each step, the observation and
+        whether the physics diverged."""
+        import mujoco
+
+        hit = self._cache.get("true")  # seeds run one after the other: keep the last
+        if hit is None or hit[0] is not setup.theta_true:
+            hit = self._cache["true"] = (setup.theta_true, self.true_model(setup))
+        m = hit[1]
+        d = self._cache.get("mjdata")
+        if d is None:
+            d = self._cache["mjdata"] = mujoco.MjData(self.exec_model)
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION.value
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_setState(m, d, carry.data, kind)
+        u64 = np.asarray(u, np.float64)
+        E = u.shape[0]
+        qs, vs = np.empty((E, m.nq)), np.empty((E, m.nv))
+        states, q_obs, v_obs = carry.obs
+        dt = self.spec.exec_dt
+        for t in range(E):
+            qs[t] = d.qpos
+            vs[t] = d.qvel
+            d.ctrl[:] = u64[t]
+            mujoco.mj_step(m, d)
+            if self.observers:
+                states, q_obs, v_obs = observe_all(self.observers, states,
+                                                   (step0 + t + 1) * dt, np.array(d.qpos),
+                                                   np.array(d.qvel))
+        if not self.observers:
+            q_obs, v_obs = np.array(d.qpos), np.array(d.qvel)
+        out = np.empty_like(carry.data)
+        mujoco.mj_getState(m, d, out, kind)
+        bad = diverged_data(d) or not np.all(np.isfinite(out)) or (
+            np.max(np.abs(out[1:1 + m.nq + m.nv]), initial=0.0) >= MAX_STATE)
+        return out, qs, vs, (states, q_obs, v_obs), bool(bad)
+
+    def executed_state(self, carry: RealtimeCarry) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
+        qpos, qvel = self._qpos_qvel(carry.data)
+        return np.array(qpos), np.array(qvel)
+
+    def final_qpos(self, carry: RealtimeCarry) -> jax.Array:
+        """The plant's positions at the end of a carry ``(nq,)`` (float32)."""
+        return jnp.asarray(self._qpos_qvel(carry.data)[0], jnp.float32)
+
+    # ------------------------------------------------------------------ whole episode
+    def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
+        """All seeds (``keys (S, 2)``), one after the other: each seed has the machine to
+        itself, so a measured latency is that seed's own."""
+        keys = jnp.asarray(keys)
+        per_seed, finals = [], []
+        for s in range(int(keys.shape[0])):
+            setup = self.setup(keys[s])
+            carry = self.init_carry(setup, params)
+            records = []
+            for _ in range(self.spec.num_replans):
+                carry, rec = self.chunk(carry, params, setup)
+                records.append(rec)
+            per_seed.append(jax.tree.map(lambda *xs: jnp.stack(xs), *records))
+            finals.append(self.final_qpos(carry))
+        recs = jax.tree.map(lambda *xs: jnp.stack(xs), *per_seed)  # (S, N, ...)
+        final_qpos = jnp.stack(finals)
+        return EpisodeResult(recs, final_qpos,
+                             final_errors(self.planner.task, final_qpos, self.exec_model.nv))
+
+    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
+        """Several cells, ``params`` stacked with a leading cell axis ``C``: results
+        ``(C, S, ...)`` (one :meth:`run` per cell)."""
+        C = int(jax.tree.leaves(params)[0].shape[0])
+        outs = [self.run(keys, jax.tree.map(lambda x, c=c: x[c], params)) for c in range(C)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+    def compiled_run(self) -> Any:
+        """``self.run`` (a realtime episode is a host loop; its parts are jitted)."""
+        return self.run
+
+
+def make_realtime_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
+                          planner_model: Any, exec_model: Any, timing: Timing,
+                          observers: tuple[Observer, ...] = ()) -> RealtimeEpisode:
+    """Build a :class:`RealtimeEpisode`; ``planner_model``: the model the sampler reads
+    (the planner's), ``exec_model``: the plant's native ``MjModel`` (exec timestep)."""
+    spec.validate()
+    fields = theta_fields(sampler, planner_model)
+    grid = execution_grid(planner, spec)
+    return RealtimeEpisode(planner=planner, sampler=sampler, spec=spec,
+                           planner_model=planner_model, exec_model=exec_model, fields=fields,
+                           exec_grid=grid, timing=timing, observers=tuple(observers))
+
+
+__all__ = ["Plan", "RealtimeCarry", "RealtimeEpisode", "Timing", "make_realtime_episode"]
