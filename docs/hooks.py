@@ -586,6 +586,15 @@ specs there and in `landscape --risk`):
   the available memory); `--force-memory` runs it anyway. Split over several devices (a
   study's seeds, or the tapes with `planner.shard_rollouts`), one device's share is
   checked against a GPU's free memory and the whole run against the host's.
+* `run`, `view` and `study` also estimate their wall time (replans × K × R × horizon
+  steps × iterations, at a per-step cost measured for each backend) and the bytes they
+  write (trajectory, curves, traces, video), and refuse, in one line naming the estimate
+  and the bound, a run estimated to take more than a day or to write more than 10 GiB or
+  the free space of the output's disk: `run --force` / `view --force` (which also lift the
+  memory check) and `study --force-size` run it anyway. A study's estimate covers its
+  whole grid, finished cells included; no shipped preset or example comes near it.
+* The `mujoco` backend's `nthread` is at most 4 threads per CPU core this process may use
+  (more only cost memory).
 """
 
 

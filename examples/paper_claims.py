@@ -30,8 +30,22 @@ import riskdr_core as rd
 OPS = ("mean", "max", "min")
 
 
-def _trials(paths: list[Path]) -> tuple[dict[tuple[int, str], dict[int, dict]], float]:
-    """``{(R, op): {seed: trial}}`` merged over ``paths``, and the episode length [s]."""
+def _selected(cell, where: dict[str, str]) -> bool:
+    """Whether a cell has every grid value of ``where`` (``path -> value``, as given on
+    the command line: compared with the value and with its label)."""
+    for path, want in where.items():
+        if path not in cell.values:
+            raise SystemExit(f"--where {path}: not a grid axis of this study; axes: "
+                             + ", ".join(cell.values))
+        if want not in (str(cell.values[path]), cell.labels[path]):
+            return False
+    return True
+
+
+def _trials(paths: list[Path], where: dict[str, str] | None = None
+            ) -> tuple[dict[tuple[int, str], dict[int, dict]], float]:
+    """``{(R, op): {seed: trial}}`` merged over ``paths`` (the cells matching ``where``
+    only), and the episode length [s]."""
     cells: dict[tuple[int, str], dict[int, dict]] = {}
     seconds = math.nan
     for path in paths:
@@ -39,7 +53,8 @@ def _trials(paths: list[Path]) -> tuple[dict[tuple[int, str], dict[int, dict]], 
         for cell in res.cells:
             cfg = cell.config
             op = cfg.risk.name
-            if op not in OPS or not res.cell_trials(cell.id):
+            if (op not in OPS or not res.cell_trials(cell.id)
+                    or not _selected(cell, where or {})):
                 continue
             seconds = float(cfg.episode.seconds)
             cells[(int(cfg.episode.domains), op)] = {
@@ -75,8 +90,18 @@ def _diff(a: np.ndarray, b: np.ndarray) -> tuple[str, float, float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", nargs="+", type=Path)
+    ap.add_argument("--where", action="append", default=[], metavar="AXIS=VALUE",
+                    help="only the cells with this grid value, for a study with more axes "
+                         "than R and the operator (e.g. --where episode.latency=0.03); "
+                         "repeatable")
     args = ap.parse_args()
-    cells, T = _trials(args.results)
+    where = {}
+    for item in args.where:
+        path, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--where {item!r}: give AXIS=VALUE")
+        where[path] = value
+    cells, T = _trials(args.results, where)
     rs = sorted({r for r, _ in cells})
     if 0 not in rs:
         raise SystemExit("the grid needs R = 0 (the nominal-model reference)")

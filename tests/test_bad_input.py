@@ -102,6 +102,9 @@ RUN = [
     (["--set", "planner.samples"], "must look like key.path=value"),
     (["--set", "=3"], "empty key"),
     (["--set", "planner=3"], "planner=3"),
+    (["--set", "planner={samples = 3, samples = 4}"], "--set planner: duplicate key 'samples'"),
+    (["--risk", "cvar", "--set", "risk.config={alpha: 0.1, alpha: 0.2}"],
+     "--set risk.config: duplicate key 'alpha'"),
     # memory, wall time, threads
     (["--domains", "4096", "--samples", "4096"], "--force-memory"),
     (["--seconds", "10000000"], "more than the bound of 24 h"),
@@ -131,6 +134,14 @@ FILES = [
     ("short.toml", "[episode]\nseconds = 0.005\n", "shorter than one replan"),
     ("date.yaml", "seed: 2024-01-01\n", "not a number, string"),
     ("bom.toml", "\ufeff[planer]\nsamples = 3\n", "planer: unknown key"),  # BOM ignored
+    # a key given twice: refused in every format (TOML's own rule)
+    ("dup.yaml", "seed: 1\nseed: 2\n", "duplicate key 'seed' (line 2)"),
+    ("dup_nested.yaml", "planner:\n  samples: 3\n  samples: 4\n",
+     "duplicate key 'samples' (line 3)"),
+    ("dup_flow.yaml", "planner: {samples: 3, samples: 4}\n", "duplicate key 'samples'"),
+    ("dup.json", '{"seed": 1, "seed": 2}', "duplicate key 'seed'"),
+    ("dup_nested.json", '{"planner": {"samples": 3, "samples": 4}}', "duplicate key 'samples'"),
+    ("dup.toml", "seed = 1\nseed = 2\n", "is malformed"),
 ]
 
 

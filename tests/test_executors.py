@@ -306,3 +306,36 @@ def _running(psutil, procs):
             if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
                 out.append(p)
     return out
+
+
+def test_watchdog_ends_the_watched_tree_and_nothing_else():
+    """The watchdog of a local cluster, on a plain process tree: when its pipe closes it
+    ends the watched processes and the children they started since (here a grandchild
+    started after the watchdog), and leaves an unrelated process alone."""
+    pytest.importorskip("ray")
+    psutil = pytest.importorskip("psutil")
+    from riskdr_ray import watchdog
+
+    tree = subprocess.Popen([sys.executable, "-c",
+                             "import subprocess, sys, time; time.sleep(1.0); "
+                             "subprocess.Popen(['sleep', '300']); time.sleep(300)"])
+    other = subprocess.Popen(["sleep", "300"])
+    guard = None
+    try:
+        guard = watchdog.start([tree.pid])
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not psutil.Process(tree.pid).children():
+            time.sleep(0.05)
+        (grandchild,) = psutil.Process(tree.pid).children()
+        time.sleep(3 * watchdog.POLL_S)  # recorded
+        watchdog.stop(guard)
+        assert guard.returncode == 0
+        assert tree.wait(10) == -signal.SIGTERM
+        assert not _running(psutil, [grandchild])
+        assert other.poll() is None
+    finally:
+        for p in (tree, other):
+            p.kill()
+            p.wait()
+        if guard is not None and guard.poll() is None:
+            guard.kill()

@@ -86,9 +86,26 @@ def test_builtins_registered():
     assert set(BUILTINS) <= set(RISK_NAMES)
 
 
-@pytest.fixture(params=RISK_NAMES, scope="module")
+TUTORIAL = "tutorial:mean_cvar"
+"""The risk-plugin tutorial's operator (``examples/riskdr-mean-cvar``), built from its source:
+the suite holds it to the rules the tutorial states, installed or not."""
+
+
+def _tutorial_operator() -> rd.RiskOperator:
+    import importlib.util
+    from pathlib import Path
+
+    path = (Path(__file__).resolve().parents[1] / "examples" / "riskdr-mean-cvar"
+            / "riskdr_mean_cvar" / "__init__.py")
+    spec = importlib.util.spec_from_file_location("riskdr_mean_cvar_tutorial", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.mean_cvar()
+
+
+@pytest.fixture(params=[*RISK_NAMES, TUTORIAL], scope="module")
 def op(request):
-    return rd.load("risk", request.param)
+    return _tutorial_operator() if request.param == TUTORIAL else rd.load("risk", request.param)
 
 
 _JIT_CACHE: dict[int, object] = {}
@@ -168,10 +185,12 @@ def test_single_domain_is_identity(op):
     close(run(op, costs), costs[:, 0], costs)
 
 
-def test_nan_domain_never_a_finite_score(op):
+def test_nan_domain_scores_plus_inf(op):
+    """The rule: a tape with a NaN domain cost scores exactly ``+inf`` (not NaN, never a
+    good score), and the other tapes keep finite scores."""
     costs = jnp.asarray([[jnp.nan, 1.0, 2.0], [1.0, 2.0, 3.0]], jnp.float32)
     out = np.asarray(run(op, costs))
-    assert not np.isfinite(out[0]) and not out[0] < 0  # NaN or +inf, never a good score
+    assert out[0] == math.inf, f"{op.name}: a NaN domain cost gave {out[0]}, not +inf"
     assert np.isfinite(out[1])
 
 

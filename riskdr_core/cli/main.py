@@ -68,7 +68,7 @@ def fail(message: str) -> None:
 def main() -> None:
     """Console-script entry point."""
     if "COLUMNS" not in os.environ and not sys.stdout.isatty():
-        # rich would fall back to 80 columns and cut long option help mid-word
+        # help and tables would fall back to 80 columns; a pipe or a log is not a terminal
         os.environ["COLUMNS"] = str(HELP_WIDTH)
     # click's exceptions as typer raises them (typer may vendor its own click)
     errors = sys.modules[typer.BadParameter.__module__]

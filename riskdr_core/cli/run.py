@@ -69,7 +69,7 @@ Seed = Annotated[int | None, typer.Option(help="Trial seed (1..2**32-1)." + _def
 Video = Annotated[bool, typer.Option(help="Render episode.mp4 headless.")]
 Realtime = Annotated[bool, typer.Option(
     "--realtime", help="Real-time episode: the plant runs on while the planner computes "
-                       "(episode.mode=realtime; docs/robot.md#timing-model).")]
+                       "(episode.mode=realtime; docs/robot.md#real-time-episodes).")]
 Latency = Annotated[str | None, typer.Option(
     metavar="SECONDS|measured",
     help="With --realtime: each replan's latency, `measured` (the default: wall time) or "

@@ -70,7 +70,7 @@ class EpisodeConfig(StrictModel):
     mode: Literal["lockstep", "realtime"] = Field(
         "lockstep", description="`lockstep`: the plant waits while the planner computes; "
                                 "`realtime`: the plant runs on during each replan, with the "
-                                "last finished plan (docs/robot.md#timing-model)")
+                                "last finished plan (docs/robot.md#real-time-episodes)")
     latency: float | Literal["measured"] = Field(
         "measured", description="realtime: each replan's latency, the measured wall time "
                                 "(`measured`) or a simulated one in seconds (reproducible "

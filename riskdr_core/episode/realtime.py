@@ -1,7 +1,7 @@
 """Realtime episodes: the plant runs on while the planner computes (``episode.mode =
 "realtime"``).
 
-The timing model (``docs/robot.md#timing-model``), per seed, on a simulated plant whose
+The timing model (``docs/robot.md#real-time-episodes``), per seed, on a simulated plant whose
 clock is the true model's (native MuJoCo at ``exec_dt``, whatever the planner's backend):
 
 * the controller ticks every ``replan_period`` (tick ``i`` at ``t_i = i P``). At a tick

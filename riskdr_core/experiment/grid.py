@@ -19,6 +19,7 @@ Grid paths are any field of a run config (``planner.samples``, ``algorithm.confi
 ``risk.config.alpha``, ``task.name``, ...). A path that names a whole plugin (``risk``,
 ``algorithm``, ``task``, ``backend``, ``sampler``) takes plugin specs: a name, a table
 ``{name = "cvar", config = {alpha = 0.2}}`` or the shorthand ``"cvar:alpha=0.2,tail=lower"``.
+A path may reach into a table of named entries the base defines (``mismatch.friction.value``).
 
 Rules:
 
@@ -69,6 +70,8 @@ from riskdr_core.experiment.study_file import (
     MAX_SEEDS,
     StudyConfig,
     StudySpec,
+    check_entries,
+    entry_model,
     load_study,
     normalize_values,
     overlaps,
@@ -142,13 +145,6 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
-def _entry_model(annotation: Any) -> type[BaseModel] | None:
-    """The model of the entries of a ``dict[str, Model]`` field (``mismatch``), else None."""
-    if typing.get_origin(annotation) is dict:
-        return _model_in(typing.get_args(annotation)[1])
-    return None
-
-
 def _all_paths(model: type[BaseModel] = RunConfig, prefix: str = "") -> list[str]:
     out = []
     for name, info in model.model_fields.items():
@@ -183,7 +179,7 @@ def check_path(path: str) -> None:
         if model is PluginRef and part == "config":
             return  # plugin options: checked per cell against the plugin's own config model
         sub = _model_in(fields[part].annotation)
-        entry = _entry_model(fields[part].annotation) if sub is None else None
+        entry = entry_model(fields[part].annotation) if sub is None else None
         if entry is not None and i + 1 < len(parts):  # a table of named entries
             i += 1  # parts[i] names the entry (``mismatch.friction``): checked per study
             if i == len(parts) - 1:
@@ -265,24 +261,6 @@ def check_axes(paths: list[str]) -> None:
                     f"study.grid: axes {a!r} and {b!r} overlap (both set {inner!r}); keep "
                     f"one, e.g. put the options into the {outer!r} values "
                     "('cvar:alpha=0.2' for a plugin axis)")
-
-
-def check_entries(base: RunConfig, paths: list[str]) -> None:
-    """Refuse axes into a named entry the base config lacks (``mismatch.frction.value``):
-    a table of named entries (``[mismatch.<name>]``) is defined in the base, and an axis
-    sweeps one of its keys."""
-    for path in paths:
-        parts = path.split(".")
-        info = RunConfig.model_fields.get(parts[0])
-        if len(parts) < 3 or info is None or _entry_model(info.annotation) is None:
-            continue
-        have = base.model_dump()[parts[0]]
-        if parts[1] not in have:
-            known = ", ".join(sorted(have)) or "none"
-            raise ConfigError(
-                f"study.grid.{path!r}: the base config has no [{parts[0]}.{parts[1]}] table "
-                f"(its {parts[0]} entries: {known}); define it in the study file (field, "
-                f"mode, value) or sweep one of those")
 
 
 def expand(study: StudyConfig, *, check_plugins: bool = True,

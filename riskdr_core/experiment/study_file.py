@@ -11,11 +11,12 @@ file, a dict or a config, with ``--set`` overrides; the grid itself is expanded 
 from __future__ import annotations
 
 import json
+import typing
 from itertools import product
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
 from riskdr_core.errors import ConfigError
 from riskdr_core.experiment.config import (
@@ -137,6 +138,31 @@ def normalize_values(path: str, values: list[Any]) -> list[Any]:
                          for v in values):
         return [float(v) for v in values]
     return list(values)
+
+
+def entry_model(annotation: Any) -> type[BaseModel] | None:
+    """The model of the entries of a ``dict[str, Model]`` field (``mismatch``), else None."""
+    args = typing.get_args(annotation) if typing.get_origin(annotation) is dict else ()
+    entry = args[1] if len(args) == 2 else None
+    return entry if isinstance(entry, type) and issubclass(entry, BaseModel) else None
+
+
+def check_entries(base: RunConfig, paths: list[str]) -> None:
+    """Refuse axes into a named entry the base config lacks (``mismatch.frction.value``):
+    a table of named entries (``[mismatch.<name>]``) is defined in the base, and an axis
+    sweeps one of its keys."""
+    for path in paths:
+        parts = path.split(".")
+        info = RunConfig.model_fields.get(parts[0])
+        if len(parts) < 3 or info is None or entry_model(info.annotation) is None:
+            continue
+        have = base.model_dump()[parts[0]]
+        if parts[1] not in have:
+            known = ", ".join(sorted(have)) or "none"
+            raise ConfigError(
+                f"study.grid.{path!r}: the base config has no [{parts[0]}.{parts[1]}] table "
+                f"(its {parts[0]} entries: {known}); define it in the study file (field, "
+                f"mode, value) or sweep one of those")
 
 
 def overlaps(a: str, b: str) -> bool:

@@ -57,8 +57,9 @@ class Mismatch(StrictModel):
     value: float = Field(1.0, description="the scale factor or the value set; a grid axis "
                                           "`mismatch.<name>.value` sweeps it")
     also_scale: list[Coupled] = Field(
-        default_factory=list, description="fields scaled by the same factor per row (e.g. body_inertia with "
-                        "body_mass): the value for 'scale', new/current for 'set'")
+        default_factory=list,
+        description="fields scaled by the same factor per row (e.g. body_inertia with "
+                    "body_mass): the value for 'scale', new/current for 'set'")
 
     @model_validator(mode="after")
     def _positive_scale(self) -> Mismatch:

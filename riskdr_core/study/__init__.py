@@ -43,9 +43,10 @@ functions during the first call of a compile group, so that cell's time includes
 
 Ownership: a results directory belongs to one study (``study.json``); another study there
 is refused unless ``force=True``, and a running study holds an exclusive lock on it
-(:mod:`riskdr_core.study.owner`). Every output is written with write-then-rename; output
-paths are checked before anything runs. JSON files are strict: non-finite numbers are
-``null``.
+(:mod:`riskdr_core.study.owner`). A damaged ``study.json`` is named and rebuilt by a rerun
+of its study, which resumes from the intact cell files. Every output is written with
+write-then-rename; output paths are checked before anything runs. JSON files are strict:
+non-finite numbers are ``null``. A cell file without its ``record_sha256`` is not finished.
 
 Devices: with several local devices (GPUs, or CPU devices from
 ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, about 2x faster on a 2-core CPU) the
@@ -60,7 +61,8 @@ The package holds one concept per module:
 * :mod:`riskdr_core.study.provenance`: the cells' task provenance, recorded and checked;
 * :mod:`riskdr_core.study.tables`: :class:`StudyResults` and the pure tables on it
   (:func:`summarize`, the metric columns);
-* :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks and
+* :mod:`riskdr_core.study.store`: cell files, atomic commits, resume checks;
+* :mod:`riskdr_core.study.record`: ``study.json`` read back (or why it is damaged) and
   :func:`load_results`;
 * :mod:`riskdr_core.study.owner`: the results directory's owner and lock;
 * :mod:`riskdr_core.study.stats`: statistics as pure NumPy functions;
@@ -82,13 +84,13 @@ from riskdr_core.study.groups import (
     clear_compiled,
     group_cells,
 )
+from riskdr_core.study.record import load_results
 from riskdr_core.study.run import run_study, study_record
 from riskdr_core.study.store import (
     CELL_FORMAT,
     STUDY_FORMAT,
     cell_errors,
     code_version,
-    load_results,
     read_cell,
     write_cell,
 )

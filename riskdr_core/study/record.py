@@ -1,4 +1,5 @@
-"""``study.json`` read back: the record of the study a results directory holds.
+"""``study.json`` read back: the record of the study a results directory holds, and
+:func:`load_results`, a whole results directory read back.
 
 :func:`read_record` returns the record, or why it is damaged (unreadable, not UTF-8, not
 JSON, cut short, not a riskdr study record, a key missing or of the wrong type), without
@@ -19,9 +20,11 @@ from pydantic import ValidationError
 from riskdr_core.errors import ConfigError
 from riskdr_core.experiment.config import RunConfig
 from riskdr_core.experiment.grid import Cell, StudyConfig, load_study
+from riskdr_core.study.store import STUDY_FORMAT, collect
+from riskdr_core.study.tables import StudyResults
+from riskdr_core.user_paths import path_kind, shown
 from riskdr_core.validation import format_errors
 
-STUDY_FORMAT = "riskdr-study/1"
 CELL_KEYS = ("id", "name", "hash", "values", "labels", "config")
 """The keys of each entry of ``study.json``'s ``cells`` (more are allowed)."""
 
@@ -84,4 +87,28 @@ def recorded_study(rec: dict[str, Any], path: Path
     return study, cells, list(rec["seeds"])
 
 
-__all__ = ["CELL_KEYS", "STUDY_FORMAT", "read_record", "recorded_study"]
+def load_results(path: str | Path) -> StudyResults:
+    """Load a study results directory (finished cells; the rest is listed in ``missing``).
+
+    Raises:
+      ConfigError: ``path`` is not a directory, or its ``study.json`` is missing or damaged
+        (:func:`read_record`; the message names it).
+    """
+    p = Path(path)
+    kind = path_kind(p, "results directory")
+    if kind == "missing":
+        raise ConfigError(f"results directory {shown(p)} does not exist")
+    if kind != "dir":
+        raise ConfigError(f"results path {shown(p)} is a file, not a study results directory")
+    sj = p / "study.json"
+    if not sj.is_file():
+        raise ConfigError(f"{shown(p)} is not a study results directory (no study.json)")
+    rec, why = read_record(sj)
+    if rec is None:
+        raise ConfigError(f"{str(sj)!r} is damaged: {why}; run the study again (the same "
+                          "command) to rebuild it, keeping the finished cells")
+    study, cells, seeds = recorded_study(rec, sj)
+    return collect(p, study, cells, seeds)
+
+
+__all__ = ["CELL_KEYS", "load_results", "read_record", "recorded_study"]

@@ -7,7 +7,7 @@ Layout of a results directory (see :mod:`riskdr_core.study`)::
                         as finished only when this file exists and matches its .npz
 
 :func:`write_cell` commits one cell, :func:`read_cell` returns a finished cell's record or
-why it is not trusted, :func:`load_results` reads a whole directory back as
+why it is not trusted, :func:`collect` reads a study's finished cells back as
 :class:`~riskdr_core.study.tables.StudyResults`.
 
 **Errors.** A cell record lists the errors its task declared (``"errors"``: name, unit,
@@ -33,12 +33,10 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
-from riskdr_core.errors import ConfigError
+from riskdr_core.episode.metrics import REALTIME_METRICS
 from riskdr_core.experiment.grid import Cell, StudyConfig
 from riskdr_core.experiment.results import atomic_write_bytes, atomic_write_json, json_safe
 from riskdr_core.protocols import ErrorSpec
-from riskdr_core.study.record import STUDY_FORMAT as STUDY_FORMAT  # here since riskdr 0.2
-from riskdr_core.study.record import read_record, recorded_study
 from riskdr_core.study.tables import (
     BASE_CURVES,
     OPTIONAL_METRICS,
@@ -48,9 +46,9 @@ from riskdr_core.study.tables import (
     metric_columns,
     row_value,
 )
-from riskdr_core.user_paths import path_kind, shown
 
 CELL_FORMAT = "riskdr-study-cell/1"
+STUDY_FORMAT = "riskdr-study/1"
 _TRIAL_KEYS = {"nonfinite": "nonfinite_rollouts"}  # trials.csv column -> cell record key
 _NAN = float("nan")  # one object, as json's NaN: rows with a missing value compare equal
 _FLAGS = ("success", "diverged", "failed")  # booleans; a record without one is False
@@ -356,6 +354,7 @@ def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
         found.append((c, rec, errs))
     errors = merge_errors(e for _, _, e in found)
     columns = metric_columns(s.name for s in errors)
+    realtime = any(REALTIME_METRICS[0] in t for _, rec, _ in found for t in rec["trials"])
     trials: list[dict[str, Any]] = []
     for c, rec, errs in found:
         for t in _with_failure_test(c, rec, tasks, errs):
@@ -370,30 +369,8 @@ def collect(out: Path, study: StudyConfig, cells: list[Cell], seeds: list[int]
                 else:
                     row[m] = _NAN if v is None else v
             row.update({m: t[m] for m in OPTIONAL_METRICS if m in t})  # 0.3 and later
+            if realtime:  # realtime cells' timing; NaN in the lock-step cells beside them
+                row.update({m: t.get(m, _NAN) for m in REALTIME_METRICS})
             trials.append(row)
     return StudyResults(out, study, cells, trials, curves, timing, missing=missing,
                         errors=errors)
-
-
-def load_results(path: str | Path) -> StudyResults:
-    """Load a study results directory (finished cells; the rest is listed in ``missing``).
-
-    Raises:
-      ConfigError: ``path`` is not a directory, or its ``study.json`` is missing or damaged
-        (:func:`~riskdr_core.study.record.read_record`; the message names it).
-    """
-    p = Path(path)
-    kind = path_kind(p, "results directory")
-    if kind == "missing":
-        raise ConfigError(f"results directory {shown(p)} does not exist")
-    if kind != "dir":
-        raise ConfigError(f"results path {shown(p)} is a file, not a study results directory")
-    sj = p / "study.json"
-    if not sj.is_file():
-        raise ConfigError(f"{shown(p)} is not a study results directory (no study.json)")
-    rec, why = read_record(sj)
-    if rec is None:
-        raise ConfigError(f"{str(sj)!r} is damaged: {why}; run the study again (the same "
-                          "command) to rebuild it, keeping the finished cells")
-    study, cells, seeds = recorded_study(rec, sj)
-    return collect(p, study, cells, seeds)

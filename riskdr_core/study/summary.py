@@ -92,12 +92,32 @@ def summary_markdown(results: StudyResults,
                *([_or_dash(d["nonfinite_scores_total"])] if show_scores else []),
                planning_text(d)]
         lines.append("| " + " | ".join(row) + " |")
+    lines += _realtime_table(rows, axes)
     if results.missing:
         lines += ["", f"Not finished: {len(results.missing)} cell(s): "
                   + ", ".join(f"`{m}`" for m in results.missing)]
     lines += _errors_note(results.errors)
     lines += paired.paired_markdown(results, paired_rows)
     return "\n".join(lines) + "\n"
+
+
+def _realtime_table(rows: list[dict[str, Any]], axes: list[str]) -> list[str]:
+    """The timing of the realtime cells (``episode.mode = "realtime"``): mean ± SE over
+    seeds of the achieved replan rate, the latency percentiles and the missed deadlines."""
+    rt = [d for d in rows if "replan_hz" in d and d["counts"]["replan_hz"]]
+    if not rt:
+        return []
+    head = ["cell", *axes, "replans [Hz]", "latency median [ms]", "p95 [ms]", "max [ms]",
+            "missed deadlines"]
+    out = ["", "Real time (cells with `episode.mode = \"realtime\"`; per trial, then mean "
+           "± SE over seeds):", "", "| " + " | ".join(head) + " |",
+           "|" + "|".join("---" for _ in head) + "|"]
+    for d in rt:
+        row = [f"`{d['cell']}`", *[str(d["values"][p]) for p in axes],
+               *(_fmt(d, m, 3) for m in ("replan_hz", "latency_ms_median", "latency_ms_p95",
+                                         "latency_ms_max", "missed_deadlines"))]
+        out.append("| " + " | ".join(row) + " |")
+    return out
 
 
 def _or_dash(value: int | None) -> str:

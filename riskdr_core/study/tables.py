@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from riskdr_core.episode.metrics import REALTIME_METRICS
 from riskdr_core.experiment.grid import Cell, StudyConfig, plugin_field
 from riskdr_core.protocols import ErrorSpec
 from riskdr_core.study.stats import mean_se
@@ -37,13 +38,17 @@ OPTIONAL_METRICS = ("nonfinite_scores",)
 where every finished trial has it (so a riskdr 0.2 results directory keeps its columns)."""
 
 
-def metric_columns(errors: Iterable[str], optional: Iterable[str] = ()) -> tuple[str, ...]:
+def metric_columns(errors: Iterable[str], optional: Iterable[str] = (),
+                   realtime: bool = False) -> tuple[str, ...]:
     """The metric columns of ``trials.csv`` (after ``cell``, the grid axes and ``seed``)
     for a study whose task declares the errors ``errors`` (names, in order); ``optional``:
-    the :data:`OPTIONAL_METRICS` that every trial reports (after ``nonfinite``)."""
+    the :data:`OPTIONAL_METRICS` that every trial reports (after ``nonfinite``);
+    ``realtime``: some cell runs realtime episodes (its timing metrics,
+    :data:`~riskdr_core.episode.metrics.REALTIME_METRICS`, last; NaN in lock-step cells)."""
     extra = tuple(m for m in OPTIONAL_METRICS if m in set(optional))
     return ("time_avg_cost", *(error_metric(n) for n in errors), "time_to_goal", "success",
-            "planning_ms", "planning_ms_per_seed", "nonfinite", *extra, "diverged", "failed")
+            "planning_ms", "planning_ms_per_seed", "nonfinite", *extra, "diverged", "failed",
+            *(REALTIME_METRICS if realtime else ()))
 
 
 def merge_errors(groups: Iterable[Sequence[ErrorSpec]]) -> tuple[ErrorSpec, ...]:
@@ -112,7 +117,8 @@ class StudyResults:
         """The metric columns of ``trials.csv`` (:func:`metric_columns`; an optional
         metric where every trial has it)."""
         return metric_columns(self.error_names, [m for m in OPTIONAL_METRICS if self.trials
-                                                 and all(m in t for t in self.trials)])
+                                                 and all(m in t for t in self.trials)],
+                              realtime=any(REALTIME_METRICS[0] in t for t in self.trials))
 
     def cell(self, **labels: Any) -> Cell:
         """The cell with these grid labels, keyed by last path component: ``cell(domains=
@@ -158,12 +164,15 @@ def summarize(results: StudyResults) -> list[dict[str, Any]]:
     (non-finite planner rollouts over all trials), ``nonfinite_scores_total`` (tapes whose
     risk score was non-finite, over the trials that report it; None where none does),
     ``counts`` (metric -> its finite values: an SE of fewer than two has no spread to
-    show); ``includes_jit``:
+    show); with realtime cells, ``(mean, se)`` of their timing metrics too (``replan_hz``,
+    ``latency_ms_*``, ``missed_deadlines``; NaN in lock-step cells); ``includes_jit``:
     the cell's ``planning_ms`` includes JIT compilation (see :mod:`riskdr_core.study`).
     """
     out = []
+    realtime = any(REALTIME_METRICS[0] in t for t in results.trials)
     means = ("time_avg_cost", *(error_metric(n) for n in results.error_names),
-             "time_to_goal", "planning_ms", "planning_ms_per_seed", "nonfinite")
+             "time_to_goal", "planning_ms", "planning_ms_per_seed", "nonfinite",
+             *(REALTIME_METRICS if realtime else ()))
     for c in results.cells:
         rows = results.cell_trials(c.id)
         if not rows:

@@ -3,9 +3,11 @@
 :func:`write_report` reads a results directory through :func:`riskdr_core.load_results` and
 the files next to it (``study.json``, ``environment.json``, the figures, ``paired.csv`` when
 the study wrote one) and writes ``report.html``: the environment, every figure (PNG embedded
-as a ``data:`` URI), the summary table, paired differences, per-cell outcomes, every trial,
-the study config and, with ``videos=True``, an animated strip of each cell's best and worst
-seed (re-simulated, rendered headless). Nothing in the page is fetched from the network; its
+as a ``data:`` URI, captioned, shown at full size on a click), the summary table (``†`` where
+a cell's time includes JIT compilation), paired differences (``summary.md``'s table of
+``paired.csv``, and the file as a ``data:`` download), per-cell outcomes, every trial, the
+study config and, with ``videos=True``, an animated strip of each cell's best and worst seed
+(re-simulated, rendered headless). Nothing in the page is fetched from the network; its
 tables sort by a click on a column (a few lines of inline JavaScript).
 """
 
@@ -305,4 +307,4 @@ def write_report(results_dir: str | Path, out: str | Path | None = None, *,
     return path
 
 
-__all__ = ["figure_files", "html_table", "render_report", "write_report"]
+__all__ = ["figure_files", "html_table", "png_width", "render_report", "write_report"]

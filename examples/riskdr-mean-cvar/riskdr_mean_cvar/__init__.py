@@ -2,7 +2,8 @@
 
     J̄ = (1 − β) · mean_r J_r + β · CVaR_α(J)   (upper tail: the α·R worst domains)
 
-``β`` and ``α`` are traced params, so sweeping them never recompiles.
+``β`` and ``α`` are traced params, so sweeping them never recompiles. A tape with a NaN
+domain cost (a rollout that blew up) scores ``+inf``.
 """
 
 import jax.numpy as jnp
@@ -26,7 +27,8 @@ def _cvar_upper(costs, alpha):
 
 def _aggregate(costs, params):
     mean = costs.mean(axis=1)
-    return (1.0 - params["beta"]) * mean + params["beta"] * _cvar_upper(costs, params["alpha"])
+    score = (1.0 - params["beta"]) * mean + params["beta"] * _cvar_upper(costs, params["alpha"])
+    return jnp.where(jnp.isnan(costs).any(axis=1), jnp.inf, score)  # NaN cost: ranks last
 
 
 @plugin(MeanCVaRConfig, summary="(1-β)·mean + β·CVaR_α over domains")
