@@ -23,6 +23,11 @@
 #   pivot          riskdr study --preset pivot
 #   cube_rotate    riskdr study --preset cube_rotate
 #   bench_tasks    warp fused vs unfused and mjx on pivot and cube_rotate
+# and, named only (not in the default list), the studies beyond the paper at SEEDS seeds
+# (default 10):
+#   robustness     riskdr study --preset robustness
+#   budget         riskdr study --preset budget at K·R = 2048
+#   spectrum       riskdr study --preset risk-spectrum at R in {0, 16}
 # Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
 # times are then not comparable with a job run alone. A pair's JAX processes get 30 % of the
 # GPU each (XLA_PYTHON_CLIENT_MEM_FRACTION=0.3): MuJoCo Warp allocates outside JAX's pool,
@@ -46,6 +51,7 @@ shift || true
 t0=$(date +%s)
 RESULTS=${RESULTS:-results/gpu}
 PAIR=${PAIR:-1}
+SEEDS=${SEEDS:-10}
 BACKEND=${BACKEND:-}
 PYTHON=${PYTHON:-python3}
 if [ -n "${WHEELS:-}" ]; then
@@ -81,6 +87,9 @@ job_cmd() {
       [ -d "$RESULTS/paper/cells" ] && reuse="--reuse $RESULTS/paper"
       echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set $reuse --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
     pivot|cube_rotate) echo "$RISKDR study --preset $1 --out $out --no-progress $set" ;;
+    robustness) echo "$RISKDR study --preset robustness --out $out --no-progress $set --set study.seeds=$SEEDS" ;;
+    budget) echo "$RISKDR study --preset budget --out $out --no-progress $set --set study.seeds=$SEEDS --set 'study.budget.rollouts=[2048]'" ;;
+    spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
     bench_pusht|bench_tasks)
       local tasks=pusht unf=":"
       [ "$1" = bench_tasks ] && tasks="pivot cube_rotate"

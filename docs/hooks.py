@@ -377,12 +377,16 @@ def configuration_md() -> str:
     from riskdr_core.experiment import config as C  # noqa: N812
     from riskdr_core.experiment import frontier, grid
     from riskdr_core.spc.mismatch import Mismatch
-    run_models = [C.RunConfig, C.PlannerConfig, C.EpisodeConfig, C.PluginRef, Mismatch]
+    from riskdr_core.episode.config import TrueModelConfig
+    run_models = [C.RunConfig, C.PlannerConfig, C.EpisodeConfig, TrueModelConfig, C.PluginRef,
+                  Mismatch]
     links = {m: f"#{_anchor(m)}" for m in (*run_models, grid.StudySpec, frontier.BudgetSpec)}
     lines = [GENERATED_NOTE, "# Configuration reference", "",
              "A run file (TOML, YAML or JSON) holds the fields of [`RunConfig`](#runconfig); a "
              "study file adds a [`[study]`](#studyspec) table. Unknown keys and out-of-range "
-             "values are errors that name the field, the value and what is allowed. Any field "
+             "values are errors that name the field, the value and what is allowed; so is a "
+             "key given twice in one table (in every format) and a value nested more than "
+             "64 levels deep. Any field "
              "can be overridden from the command line with a dotted path: `--set "
              "planner.samples=64`, `--set risk.config.alpha=0.1`, `--set "
              "'study.grid.risk.name=[mean,max]'`.", "",
@@ -571,7 +575,8 @@ specs there and in `landscape --risk`):
 * VALUE is a number (`64`, `0.5`, `1e-3`; a float where the field is an integer is
   refused), a bool (`true`), a string, a list (`[mean, max]`)
   or a table, in YAML flow (`{alpha: 0.2}`) or TOML inline form (`{alpha = 0.2, tail =
-  "lower"}`, `{temperature=0.5}`). Booleans are not numbers: `samples=true` is refused.
+  "lower"}`, `{temperature=0.5}`). Booleans are not numbers: `samples=true` is refused;
+  a table that gives a key twice, or a value nested more than 64 levels deep, too.
 * A plugin is `NAME` or `NAME:KEY=VALUE,...`: `run --risk cvar:alpha=0.2,tail=lower`,
   `--set risk=cvar:alpha=0.2` or a table `--set 'risk={name = "cvar", config = {alpha =
   0.2}}'` (either way the plugin's other options are its defaults), grid values

@@ -280,8 +280,12 @@ def captured(monkeypatch):
     from riskdr_core.experiment import plots
 
     got = {}
-    monkeypatch.setattr(plots, "panel_plot",
-                        lambda panels, stem, **kw: got.setdefault(stem.name, panels) and [])
+
+    def capture(panels, stem, **kw):
+        got[stem.name] = panels
+        return []
+
+    monkeypatch.setattr(plots, "panel_plot", capture)
     return got
 
 
