@@ -40,7 +40,8 @@ GROUP_TITLES = {"tasks": "Tasks (`riskdr.tasks`)", "samplers": "Domain samplers 
                 "(`riskdr.samplers`)", "risk": "Risk operators (`riskdr.risk`)",
                 "spc": "SPC algorithms (`riskdr.spc`)", "weights": "Update weights "
                 "(`riskdr.weights`)", "backends": "Rollout backends (`riskdr.backends`)",
-                "executors": "Study executors (`riskdr.executors`)"}
+                "executors": "Study executors (`riskdr.executors`)",
+                "observers": "Observers (`riskdr.observers`)"}
 RUN_TABLES = {"task": "tasks", "sampler": "samplers", "risk": "risk", "algorithm": "spc",
               "backend": "backends"}
 
@@ -374,10 +375,10 @@ def builtin_plugins(group: str) -> list[tuple[Any, Any]]:
 
 def configuration_md() -> str:
     """The configuration reference page."""
+    from riskdr_core.episode.config import TrueModelConfig
     from riskdr_core.experiment import config as C  # noqa: N812
     from riskdr_core.experiment import frontier, grid
     from riskdr_core.spc.mismatch import Mismatch
-    from riskdr_core.episode.config import TrueModelConfig
     run_models = [C.RunConfig, C.PlannerConfig, C.EpisodeConfig, TrueModelConfig, C.PluginRef,
                   Mismatch]
     links = {m: f"#{_anchor(m)}" for m in (*run_models, grid.StudySpec, frontier.BudgetSpec)}
@@ -448,6 +449,10 @@ def configuration_md() -> str:
             elif group == "executors":
                 lines += ["Chosen with `riskdr study --executor NAME` or `study.executor`; "
                           "see [Scale-out](../scale-out.md).", ""]
+            elif group == "observers":
+                lines += ["Listed in `episode.observers` (realtime episodes), as `NAME` or "
+                          "`NAME:KEY=VALUE,...`; see [Running riskdr on a robot]"
+                          "(../robot.md#real-time-episodes).", ""]
             elif group == "weights":
                 lines += ["Used through the `weighted` algorithm: `[algorithm]` with `name = "
                           f"\"weighted\"` and `config = {{ weight = \"{ep.name}\" }}`.", ""]

@@ -113,6 +113,8 @@ def static_summary(module: str, attr: str) -> tuple[str, str]:
             tree = ast.parse(text, filename=str(path))
         except SyntaxError as exc:
             return "", f"{path.name} line {exc.lineno}: SyntaxError: {exc.msg}"
+        except (ValueError, RecursionError) as exc:  # NUL bytes; nesting past the parser's
+            return "", f"{path.name}: {type(exc).__name__}: {exc}"
         names = {t.id: n.value for n in tree.body if isinstance(n, ast.Assign)
                  for t in n.targets if isinstance(t, ast.Name)}
         follow = None

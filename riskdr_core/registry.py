@@ -12,6 +12,13 @@ third-party plugin of the same group and name is listed as ``shadowed`` and neve
 Two third-party distributions registering one name are refused (riskdr picks none).
 Optional dependencies: an entry point that names extras (``warp = "mod:warp [warp]"``) is
 ``not installed``, with its ``pip install`` hint, while those extras' packages are missing.
+
+Faults. A plugin that fails to import (an exception, ``sys.exit()``, a Ctrl-C during a slow
+import) or whose build raises is a :class:`~riskdr_core.errors.PluginLoadError` with a
+one-line message naming it, the error and its file and line
+(:func:`riskdr_core.faults.describe_exception`); :func:`inspect_plugins` lists it as
+``broken``. :func:`as_plugin_error` turns what a third-party plugin's code raised while a
+run called it into a one-line :class:`~riskdr_core.errors.PluginRunError`.
 """
 
 from __future__ import annotations
@@ -188,6 +195,11 @@ def load_plugin(group: str, name: str, *, check_extras: bool = True) -> Plugin:
     ``check_extras=False`` imports it even while the optional dependencies its entry point
     names are missing (for its config model: a plugin module that imports them only when
     it builds still imports); :func:`load` always checks them.
+
+    Raises:
+      PluginNotFoundError: no such plugin.
+      PluginLoadError: it is not installed, its import fails (also by ``sys.exit()`` or
+        ``KeyboardInterrupt``), or it is not a :class:`Plugin`.
     """
     group = _group(group)
     ep, dist, _ = _find(group, name)
@@ -227,7 +239,8 @@ def load(group: str, name: str, **config: Any) -> Any:
 
     Raises:
       PluginNotFoundError: no such plugin (the message lists available names).
-      PluginLoadError: the plugin fails to import, breaks its protocol or is duplicated.
+      PluginLoadError: the plugin fails to import, its build raises, it breaks its protocol
+        or is duplicated.
       ConfigError: the config does not validate (names field, value and what is allowed).
     """
     group = _group(group)

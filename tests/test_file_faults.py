@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from test_bad_input import bad
+from test_registry import _fake_dist, fake_plugins  # noqa: F401
 from test_study import study_dict, synthetic
 from typer.testing import CliRunner
 
@@ -379,3 +380,30 @@ def test_list_plugins_imports_no_plugin(tmp_path):
         if row["distribution"] == registry.BUILTIN_DIST and row["status"] == "unchecked":
             assert row["summary"] == registry.load_plugin(group, name,
                                                           check_extras=False).summary, name
+
+
+def test_list_plugins_tells_from_metadata_and_source(fake_plugins, tmp_path):  # noqa: F811
+    """Without importing anything: summaries through a re-export, a module that does not
+    parse is broken, a missing extra is not installed, two distributions of one name are
+    broken, a third-party name of a built-in is shadowed; the rest is unchecked."""
+    import importlib
+
+    from riskdr_core.plugin_listing import list_plugins
+
+    _fake_dist(tmp_path, "syntax-plugins", """
+        [riskdr.risk]
+        typo = bad_syntax:typo
+        """, {"bad_syntax": "from riskdr_core import plugin\n@plugin()\ndef typo(:\n"})
+    importlib.invalidate_caches()
+    infos = {(i.name, i.distribution): i for i in list_plugins("risk")}
+    typo = infos[("typo", "syntax-plugins")]
+    assert typo.status == "broken" and "bad_syntax.py line 3: SyntaxError" in typo.error
+    assert infos[("badshape", "bad-plugins")].summary == "returns (K, R)"
+    assert infos[("badshape", "bad-plugins")].status == "unchecked"
+    assert infos[("twice", "bad-plugins")].summary == "Mean over domains (risk-neutral)"
+    assert infos[("twice", "other-plugins")].status == "broken"
+    assert "more than one distribution" in infos[("twice", "other-plugins")].error
+    assert infos[("needsextra", "bad-plugins")].status == "not installed"
+    assert infos[("mean", "bad-plugins")].status == "shadowed"
+    assert infos[("mean", "riskdr")].status == "unchecked"
+    assert "bad_syntax" not in sys.modules and "bad_object" not in sys.modules

@@ -246,11 +246,13 @@ class RealtimeEpisode:
             pending = Plan(mean=planned.mean, tick=tick, ready=ready, u0=u0)
             last = (best, info)
             nonfinite, all_nonfinite = info.nonfinite, info.all_nonfinite
+            bad_costs = info.nonfinite_costs
         else:  # busy: the warm start moves on by one period
             state = fns["shift"](state, params)
             errors = fns["errors"](qpos, qvel)
             last = carry.last
             nonfinite, all_nonfinite = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+            bad_costs = jnp.zeros((), jnp.int32)
         u = self._controls(active, tick)
         if pending is not None and pending.ready < step0 + E:
             cut = pending.ready - step0
@@ -263,7 +265,8 @@ class RealtimeEpisode:
                             ctrl=jnp.asarray(u[0]), best_score=last[0], nonfinite=nonfinite,
                             all_nonfinite=all_nonfinite, diverged=np.bool_(bad),
                             latency=np.float32(latency),
-                            replanned=np.bool_(math.isfinite(latency)))
+                            replanned=np.bool_(math.isfinite(latency)),
+                            nonfinite_costs=bad_costs)
         return RealtimeCarry(data, state, key, tick + 1, active, pending, obs, last), record
 
     def _execute(self, setup: SeedSetup, carry: RealtimeCarry, u: np.ndarray, step0: int

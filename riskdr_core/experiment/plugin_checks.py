@@ -1,19 +1,19 @@
 """Plugin checks at a run's real sizes, before any output is written.
 
-The load-time probe (:mod:`riskdr_core.probe`) calls a plugin on tiny inputs (``K = 3``,
-``R = 4``), once. A plugin can pass it and still break at the sizes a run uses: a risk operator
-that returns ``(3,)`` whatever ``K`` is, a sampler that returns a field of the wrong shape or
-names a field the task's model lacks, an update that fails for ``K = 64``. Left alone, these
-fail deep inside a jitted episode, in MJX or in MuJoCo's C code, with a long traceback.
+The load-time probe (:mod:`riskdr_core.probe`) calls a plugin once on tiny inputs
+(``K = 3``, ``R = 4``). A plugin can pass it and still break at the sizes a run uses: a risk
+operator that returns ``(3,)`` whatever ``K`` is, one that cannot be ``vmap``-ed, a sampler
+that returns a field of the wrong shape or names a field the task's model lacks, an update
+whose weights are not ``(K,)``. Left alone, these fail deep inside a jitted episode, in MJX
+or in MuJoCo's C code, with a long traceback.
 
 :func:`resolve <riskdr_core.experiment.resolve.resolve>` runs these checks once per plugin
 and size: each traces the plugin with :func:`jax.eval_shape` on the run's shapes (nothing is
 computed), for one seed and ``vmap``-ed over seeds as episodes call it, and compares what
-comes out with the protocol. A failure, or an exception the
-plugin raises while traced, is a :class:`~riskdr_core.errors.PluginLoadError` whose one-line
-message names the plugin, the sizes and what is wrong. A plugin's own
-:class:`~riskdr_core.errors.RiskdrError` (e.g. a sampler rule naming a field the model
-lacks) passes through unchanged.
+comes out with the protocol. A failure, or an exception the plugin raises while traced, is
+a :class:`~riskdr_core.errors.PluginLoadError` whose one-line message names the plugin, the
+sizes and what is wrong. A plugin's own :class:`~riskdr_core.errors.RiskdrError` (e.g. a
+sampler rule naming a field the model lacks) passes through unchanged.
 """
 
 from __future__ import annotations
@@ -33,13 +33,12 @@ from riskdr_core.protocols import DomainSampler, RiskOperator, SPCAlgorithm
 from riskdr_core.registry import plugin_label
 from riskdr_core.spc.planner import PlannerSpec, aggregate
 
+SEEDS = 2
+"""The seed axis :func:`_traced` adds: episodes ``vmap`` the plugins over their seeds."""
+
 
 def _shape(x: Any) -> tuple[int, ...]:
     return tuple(np.shape(x))
-
-
-SEEDS = 2
-"""The seed axis :func:`_traced` adds: episodes ``vmap`` the plugins over their seeds."""
 
 
 def _traced(label: str, sizes: str, fn: Callable[..., Any],
@@ -97,9 +96,9 @@ def check_draws(sampler: DomainSampler, name: str, model: Any, domains: int) -> 
     for draw, num in draws:
         theta = _traced(label, f"{num} domain(s)", lambda k, d=draw, n=num: d(k, model, n),
                         jax.ShapeDtypeStruct((2,), jnp.uint32))
-        if not isinstance(theta, dict):
+        if not isinstance(theta, Mapping):
             raise PluginLoadError(f"{label}: sample() returned a {type(theta).__name__}, "
-                                  "expected a dict of model field name -> array")
+                                  "expected a mapping of model field name -> array")
         for field, value in theta.items():
             base = getattr(model, str(field), None)
             if not isinstance(base, np.ndarray):
@@ -146,8 +145,9 @@ def plugin_names(cfg: RunConfig, risks: Sequence[PluginRef] = ()) -> list[tuple[
     """``(group, name)`` of every plugin ``cfg`` names, and of the risk bank ``risks``: what
     :func:`riskdr_core.registry.as_plugin_error` may blame for a failed run."""
     out = [(PLUGIN_GROUPS["risk"], r.name) for r in risks]
+    refs = cfg.model_dump()
     for field, group in PLUGIN_GROUPS.items():
-        ref = cfg.model_dump().get(field)
+        ref = refs.get(field)
         if isinstance(ref, dict) and ref.get("name"):
             out.append((group, str(ref["name"])))
     return out

@@ -62,15 +62,16 @@ class WorkUnit:
         """This unit split into one unit per call, as :func:`run_unit` would run it.
 
         Cells per call is ``cells_per_call`` for jittable backends and 1 otherwise (host
-        backends run one cell per call), decided from the group's backend without building
-        anything.
+        backends and realtime episodes run one cell per call), decided from the group's
+        backend without building anything.
         """
         jittable = self.jittable
         if jittable is None:  # not resolved by the driver: the backend plugin says
             from riskdr_core import registry
 
             ref = self.group.cells[0].config.backend
-            jittable = registry.load("backends", ref.name, **ref.config).jittable
+            jittable = (registry.load("backends", ref.name, **ref.config).jittable
+                        and self.group.cells[0].config.episode.mode == "lockstep")
         n = max(1, min(self.cells_per_call, len(self.group.cells))) if jittable else 1
         return [replace(self, cells=self.cells[i:i + n]) for i in range(0, len(self.cells), n)]
 

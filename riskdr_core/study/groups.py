@@ -85,6 +85,13 @@ def cell_planner_params(planner: Any, cell: Cell, risk_index: int,
     return params._replace(spc=_cast(spc.params), task=_cast(task.params))
 
 
+def _take(x: Any, index: tuple[Any, ...]) -> np.ndarray:
+    """``x[index]`` as a NumPy array; a leaf without those axes (a record field left at its
+    scalar default, e.g. ``StepRecord.latency``) as it is."""
+    a = np.asarray(x)
+    return a[index] if a.ndim >= len(index) else a
+
+
 _COMPILED: OrderedDict[tuple[Any, ...], tuple[Any, Any, Any, float]] = OrderedDict()
 _COMPILED_MAX = 4
 _PLUGINS: list[PluginCache] = [PluginCache()]  # the runners' plugins, each loaded once
@@ -183,10 +190,12 @@ class GroupRunner:
         comps = resolve(cfg, risks=self.group.bank, cache=self.cache)  # the bank, once each
         risks = comps.risks
         t0 = time.perf_counter()
-        self._aot = bool(comps.backend.jittable)
-        if comps.backend.jittable:
-            self.episode = build.build_episode(cfg, risks=risks, comps=comps,
-                                               devices=len(self.devices))
+        # a jittable episode is compiled ahead of time; a host or realtime one is a loop
+        self.episode = build.build_episode(cfg, risks=risks, comps=comps,
+                                           devices=len(self.devices) if comps.backend.jittable
+                                           else None)
+        self._aot = bool(self.episode.jittable)
+        if self._aot:
             # shard_rollouts splits each replan's tapes over the devices: no seed split
             self.sharded = len(self.devices) > 1 and not cfg.planner.shard_rollouts
             self.stacked = self.cpc > 1
@@ -197,7 +206,6 @@ class GroupRunner:
             run = jax.jit(self.episode.run_cells) if self.stacked else self.episode.compiled_run()
             self.fn = run.lower(keys, params).compile()
         else:
-            self.episode = build.build_episode(cfg, risks=risks, comps=comps)
             self.fn = self.episode.run
         self.compile_s = time.perf_counter() - t0
         self.task = comps.task
@@ -257,13 +265,15 @@ class GroupRunner:
             batch_seeds = self.seeds[start:start + b]
             res = jax.block_until_ready(self.fn(self._keys(batch_seeds), params))
             idx = (slice(None),) * axis + (slice(0, len(batch_seeds)),)
-            parts.append(jax.tree.map(lambda x, i=idx: np.asarray(x)[i], res))
+            parts.append(jax.tree.map(lambda x, i=idx: _take(x, i), res))
         wall = (time.perf_counter() - t0) / len(cells)
-        result = (parts[0] if len(parts) == 1 else
-                  jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts))
+        result = (parts[0] if len(parts) == 1 else jax.tree.map(
+            lambda *xs: np.concatenate(xs, axis=axis) if np.ndim(xs[0]) > axis else xs[0],
+            *parts))
         out = []
         for i, cell in enumerate(cells):
-            res_i = jax.tree.map(lambda x, i=i: x[i], result) if self.stacked else result
+            res_i = (jax.tree.map(lambda x, i=i: _take(x, (i,)), result) if self.stacked
+                     else result)
             period = cell.config.episode.replan_period
             n = int(np.asarray(res_i.records.cost).shape[1])
             planning_ms = wall * 1e3 / n

@@ -316,7 +316,8 @@ def run_study(config: StudyPlan | StudyConfig | str | Path | dict[str, Any],
         follows = {t.id for ts in twins_of.values() for t in ts}
         units = [WorkUnit(gi, g, run_cells, tuple(seeds), run_on.seed_batch,
                           run_on.cells_per_call, run_on.devices,
-                          plan.cache.load("backends", g.cells[0].config.backend).jittable)
+                          plan.cache.load("backends", g.cells[0].config.backend).jittable
+                          and g.cells[0].config.episode.mode == "lockstep")
                  for gi, g in enumerate(groups)
                  if (run_cells := tuple(c for c in g.cells
                                         if todo[c.id] and c.id not in follows))]

@@ -194,7 +194,14 @@ def _parquet_bytes(results: StudyResults) -> bytes | None:
     except ImportError:
         return None
     cols = ["cell", *[p for p, _ in results.axes], "seed", *results.metrics]
-    table = pa.table({c: [r.get(c) for r in results.trials] for c in cols})
+    def column(c: str) -> Any:
+        values = [r.get(c) for r in results.trials]
+        try:
+            return pa.array(values)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):  # a grid axis of mixed types
+            return pa.array([None if v is None else str(v) for v in values])
+
+    table = pa.table({c: column(c) for c in cols})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()
