@@ -83,3 +83,4 @@ nav:
   - Performance: performance.md
   - Results (dated):
       - December 2026: results-2026-12.md
+      - "2026-12-24: beyond the paper": results/2026-12-24-beyond-the-paper.md
