@@ -25,7 +25,6 @@ physics instead of float32 MJX).
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,7 +34,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.episode.core import (
-    MAX_STATE,
     Carry,
     EpisodeResult,
     EpisodeSpec,
@@ -48,8 +46,14 @@ from riskdr_core.episode.core import (
     step_record,
     theta_fields,
 )
+from riskdr_core.episode.plant import (
+    diverged_data,
+    initial_state,
+    run_period,
+    split_state,
+    true_plant,
+)
 from riskdr_core.protocols import DomainSampler, SPCState
-from riskdr_core.spc import domains
 from riskdr_core.spc.planner import (
     Evaluate,
     Planner,
@@ -138,21 +142,6 @@ def period_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[s
             "exec_cost_s": jax.jit(jax.vmap(exec_cost, in_axes=(0, 0, 0, None)))}
 
 
-# ----------------------------------------------------------------------------- divergence
-_UNSTABLE = ("mjWARN_BADQACC", "mjWARN_BADQPOS", "mjWARN_BADQVEL")
-
-
-def diverged_data(d: Any) -> bool:
-    """Whether MuJoCo flagged ``MjData`` ``d`` unstable since its last reset.
-
-    MuJoCo resets the data (and warns) on a non-finite or huge acceleration, position or
-    velocity; the reset state looks healthy, so the warning counters are the record.
-    """
-    import mujoco
-
-    return any(d.warning[int(getattr(mujoco.mjtWarning, w))].number > 0 for w in _UNSTABLE)
-
-
 # ----------------------------------------------------------------------------- the episode
 @dataclass(frozen=True, eq=False)
 class HostEpisode:
@@ -196,48 +185,22 @@ class HostEpisode:
 
     def true_model(self, setup: SeedSetup) -> Any:
         """The exec-timestep ``MjModel`` with θ* applied (built once, then reused)."""
-        def build(theta: dict[str, Any]) -> Any:
-            return domains.apply_theta(copy.copy(self.exec_model),
-                               {k: np.asarray(v) for k, v in theta.items()})
-
-        return self._memo("true", setup.theta_true, build)
-
-    def _spec_integration(self) -> int:
-        import mujoco
-
-        return mujoco.mjtState.mjSTATE_INTEGRATION.value
+        return self._memo("true", setup.theta_true,
+                          lambda theta: true_plant(self.exec_model, theta))
 
     def _qpos_qvel(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        nq, nv = self.exec_model.nq, self.exec_model.nv
-        return data[1:1 + nq], data[1 + nq:1 + nq + nv]
+        return split_state(self.exec_model, data)
 
     def _execute(self, setup: SeedSetup, data: np.ndarray, u: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Step the true model from ``data`` with controls ``u (E, nu)``; returns the new
-        state vector, the states *before* each step ``(E, nq)``, ``(E, nv)`` and whether the
-        physics diverged (MuJoCo's instability warnings or a non-finite state)."""
+        """Step the true model from ``data`` with controls ``u (E, nu)``
+        (:func:`~riskdr_core.episode.plant.run_period`)."""
         import mujoco
 
-        m = self.true_model(setup)
         d = self._cache.get("mjdata")
         if d is None:
             d = self._cache["mjdata"] = mujoco.MjData(self.exec_model)
-        spec = self._spec_integration()
-        mujoco.mj_resetData(m, d)
-        mujoco.mj_setState(m, d, data, spec)
-        E = u.shape[0]
-        qs = np.empty((E, m.nq))
-        vs = np.empty((E, m.nv))
-        for t in range(E):
-            qs[t] = d.qpos
-            vs[t] = d.qvel
-            d.ctrl[:] = u[t]
-            mujoco.mj_step(m, d)
-        out = np.empty_like(data)
-        mujoco.mj_getState(m, d, out, spec)
-        bad = diverged_data(d) or not np.all(np.isfinite(out)) or (
-            np.max(np.abs(out[1:1 + m.nq + m.nv]), initial=0.0) >= MAX_STATE)
-        return out, qs, vs, bool(bad)
+        return run_period(self.true_model(setup), d, data, u)
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
@@ -247,15 +210,7 @@ class HostEpisode:
 
     # ------------------------------------------------------------------ one period
     def init_carry(self, setup: SeedSetup, params: PlannerParams) -> Carry:
-        import mujoco
-
-        m = self.exec_model
-        d = mujoco.MjData(m)
-        d.qpos[:] = np.asarray(setup.qpos0, np.float64)
-        d.qvel[:] = np.asarray(setup.qvel0, np.float64)
-        spec = self._spec_integration()
-        data = np.empty(mujoco.mj_stateSize(m, spec))
-        mujoco.mj_getState(m, d, data, spec)
+        data = initial_state(self.exec_model, setup.qpos0, setup.qvel0)
         return Carry(data=data, state=self.planner.init(params), key=setup.plan_key)
 
     def chunk(self, carry: Carry, params: PlannerParams, setup: SeedSetup

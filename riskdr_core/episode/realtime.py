@@ -25,7 +25,6 @@ achieved replan rate, the latency distribution and the missed deadlines.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass, field
@@ -36,7 +35,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from riskdr_core.episode.core import (
-    MAX_STATE,
     EpisodeResult,
     EpisodeSpec,
     SeedSetup,
@@ -46,10 +44,11 @@ from riskdr_core.episode.core import (
     seed_setup,
     theta_fields,
 )
-from riskdr_core.episode.host import diverged_data, host_plan_step, host_stages, period_fns
+from riskdr_core.episode.host import host_plan_step, host_stages, period_fns
+from riskdr_core.episode.plant import initial_state, run_period, split_state, true_plant
 from riskdr_core.observers import Observer, observe_all
 from riskdr_core.protocols import DomainSampler, SPCState
-from riskdr_core.spc import domains, spline
+from riskdr_core.spc import spline
 from riskdr_core.spc.planner import Planner, PlannerParams, replan_keys
 
 
@@ -179,12 +178,10 @@ class RealtimeEpisode:
 
     def true_model(self, setup: SeedSetup) -> Any:
         """The plant: the exec-timestep ``MjModel`` with θ* applied."""
-        return domains.apply_theta(copy.copy(self.exec_model),
-                                   {k: np.asarray(v) for k, v in setup.theta_true.items()})
+        return true_plant(self.exec_model, setup.theta_true)
 
     def _qpos_qvel(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        nq, nv = self.exec_model.nq, self.exec_model.nv
-        return data[1:1 + nq], data[1 + nq:1 + nq + nv]
+        return split_state(self.exec_model, data)
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
@@ -194,17 +191,9 @@ class RealtimeEpisode:
 
     # ------------------------------------------------------------------ one tick
     def init_carry(self, setup: SeedSetup, params: PlannerParams) -> RealtimeCarry:
-        import mujoco
-
-        m = self.exec_model
-        d = mujoco.MjData(m)
-        d.qpos[:] = np.asarray(setup.qpos0, np.float64)
-        d.qvel[:] = np.asarray(setup.qvel0, np.float64)
-        kind = mujoco.mjtState.mjSTATE_INTEGRATION.value
-        data = np.empty(mujoco.mj_stateSize(m, kind))
-        mujoco.mj_getState(m, d, data, kind)
+        data = initial_state(self.exec_model, setup.qpos0, setup.qvel0)
         state = self.planner.init(params)
-        q, v = np.array(d.qpos), np.array(d.qvel)
+        q, v = (np.array(x) for x in split_state(self.exec_model, data))
         seed = self._seed_int(setup.plan_key)
         states = tuple(o.init(seed, 0.0, q, v) for o in self.observers)
         states, q, v = observe_all(self.observers, states, 0.0, q, v)
@@ -279,34 +268,21 @@ class RealtimeEpisode:
         hit = self._cache.get("true")  # seeds run one after the other: keep the last
         if hit is None or hit[0] is not setup.theta_true:
             hit = self._cache["true"] = (setup.theta_true, self.true_model(setup))
-        m = hit[1]
         d = self._cache.get("mjdata")
         if d is None:
             d = self._cache["mjdata"] = mujoco.MjData(self.exec_model)
-        kind = mujoco.mjtState.mjSTATE_INTEGRATION.value
-        mujoco.mj_resetData(m, d)
-        mujoco.mj_setState(m, d, carry.data, kind)
-        u64 = np.asarray(u, np.float64)
-        E = u.shape[0]
-        qs, vs = np.empty((E, m.nq)), np.empty((E, m.nv))
-        states, q_obs, v_obs = carry.obs
+        obs = list(carry.obs)
         dt = self.spec.exec_dt
-        for t in range(E):
-            qs[t] = d.qpos
-            vs[t] = d.qvel
-            d.ctrl[:] = u64[t]
-            mujoco.mj_step(m, d)
-            if self.observers:
-                states, q_obs, v_obs = observe_all(self.observers, states,
-                                                   (step0 + t + 1) * dt, np.array(d.qpos),
-                                                   np.array(d.qvel))
+
+        def observe(t: int, d: Any) -> None:  # after every plant step
+            obs[:] = observe_all(self.observers, obs[0], (step0 + t + 1) * dt,
+                                 np.array(d.qpos), np.array(d.qvel))
+
+        out, qs, vs, bad = run_period(hit[1], d, carry.data, np.asarray(u, np.float64),
+                                      observe if self.observers else None)
         if not self.observers:
-            q_obs, v_obs = np.array(d.qpos), np.array(d.qvel)
-        out = np.empty_like(carry.data)
-        mujoco.mj_getState(m, d, out, kind)
-        bad = diverged_data(d) or not np.all(np.isfinite(out)) or (
-            np.max(np.abs(out[1:1 + m.nq + m.nv]), initial=0.0) >= MAX_STATE)
-        return out, qs, vs, (states, q_obs, v_obs), bool(bad)
+            obs[1:] = (np.array(x) for x in split_state(self.exec_model, out))
+        return out, qs, vs, tuple(obs), bad
 
     def executed_state(self, carry: RealtimeCarry) -> tuple[np.ndarray, np.ndarray]:
         """The plant's state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
