@@ -104,7 +104,7 @@ def _done(runs, name: str) -> tuple[Path, str]:
 # examples that other test files run: the mjcf task's (tests/test_mjcf*.py) and the
 # serve plant (tests/test_serve.py)
 ELSEWHERE = {"mjcf_pivot": "test_mjcf_pivot.py", "mjcf_ledge": "test_mjcf_conformance.py",
-             "serve_plant.py": "test_serve.py"}
+             "serve_plant.py": "test_serve.py", "realtime_cpu_study.toml": "test_realtime.py"}
 
 
 def test_every_example_is_exercised():

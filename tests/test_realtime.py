@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -182,3 +183,43 @@ def test_riskdr_run_realtime_writes_latency_metrics(cli_main, tmp_path):
     assert "realtime: 25.0 Hz achieved" in stdout
     saved = json.loads((out / "config.json").read_text())["config"]
     assert saved["episode"]["mode"] == "realtime"
+
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "realtime_cpu_study.toml"
+
+
+@pytest.mark.parametrize("source", ["example", "preset"])
+def test_the_realtime_studies_pair_against_lockstep_timing(source):
+    from riskdr_core.experiment.grid import load_preset, load_study, plan_study
+
+    study = load_study(EXAMPLE) if source == "example" else load_preset("paper-realtime")
+    axes = dict(study.axes())
+    assert axes["episode.latency"][0] == 0.0 and len(axes["episode.latency"]) == 3
+    plan = plan_study(study)
+    cfgs = [c.config for c in plan.cells]
+    assert {c.episode.mode for c in cfgs} == {"realtime"}
+    assert {c.episode.true_model.iterations for c in cfgs} == {10}
+    assert study.study.reference == {"episode.latency": 0.0}
+
+
+@pytest.mark.slow
+def test_the_realtime_example_runs_and_its_claims_read_per_latency(cli_main, tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "rt"
+    code, _, err = cli_main(["study", str(EXAMPLE), "--out", str(out), "--no-progress",
+                             "--set", "study.seeds=2", "--set", "episode.seconds=0.1",
+                             "--set", "planner.samples=8",
+                             "--set", "study.grid.episode.domains=[0, 2]",
+                             "--set", "study.figure_domains=[0, 2]"])
+    assert code == 0, err
+    trials = (out / "trials.csv").read_text().splitlines()
+    assert trials[0].endswith("replan_hz,latency_ms_median,latency_ms_p95,latency_ms_max,"
+                              "missed_deadlines")
+    assert "Real time" in (out / "summary.md").read_text()
+    claims = subprocess.run([sys.executable, str(EXAMPLE.parent / "paper_claims.py"),
+                             str(out), "--where", "episode.latency=0.03"],
+                            capture_output=True, text=True, timeout=600)
+    assert claims.returncode == 0, claims.stderr
+    assert "## The claims" in claims.stdout
