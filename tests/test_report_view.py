@@ -65,11 +65,11 @@ def pixel_std(png: Path, box: tuple[int, int, int, int] | None = None) -> float:
 def tiny_results(tmp_path_factory):
     """The tiny study's results directory; its log lines are in ``../study.log``."""
     from riskdr_core import run_study
-    from riskdr_core.study import groups
+    from riskdr_core.study.groups import clear_compiled
 
     # a group compiled by an earlier test in this process would be reused, and its first
     # cell would then include no compilation: these tests read the first-cell marks
-    groups._COMPILED.clear()
+    clear_compiled()
     out = tmp_path_factory.mktemp("report") / "res"
     log: list[str] = []
     run_study(TINY_STUDY, out, log=log.append)
