@@ -93,6 +93,7 @@ def test_mujoco_matches_mjx_on_randomized_domains(converged, rollouts):
     _check_agreement(ra, ta, rb, tb)
 
 
+@pytest.mark.slow
 def test_mjx_on_cpu_steps_large_batches_in_pieces(converged, rollouts, monkeypatch):
     """Above ``cpu_world_batch(nv)`` worlds the MJX rollout maps over batches of worlds on
     the CPU (jaxlib's LAPACK can deadlock on larger ones): the same costs in the same

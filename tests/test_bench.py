@@ -20,7 +20,8 @@ def _lines(output: str) -> list[dict]:
     return [json.loads(line) for line in output.splitlines() if line.startswith("{")]
 
 
-@pytest.mark.parametrize(("backend", "domains"), [("mujoco", (1, 2)), ("mjx", (1,))])
+@pytest.mark.parametrize(("backend", "domains"), [
+    ("mujoco", (1, 2)), pytest.param("mjx", (1,), marks=pytest.mark.slow)])
 def test_bench_json_lines(backend, domains):
     flags = [x for r in domains for x in ("--domains", str(r))]
     result = CliRunner().invoke(app, [

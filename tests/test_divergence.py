@@ -68,7 +68,7 @@ def test_run_cli_on_mujoco_reports_divergence_not_success(tmp_path):
     _assert_diverged(json.loads((tmp_path / "metrics.json").read_text()))
 
 
-@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+@pytest.mark.parametrize("backend", ["mujoco", pytest.param("mjx", marks=pytest.mark.slow)])
 def test_episode_run_marks_the_trial_diverged(backend):
     episode = rd.build_episode(_cfg(backend))
     result = episode.compiled_run()(rd.seed_keys([1]), episode.planner.default_params())

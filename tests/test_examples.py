@@ -115,6 +115,7 @@ def test_every_example_is_exercised():
         assert name in (Path(__file__).parent / test).read_text(), (name, test)
 
 
+@pytest.mark.slow
 def test_paper_claims_on_a_tiny_paper_grid(runs):
     _, stdout = _done(runs, "claims")
     assert "## The claims" in stdout

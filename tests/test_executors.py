@@ -222,6 +222,7 @@ def test_ray_equals_local_despite_a_killed_worker(ray_cluster, local_run, tmp_pa
     assert csv_text(tmp_path / "res") == csv_text(local_run[0])
 
 
+@pytest.mark.slow
 def test_ray_killed_driver_resumes(local_run, tmp_path, wait_for_first_cell):
     """SIGKILL a `riskdr study --executor ray` driver (with the local Ray cluster it started:
     its process group) after its first cell, then resume (in this process, with the local

@@ -227,6 +227,7 @@ def test_one_replan_loop_jitted_host_and_traced_paths_agree(episode, setup):
     assert int(i_host.nonfinite) == int(i_jit.nonfinite)
 
 
+@pytest.mark.slow
 def test_step_keeps_the_0_2_signature_with_a_warning(episode, setup):
     planner = episode.planner
     params = planner.default_params()

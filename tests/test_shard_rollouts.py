@@ -70,6 +70,7 @@ print("RESULT" + json.dumps(out))
 """
 
 
+@pytest.mark.slow
 def test_sharded_replan_agrees_with_one_device(two_host_devices):
     out = two_host_devices(CHILD, timeout=600)
     one, two = out["False"], out["True"]

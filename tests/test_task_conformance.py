@@ -47,7 +47,12 @@ def _contact_states(task):
     return []
 
 
-@pytest.mark.parametrize("task", TASKS)
+# Push-T and the model-file task in the fast tier; the other tasks' agreement in the slow one
+FAST_AGREEMENT = ("pusht", "mjcf")
+
+
+@pytest.mark.parametrize("task", [t if t in FAST_AGREEMENT else pytest.param(
+    t, marks=pytest.mark.slow) for t in TASKS])
 def test_mjx_and_mujoco_agree(task):
     out = testing.check_backend_agreement(task, states=_contact_states(task))
     assert len(out["totals"][0]) == 1 + len(_contact_states(task))

@@ -316,6 +316,7 @@ def test_warp_fused_solver_replaces_mujoco_warps_and_agrees(pusht4, rollouts, in
     assert bool(jnp.isfinite(q2).all())  # CG's own physics (6 iterations: not Newton's)
 
 
+@pytest.mark.slow
 def test_warp_episode_runs_like_mjx():
     """A short closed-loop episode with the warp planner: same seed tree, close costs."""
     from riskdr_core.episode.core import seed_keys
