@@ -49,7 +49,7 @@ from riskdr_core.episode.plant import initial_state, run_period, split_state, tr
 from riskdr_core.observers import Observer, observe_all
 from riskdr_core.protocols import DomainSampler, SPCState
 from riskdr_core.spc import spline
-from riskdr_core.spc.planner import Planner, PlannerParams, replan_keys
+from riskdr_core.spc.planner import Planner, PlannerParams
 
 
 @dataclass(frozen=True)
@@ -123,8 +123,7 @@ class RealtimeEpisode:
                 return planner.task.errors(qpos, qvel)
 
             fns = {**period_fns(planner, self.exec_grid, period),
-                   "keys": host_stages(planner)["keys"] if not planner.rollout.jittable
-                   else jax.jit(lambda k: replan_keys(k, planner.spec.iterations)),
+                   "keys": host_stages(planner)["keys"],  # replan_keys, jitted
                    "shift": jax.jit(lambda s, p: planner.shift(s, period, p)),
                    "ctrl": jax.jit(ctrl), "errors": jax.jit(errors)}
             if planner.rollout.jittable:
