@@ -142,30 +142,23 @@ def period_fns(planner: Planner, exec_grid: np.ndarray, period: float) -> dict[s
             "exec_cost_s": jax.jit(jax.vmap(exec_cost, in_axes=(0, 0, 0, None)))}
 
 
-# ----------------------------------------------------------------------------- the episode
+# ----------------------------------------------------------------------------- host loops
 @dataclass(frozen=True, eq=False)
-class HostEpisode:
-    """A closed-loop episode on a host backend. Build with :func:`make_host_episode`."""
+class HostLoop:
+    """What every episode run by a Python loop on a native MuJoCo plant shares (the
+    :class:`HostEpisode`, the :class:`~riskdr_core.episode.realtime.RealtimeEpisode`):
+    the seed tree, the planner's domain models and the true model (built once per θ, then
+    reused), the plant's state vector and the per-cell loop."""
 
     planner: Planner
     sampler: DomainSampler
     spec: EpisodeSpec
-    planner_model: Any  # native MjModel (planner dt)
+    planner_model: Any  # the planner's model as its sampler reads it (planner dt)
     exec_model: Any  # native MjModel (exec dt), nominal
     fields: tuple[str, ...]
     exec_grid: np.ndarray  # (E, n)
     _cache: dict[str, Any] = field(default_factory=dict, repr=False)
     jittable: bool = False
-
-    # ------------------------------------------------------------------ helpers
-    @property
-    def _fns(self) -> dict[str, Any]:
-        fns = self._cache.get("fns")
-        if fns is None:
-            fns = {**host_stages(self.planner),
-                   **period_fns(self.planner, self.exec_grid, self.spec.replan_period)}
-            self._cache["fns"] = fns
-        return fns
 
     def _memo(self, kind: str, theta: dict[str, Any], build: Any) -> Any:
         """Models built from ``theta``, memoized on the identity of its arrays."""
@@ -191,22 +184,62 @@ class HostEpisode:
     def _qpos_qvel(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return split_state(self.exec_model, data)
 
-    def _execute(self, setup: SeedSetup, data: np.ndarray, u: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Step the true model from ``data`` with controls ``u (E, nu)``
-        (:func:`~riskdr_core.episode.plant.run_period`)."""
+    def _mjdata(self) -> Any:
+        """The scratch ``MjData`` the plant steps in (one per episode)."""
         import mujoco
 
         d = self._cache.get("mjdata")
         if d is None:
             d = self._cache["mjdata"] = mujoco.MjData(self.exec_model)
-        return run_period(self.true_model(setup), d, data, u)
+        return d
 
     # ------------------------------------------------------------------ seed tree
     def setup(self, key: jax.Array) -> SeedSetup:
         """The seed tree of every episode (:func:`~riskdr_core.episode.core.seed_setup`)."""
         return seed_setup(self.planner, self.sampler, self.spec, self.planner_model,
                           self.fields, key)
+
+    def executed_state(self, carry: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The executed state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
+        qpos, qvel = self._qpos_qvel(carry.data)
+        return np.array(qpos), np.array(qvel)
+
+    def final_qpos(self, carry: Any) -> jax.Array:
+        """The executed state's positions at the end of a carry ``(nq,)`` (float32)."""
+        return jnp.asarray(self._qpos_qvel(carry.data)[0], jnp.float32)
+
+    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
+        """Several cells, ``params`` stacked with a leading cell axis ``C``: results
+        ``(C, S, ...)`` (one :meth:`run` per cell; a host loop has no cell batching)."""
+        C = int(jax.tree.leaves(params)[0].shape[0])
+        outs = [self.run(keys, jax.tree.map(lambda x, c=c: x[c], params)) for c in range(C)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+    def compiled_run(self) -> Any:
+        """``self.run`` (a host loop is not jitted as a whole; its parts are)."""
+        return self.run
+
+
+# ----------------------------------------------------------------------------- the episode
+@dataclass(frozen=True, eq=False)
+class HostEpisode(HostLoop):
+    """A closed-loop episode on a host backend. Build with :func:`make_host_episode`."""
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _fns(self) -> dict[str, Any]:
+        fns = self._cache.get("fns")
+        if fns is None:
+            fns = {**host_stages(self.planner),
+                   **period_fns(self.planner, self.exec_grid, self.spec.replan_period)}
+            self._cache["fns"] = fns
+        return fns
+
+    def _execute(self, setup: SeedSetup, data: np.ndarray, u: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Step the true model from ``data`` with controls ``u (E, nu)``
+        (:func:`~riskdr_core.episode.plant.run_period`)."""
+        return run_period(self.true_model(setup), self._mjdata(), data, u)
 
     # ------------------------------------------------------------------ one period
     def init_carry(self, setup: SeedSetup, params: PlannerParams) -> Carry:
@@ -229,15 +262,6 @@ class HostEpisode:
                                 u, params.task)
         record = step_record(cost, errors, qpos, u, best, info, np.bool_(bad))
         return Carry(data, new_state, key), record
-
-    def executed_state(self, carry: Carry) -> tuple[np.ndarray, np.ndarray]:
-        """The executed state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
-        qpos, qvel = self._qpos_qvel(carry.data)
-        return np.array(qpos), np.array(qvel)
-
-    def final_qpos(self, carry: Carry) -> jax.Array:
-        """The executed state's positions at the end of a carry ``(nq,)`` (float32)."""
-        return jnp.asarray(self._qpos_qvel(carry.data)[0], jnp.float32)
 
     # ------------------------------------------------------------------ whole episode
     def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
@@ -283,17 +307,6 @@ class HostEpisode:
         return EpisodeResult(recs, final_qpos,
                              final_errors(self.planner.task, final_qpos, self.exec_model.nv))
 
-    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
-        """Several cells, ``params`` stacked with a leading cell axis ``C``: results
-        ``(C, S, ...)`` (one :meth:`run` per cell; the host has no cell batching)."""
-        C = int(jax.tree.leaves(params)[0].shape[0])
-        outs = [self.run(keys, jax.tree.map(lambda x, c=c: x[c], params)) for c in range(C)]
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
-
-    def compiled_run(self) -> Any:
-        """``self.run`` (host episodes are not jitted as a whole; the parts are)."""
-        return self.run
-
 
 def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
                       planner_model: Any, exec_model: Any) -> HostEpisode:
@@ -309,5 +322,5 @@ def make_host_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpe
                        exec_grid=grid)
 
 
-__all__ = ["HostEpisode", "diverged_data", "host_evaluate", "host_plan_step", "host_stages",
-           "make_host_episode", "period_fns"]
+__all__ = ["HostEpisode", "HostLoop", "diverged_data", "host_evaluate", "host_plan_step",
+           "host_stages", "make_host_episode", "period_fns"]

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import jax
@@ -41,11 +41,10 @@ from riskdr_core.episode.core import (
     StepRecord,
     execution_grid,
     final_errors,
-    seed_setup,
     theta_fields,
 )
-from riskdr_core.episode.host import host_plan_step, host_stages, period_fns
-from riskdr_core.episode.plant import initial_state, run_period, split_state, true_plant
+from riskdr_core.episode.host import HostLoop, host_plan_step, host_stages, period_fns
+from riskdr_core.episode.plant import initial_state, run_period, split_state
 from riskdr_core.observers import Observer, observe_all
 from riskdr_core.protocols import DomainSampler, SPCState
 from riskdr_core.spc import spline
@@ -92,22 +91,15 @@ class RealtimeCarry(NamedTuple):
 
 
 @dataclass(frozen=True, eq=False)
-class RealtimeEpisode:
+class RealtimeEpisode(HostLoop):
     """A realtime closed-loop episode, for any backend. Build with
     :func:`make_realtime_episode` (or :func:`riskdr_core.build_episode` with
-    ``episode.mode = "realtime"``)."""
+    ``episode.mode = "realtime"``). The plant is ``exec_model`` (native MuJoCo, with the
+    plant's options); the seed tree, the domain and true models and the state vector are
+    :class:`~riskdr_core.episode.host.HostLoop`'s."""
 
-    planner: Planner
-    sampler: DomainSampler
-    spec: EpisodeSpec
-    planner_model: Any  # the planner's model as its sampler reads it (planner dt)
-    exec_model: Any  # native MjModel of the plant (exec dt, plant options), nominal
-    fields: tuple[str, ...]
-    exec_grid: np.ndarray  # (E, n)
-    timing: Timing
+    timing: Timing = Timing()
     observers: tuple[Observer, ...] = ()
-    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
-    jittable: bool = False
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -162,31 +154,6 @@ class RealtimeEpisode:
     def _seed_int(self, key: Any) -> int:
         k = np.asarray(key, np.uint64).ravel()
         return int(k[0]) << 32 | int(k[-1])
-
-    def domain_models(self, setup: SeedSetup) -> Any:
-        """The planner's ``R`` domain models of a seed (built once, then reused)."""
-        memo = self._cache.setdefault("domains", {})
-        key = tuple((k, id(v)) for k, v in sorted(setup.theta_domains.items()))
-        hit = memo.get(key)
-        if hit is None or any(hit[1][k] is not v for k, v in setup.theta_domains.items()):
-            if len(memo) > 64:
-                memo.clear()
-            hit = (self.planner.rollout.prepare(setup.theta_domains), dict(setup.theta_domains))
-            memo[key] = hit
-        return hit[0]
-
-    def true_model(self, setup: SeedSetup) -> Any:
-        """The plant: the exec-timestep ``MjModel`` with θ* applied."""
-        return true_plant(self.exec_model, setup.theta_true)
-
-    def _qpos_qvel(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return split_state(self.exec_model, data)
-
-    # ------------------------------------------------------------------ seed tree
-    def setup(self, key: jax.Array) -> SeedSetup:
-        """The seed tree of every episode (:func:`~riskdr_core.episode.core.seed_setup`)."""
-        return seed_setup(self.planner, self.sampler, self.spec, self.planner_model,
-                          self.fields, key)
 
     # ------------------------------------------------------------------ one tick
     def init_carry(self, setup: SeedSetup, params: PlannerParams) -> RealtimeCarry:
@@ -262,14 +229,6 @@ class RealtimeEpisode:
         """Step the plant one period with controls ``u (E, nu)``, observing after each
         step: the new state vector, the states before each step, the observation and
         whether the physics diverged."""
-        import mujoco
-
-        hit = self._cache.get("true")  # seeds run one after the other: keep the last
-        if hit is None or hit[0] is not setup.theta_true:
-            hit = self._cache["true"] = (setup.theta_true, self.true_model(setup))
-        d = self._cache.get("mjdata")
-        if d is None:
-            d = self._cache["mjdata"] = mujoco.MjData(self.exec_model)
         obs = list(carry.obs)
         dt = self.spec.exec_dt
 
@@ -277,20 +236,12 @@ class RealtimeEpisode:
             obs[:] = observe_all(self.observers, obs[0], (step0 + t + 1) * dt,
                                  np.array(d.qpos), np.array(d.qvel))
 
-        out, qs, vs, bad = run_period(hit[1], d, carry.data, np.asarray(u, np.float64),
+        out, qs, vs, bad = run_period(self.true_model(setup), self._mjdata(), carry.data,
+                                      np.asarray(u, np.float64),
                                       observe if self.observers else None)
         if not self.observers:
             obs[1:] = (np.array(x) for x in split_state(self.exec_model, out))
         return out, qs, vs, tuple(obs), bad
-
-    def executed_state(self, carry: RealtimeCarry) -> tuple[np.ndarray, np.ndarray]:
-        """The plant's state ``(qpos (nq,), qvel (nv,))`` of a carry, float64."""
-        qpos, qvel = self._qpos_qvel(carry.data)
-        return np.array(qpos), np.array(qvel)
-
-    def final_qpos(self, carry: RealtimeCarry) -> jax.Array:
-        """The plant's positions at the end of a carry ``(nq,)`` (float32)."""
-        return jnp.asarray(self._qpos_qvel(carry.data)[0], jnp.float32)
 
     # ------------------------------------------------------------------ whole episode
     def run(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
@@ -311,17 +262,6 @@ class RealtimeEpisode:
         final_qpos = jnp.stack(finals)
         return EpisodeResult(recs, final_qpos,
                              final_errors(self.planner.task, final_qpos, self.exec_model.nv))
-
-    def run_cells(self, keys: jax.Array, params: PlannerParams) -> EpisodeResult:
-        """Several cells, ``params`` stacked with a leading cell axis ``C``: results
-        ``(C, S, ...)`` (one :meth:`run` per cell)."""
-        C = int(jax.tree.leaves(params)[0].shape[0])
-        outs = [self.run(keys, jax.tree.map(lambda x, c=c: x[c], params)) for c in range(C)]
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
-
-    def compiled_run(self) -> Any:
-        """``self.run`` (a realtime episode is a host loop; its parts are jitted)."""
-        return self.run
 
 
 def make_realtime_episode(planner: Planner, sampler: DomainSampler, spec: EpisodeSpec,
