@@ -222,24 +222,31 @@ def test_ray_equals_local_despite_a_killed_worker(ray_cluster, local_run, tmp_pa
     assert csv_text(tmp_path / "res") == csv_text(local_run[0])
 
 
-@pytest.mark.slow
-def test_ray_killed_driver_resumes(local_run, tmp_path, wait_for_first_cell):
-    """SIGKILL a `riskdr study --executor ray` driver (with the local Ray cluster it started:
-    its process group) after its first cell, then resume (in this process, with the local
-    executor: the committed cells are the same files)."""
-    pytest.importorskip("ray")
+def _ray_driver(tmp_path, workers):
+    """A `riskdr study --executor ray` driver of an 8-cell study, in a session of its own
+    (its process group holds the local Ray cluster it starts): (study file, out, process)."""
     spec = tmp_path / "kill.toml"
     spec.write_text(
         "[backend]\nname = \"mujoco\"\n[planner]\nsamples = 8\nhorizon = 0.1\n"
         "[episode]\nseconds = 0.2\ndomains = 2\n[study]\nseeds = 2\n[study.grid]\n"
         "\"algorithm.config.sigma\" = [0.2, 0.3, 0.5, 0.6]\n\"risk.name\" = [\"mean\", \"max\"]\n")
     out = tmp_path / "res"
-    cells_dir = out / "cells"
     proc = subprocess.Popen(
         [sys.executable, "-m", "riskdr_core.cli.main", "study", str(spec), "--out", str(out),
-         "--no-progress", "--no-figures", "--executor", "ray", "--workers", "2"],
+         "--no-progress", "--no-figures", "--executor", "ray", "--workers", str(workers)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    return spec, out, proc
+
+
+@pytest.mark.slow
+def test_ray_killed_driver_resumes(local_run, tmp_path, wait_for_first_cell):
+    """SIGKILL a `riskdr study --executor ray` driver (with the local Ray cluster it started:
+    its process group) after its first cell, then resume (in this process, with the local
+    executor: the committed cells are the same files)."""
+    pytest.importorskip("ray")
+    spec, out, proc = _ray_driver(tmp_path, workers=2)
+    cells_dir = out / "cells"
     try:
         wait_for_first_cell(proc, cells_dir, poll=0.01)
         seen = sorted(p.name for p in cells_dir.glob("*.json"))
@@ -267,17 +274,8 @@ def test_ray_local_cluster_ends_with_its_killed_driver(tmp_path, wait_for_first_
     the raylet's DashboardAgent and RuntimeEnvAgent, the workers) ends within seconds."""
     pytest.importorskip("ray")
     psutil = pytest.importorskip("psutil")  # Ray vendors it
-    spec = tmp_path / "kill.toml"
-    spec.write_text(
-        "[backend]\nname = \"mujoco\"\n[planner]\nsamples = 8\nhorizon = 0.1\n"
-        "[episode]\nseconds = 0.2\ndomains = 2\n[study]\nseeds = 2\n[study.grid]\n"
-        "\"algorithm.config.sigma\" = [0.2, 0.3, 0.5, 0.6]\n\"risk.name\" = [\"mean\", \"max\"]\n")
-    out = tmp_path / "res"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "riskdr_core.cli.main", "study", str(spec), "--out", str(out),
-         "--no-progress", "--no-figures", "--executor", "ray", "--workers", "1"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    from riskdr_ray.watchdog import running  # still running, zombies excluded
+    _, out, proc = _ray_driver(tmp_path, workers=1)
     cluster: list = []
     try:
         wait_for_first_cell(proc, out / "cells", poll=0.05)
@@ -287,26 +285,17 @@ def test_ray_local_cluster_ends_with_its_killed_driver(tmp_path, wait_for_first_
         os.kill(proc.pid, signal.SIGKILL)  # the driver only
         proc.wait(60)
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and _running(psutil, cluster):
+        while time.monotonic() < deadline and running(cluster):
             time.sleep(0.2)
-        left = [(p.pid, " ".join(p.cmdline())[:80]) for p in _running(psutil, cluster)]
+        left = [(p.pid, " ".join(p.cmdline())[:80]) for p in running(cluster)]
         assert not left, left
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
-        for p in _running(psutil, cluster):  # never leave a process behind
+        for p in running(cluster):  # never leave a process behind
             with contextlib.suppress(psutil.Error):
                 p.kill()
         proc.stdout.close()
-
-
-def _running(psutil, procs):
-    out = []
-    for p in procs:
-        with contextlib.suppress(psutil.Error):
-            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE:
-                out.append(p)
-    return out
 
 
 def test_watchdog_ends_the_watched_tree_and_nothing_else():
@@ -332,7 +321,7 @@ def test_watchdog_ends_the_watched_tree_and_nothing_else():
         watchdog.stop(guard)
         assert guard.returncode == 0
         assert tree.wait(10) == -signal.SIGTERM
-        assert not _running(psutil, [grandchild])
+        assert not watchdog.running([grandchild])
         assert other.poll() is None
     finally:
         for p in (tree, other):
