@@ -18,6 +18,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from test_registry import _fake_dist
 
 import riskdr_core as rd
 from riskdr_core.episode.metrics import nonfinite_warning
@@ -129,13 +130,7 @@ ENTRY_POINTS = """
 def faulty(tmp_path, monkeypatch):
     """The ``faulty-plugins`` distribution, installed on ``sys.path`` for one test."""
     root = tmp_path / "site"
-    info = root / "faulty_plugins-1.0.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: faulty-plugins\n"
-                                   "Version: 1.0\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent(ENTRY_POINTS))
-    for name, src in MODULES.items():
-        (root / f"{name}.py").write_text(textwrap.dedent(src))
+    _fake_dist(root, "faulty-plugins", ENTRY_POINTS, MODULES)
     monkeypatch.syspath_prepend(str(root))
     importlib.invalidate_caches()
     yield
