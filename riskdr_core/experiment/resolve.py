@@ -143,15 +143,6 @@ def check_task_model(task: Task, timestep: float) -> Any:
     return model
 
 
-def check_sampler(sampler: DomainSampler, model: Any) -> None:
-    """Trace the sampler's draws of the planner's domains and of the true model on the
-    task's model (shapes only), so that a rule naming a field, row or col the model lacks
-    fails before any output is written."""
-    for draw in (sampler.sample, sampler.sample_true):
-        if draw is not None:
-            jax.eval_shape(lambda k, d=draw: d(k, model, 1), jax.random.PRNGKey(0))
-
-
 def check_spc(spc: SPCAlgorithm, samples: int, knots: int, nu: int) -> None:
     """Trace the algorithm's ``init`` on a ``(knots, nu)`` tape and its ``ask`` for
     ``samples`` tapes (shapes only, nothing is computed), so that a plugin's own size checks
@@ -218,7 +209,6 @@ def resolve(cfg: RunConfig, *, risks: Sequence[RiskOperator | PluginRef] | None 
     R = espec.num_domains  # the plugins at the run's real sizes (a probe used tiny ones)
     cache.check((_ref_key("samplers", sref), task_key, R), check_draws, sampler, sref.name,
                 model, R)
-    cache.check((_ref_key("samplers", sref), task_key), check_sampler, sampler, model)
     cache.check((_ref_key("spc", cfg.algorithm), task_key, pspec.num_samples,
                  pspec.num_knots), check_spc, spc, pspec.num_samples, pspec.num_knots,
                 int(model.nu))
