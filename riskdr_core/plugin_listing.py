@@ -25,7 +25,7 @@ from riskdr_core.registry import BUILTIN_DIST, PREFIX, PluginInfo
 _HOPS = 4  # `from a import b as c` followed this many times at most
 
 
-def _source(module: str) -> tuple[str, Path] | None:
+def module_source(module: str) -> tuple[str, Path] | None:
     """The source and path of ``module``, found without importing it or its packages."""
     top, *rest = module.split(".")
     try:
@@ -105,7 +105,7 @@ def static_summary(module: str, attr: str) -> tuple[str, str]:
     ``""``, or why the module cannot be imported as written (a syntax error). A summary
     that only running the module would give is ``""``."""
     for _ in range(_HOPS):
-        found = _source(module)
+        found = module_source(module)
         if found is None:
             return "", ""
         text, path = found
@@ -184,4 +184,4 @@ def list_plugins(group: str | None = None) -> list[PluginInfo]:
     return out
 
 
-__all__ = ["list_plugins", "static_summary"]
+__all__ = ["list_plugins", "module_source", "static_summary"]

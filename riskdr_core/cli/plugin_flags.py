@@ -68,22 +68,6 @@ def _kind(annotation: Any) -> type:
     return args[0] if len(args) == 1 and args[0] in _SCALARS else str
 
 
-def _module_source(module: str) -> str | None:
-    """The source of ``module`` found without importing it or its packages."""
-    import importlib.util
-    from pathlib import Path
-
-    top, *rest = module.split(".")
-    spec = importlib.util.find_spec(top)  # a top-level name: locates, imports nothing
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    for root in spec.submodule_search_locations:
-        path = Path(root, *rest[:-1], f"{rest[-1]}.py") if rest else Path(root, "__init__.py")
-        if path.is_file():
-            return path.read_text()
-    return None
-
-
 def _literal(node: ast.AST | None, default: Any = None) -> Any:
     try:
         return ast.literal_eval(node) if node is not None else default
@@ -144,15 +128,17 @@ def declared_flags(group: str) -> tuple[PluginFlag, ...]:
     none, and one whose optional dependencies are missing still declares its flags, so
     that using them names what to install)."""
     from riskdr_core import registry
+    from riskdr_core.plugin_listing import module_source
 
     found: dict[str, PluginFlag] = {}
     for info in registry.available(group):
         if info.distribution != registry.BUILTIN_DIST:
             continue
         module, _, factory = info.value.partition(":")
-        source = _module_source(module.strip())
-        if source is None:
+        located = module_source(module.strip())
+        if located is None:
             continue
+        source = located[0]
         try:
             flags = static_flags(source, factory.split()[0] if factory else "")
         except SyntaxError:  # a broken built-in shows in `riskdr list-plugins`, not here
