@@ -184,9 +184,11 @@ def test_cell_ids_ignore_the_option_at_its_default():
     d = cfg.model_dump(mode="json")
     d.pop("seed")
     del d["planner"]["shard_rollouts"]  # a config as the code before the option dumped it
-    for table, key in HASH_NEUTRAL:  # and before the other options added since 0.2.0
-        d[table].pop(key, None)
-    d.pop("mismatch")
+    for path in HASH_NEUTRAL:  # and before the other options added since 0.2.0
+        table = d
+        for part in path[:-1]:
+            table = table[part]
+        table.pop(path[-1], None)
     before = hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode())
     assert config_hash(cfg) == before.hexdigest()[:10]
     sharded = validate_run({"backend": {"name": "mjx"}, "planner": {"shard_rollouts": True}})

@@ -39,6 +39,7 @@ passed down.
 from __future__ import annotations
 
 import difflib
+import functools
 import hashlib
 import json
 import re
@@ -52,9 +53,7 @@ from pydantic import BaseModel, ValidationError
 from riskdr_core.errors import ConfigError, RiskdrError
 from riskdr_core.experiment.config import (
     PLUGIN_GROUPS,
-    EpisodeConfig,
     ExecutionConfig,
-    PlannerConfig,
     PluginRef,
     RunConfig,
 )
@@ -108,13 +107,26 @@ class Cell:
                 "labels": self.labels, "config": self.config.model_dump(mode="json")}
 
 
-HASH_NEUTRAL: tuple[tuple[str, str], ...] = (
+HASH_NEUTRAL: tuple[tuple[str, ...], ...] = (
     ("planner", "shard_rollouts"), ("episode", "mode"), ("episode", "latency"),
-    ("episode", "latency_jitter"), ("episode", "observers"), ("episode", "true_model"))
-"""``(table, key)`` of the run options added after riskdr 0.2.0 that :func:`config_hash`
-leaves out while they are at their defaults."""
+    ("episode", "latency_jitter"), ("episode", "observers"), ("episode", "true_model"),
+    ("mismatch",))
+"""Paths (``(table, key)`` or a top-level ``(key,)``) of the run options added after riskdr
+0.2.0 that :func:`config_hash` leaves out while they are at their defaults."""
 
-_TABLES = {"planner": PlannerConfig, "episode": EpisodeConfig}
+
+@functools.cache
+def _neutral_defaults() -> tuple[tuple[tuple[str, ...], Any], ...]:
+    """The JSON default of each :data:`HASH_NEUTRAL` path, from the config models."""
+    out = []
+    for path in HASH_NEUTRAL:
+        value = RunConfig.model_fields[path[0]].get_default(call_default_factory=True)
+        if isinstance(value, BaseModel):
+            value = value.model_dump(mode="json")
+        for part in path[1:]:
+            value = value[part]
+        out.append((path, value))
+    return tuple(out)
 
 
 def config_hash(cfg: RunConfig) -> str:
@@ -123,12 +135,12 @@ def config_hash(cfg: RunConfig) -> str:
     d.pop("seed", None)
     # options added after 0.2.0 leave the hash (and so the cell ids of results computed
     # before they existed) unchanged while at their defaults
-    for table, key in HASH_NEUTRAL:
-        default = _TABLES[table]().model_dump(mode="json")[key]
-        if d[table].get(key, default) == default:
-            d[table].pop(key, None)
-    if not d.get("mismatch"):  # a top-level table added after 0.2.0, empty by default
-        d.pop("mismatch", None)
+    for path, default in _neutral_defaults():
+        table = d
+        for part in path[:-1]:
+            table = table[part]
+        if table.get(path[-1], default) == default:
+            table.pop(path[-1], None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
