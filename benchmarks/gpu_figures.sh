@@ -16,7 +16,7 @@
 #   paper          riskdr study --preset paper (timed alone: performance.md's grid time)
 #   r0             the paper preset's R = 0 cell alone (20 seeds)
 #   bench_pusht    warp fused vs unfused (MuJoCo Warp's kernels) and mjx on pusht, R 16/64
-#   per_step       the paper preset with planner.risk_mode = per_step
+#   per_step       the paper preset with planner.risk_mode = per_step at R in {0, 16, 64}
 #   s60            the paper preset with 60 seeds at R in {0, 16, 64}
 #   spc            examples/spc_comparison_study.toml with paired CIs against PS (its
 #                  predictive-sampling cells are reused from the paper job's, if there)
@@ -28,6 +28,8 @@
 #   robustness     riskdr study --preset robustness
 #   budget         riskdr study --preset budget at K·R = 2048
 #   spectrum       riskdr study --preset risk-spectrum at R in {0, 16}
+#   pivot_robustness  the robustness preset on pivot (its pair frictions scaled)
+#   pivot_spectrum    the risk-spectrum preset on pivot at R in {0, 16}
 # Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
 # times are then not comparable with a job run alone. A pair's JAX processes get 30 % of the
 # GPU each (XLA_PYTHON_CLIENT_MEM_FRACTION=0.3): MuJoCo Warp allocates outside JAX's pool,
@@ -78,17 +80,21 @@ job_cmd() {
   if [ -n "$BACKEND" ]; then
     set="--set backend.name=$BACKEND" b1="--backend $BACKEND" b2=""
   fi
+  local r3="--set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'"
+  local pivot="--set task.name=pivot --set algorithm.config.sigma=0.3 --set episode.seconds=3.0"
   case $1 in
     paper) echo "$RISKDR study --preset paper --out $out --no-progress $set" ;;
     r0) echo "$RISKDR study --preset paper --out $out --no-progress $set --set 'study.grid={\"episode.domains\": [0], \"risk.name\": [\"mean\"]}' --set 'study.figure_domains=[0]'" ;;
-    per_step) echo "$RISKDR study --preset paper --out $out --no-progress $set --set planner.risk_mode=per_step" ;;
-    s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 --set 'study.grid={\"episode.domains\": [0, 16, 64], \"risk.name\": [\"mean\", \"max\", \"min\"]}' --set 'study.figure_domains=[0, 16, 64]'" ;;
+    per_step) echo "$RISKDR study --preset paper --out $out --no-progress $set --set planner.risk_mode=per_step $r3" ;;
+    s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 $r3" ;;
     spc) local reuse=""  # predictive sampling's cells are the paper job's
       [ -d "$RESULTS/paper/cells" ] && reuse="--reuse $RESULTS/paper"
       echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set $reuse --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;
     pivot|cube_rotate) echo "$RISKDR study --preset $1 --out $out --no-progress $set" ;;
     robustness) echo "$RISKDR study --preset robustness --out $out --no-progress $set --set study.seeds=$SEEDS" ;;
     budget) echo "$RISKDR study --preset budget --out $out --no-progress $set --set study.seeds=$SEEDS --set 'study.budget.rollouts=[2048]'" ;;
+    pivot_robustness) echo "$RISKDR study --preset robustness --out $out --no-progress $set --set study.seeds=$SEEDS $pivot --set mismatch.friction.field=pair_friction --set mismatch.friction.rows=null --set 'mismatch.friction.cols=[0, 1]' --set 'mismatch.mass.rows=[\"box\"]'" ;;
+    pivot_spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS $pivot --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
     spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
     bench_pusht|bench_tasks)
       local tasks=pusht unf=":"
