@@ -11,7 +11,7 @@ the plugin records and protocols, ``Params`` / ``PRNGKey`` / :func:`as_params`, 
 contract (:class:`Rollout`, :func:`costs_from_states`, :func:`full_state`), randomized
 domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
 (:func:`make_weighted`, :func:`masked_scores`, :func:`ranks`), episodes
-(:func:`build_episode`), helpers for task authors (:func:`package_model`,
+(:func:`build_episode`), helpers for task authors (:class:`CameraPreset`, :func:`package_model`,
 :func:`check_joints`, :func:`control_limits`, :func:`config_params`, :func:`path_field`,
 :func:`wrap_angle`, :func:`goal_region`, :func:`rules_sampler`; the rules engine :class:`Rule`,
 :class:`Coupled`, :func:`sample_rules`) and the study statistics
@@ -20,6 +20,7 @@ domains (:func:`batch_model`, :func:`apply_theta`), the SPC building blocks
 
 from importlib.metadata import PackageNotFoundError, version
 
+from riskdr_core.camera import CameraPreset
 from riskdr_core.errors import ConfigError, PluginLoadError, PluginNotFoundError, RiskdrError
 from riskdr_core.observers import Observer
 from riskdr_core.plugin import (
@@ -126,6 +127,7 @@ def __getattr__(name: str):  # lazy: keep `import riskdr_core` (and the CLI) lig
 __all__ = [
     "INERTIA_FIELDS",
     "Backend",
+    "CameraPreset",
     "CellResult",
     "ConfigError",
     "Coupled",

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
+from riskdr_core.camera import CameraPreset, check_camera
 from riskdr_core.observers import Observer
 from riskdr_core.task_errors import ErrorSpec, check_errors, declared_specs, inferred_specs
 
@@ -285,6 +286,8 @@ class Task:
       the goal before. None (the default): the task has no failure test.
     * ``trace_sites``: names of bodies or sites whose paths ``riskdr view`` draws for every
       sampled tape in every domain; empty (the default) means every body but the world.
+    * ``camera``: the :class:`~riskdr_core.camera.CameraPreset` ``riskdr view`` opens with
+      (world coordinates); None (the default): a view fitted to the scene.
     * ``provenance``: what the task was built from that its config names but does not hold,
       as JSON values (the ``mjcf`` task: ``{"model": path, "model_sha256": hex}``). A study
       records it per cell in ``study.json`` and refuses to resume cells whose task's
@@ -314,8 +317,10 @@ class Task:
     failed: RegionFn | None = None
     error_specs: tuple[ErrorSpec, ...] = ()
     provenance: Mapping[str, Any] = field(default_factory=dict)
+    camera: CameraPreset | None = None
 
     def __post_init__(self) -> None:
+        check_camera(self.name, self.camera)
         specs = self.error_specs
         if isinstance(specs, tuple | list) and not specs:  # a task written for riskdr 0.2
             specs = inferred_specs(self.name, self.initial_state, self.errors)

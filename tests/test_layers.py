@@ -30,7 +30,7 @@ BASE = {"riskdr_core", "riskdr_core.errors", "riskdr_core.protocols", "riskdr_co
         "riskdr_core.registry", "riskdr_core.probe", "riskdr_core.validation",
         "riskdr_core.presets", "riskdr_core.task_errors", "riskdr_core.observers",
         "riskdr_core.faults", "riskdr_core.user_paths", "riskdr_core.plugin_listing",
-        "riskdr_core.config_files"}
+        "riskdr_core.config_files", "riskdr_core.camera"}
 
 
 def layer_of(module: str) -> int:

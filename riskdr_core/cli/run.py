@@ -74,6 +74,11 @@ Latency = Annotated[str | None, typer.Option(
     metavar="SECONDS|measured",
     help="With --realtime: each replan's latency, `measured` (the default: wall time) or "
          "simulated seconds (episode.latency).")]
+Tuning = Annotated[Path | None, typer.Option(
+    metavar="FILE",
+    help="Re-run applying the traced-param changes recorded in FILE (a run directory's "
+         "tuning.jsonl, from live tuning in riskdr view) at the same replans; the run "
+         "writes its own tuning.jsonl (docs/report.md#live-tuning).")]
 ForceMemory = Annotated[bool, typer.Option(
     "--force-memory", help="Run even if the memory estimate exceeds the available memory.")]
 Force = Annotated[bool, typer.Option(
@@ -142,6 +147,18 @@ def run_config(config: Path | None, task: str | None, sampler: str | None, risk:
     return resolved
 
 
+def tuner_for(resolved: Any, tuning: Path | None, out: Path | None) -> Any:
+    """The :class:`~riskdr_core.tools.tuning.Tuner` replaying ``--tuning FILE`` (None
+    without it), its log in ``out``; the file is checked now, before any output (one line,
+    exit 2: missing, not JSON lines, an unknown path, a value out of bounds, a replan past
+    the episode)."""
+    if tuning is None:
+        return None
+    from riskdr_core.tools.tuning import run_tuner
+
+    return run_tuner(resolved, replay=tuning, out=out)
+
+
 def run(
     config: ConfigArg = None,
     out: Annotated[Path, typer.Option(help="Run directory to write.")] = Path("runs/latest"),
@@ -157,6 +174,7 @@ def run(
     video: Video = True,
     realtime: Realtime = False,
     latency: Latency = None,
+    tuning: Tuning = None,
     force_memory: ForceMemory = False,
     force: Force = False,
     overrides: Set = None,
@@ -178,6 +196,7 @@ def run(
                           seconds, seed, overrides, force_memory, plugin_options, out=out,
                           video=video, force=force, realtime=realtime, latency=latency)
     cfg = resolved.config
+    tuner = tuner_for(resolved, tuning, out)
     prepare_out_dir(out)
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
@@ -189,7 +208,8 @@ def run(
 
         try:
             result = run_episode(cfg, out, video=video, progress=progress,
-                                 log=bar.console.print, comps=resolved)
+                                 log=bar.console.print, comps=resolved,
+                                 **(tuner.hooks() if tuner is not None else {}))
         except Exception as exc:  # a plugin's own code failed: one line naming it
             raise as_plugin_error(exc, plugin_names(cfg), "the episode") from exc
     m = result.metrics
@@ -199,6 +219,10 @@ def run(
               else "ms/replan not timed (one replan)")
     typer.echo(f"time-averaged cost {m['time_avg_cost']:.4f} | {result.final_errors_line()} | "
                f"{timing} | compile {m['compile_s']:.1f} s")
+    if tuner is not None:
+        n = len(tuner.changes)
+        typer.echo(f"tuning: {n} change{'s' if n != 1 else ''} from {tuning} applied; "
+                   f"compiled {tuner.compiles}×")
     if "replan_hz" in m:
         typer.echo(f"realtime: {m['replan_hz']:.1f} Hz achieved | latency median "
                    f"{m['latency_ms_median']:.1f} ms, p95 {m['latency_ms_p95']:.1f} ms, max "

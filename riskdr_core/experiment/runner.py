@@ -9,6 +9,8 @@ The run directory holds::
     metrics.json       trial metrics (riskdr_core.episode.metrics) and planning time per replan
     errors.png/.pdf    each of the task's declared errors over time
     episode.mp4        headless rendering (skipped with a one-line note if no GL)
+    tuning.jsonl       with a tuner (riskdr view, --tuning): each change of a traced
+                       param, one JSON object a line (riskdr_core.tools.tuning)
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from riskdr_core.experiment.config import RunConfig
 from riskdr_core.experiment.resolve import ResolvedRun, resolve
 from riskdr_core.experiment.results import atomic_write_json, environment, prepare_out_dir
 from riskdr_core.protocols import ErrorSpec
+from riskdr_core.spc.planner import PlannerParams
 
 
 @dataclass
@@ -61,9 +64,45 @@ def check_config(cfg: RunConfig) -> ResolvedRun:
     return resolve(cfg)
 
 
+ParamsHook = Callable[[int, float, PlannerParams], PlannerParams]
+"""``hook(i, t, params) -> params``: the planner params for replan ``i`` (episode time ``t``
+s), called before it; it must keep the pytree's structure, shapes and dtypes (else the
+replan recompiles). :class:`riskdr_core.tools.tuning.Tuner` is one."""
+
+
+def _counted_chunk(episode: Any, on_compile: Callable[[], None] | None) -> Any:
+    """The replan period :func:`simulate` calls: ``episode.chunk`` jitted (jittable
+    backends), with ``on_compile()`` called each time JAX traces it (a Python side effect
+    runs only while tracing, so once per compile)."""
+    if not episode.jittable:
+        return episode.chunk
+    if on_compile is None:
+        return jax.jit(episode.chunk)
+
+    def chunk(carry: Any, params: PlannerParams, setup: Any) -> Any:
+        on_compile()
+        return episode.chunk(carry, params, setup)
+
+    return jax.jit(chunk)
+
+
+def _params_gate(on_compile: Callable[[], None]) -> Callable[[PlannerParams], Any]:
+    """A host episode's compile count: a jitted pass-through of the params, traced (and
+    ``on_compile()`` called) whenever their structure, shapes or dtypes change, which is
+    exactly when the jitted stages of the replan that take them retrace."""
+
+    def gate(params: PlannerParams) -> PlannerParams:
+        on_compile()
+        return params
+
+    return jax.jit(gate)
+
+
 def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
              comps: ResolvedRun | None = None,
-             on_replan: Callable[..., None] | None = None
+             on_replan: Callable[..., None] | None = None, *,
+             params_hook: ParamsHook | None = None,
+             on_compile: Callable[[], None] | None = None
              ) -> tuple[EpisodeResult, np.ndarray, float, Any]:
     """Run one seed replan by replan; returns (result, planning ms per replan, compile s, task).
 
@@ -71,22 +110,48 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     each replan can be timed; this gives the same trajectory as the fully scanned episode.
     ``on_replan(i, episode, carry, params, setup)``, if given, is called before replan ``i``
     (outside the timed calls; ``riskdr view`` records the planner's candidate tapes there).
+
+    ``params_hook(i, t, params) -> params`` (:data:`ParamsHook`), if given, is called before
+    replan ``i`` at episode time ``t = i * replan_period`` and before ``on_replan``, outside
+    the timed calls (replan 0: before the first carry is made); its params are used from
+    that replan on. ``on_compile()`` is called each time the replan is traced for
+    compilation: the jitted period of a jittable backend; on a host backend a jitted
+    pass-through of the params (:func:`_params_gate`). Without either the run is the same,
+    to the bit, as without this machinery.
     """
     comps = comps or check_config(cfg)
     episode = build.build_episode(cfg, comps=comps)
     params = episode.planner.default_params()
+    if params_hook is not None:
+        params = params_hook(0, 0.0, params)
     key = jax.random.PRNGKey(cfg.seed)
     setup = episode.setup(key)
     carry = episode.init_carry(setup, params)
+    mesh = None
     if episode.jittable:  # planner.shard_rollouts: inputs on every device of its mesh
         from riskdr_core.spc.sharding import replicate, rollout_mesh
 
         mesh = rollout_mesh(episode.planner.rollout)
         params, setup, carry = replicate((params, setup, carry), mesh)
-    chunk = jax.jit(episode.chunk) if episode.jittable else episode.chunk
+    chunk = _counted_chunk(episode, on_compile)
+    gate = _params_gate(on_compile) if on_compile and not episode.jittable else None
     n = episode.spec.num_replans
-    if on_replan:
-        on_replan(0, episode, carry, params, setup)
+    period = episode.spec.replan_period
+
+    def before(i: int, carry: Any, params: PlannerParams) -> PlannerParams:
+        """The params of replan ``i`` (the hook's), then the viewer's hook."""
+        if params_hook is not None and i > 0:
+            new = params_hook(i, i * period, params)
+            if new is not params and mesh is not None:
+                new = replicate(new, mesh)
+            params = new
+        if on_replan:
+            on_replan(i, episode, carry, params, setup)
+        if gate is not None:  # as a jitted period counts: when replan i is about to run
+            gate(params)
+        return params
+
+    params = before(0, carry, params)
     t0 = time.perf_counter()
     carry, rec = chunk(carry, params, setup)
     jax.block_until_ready(rec)
@@ -96,8 +161,7 @@ def simulate(cfg: RunConfig, progress: Callable[[int, int], None] | None = None,
     if progress:
         progress(1, n)
     for i in range(1, n):
-        if on_replan:
-            on_replan(i, episode, carry, params, setup)
+        params = before(i, carry, params)
         t = time.perf_counter()
         carry, rec = chunk(carry, params, setup)
         jax.block_until_ready(rec)
@@ -117,12 +181,17 @@ def run_episode(cfg: RunConfig, out_dir: str | Path | None = None, *, video: boo
                 progress: Callable[[int, int], None] | None = None,
                 log: Callable[[str], None] = print,
                 on_replan: Callable[..., None] | None = None,
-                comps: ResolvedRun | None = None) -> EpisodeRun:
-    """Run one episode and (if ``out_dir``) write the run directory (``on_replan``: see
-    :func:`simulate`; ``comps``: ``cfg`` already resolved by :func:`check_config`)."""
+                comps: ResolvedRun | None = None, params_hook: ParamsHook | None = None,
+                on_compile: Callable[[], None] | None = None) -> EpisodeRun:
+    """Run one episode and (if ``out_dir``) write the run directory (``on_replan``,
+    ``params_hook``, ``on_compile``: see :func:`simulate`, e.g. ``**tuner.hooks()`` of a
+    :class:`riskdr_core.tools.tuning.Tuner`; ``comps``: ``cfg`` already resolved by
+    :func:`check_config`)."""
     comps = comps if comps is not None else check_config(cfg)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
-    result, planning_ms, compile_s, task = simulate(cfg, progress, comps, on_replan)
+    result, planning_ms, compile_s, task = simulate(cfg, progress, comps, on_replan,
+                                                    params_hook=params_hook,
+                                                    on_compile=on_compile)
     period = cfg.episode.replan_period
     per_replan = float(np.nanmedian(planning_ms)) if len(planning_ms) > 1 else float("nan")
     m = metrics.trial_metrics(result, task, period, per_replan)[0]

@@ -194,6 +194,16 @@ def aggregate(risks: Sequence[RiskOperator], index: jax.Array, params: Sequence[
     return jax.lax.switch(index, branches, tuple(params))
 
 
+def plugin_params(risks: Sequence[RiskOperator], spc: SPCAlgorithm, task: Task,
+                  risk_index: int = 0) -> PlannerParams:
+    """The plugins' own params as :class:`PlannerParams` of float32 arrays (what
+    :meth:`Planner.default_params` returns, without building a planner)."""
+    cast = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
+    return PlannerParams(risk=tuple(cast(r.params) for r in risks),
+                         risk_index=jnp.asarray(risk_index, jnp.int32),
+                         spc=cast(spc.params), task=cast(task.params))
+
+
 @dataclass(frozen=True, eq=False)
 class Planner:
     """Algorithm 1's planner for one task, backend rollout, risk bank and SPC algorithm.
@@ -216,11 +226,8 @@ class Planner:
         return int(self.ctrl_low.shape[0])
 
     def default_params(self, risk_index: int = 0) -> PlannerParams:
-        """The plugins' default params, as float arrays."""
-        cast = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), t)  # noqa: E731
-        return PlannerParams(risk=tuple(cast(r.params) for r in self.risks),
-                             risk_index=jnp.asarray(risk_index, jnp.int32),
-                             spc=cast(self.spc.params), task=cast(self.task.params))
+        """The plugins' default params, as float arrays (:func:`plugin_params`)."""
+        return plugin_params(self.risks, self.spc, self.task, risk_index)
 
     def init(self, params: PlannerParams, mean: jax.Array | None = None) -> SPCState:
         """Initial SPC state: nominal knots ``(n, nu)`` (zeros, clipped to limits, if None)."""

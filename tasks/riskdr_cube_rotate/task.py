@@ -253,6 +253,7 @@ def cube_rotate(config: CubeRotateConfig) -> Task:
                  f"angle < {ori_tol} rad with drift < {pos_tol} m; dropped beyond "
                  f"{config.drop_radius} m"),
         render_camera="view",
+        camera=rd.CameraPreset((0.0, -0.3, 0.32), look_at=(0.0, 0.0, 0.03)),
     )
 
 

@@ -180,6 +180,7 @@ def pivot(config: PivotConfig) -> Task:
         summary=("Pivot (qpos = [box x, z, pitch, pusher x, z]); goal |c - c*| < "
                  f"{pos_tol} m, |pitch - pi/2| < {ori_tol} rad"),
         render_camera="side",
+        camera=rd.CameraPreset((0.04, -0.38, 0.14), look_at=(0.04, 0.0, 0.04)),
     )
 
 

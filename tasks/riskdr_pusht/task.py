@@ -63,6 +63,7 @@ class Layout:
       block_xy, pusher_xy: qpos slices of the block origin / pusher (x, y).
       block_yaw: qpos index of the block yaw.
       nu: number of actuators.
+      camera: the viewpoint ``riskdr view`` opens with (world coordinates, metres).
     """
 
     xml: str
@@ -71,6 +72,7 @@ class Layout:
     block_yaw: int
     pusher_xy: slice
     nu: int = 2
+    camera: rd.CameraPreset | None = None
 
     @property
     def nq(self) -> int:
@@ -79,11 +81,13 @@ class Layout:
 
 PUSHT = Layout(xml="pusht.xml",
                joints=("block_x", "block_y", "block_yaw", "pusher_x", "pusher_y"),
-               block_xy=slice(0, 2), block_yaw=2, pusher_xy=slice(3, 5))
+               block_xy=slice(0, 2), block_yaw=2, pusher_xy=slice(3, 5),
+               camera=rd.CameraPreset((0.0, -0.22, 0.3)))
 PUSHT_FLOOR = Layout(xml="pusht_floor.xml",
                      joints=("block_x", "block_y", "block_yaw", "block_z", "pusher_x",
                              "pusher_y"),
-                     block_xy=slice(0, 2), block_yaw=2, pusher_xy=slice(4, 6))
+                     block_xy=slice(0, 2), block_yaw=2, pusher_xy=slice(4, 6),
+                     camera=rd.CameraPreset((0.0, -0.45, 0.6)))
 
 # the paper's model (task ``pusht``); ``pusht_floor`` has block_z at index 3 (PUSHT_FLOOR)
 XML_FILE = PUSHT.xml
@@ -288,6 +292,7 @@ def _make_task(name: str, config: PushTConfig, layout: Layout, summary: str) -> 
                  f"{pos_tol} m, |yaw| < {ori_tol} rad; {iterations} solver iteration(s)"),
         render_camera="top",
         trace_sites=("pusher", "block"),
+        camera=layout.camera,
     )
 
 
