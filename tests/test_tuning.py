@@ -208,3 +208,13 @@ def test_a_bad_tuning_file_exits_2_with_one_line(cli_main, tmp_path, lines, need
                                 "--tuning", str(log), "--out", str(out)])
     assert code == 2 and needs in stderr and "--tuning" in stderr
     assert len(stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_riskdr_view_refuses_a_bad_tuning_file_before_writing(cli_main, tmp_path):
+    log = tmp_path / "tuning.jsonl"
+    log.write_text('{"replan": 1, "path": "risk.beta", "value": 0.5}\n')
+    out = tmp_path / "out"
+    code, _, stderr = cli_main(["view", str(_config_file(tmp_path)), "--tuning", str(log),
+                                "--out", str(out), "--port", "0", "--no-hold"])
+    assert code == 2 and "line 1: unknown tunable 'risk.beta'" in stderr
+    assert len(stderr.strip().splitlines()) == 1 and not out.exists()

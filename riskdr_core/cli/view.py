@@ -23,6 +23,7 @@ from riskdr_core.cli.run import (
     Seed,
     Set,
     Task,
+    Tuning,
     Video,
     run_config,
 )
@@ -43,6 +44,7 @@ def view(
     seconds: Seconds = None,
     seed: Seed = None,
     video: Video = False,
+    tuning: Tuning = None,
     force_memory: ForceMemory = False,
     force: Force = False,
     overrides: Set = None,
@@ -50,7 +52,8 @@ def view(
         help="Replay a finished run directory instead of running an episode.")] = None,
     port: Annotated[int, typer.Option(help="Port on 127.0.0.1 (0: any free port).")] = 8765,
     hold: Annotated[bool, typer.Option(
-        help="Keep serving after the episode ends, until Ctrl-C.")] = True,
+        help="Keep serving after the episode ends (or, with --replay, after it is "
+             "served), until Ctrl-C.")] = True,
     plugin_options: dict[Any, Any] | None = None,
 ) -> None:
     """Serve a 3D browser viewer (viser) on 127.0.0.1 of an episode while it runs (riskdr
@@ -69,7 +72,7 @@ def view(
         rec = read_run(replay)
         server = _serve(rec, port, None, fallback=bool(missing))
         typer.echo(f"viewer: {server.url} (replay of {replay}; Ctrl-C to stop)")
-        _wait(server, True)
+        _wait(server, hold)
         return
     resolved = run_config(config, task, sampler, risk, algorithm, backend, domains, samples,
                           seconds, seed, overrides, force_memory, plugin_options, out=out,
@@ -79,8 +82,8 @@ def view(
     from riskdr_core.experiment.results import prepare_out_dir
     from riskdr_core.registry import as_plugin_error
 
-    prepare_out_dir(out)
-    live = LiveEpisode(cfg, force=force or force_memory, comps=resolved)
+    live = LiveEpisode(cfg, force=force or force_memory, comps=resolved, tuning=tuning)
+    prepare_out_dir(out)  # after the checks (a bad --tuning file writes nothing)
     server = _serve(live.recording, port, live, fallback=bool(missing))
     typer.echo(f"viewer: {server.url} (live; Ctrl-C to stop)")
     try:

@@ -100,10 +100,12 @@ class LiveEpisode:
     static sizes. Every change reaches :attr:`Recording.tuning` with its replan.
     """
 
-    def __init__(self, cfg: Any, *, force: bool = False, comps: Any = None) -> None:
+    def __init__(self, cfg: Any, *, force: bool = False, comps: Any = None,
+                 tuning: str | Path | None = None) -> None:
         from riskdr_core.experiment.runner import check_config
 
         self.cfg = cfg
+        self.replay = tuning  # a tuning.jsonl replayed by the first episode (riskdr view --tuning)
         self.force = force  # as riskdr view --force, for the checks of new sizes
         self.comps = comps if comps is not None else check_config(cfg)
         task = self.task = self.comps.task
@@ -130,7 +132,7 @@ class LiveEpisode:
         for so far that differs from the plugins' own (applied at the next replan 0)."""
         from riskdr_core.tools.tuning import run_tuner
 
-        tuner = run_tuner(self.comps, out=out)
+        tuner = run_tuner(self.comps, out=out, replay=self.replay)
         start = {t.path: t.value for t in tuner.tunables()}
         for path, value in self.wanted.items():
             if path in start and start[path] != value:
@@ -213,6 +215,7 @@ class LiveEpisode:
             _append_line(out / RESTARTS_FILE, entry)
         self._compiled += self.tuner.compiles
         self.cfg, self.comps, self._pending = cfg, comps, None
+        self.replay = None  # its replans were the first episode's
         self.tracer, self._last, self._logged = None, None, 0
         self.tuner = self._new_tuner(out)
         rec.log(entry)

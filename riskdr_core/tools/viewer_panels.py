@@ -34,7 +34,8 @@ def status_markdown(meta: dict[str, Any], status: dict[str, Any], index: int | N
     phase, note = status["phase"], status["note"]
     head = (f"**{meta['task']}** · risk `{meta['risk']}` · `{meta['backend']}` · "
             f"K = {meta['K']}, R = {meta['R']}, H = {meta['H']}")
-    lines = [head, f"compiles: **{compiles}** · phase: **{phase}**"]
+    run = f"compiles: **{compiles}** · " if meta.get("mode") != "replay" else ""  # live only
+    lines = [head, f"{run}phase: **{phase}**"]
     if phase == "compiling":
         lines.append(f"compiling… {note}" if note else "compiling…")
     elif note:
