@@ -76,7 +76,7 @@ def parse_value(text: str, where: str = "value") -> Any:
     if _FLOAT.fullmatch(text) and any(c in text for c in ".eE"):
         return float(text)
     if "{" in text and "=" in text:  # TOML inline table: {key = value, ...}
-        text = _INLINE_KEY.sub(lambda m: f"{m.group(1)}{m.group(2)}: ", text)
+        text = _toml_keys_to_yaml(text)
     too_deep = ConfigError(f"{where}: the value nests lists or tables more than "
                            f"{MAX_DEPTH} levels deep")
     try:
@@ -94,6 +94,22 @@ def parse_value(text: str, where: str = "value") -> Any:
     except (TypeError, ValueError):  # a YAML date or the like: keep the text
         return text
     return value
+
+
+_QUOTED = re.compile(r'"(?:[^"\\]|\\.)*"|\'[^\']*\'')
+
+
+def _toml_keys_to_yaml(text: str) -> str:
+    """``{key = value}`` -> ``{key: value}``, outside quoted strings only (a grid of plugin
+    specs, ``{"risk": ["cvar:alpha=0.5,tail=upper"]}``, keeps its strings)."""
+    out, end = [], 0
+    for m in _QUOTED.finditer(text):
+        out.append(_INLINE_KEY.sub(lambda k: f"{k.group(1)}{k.group(2)}: ",
+                                   text[end:m.start()]))
+        out.append(m.group(0))
+        end = m.end()
+    out.append(_INLINE_KEY.sub(lambda k: f"{k.group(1)}{k.group(2)}: ", text[end:]))
+    return "".join(out)
 
 
 def _short(text: str) -> str:

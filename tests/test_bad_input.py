@@ -321,7 +321,11 @@ def test_set_of_a_plugin_field_takes_the_plugin_syntax():
     ("1e12", 1e12), ("0.5", 0.5), ("3", 3), ("true", True), ("[mean, max]", ["mean", "max"]),
     ("{temperature=0.5}", {"temperature": 0.5}), ("{alpha: 0.2}", {"alpha": 0.2}),
     ('{name = "cvar", config = {alpha = 0.2}}', {"name": "cvar", "config": {"alpha": 0.2}}),
-    ("cvar:alpha=0.2", "cvar:alpha=0.2"), ("2024-01-01", "2024-01-01")])
+    ("cvar:alpha=0.2", "cvar:alpha=0.2"), ("2024-01-01", "2024-01-01"),
+    ('{"risk": ["cvar:alpha=0.5,tail=upper", "max"], "episode.domains": [0, 4]}',
+     {"risk": ["cvar:alpha=0.5,tail=upper", "max"], "episode.domains": [0, 4]}),
+    ("{risk = 'cvar:alpha=0.5,tail=upper', n = 2}", {"risk": "cvar:alpha=0.5,tail=upper",
+                                                     "n": 2})])
 def test_parse_value(text, value):
     from riskdr_core.experiment.config import parse_value
 
