@@ -7,7 +7,7 @@ A task may declare one (``Task.camera``); the 3D viewer opens with it and offers
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from riskdr_core.errors import PluginLoadError
@@ -44,7 +44,8 @@ class CameraPreset:
     up: Vec3 = (0.0, 0.0, 1.0)
 
     def __post_init__(self) -> None:
-        p, a, u = (_vec3(n, getattr(self, n)) for n in ("position", "look_at", "up"))
+        names = [f.name for f in fields(self)]  # position, look_at, up
+        p, a, u = (_vec3(n, getattr(self, n)) for n in names)
         d = tuple(x - y for x, y in zip(a, p, strict=True))
         cross = (d[1] * u[2] - d[2] * u[1], d[2] * u[0] - d[0] * u[2],
                  d[0] * u[1] - d[1] * u[0])
@@ -52,7 +53,7 @@ class CameraPreset:
             raise ValueError(f"camera position {p} equals look_at: nothing to look at")
         if math.hypot(*cross) <= 1e-9 * math.hypot(*d) * max(math.hypot(*u), 1e-300):
             raise ValueError(f"camera up {u} is zero or along the line of sight {d}")
-        for name, v in (("position", p), ("look_at", a), ("up", u)):
+        for name, v in zip(names, (p, a, u), strict=True):
             object.__setattr__(self, name, v)
 
 

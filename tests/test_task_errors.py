@@ -33,7 +33,7 @@ PUSHT_ERROR_NAMES = [
     re.compile(r"(position|orientation)_err", re.I),
     re.compile(r"\b(position|orientation) err", re.I),
     re.compile(r"\b(pos|ori)\. err", re.I),
-    re.compile(r"\b(position|orientation)\s*=(?!=)", re.I),
+    re.compile(r"(?<!\.)\b(position|orientation)\s*=(?!=)", re.I),  # not obj.position = p
 ]
 
 
@@ -51,6 +51,7 @@ def pusht_error_names(text: str) -> list[tuple[int, str]]:
     ("site positions (K, R, H + 1, nsite, 3)", False), ("qpos[BLOCK_XY]", False),
     ("a bad acceleration, position or velocity", False), ('"w_p": position weight', False),
     ("final_<name>_error", False), ("positional = 1", False),
+    ("camera.position = cam.position", False), ("f(orientation = 1)", True),
 ])
 def test_the_rule_tells_error_names_from_other_words(text, names):
     assert bool(pusht_error_names(text)) is names

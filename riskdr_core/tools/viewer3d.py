@@ -53,16 +53,6 @@ INSTALL_HINT = ('riskdr view: the 3D viewer needs viser (pip install "riskdr[vie
 THIN_PX, THICK_PX = 1.5, 4.0  # polyline widths on screen
 
 
-def vertex_rgb(rgb: np.ndarray) -> np.ndarray:
-    """sRGB ``uint8`` colours as the linear ``uint8`` values viser's per-vertex line colours
-    take: its client (three.js) reads those as linear and converts them to sRGB on screen
-    (a single colour it reads as sRGB), so without this the rank colours come out washed
-    out (red as pink)."""
-    c = np.asarray(rgb, np.float64) / 255.0
-    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-    return np.round(255.0 * lin).astype(np.uint8)
-
-
 def viser_missing() -> str | None:
     """None where viser imports, else the one line :data:`INSTALL_HINT`."""
     try:
@@ -374,7 +364,7 @@ class Viewer3D:
                                                      int(r), j)
                 if n:
                     name = f"/traces/d{int(r)}/s{j}"
-                    scene.add_line_segments(name, pts, vertex_rgb(cols),
+                    scene.add_line_segments(name, pts, lines.vertex_rgb(cols),
                                             thickness=THIN_PX, thickness_units="screen")
                     keep.add(name)
             pts = lines.chosen_segments(tr.positions, tr.costs, tr.chosen, sel.domains, j)
@@ -399,5 +389,4 @@ class Viewer3D:
             return set(self._traces)
 
 
-__all__ = ["INSTALL_HINT", "THICK_PX", "THIN_PX", "Viewer3D", "check_port", "vertex_rgb",
-           "viser_missing"]
+__all__ = ["INSTALL_HINT", "THICK_PX", "THIN_PX", "Viewer3D", "check_port", "viser_missing"]

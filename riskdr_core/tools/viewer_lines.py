@@ -66,6 +66,16 @@ def rank_colors(costs: np.ndarray) -> np.ndarray:
     return out
 
 
+def vertex_rgb(rgb: np.ndarray) -> np.ndarray:
+    """sRGB ``uint8`` colours as the linear ``uint8`` values viser's per-vertex line colours
+    take: its client (three.js) reads those as linear and converts them to sRGB on screen
+    (a single colour it reads as sRGB), so without this the rank colours come out washed
+    out (red as pink)."""
+    c = np.asarray(rgb, np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.round(255.0 * lin).astype(np.uint8)
+
+
 def drawable(positions: np.ndarray, costs: np.ndarray) -> np.ndarray:
     """Which rollouts can be drawn, ``(K, R)`` bool: finite cost and positions
     (``positions (K, R, H + 1, nsite, 3)``, ``costs (K, R)``)."""
@@ -115,4 +125,4 @@ def count_drawn(positions: np.ndarray, costs: np.ndarray, sel: Selection) -> int
 
 
 __all__ = ["CHOSEN_RGB", "SHOW_MODES", "Selection", "chosen_segments", "count_drawn",
-           "domain_segments", "drawable", "rank_colors", "selection"]
+           "domain_segments", "drawable", "rank_colors", "selection", "vertex_rgb"]
