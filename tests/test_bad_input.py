@@ -344,3 +344,21 @@ def test_auto_backend_is_printed_and_explicit_names_kept(monkeypatch):
     explicit = config.validate_run({"backend": {"name": "mjx"}})
     assert explicit.backend.name == "mjx" and explicit.backend_note() is None
     monkeypatch.setattr(config, "_AUTO", None)
+
+
+def test_study_set_of_a_table_above_a_grid_axis():
+    """A table set above an axis is kept when it leaves the axis's field to the axis, and
+    refused (one line) when it gives that field too."""
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.experiment.study_file import load_study
+
+    data = {"episode": {"seconds": 0.1},
+            "mismatch": {"friction": {"field": "geom_friction", "cols": [0], "value": 1.0}},
+            "study": {"seeds": 1, "grid": {"mismatch.friction.value": [0.5, 2.0]}}}
+    table = "mismatch.friction={field = \"pair_friction\", cols = [0, 1], mode = \"scale\"}"
+    study = load_study(data, [table])
+    assert study.base.mismatch["friction"].field == "pair_friction"
+    with pytest.raises(ConfigError, match=r"grid axis 'mismatch\.friction\.value' sets"):
+        load_study(data, ["mismatch.friction={field = \"pair_friction\", value = 3.0}"])
+    with pytest.raises(ConfigError, match=r"grid axis 'mismatch\.friction\.value' sets"):
+        load_study(data, ["mismatch.friction.value=3.0"])

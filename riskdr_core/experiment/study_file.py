@@ -203,6 +203,22 @@ def _split_overrides(overrides: list[str]) -> tuple[list[str], list[tuple[str, A
     return plain, grid
 
 
+def _table_keeps_axis(item: str, key: str, axis: str) -> bool:
+    """Whether ``--set key={...}`` sets a table above the axis without the axis's own field
+    (``--set 'mismatch.friction={field = "pair_friction"}'`` beside the axis
+    ``mismatch.friction.value``): nothing of it is lost, the axis fills that field in."""
+    if not axis.startswith(key + ".") or "=" not in item:
+        return False
+    node = parse_value(item.split("=", 1)[1].strip(), f"--set {key}")
+    for part in axis[len(key) + 1:].split("."):
+        if not isinstance(node, dict):
+            return False
+        if part not in node:
+            return True
+        node = node[part]
+    return False
+
+
 def _check_set_vs_axes(data: dict[str, Any], plain: list[str],
                        grid: list[tuple[str, Any]]) -> None:
     """Refuse a ``--set`` of a field that a grid axis sets in every cell (it would be lost)."""
@@ -214,7 +230,7 @@ def _check_set_vs_axes(data: dict[str, Any], plain: list[str],
     for item in plain:
         key = item.split("=", 1)[0].strip()
         for axis in axes + budget:
-            if overlaps(key, axis):
+            if overlaps(key, axis) and not _table_keeps_axis(item, key, axis):
                 inner = max(key, axis, key=len)
                 if axis not in axes:
                     raise ConfigError(
