@@ -28,13 +28,15 @@ LIVE = {"backend.name": "mujoco", "planner.samples": 4, "episode.domains": 2,
         "episode.seconds": 0.2, "risk.name": "cvar"}
 
 EVERY_GEOM = """<mujoco>
-  <asset><mesh name="tet" vertex="0 0 0  0.05 0 0  0 0.05 0  0 0 0.05"/></asset>
+  <asset><mesh name="tet" vertex="0 0 0  0.05 0 0  0 0.05 0  0 0 0.05"/>
+    <material name="teal" rgba="0 0.5 0.5 1"/></asset>
   <worldbody>
     <geom name="floor" type="plane" size="0 0 0.1" rgba="0.5 0.5 0.5 1"/>
     <body pos="0 0 0.1"><freejoint/>
       <geom name="sphere" type="sphere" size="0.02" rgba="1 0 0 1"/>
       <geom name="capsule" type="capsule" size="0.01 0.03" pos="0.1 0 0" rgba="0 1 0 1"/>
-      <geom name="ellipsoid" type="ellipsoid" size="0.03 0.02 0.01" pos="0.2 0 0"/>
+      <geom name="ellipsoid" type="ellipsoid" size="0.03 0.02 0.01" pos="0.2 0 0"
+                material="teal"/>
       <geom name="cylinder" type="cylinder" size="0.02 0.03" pos="0.3 0 0" euler="90 0 0"/>
       <geom name="box" type="box" size="0.01 0.02 0.03" pos="0.4 0 0" rgba="0 0 1 0.5"/>
       <geom name="mesh" type="mesh" mesh="tet" pos="0.5 0 0"/>
@@ -109,6 +111,8 @@ def test_every_geom_type_gets_its_primitive(server):
     box = nodes.handles[_gid(m, "box")]
     assert box.dimensions == pytest.approx((0.02, 0.04, 0.06)) and box.opacity == 0.5
     assert tuple(box.color) == (0, 0, 255)
+    # a material's colour where the geom keeps the default rgba (as MuJoCo draws it)
+    assert tuple(nodes.handles[_gid(m, "ellipsoid")].color) == (0, 128, 128)
     # posed from qpos by mj_kinematics: move the free body, the nodes follow
     q = m.qpos0.copy()
     q[:3] = (0.3, -0.2, 0.5)

@@ -78,6 +78,16 @@ def capsule_mesh(radius: float, half_length: float, around: int = 16, cap: int =
     return np.asarray(verts, np.float32), np.asarray(faces, np.uint32)
 
 
+def geom_rgba(m: Any, g: int) -> np.ndarray:
+    """Geom ``g``'s colour ``(4,)`` as MuJoCo draws it: its material's where it has one and
+    its own ``rgba`` is the default (0.5, 0.5, 0.5, 1), else its own."""
+    rgba = np.asarray(m.geom_rgba[g], np.float64)
+    mat = int(m.geom_matid[g])
+    if mat >= 0 and np.allclose(rgba, (0.5, 0.5, 0.5, 1.0)):
+        return np.asarray(m.mat_rgba[mat], np.float64)
+    return rgba
+
+
 class SceneModel:
     """The visible geoms of a ``mujoco.MjModel`` and their poses for a ``qpos``."""
 
@@ -89,13 +99,13 @@ class SceneModel:
         self.shapes: list[GeomShape] = []
         self.skipped: list[int] = []  # visible geoms of a type not drawn (hfield, sdf)
         for g in range(m.ngeom):
-            if m.geom_group[g] >= 3 or m.geom_rgba[g, 3] <= 0:
+            rgba = np.clip(geom_rgba(m, g), 0, 1)
+            if m.geom_group[g] >= 3 or rgba[3] <= 0:
                 continue
             kind = PRIMITIVES.get(int(m.geom_type[g]))
             if kind is None:
                 self.skipped.append(g)
                 continue
-            rgba = np.clip(np.asarray(m.geom_rgba[g], np.float64), 0, 1)
             verts = faces = None
             if kind == "mesh":
                 i = int(m.geom_dataid[g])
@@ -219,4 +229,4 @@ def camera_presets(task_camera: CameraPreset | dict[str, Any] | None, lo: np.nda
 
 
 __all__ = ["CAMERA_PRESETS", "PLANE_MARGIN", "PRIMITIVES", "GeomShape", "SceneModel",
-           "SceneNodes", "add_shape", "camera_presets", "capsule_mesh"]
+           "SceneNodes", "add_shape", "camera_presets", "capsule_mesh", "geom_rgba"]
