@@ -37,7 +37,9 @@ from cdp import (
 
 viser = pytest.importorskip("viser", reason="the 3D viewer needs viser (pip install viser)")
 
-pytestmark = needs_chromium
+# the shared episode's tests run in file order in one process: with pytest-xdist, keep them
+# on one worker (pytest -n 2 --dist loadgroup)
+pytestmark = [needs_chromium, pytest.mark.xdist_group("viewer3d_browser")]
 
 
 def reddish(img: np.ndarray) -> float:

@@ -79,11 +79,13 @@ def capsule_mesh(radius: float, half_length: float, around: int = 16, cap: int =
 
 
 def geom_rgba(m: Any, g: int) -> np.ndarray:
-    """Geom ``g``'s colour ``(4,)`` as MuJoCo draws it: its material's where it has one and
-    its own ``rgba`` is the default (0.5, 0.5, 0.5, 1), else its own."""
+    """Geom ``g``'s colour ``(4,)``: its material's where it has an untextured one and its
+    own ``rgba`` is the default (0.5, 0.5, 0.5, 1), as MuJoCo draws it; else its own (a
+    textured material, e.g. a checker floor, is not drawn: its default grey stands in)."""
     rgba = np.asarray(m.geom_rgba[g], np.float64)
     mat = int(m.geom_matid[g])
-    if mat >= 0 and np.allclose(rgba, (0.5, 0.5, 0.5, 1.0)):
+    textured = mat >= 0 and bool((np.asarray(m.mat_texid[mat]) >= 0).any())
+    if mat >= 0 and not textured and np.allclose(rgba, (0.5, 0.5, 0.5, 1.0)):
         return np.asarray(m.mat_rgba[mat], np.float64)
     return rgba
 
