@@ -144,7 +144,7 @@ class Tuner:
             flat, treedef = jax.tree_util.tree_flatten_with_path(params)
             where = {jax.tree_util.keystr(k): j for j, (k, _) in enumerate(flat)}
             leaves = [leaf for _, leaf in flat]
-            wall = datetime.now(UTC).isoformat(timespec="milliseconds")
+            wall = wall_clock()
             for path, value in todo.items():
                 j = where.get(self._tunables[path].leaf)
                 if j is None:
@@ -161,15 +161,8 @@ class Tuner:
 
     def _write(self, record: dict[str, Any] | None) -> None:
         """Append ``record`` to the log as one line (None: create the log, empty)."""
-        if self._log is None:
-            return
-        try:
-            with open(self._log, "w" if record is None else "a", encoding="utf-8") as f:
-                if record is not None:
-                    f.write(json.dumps(record) + "\n")
-                    f.flush()
-        except OSError as exc:
-            raise output_error(self._log, exc) from None
+        if self._log is not None:
+            append_line(self._log, record, create=record is None)
 
     @property
     def changes(self) -> list[dict[str, Any]]:
@@ -194,6 +187,23 @@ class Tuner:
         """``{"params_hook": self.apply, "on_compile": self.count_compile}``: the keywords of
         :func:`~riskdr_core.experiment.runner.run_episode` and ``simulate``."""
         return {"params_hook": self.apply, "on_compile": self.count_compile}
+
+
+def wall_clock() -> str:
+    """The UTC clock as a log records it (ISO 8601, milliseconds)."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def append_line(path: Path, record: dict[str, Any] | None, *, create: bool = False) -> None:
+    """Append ``record`` to the JSON-lines file ``path``, flushed (``create``: empty the
+    file first; a None ``record`` writes nothing). An OS error is one line naming the file."""
+    try:
+        with open(path, "w" if create else "a", encoding="utf-8") as f:
+            if record is not None:
+                f.write(json.dumps(record) + "\n")
+                f.flush()
+    except OSError as exc:
+        raise output_error(path, exc) from None
 
 
 def read_log(path: str | Path, tunables: Sequence[Tunable], num_replans: int, *,
@@ -269,5 +279,6 @@ def run_tuner(comps: ResolvedRun, *, replay: str | Path | None = None,
                  log=Path(out) / TUNING_FILE if out is not None else None)
 
 
-__all__ = ["MAX_LOG_BYTES", "TUNING_FILE", "StaticSize", "Tunable", "Tuner", "read_log",
-           "run_tuner", "static_sizes", "tunables"]  # the last two from tools.tunables
+# static_sizes and tunables come from tools.tunables
+__all__ = ["MAX_LOG_BYTES", "TUNING_FILE", "StaticSize", "Tunable", "Tuner", "append_line",
+           "read_log", "run_tuner", "static_sizes", "tunables", "wall_clock"]

@@ -27,7 +27,7 @@ import numpy as np
 
 from riskdr_core.errors import ConfigError
 from riskdr_core.tools.recording import Recording, read_traces, write_traces
-from riskdr_core.tools.tuning import TUNING_FILE
+from riskdr_core.tools.tuning import TUNING_FILE, append_line, wall_clock
 
 
 def sizes(cfg: Any) -> tuple[int, int, int]:
@@ -205,14 +205,14 @@ class LiveEpisode:
         (cfg, comps), old = self._pending, self.cfg
         rec = self.recording
         entry = {"kind": "restart", "replan": len(rec), "time": len(rec) *
-                 old.episode.replan_period, "wall": _now(),
+                 old.episode.replan_period, "wall": wall_clock(),
                  "sizes": {p: [a, b] for p, a, b in (
                      ("planner.samples", old.planner.samples, cfg.planner.samples),
                      ("episode.domains", old.episode.domains, cfg.episode.domains),
                      ("planner.horizon", old.planner.horizon, cfg.planner.horizon))},
                  "changes": self.tuner.changes}  # those of the episode left off
         if out is not None:
-            _append_line(out / RESTARTS_FILE, entry)
+            append_line(out / RESTARTS_FILE, entry)
         self._compiled += self.tuner.compiles
         self.cfg, self.comps, self._pending = cfg, comps, None
         self.replay = None  # its replans were the first episode's
@@ -260,22 +260,6 @@ RESTARTS_FILE = "restarts.jsonl"
 (``"restart"``), ``replan`` and ``time`` where the episode left off, ``wall`` (UTC),
 ``sizes`` (``{path: [old, new]}``) and the ``changes`` of the episode left off (as in
 ``tuning.jsonl``)."""
-
-
-def _now() -> str:
-    from datetime import UTC, datetime
-
-    return datetime.now(UTC).isoformat(timespec="milliseconds")
-
-
-def _append_line(path: Path, record: dict[str, Any]) -> None:
-    from riskdr_core.experiment.results import output_error
-
-    try:
-        with open(path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(record) + "\n")
-    except OSError as exc:
-        raise output_error(path, exc) from None
 
 
 def read_log_lines(path: Path) -> tuple[list[dict[str, Any]], int]:
