@@ -17,7 +17,7 @@
 #   r0             the paper preset's R = 0 cell alone (20 seeds)
 #   bench_pusht    warp fused vs unfused (MuJoCo Warp's kernels) and mjx on pusht, R 16/64
 #   per_step       the paper preset with planner.risk_mode = per_step at R in {0, 16, 64}
-#   s60            the paper preset with 60 seeds at R in {0, 16, 64}
+#   s60            the paper preset with 60 seeds at R in {0, 16, 64}, one cell per call
 #   spc            examples/spc_comparison_study.toml with paired CIs against PS (its
 #                  predictive-sampling cells are reused from the paper job's, if there)
 #   pivot          riskdr study --preset pivot
@@ -86,7 +86,9 @@ job_cmd() {
     paper) echo "$RISKDR study --preset paper --out $out --no-progress $set" ;;
     r0) echo "$RISKDR study --preset paper --out $out --no-progress $set --set 'study.grid={\"episode.domains\": [0], \"risk.name\": [\"mean\"]}' --set 'study.figure_domains=[0]'" ;;
     per_step) echo "$RISKDR study --preset paper --out $out --no-progress $set --set planner.risk_mode=per_step $r3" ;;
-    s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 $r3" ;;
+    # one cell per call: the three R = 64 cells of 60 seeds as one call took over 560 s on an
+    # H200 and a cell is committed only when its call ends (not a study's identity: resumes)
+    s60) echo "$RISKDR study --preset paper --out $out --no-progress $set --set study.seeds=60 --set study.cells_per_call=1 $r3" ;;
     spc) local reuse=""  # predictive sampling's cells are the paper job's
       [ -d "$RESULTS/paper/cells" ] && reuse="--reuse $RESULTS/paper"
       echo "$RISKDR study examples/spc_comparison_study.toml --out $out --no-progress $set $reuse --set 'study.reference={\"algorithm.name\": \"predictive_sampling\"}'" ;;

@@ -181,6 +181,30 @@ def test_risk_flags_come_from_the_risk_plugins_schemas():
         "risk", "cvar").model_fields["alpha"].description
 
 
+def test_plugin_flag_commands_carry_evaluated_annotations():
+    """A command wrapped with plugin flags has a ``__signature__`` whose annotations are
+    objects, with their typer Option/Argument: typer < 0.29 reads a given signature as is,
+    and with the strings of ``from __future__ import annotations`` it dropped every option's
+    name (``--set`` became ``--overrides``, the study file an option)."""
+    import inspect
+
+    import typer
+
+    from riskdr_core.cli import run, serve, study, view
+
+    wrapped = [study.register, run.register, view.register, serve.register]
+    app = typer.Typer()
+    for register in wrapped:
+        register(app)
+    commands = [i.callback for i in app.registered_commands if hasattr(i.callback, "__wrapped__")]
+    assert len(commands) == len(wrapped)
+    for command in commands:
+        for p in inspect.signature(command).parameters.values():
+            assert not isinstance(p.annotation, str), (command.__name__, p.name)
+    opts = {o for p in typer.main.get_command(app).commands["study"].params for o in p.opts}
+    assert {"--set", "--reuse", "--workers"} <= opts and "--overrides" not in opts
+
+
 def test_plugin_flags_are_read_from_source_without_importing_plugins():
     """The CLI's plugin flags come from the built-in plugins' config schemas, read from
     their source: the same flags, kinds and help as the imported models declare, and

@@ -188,7 +188,12 @@ def with_plugin_flags(groups: Sequence[str], *, before: str
     def wrap(command: Callable[..., Any]) -> Callable[..., Any]:
         flags = [f for g in groups for f in declared_flags(g)]
         sig = inspect.signature(command)
-        params = [p for p in sig.parameters.values() if p.name != "plugin_options"]
+        # Annotations as objects, not the strings of ``from __future__ import
+        # annotations``: a ``__signature__`` is read as given (typer < 0.29 takes a
+        # parameter's Option/Argument from the signature and would lose them all).
+        hints = typing.get_type_hints(command, include_extras=True)
+        params = [p.replace(annotation=hints.get(p.name, p.annotation))
+                  for p in sig.parameters.values() if p.name != "plugin_options"]
         extra = {f.param: Annotated[f.kind | None, typer.Option(f.flag, help=f.help)]
                  for f in flags}
         at = next(i for i, p in enumerate(params) if p.name == before)
@@ -203,7 +208,7 @@ def with_plugin_flags(groups: Sequence[str], *, before: str
                                                      if v is not None})
 
         run.__signature__ = sig.replace(parameters=params)  # type: ignore[attr-defined]
-        run.__annotations__ = {k: v for k, v in command.__annotations__.items()
+        run.__annotations__ = {k: v for k, v in hints.items()
                                if k != "plugin_options"} | extra
         return run
 
