@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from riskdr_core.tools.viewer_scene import geom_rgba
+
 _GEOM_PLANE, _GEOM_SPHERE, _GEOM_CAPSULE, _GEOM_ELLIPSOID, _GEOM_CYLINDER, _GEOM_BOX = (
     0, 2, 3, 4, 5, 6)
 
@@ -75,8 +77,11 @@ class Scene:
         self.model = mj_model
         self.data = mujoco.MjData(mj_model)
         m = mj_model
+        # the colours MuJoCo draws (a material's where the geom's own rgba is the default)
+        self.rgba = {g: [round(float(x), 3) for x in np.clip(geom_rgba(m, g), 0, 1)]
+                     for g in range(m.ngeom)}
         self.geoms = [g for g in range(m.ngeom)
-                      if m.geom_group[g] < 3 and m.geom_rgba[g, 3] > 0
+                      if m.geom_group[g] < 3 and self.rgba[g][3] > 0
                       and m.geom_type[g] != _GEOM_PLANE]
         self.local = {g: geom_local_points(int(m.geom_type[g]), np.asarray(m.geom_size[g]),
                                            float(m.geom_rbound[g])) for g in self.geoms}
@@ -87,7 +92,7 @@ class Scene:
             g = planes[0]
             self.floor = {"center": [float(x) for x in m.geom_pos[g, :2]],
                           "half": [float(m.geom_size[g, 0]), float(m.geom_size[g, 1])],
-                          "rgba": [float(x) for x in m.geom_rgba[g]]}
+                          "rgba": self.rgba[g]}
 
     def footprints(self, qpos: np.ndarray) -> list[dict[str, Any]]:
         """Per visible geom, lowest first: ``{"poly": [[x, y], ...], "rgba": [4]}``."""
@@ -103,7 +108,7 @@ class Scene:
             hull = convex_hull(world[:, :2])
             out.append((float(world[:, 2].max()),
                         {"poly": np.round(hull, 5).tolist(),
-                         "rgba": [round(float(x), 3) for x in self.model.geom_rgba[g]]}))
+                         "rgba": self.rgba[g]}))
         out.sort(key=lambda t: t[0])
         return [o for _, o in out]
 
