@@ -57,6 +57,32 @@ def tuned(comps, tmp_path_factory):
     return out, tuner, counts
 
 
+def test_a_plugin_whose_schema_fails_is_named_not_skipped_silently(comps, monkeypatch):
+    """An algorithm whose config's JSON schema raises leaves its params out of live tuning,
+    with one note naming it; the other plugins stay tunable."""
+    from riskdr_core import registry
+
+    real = registry.config_model
+
+    class Broken:
+        @staticmethod
+        def model_json_schema():
+            raise TypeError("cannot generate a schema for <class 'Custom'>\nsecond line")
+
+    def config_model(group, name):
+        return Broken if group == "spc" else real(group, name)
+
+    monkeypatch.setattr(registry, "config_model", config_model)
+    tuner = run_tuner(comps)
+    paths = {t.path for t in tuner.tunables()}
+    assert "risk.alpha" in paths and not any(p.startswith("spc.") for p in paths)
+    assert tuner.notes == ("spc plugin 'predictive_sampling': its params are not tunable "
+                           "(its config has no JSON schema: TypeError: cannot generate a "
+                           "schema for <class 'Custom'>)",)
+    monkeypatch.undo()
+    assert run_tuner(comps).notes == ()
+
+
 def test_tunables_come_from_the_plugins_configs(comps):
     tuner = run_tuner(comps)
     by_path = {t.path: t for t in tuner.tunables()}

@@ -121,23 +121,26 @@ def _number_schema(prop: Mapping[str, Any]) -> Mapping[str, Any] | None:
     return None
 
 
-def _config_fields(group: str, name: str) -> dict[str, Mapping[str, Any]]:
-    """The numeric fields of a plugin's config, from its JSON schema: name -> schema.
+def _config_fields(group: str, name: str) -> tuple[dict[str, Mapping[str, Any]], str | None]:
+    """The numeric fields of a plugin's config, from its JSON schema (name -> schema), and
+    why there are none where its schema cannot be read.
 
-    A plugin that cannot be found or whose config has no JSON schema declares nothing (its
-    leaves are left out; the run itself is not affected).
+    A plugin whose config has no JSON schema declares nothing: its leaves are left out,
+    the run itself is not affected, and the reason names the plugin.
     """
     try:
         schema = registry.config_model(group, name).model_json_schema()
-    except Exception:  # not a registered plugin, or a config without a JSON schema
-        return {}
+    except Exception as exc:  # a plugin's own code: any failure is its own
+        first = (str(exc).strip().splitlines() or [""])[0]
+        return {}, (f"{group} plugin {name!r}: its params are not tunable (its config "
+                    f"has no JSON schema: {type(exc).__name__}: {first})")
     props = schema.get("properties", {}) if isinstance(schema, Mapping) else {}
     out = {}
     for field, prop in props.items():
         num = _number_schema(prop) if isinstance(prop, Mapping) else None
         if num is not None:
             out[field] = num
-    return out
+    return out, None
 
 
 def _tunable(group: str, plugin: str, path: str, leaf_key: str, name: str, value: Any,
@@ -174,8 +177,8 @@ def _key_name(key: Any) -> str:
     return str(key)
 
 
-def tunables(cfg: RunConfig, params: PlannerParams, comps: ResolvedRun | None = None
-             ) -> list[Tunable]:
+def tunables(cfg: RunConfig, params: PlannerParams, comps: ResolvedRun | None = None,
+             *, notes: list[str] | None = None) -> list[Tunable]:
     """The traced params of a run that a user may change live, in params order.
 
     A leaf of ``params.risk[params.risk_index]`` (the active operator), ``params.spc`` or
@@ -193,12 +196,18 @@ def tunables(cfg: RunConfig, params: PlannerParams, comps: ResolvedRun | None = 
       params: the planner params the run starts from (``Planner.default_params()``).
       comps: the resolved run; with a risk bank of several operators it names the active
         one (else ``cfg.risk``).
+      notes: if given, gets one line per plugin whose params are left out because its
+        config's JSON schema cannot be read (naming the plugin and the error).
     """
     index = int(np.asarray(params.risk_index))
     refs = {"risk": cfg.risk.name, "spc": cfg.algorithm.name, "task": cfg.task.name}
     if comps is not None and len(comps.risks) > 1:
         refs["risk"] = comps.risks[index].name
-    fields = {group: _config_fields(_GROUPS[group], name) for group, name in refs.items()}
+    fields = {}
+    for group, name in refs.items():
+        fields[group], problem = _config_fields(_GROUPS[group], name)
+        if problem is not None and notes is not None:
+            notes.append(problem)
     out = []
     for keypath, value in jax.tree_util.tree_flatten_with_path(params)[0]:
         group = _key_name(keypath[0])

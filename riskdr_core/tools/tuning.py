@@ -68,11 +68,14 @@ class Tuner:
         line, flushed per line; created (emptied) at the first :meth:`apply`.
       static: the run's static sizes (:func:`static_sizes`), refused by :meth:`request`
         with a note that they recompile.
+      notes: lines for the user about what is not tunable and why (a plugin whose config
+        schema cannot be read; :func:`tunables`' ``notes``), kept as :attr:`notes`.
     """
 
     def __init__(self, tunables: Sequence[Tunable], *,
                  schedule: Sequence[Mapping[str, Any]] = (), log: str | Path | None = None,
-                 static: Sequence[StaticSize] = ()) -> None:
+                 static: Sequence[StaticSize] = (), notes: Sequence[str] = ()) -> None:
+        self.notes = tuple(notes)
         self._tunables = {t.path: t for t in tunables}
         self._values = {t.path: t.value for t in tunables}
         self.static = tuple(static)
@@ -271,11 +274,13 @@ def run_tuner(comps: ResolvedRun, *, replay: str | Path | None = None,
       ConfigError: a bad ``replay`` file (one line, :func:`read_log`).
     """
     cfg = comps.config
-    found = tunables(cfg, plugin_params(comps.risks, comps.spc, comps.task), comps)
+    notes: list[str] = []
+    found = tunables(cfg, plugin_params(comps.risks, comps.spc, comps.task), comps,
+                     notes=notes)
     static = static_sizes(cfg)
     schedule = (read_log(replay, found, comps.episode_spec.num_replans, static=static)
                 if replay is not None else ())
-    return Tuner(found, schedule=schedule, static=static,
+    return Tuner(found, schedule=schedule, static=static, notes=notes,
                  log=Path(out) / TUNING_FILE if out is not None else None)
 
 

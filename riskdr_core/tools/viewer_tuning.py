@@ -53,6 +53,9 @@ class TuningPanel:
                 g[t.path] = _control(gui, t)
                 g[t.path].on_update(lambda _, path=t.path: self._changed(path))
                 self.paths.append(t.path)
+            if self.live.tuner.notes:  # plugins left out, named with the reason
+                g["tuning notes"] = gui.add_markdown(
+                    "\n".join(f"- {n}" for n in self.live.tuner.notes))
 
     def _changed(self, path: str) -> None:
         if self._quiet:
