@@ -33,7 +33,7 @@ from riskdr_core.experiment.config import PLUGIN_GROUPS, PluginRef, RunConfig
 from riskdr_core.experiment.plugin_checks import check_draws, check_risk, check_update
 from riskdr_core.observers import Observer
 from riskdr_core.protocols import Backend, DomainSampler, RiskOperator, SPCAlgorithm, Task
-from riskdr_core.spc.mismatch import check_mismatch, mismatch_sampler
+from riskdr_core.spc.mismatch import mismatch_sampler
 from riskdr_core.spc.planner import PlannerSpec, control_limits
 
 
@@ -207,8 +207,14 @@ def resolve(cfg: RunConfig, *, risks: Sequence[RiskOperator | PluginRef] | None 
     if model is None:  # checked before: a new model of the same task
         model = _model(task, pspec.dt)
     R = espec.num_domains  # the plugins at the run's real sizes (a probe used tiny ones)
-    cache.check((_ref_key("samplers", sref), task_key, R), check_draws, sampler, sref.name,
-                model, R)
+    changes = None
+    if cfg.mismatch:  # each seed's true model, changed after it is drawn (spc.mismatch)
+        sampler = mismatch_sampler(sampler, cfg.mismatch)
+        changes = json.dumps(cfg.model_dump(mode="json")["mismatch"], sort_keys=True)
+    # the draws as an episode makes them, the mismatch's included: a mismatch naming a
+    # field, row or col the model lacks fails here in one line naming mismatch.<name>
+    cache.check((_ref_key("samplers", sref), task_key, R, changes), check_draws, sampler,
+                sref.name, model, R)
     cache.check((_ref_key("spc", cfg.algorithm), task_key, pspec.num_samples,
                  pspec.num_knots), check_spc, spc, pspec.num_samples, pspec.num_knots,
                 int(model.nu))
@@ -218,11 +224,6 @@ def resolve(cfg: RunConfig, *, risks: Sequence[RiskOperator | PluginRef] | None 
         name = ref.name if isinstance(ref, PluginRef) else op.name
         key = _ref_key("risk", ref) if isinstance(ref, PluginRef) else id(op)
         cache.check(("risk", key, pspec, R), check_risk, op, name, pspec, R)
-    if cfg.mismatch:  # each seed's true model, changed after it is drawn (spc.mismatch)
-        sampler = mismatch_sampler(sampler, cfg.mismatch)
-        changes = json.dumps(cfg.model_dump(mode="json")["mismatch"], sort_keys=True)
-        cache.check(("mismatch", _ref_key("samplers", sref), task_key, changes),
-                    check_mismatch, sampler, model)
     return ResolvedRun(config=cfg, task=task, sampler=sampler, sampler_ref=sref, spc=spc,
                        backend=backend, risks=bank, planner_spec=pspec, episode_spec=espec,
                        planner_model=model, observers=observers)

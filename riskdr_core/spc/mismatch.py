@@ -134,16 +134,4 @@ def mismatch_sampler(sampler: DomainSampler, mismatch: Mapping[str, Mismatch]
     return dataclasses.replace(sampler, sample_true=sample_true, describe=describe)
 
 
-def check_mismatch(sampler: DomainSampler, model: Any) -> None:
-    """Trace one true-model draw of ``sampler`` on ``model`` (shapes only), so that a
-    mismatch naming a field, row or col the model lacks fails before anything runs.
-
-    Raises:
-      ConfigError: one line naming ``mismatch.<name>`` and the key.
-    """
-    draw = sampler.sample_true or sampler.sample
-    jax.eval_shape(lambda k: draw(k, model, 1), jax.random.PRNGKey(0))
-
-
-__all__ = ["NAME_PATTERN", "Mismatch", "apply_mismatch", "check_mismatch",
-           "mismatch_sampler"]
+__all__ = ["NAME_PATTERN", "Mismatch", "apply_mismatch", "mismatch_sampler"]
