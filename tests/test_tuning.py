@@ -77,8 +77,8 @@ def test_a_plugin_whose_schema_fails_is_named_not_skipped_silently(comps, monkey
     paths = {t.path for t in tuner.tunables()}
     assert "risk.alpha" in paths and not any(p.startswith("spc.") for p in paths)
     assert tuner.notes == ("spc plugin 'predictive_sampling': its params are not tunable "
-                           "(its config has no JSON schema: TypeError: cannot generate a "
-                           "schema for <class 'Custom'>)",)
+                           "(reading its config's JSON schema failed: TypeError: cannot "
+                           "generate a schema for <class 'Custom'>)",)
     monkeypatch.undo()
     assert run_tuner(comps).notes == ()
 

@@ -132,8 +132,8 @@ def _config_fields(group: str, name: str) -> tuple[dict[str, Mapping[str, Any]],
         schema = registry.config_model(group, name).model_json_schema()
     except Exception as exc:  # a plugin's own code: any failure is its own
         first = (str(exc).strip().splitlines() or [""])[0]
-        return {}, (f"{group} plugin {name!r}: its params are not tunable (its config "
-                    f"has no JSON schema: {type(exc).__name__}: {first})")
+        return {}, (f"{group} plugin {name!r}: its params are not tunable (reading its "
+                    f"config's JSON schema failed: {type(exc).__name__}: {first})")
     props = schema.get("properties", {}) if isinstance(schema, Mapping) else {}
     out = {}
     for field, prop in props.items():
