@@ -370,6 +370,9 @@ def test_a_taken_port_and_a_third_stream_are_refused(server):
 
     with pytest.raises(ConfigError, match=f"cannot listen on 127.0.0.1:{server.port}"):
         PlanServer(server.run, port=server.port, planner=server.planner).start()
+    for port in (70000, -1):  # gRPC would listen on 70000 % 65536 without a word
+        with pytest.raises(ConfigError, match=f"--port {port}: a port is 0-65535"):
+            PlanServer(server.run, port=port, planner=server.planner).start()
     qpos, qvel = server.planner.initial_state
     clients = [rd.PlanClient(server.address, client_id=f"c{i}") for i in range(3)]
     writer = clients[0].stream()

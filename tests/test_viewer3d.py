@@ -18,10 +18,11 @@ import pytest
 
 viser = pytest.importorskip("viser", reason="the 3D viewer needs viser (riskdr[view])")
 
+from riskdr_core.errors import ConfigError  # noqa: E402
 from riskdr_core.tools import viewer_lines as lines  # noqa: E402
 from riskdr_core.tools.recording import Recording  # noqa: E402
 from riskdr_core.tools.traces import ReplanTraces  # noqa: E402
-from riskdr_core.tools.viewer3d import INSTALL_HINT, Viewer3D, viser_missing  # noqa: E402
+from riskdr_core.tools.viewer3d import INSTALL_HINT, Viewer3D, check_port, viser_missing  # noqa: E402
 from riskdr_core.tools.viewer_scene import SceneModel, SceneNodes  # noqa: E402
 
 LIVE = {"backend.name": "mujoco", "planner.samples": 4, "episode.domains": 2,
@@ -336,3 +337,8 @@ def test_busy_port_is_one_line(live_view, cli_main):
         code, _, err = cli_main(["view", "--replay", str(out), "--port", str(port),
                                  "--no-hold"])
     assert code == 2 and f"--port {port}: cannot listen" in err and "Traceback" not in err
+    for bad in ("99999", "-5"):  # out of range: one line, not bind()'s OverflowError
+        code, _, err = cli_main(["view", "--replay", str(out), "--port", bad, "--no-hold"])
+        assert code == 2 and "--port" in err and "Traceback" not in err, err
+    with pytest.raises(ConfigError, match="--port 70000: a port is 0-65535"):
+        check_port("127.0.0.1", 70000)

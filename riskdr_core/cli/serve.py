@@ -50,8 +50,8 @@ def serve(
     host: Annotated[str, typer.Option(help="Address to listen on (0.0.0.0: every "
                                            "interface; the service has no authentication).")
                     ] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="Port (0: any free port; the address line "
-                                           "names it).")] = 50051,
+    port: Annotated[int, typer.Option(
+        min=0, max=65535, help="Port (0: any free port; the address line names it).")] = 50051,
     rate: Annotated[float | None, typer.Option(
         help="Target replans per second (default: 1 / episode.replan_period).")] = None,
     deadline: Annotated[float, typer.Option(

@@ -50,7 +50,8 @@ def view(
     overrides: Set = None,
     replay: Annotated[Path | None, typer.Option(
         help="Replay a finished run directory instead of running an episode.")] = None,
-    port: Annotated[int, typer.Option(help="Port on 127.0.0.1 (0: any free port).")] = 8765,
+    port: Annotated[int, typer.Option(
+        min=0, max=65535, help="Port on 127.0.0.1 (0: any free port).")] = 8765,
     hold: Annotated[bool, typer.Option(
         help="Keep serving after the episode ends (or, with --replay, after it is "
              "served), until Ctrl-C.")] = True,

@@ -64,6 +64,8 @@ def viser_missing() -> str | None:
 
 def check_port(host: str, port: int) -> None:
     """Refuse a busy ``port`` (one line) before viser would silently take the next one."""
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"--port {port}: a port is 0-65535 (0 picks a free one)")
     if port == 0:
         return
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
