@@ -241,6 +241,22 @@ def test_plot_rewrites_a_damaged_optional_file(res, name):
         assert (out / name).read_text().startswith("cell,reference")
 
 
+def test_plot_removes_the_figures_of_cells_that_are_gone(res):
+    """Figures are drawn from finished cells only: with the cells' files gone, `riskdr
+    plot` removes the old figures instead of leaving them for the report to show."""
+    import shutil
+
+    out, _ = res
+    S.write_outputs(S.load_results(out))
+    figs = sorted(p.name for p in out.glob("fig2*.png"))
+    assert "fig2a_cost.png" in figs
+    (out / "keep.png").write_bytes(b"a user's own file")
+    shutil.rmtree(out / "cells")
+    r = CliRunner().invoke(app, ["plot", str(out)])
+    assert r.exit_code == 0 and "not finished" in r.output, r.output
+    assert not list(out.glob("fig2*")) and (out / "keep.png").exists()
+
+
 # ------------------------------------------------------------------- paths
 PATHS = [
     (["run", "--seconds", "0.1", "--no-video", "--out", LONG], "File name too long"),

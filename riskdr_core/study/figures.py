@@ -114,7 +114,22 @@ def default_figure_domains(values: list[int]) -> list[int]:
 
 def make_figures(results: StudyResults) -> list[Path]:
     """fig2a_cost, fig2b_<name>_error per declared error and cost_vs_<param> (PNG + PDF),
-    from results."""
+    from results' finished cells; the figures of :func:`figure_files` it does not draw
+    (none where no cell is finished) are removed from ``results.out_dir``."""
+    written = _draw(results)
+    # a figure this study draws no more (its cells are gone or unfinished) is removed, so
+    # that no page shows figures of cells that are not there
+    # (the errors are the cells' task's: with no cell left, any fig2b_<name>_error)
+    drawn = {p.name for p in written}
+    names = {*figure_files(results.axes, results.error_names),
+             *(p.name for ext in ("png", "pdf")
+               for p in results.out_dir.glob(f"fig2b_*_error.{ext}"))}
+    for name in sorted(names - drawn):
+        (results.out_dir / name).unlink(missing_ok=True)
+    return written
+
+
+def _draw(results: StudyResults) -> list[Path]:
     from riskdr_core.experiment import plots
     out = results.out_dir
     stats = {d["cell"]: d for d in summarize(results)}
