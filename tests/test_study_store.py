@@ -72,10 +72,13 @@ def test_a_study_that_grows_the_recorded_one_is_let_in(fake_physics, tmp_path): 
     assert json.loads((out / "study.json").read_text())["config"]["study"]["grid"] == {
         "risk.name": ["mean", "max", "min"]}
     assert len(res.trials) == 3 * 2
-    # shrinking it back would drop a cell from the tables: refused; so are other seeds
-    with pytest.raises(ConfigError, match="holds another study"):
+    # shrinking it back would drop a cell from the tables: refused; so are other seeds;
+    # the refusal says which
+    with pytest.raises(ConfigError, match=rf"holds another study \(this study lacks 1 of "
+                                          rf"its 3 cells: {ids[2]}; another config or grid\)"):
         S.run_study(FAKE, out, log=_quiet, figures=False)
-    with pytest.raises(ConfigError, match="holds another study"):
+    with pytest.raises(ConfigError, match=r"holds another study \(its seeds are 2 \(.*\), "
+                                          r"this study's 3 \("):
         S.run_study(dict(grown, study=dict(grown["study"], seeds=3)), out, log=_quiet)
 
 

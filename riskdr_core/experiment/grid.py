@@ -336,8 +336,10 @@ def _check_figure_domains(study: StudyConfig, cells: list[Cell]) -> None:
     have = sorted({c.config.episode.domains for c in cells})
     bad = [r for r in fd if r not in have]
     if bad:
+        keep = [r for r in fd if r in have] or have[:3]
         raise ConfigError(f"study.figure_domains: {bad} not among the study's R values "
-                          f"(episode.domains = {have})")
+                          f"(episode.domains = {have}); pick among them, e.g. "
+                          f"--set 'study.figure_domains={keep}'")
 
 
 # ------------------------------------------------------------------------------ the plan

@@ -142,10 +142,31 @@ def check_owner(out: Path, study: StudyConfig, *, force: bool = False,
         return False
     if force:
         return True
-    raise ConfigError(f"results directory {str(out)!r} holds another study (its study.json "
-                      "has another config, grid or seeds, and this one does not hold all its cells "
-                      "with the same seeds); use --force to replace it, or give a new --out "
-                      "directory")
+    raise ConfigError(f"results directory {str(out)!r} holds another study "
+                      f"({_difference(rec, cell_ids, study.seed_list())}); a study that keeps "
+                      "all its cells and seeds grows it; use --force to replace it (its cells "
+                      "are recomputed), or give a new --out directory")
+
+
+def _difference(rec: dict[str, Any], cell_ids: list[str] | None, seeds: list[int]) -> str:
+    """What keeps this study from growing the recorded one ``rec``, in a few words."""
+    def listed(xs: Sequence[Any]) -> str:
+        xs = list(xs)
+        return ", ".join(map(str, xs[:3])) + (f", ... ({len(xs)} in all)" if len(xs) > 3 else "")
+
+    try:
+        old = [str(c["id"]) for c in rec["cells"]]
+        old_seeds = [int(x) for x in rec["seeds"]]
+    except (KeyError, TypeError, ValueError):
+        return "its study.json has another config, grid or seeds"
+    if old_seeds != list(seeds):
+        return (f"its seeds are {len(old_seeds)} ({listed(old_seeds)}), this study's "
+                f"{len(seeds)} ({listed(seeds)})")
+    lost = [c for c in old if cell_ids is not None and c not in cell_ids]
+    if lost:
+        return (f"this study lacks {len(lost)} of its {len(old)} cells: {listed(lost)}; "
+                "another config or grid")
+    return "its study.json has another config, grid or seeds"
 
 
 def _holder(path: Path) -> str:
