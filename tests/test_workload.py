@@ -96,6 +96,26 @@ def test_output_over_the_bound_or_the_free_space_is_refused(tmp_path, monkeypatc
     workload.check(small, tmp_path, force=True)
 
 
+def test_an_unwritable_output_is_named_not_taken_for_a_full_disk(tmp_path, monkeypatch):
+    """No free space and no new file possible at ``out`` (a virtual filesystem, a read-only
+    mount): the line says so instead of asking for less output."""
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(workload, "free_space", lambda out: 0)
+    est = workload.Workload(seconds=1.0, bytes=1000, detail="x")
+    monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+    with pytest.raises(ConfigError, match=rf"cannot write at '{tmp_path / 'out'}': a new file "
+                                          rf"in '{tmp_path}' fails: Permission denied"):
+        workload.check(est, tmp_path / "out")
+    monkeypatch.undo()
+    monkeypatch.setattr(workload, "free_space", lambda out: 0)  # writable, only full
+    with pytest.raises(ConfigError, match="more than the free space at"):
+        workload.check(est, tmp_path / "out")
+
+
 def test_free_space_of_a_directory_not_made_yet(tmp_path):
     assert workload.free_space(tmp_path / "a" / "b") == workload.free_space(tmp_path) > 0
 

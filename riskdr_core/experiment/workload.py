@@ -222,6 +222,21 @@ def free_space(out: str | Path) -> int | None:
         return None
 
 
+def _unwritable(out: str | Path) -> str | None:
+    """Why nothing can be written at ``out`` (its nearest existing folder refuses a new
+    file: a read-only or virtual filesystem, no permission); None if it can be."""
+    import tempfile
+
+    p = Path(out).absolute()
+    while path_kind(p, "output directory") == "missing" and p != p.parent:
+        p = p.parent
+    try:
+        with tempfile.TemporaryFile(dir=p):
+            return None
+    except OSError as exc:
+        return f"a new file in {str(p)!r} fails: {exc.strerror or type(exc).__name__}"
+
+
 def check(est: Workload, out: str | Path, *, force: bool = False, what: str = "this run",
           hint: str = "--force", lower: str = "episode.seconds") -> None:
     """Raise :class:`ConfigError` (one line) when ``est`` takes longer than
@@ -238,6 +253,8 @@ def check(est: Workload, out: str | Path, *, force: bool = False, what: str = "t
     for bound, where in ((OUTPUT_BOUND, "the bound of"),
                          (free, f"the free space at {str(out)!r},")):
         if bound is not None and est.bytes > bound:
+            if bound is free and (why := _unwritable(out)) is not None:
+                raise ConfigError(f"cannot write at {str(out)!r}: {why}")  # not a full disk
             raise ConfigError(
                 f"{what} would write about {est.bytes / GiB:.1f} GiB ({est.detail}), more "
                 f"than {where} {bound / GiB:.1f} GiB; lower {lower}, or pass {hint} to run "
