@@ -201,7 +201,7 @@ def run(
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
                   transient=False) as bar:
-        job = bar.add_task("compiling + planning", total=None)
+        job = bar.add_task("compiling + planning", total=resolved.episode_spec.num_replans)
 
         def progress(i: int, n: int) -> None:
             bar.update(job, completed=i, total=n, description="planning")
