@@ -209,8 +209,9 @@ def test_static_grouping():
 
 
 # ------------------------------------------------------------------------------ synthetic
-def synthetic(tmp_path, grid, base=None, seeds=3, n=5):
-    """A results dir with fake cells: cost = cell index + seed / 10."""
+def synthetic(tmp_path, grid, base=None, seeds=3, n=5, same=False):
+    """A results dir with fake cells: cost = cell index + seed / 10 (``same``: seed / 10
+    in every cell)."""
     st = G.load_study(study_dict(grid, seeds=seeds, **(base or {})))
     cells = G.expand(st)
     out = tmp_path / "res"
@@ -222,7 +223,8 @@ def synthetic(tmp_path, grid, base=None, seeds=3, n=5):
 
     atomic_write_json(json_path, S.study_record(st, cells, S.group_cells(cells)))
     for i, c in enumerate(cells):
-        trials = [{"seed": s, "time_avg_cost": i + s / 10, "final_position_error": 0.01 * s,
+        trials = [{"seed": s, "time_avg_cost": (0 if same else i) + s / 10,
+                   "final_position_error": 0.01 * s,
                    "final_orientation_error": 0.1, "time_to_goal": 1.0 if s == 1 else math.nan,
                    "success": s == 1, "nonfinite_rollouts": 0, "planning_ms": 5.0,
                    "planning_ms_per_seed": 5.0 / seeds} for s in seeds_l]
@@ -250,6 +252,22 @@ def test_statistics_against_hand_values(tmp_path):
     m, se = study_stats.curve_mean_se(np.array([[1.0, 2.0], [3.0, np.nan]]))
     np.testing.assert_allclose(m, [2.0, 2.0])
     np.testing.assert_allclose(se, [math.sqrt(2) / math.sqrt(2), 0.0])
+
+
+def test_summary_notes_cells_that_all_equal_their_reference(tmp_path):
+    """Identical trials in every cell (episodes too short to reach the object): the paired
+    section says so, rather than leaving a newcomer to read "+0 [+0, +0]" as a bug."""
+    note = "Every cell's trials equal its reference's, seed by seed"
+    for sub in "abc":
+        (tmp_path / sub).mkdir()
+    out, _, _ = synthetic(tmp_path / "a", {"risk.name": ["mean", "max"]}, same=True)
+    assert note in S.summary_markdown(S.load_results(out))
+    out, _, _ = synthetic(tmp_path / "b", {"risk.name": ["mean", "max"]})
+    assert note not in S.summary_markdown(S.load_results(out))
+    # nominal-planner twins (R = 0) are equal by design: no note from them alone
+    out, _, _ = synthetic(tmp_path / "c", {"risk.name": ["mean", "max"]}, same=True,
+                          base={"episode": {"domains": 0}})
+    assert note not in S.summary_markdown(S.load_results(out))
 
 
 def test_outputs_and_figures_from_synthetic_results(tmp_path):

@@ -366,4 +366,22 @@ def paired_markdown(results: StudyResults, rows: list[dict[str, Any]] | None = N
     for row in table:
         row[:2] = [f"`{x}`" for x in row[:2]]
         lines.append("| " + " | ".join(row) + " |")
-    return lines
+    return lines + _all_equal_note(results, rows)
+
+
+def _all_equal_note(results: StudyResults, rows: list[dict[str, Any]]) -> list[str]:
+    """A note where every paired cell (not a nominal-planner twin, ``R = 0``) has exactly
+    its reference's trials: nothing in the grid changed what the planner did."""
+    def costs(cell_id: str) -> dict[int, Any]:
+        return {t["seed"]: t.get("time_avg_cost") for t in results.cell_trials(cell_id)}
+
+    by_id = {c.id: c for c in results.cells}
+    planned = [r for r in rows
+               if by_id[r["cell"]].config.episode.domains > 0
+               or by_id[r["reference"]].config.episode.domains > 0]
+    if not planned or any(costs(r["cell"]) != costs(r["reference"]) for r in planned):
+        return []
+    return ["", "Every cell's trials equal its reference's, seed by seed: the planners "
+            "chose the same controls in every cell. Short episodes (`episode.seconds`) in "
+            "which the robot never reaches the object cost the same in every domain, so no "
+            "operator can tell them apart; run longer episodes before reading differences."]
