@@ -284,6 +284,8 @@ BAD = [  # (config change, text the one-line error must hold)
     ({"cost": [GOAL, {"kind": "effort", "error": "effort"}]}, ["effort' cannot be an error"]),
     ({"cost": [GOAL, {"kind": "effort", "terminal": True}]}, ["terminal cost does not have"]),
     ({"cost": [{**GOAL, "weight": -1.0}]}, ["cost.0.weight=-1.0", "greater than or equal"]),
+    ({"cost": [{**GOAL, "wieght": 1.0}]}, ["cost.0.wieght: unknown key (did you mean "
+                                           "'weight'? allowed: kind, name, site"]),
     ({"cost": [{**GOAL, "error": {"name": "a-b", "goal": 0.1}}]},
      ["cost.0.error.name", "not a Python identifier"]),
     ({"cost": [GOAL, {**GOAL, "site": "tip"}]}, ["two terms declare the error 'height'"]),
