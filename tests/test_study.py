@@ -113,9 +113,15 @@ def test_study_table_errors(study, needle):
 def test_unknown_top_level_key_and_figure_domains():
     with pytest.raises(ConfigError, match="planer: unknown key"):
         G.load_study({"planer": {}, "study": {}})
-    with pytest.raises(ConfigError, match=r"figure_domains: \[8\]"):
+    with pytest.raises(ConfigError, match=r"figure_domains: \[8\] not among the study's R "
+                                          r"values \(episode.domains = \[0, 4\]\); pick "
+                                          r"among them, e.g. --set 'study.figure_domains="
+                                          r"\[0, 4\]'"):
         G.expand(G.load_study({"study": {"grid": {"episode.domains": [0, 4]},
                                          "figure_domains": [8]}}))
+    with pytest.raises(ConfigError, match=r"e.g. --set 'study.figure_domains=\[4\]'"):
+        G.expand(G.load_study({"study": {"grid": {"episode.domains": [0, 4]},
+                                         "figure_domains": [4, 16]}}))
 
 
 def test_plugin_name_axis_drops_other_plugins_options():

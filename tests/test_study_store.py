@@ -80,6 +80,9 @@ def test_a_study_that_grows_the_recorded_one_is_let_in(fake_physics, tmp_path): 
     with pytest.raises(ConfigError, match=r"holds another study \(its seeds are 2 \(.*\), "
                                           r"this study's 3 \("):
         S.run_study(dict(grown, study=dict(grown["study"], seeds=3)), out, log=_quiet)
+    with pytest.raises(ConfigError, match=r"its seeds differ from this study's from position "
+                                          r"1 on: 1 against 5\)"):
+        S.run_study(dict(grown, study=dict(grown["study"], seeds=[5, 2])), out, log=_quiet)
 
 
 def test_a_second_process_is_refused_naming_the_holder(tmp_path, capsys, cli_main):

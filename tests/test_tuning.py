@@ -76,7 +76,7 @@ def test_a_plugin_whose_schema_fails_is_named_not_skipped_silently(comps, monkey
     tuner = run_tuner(comps)
     paths = {t.path for t in tuner.tunables()}
     assert "risk.alpha" in paths and not any(p.startswith("spc.") for p in paths)
-    assert tuner.notes == ("spc plugin 'predictive_sampling': its params are not tunable "
+    assert tuner.notes == ("riskdr.spc plugin 'predictive_sampling': its params are not tunable "
                            "(reading its config's JSON schema failed: TypeError: cannot "
                            "generate a schema for <class 'Custom'>)",)
     monkeypatch.undo()

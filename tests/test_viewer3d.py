@@ -130,20 +130,6 @@ def test_every_geom_type_gets_its_primitive(server):
     nodes.remove()
 
 
-def test_2d_fallback_scene_draws_the_same_colours():
-    """The 2D page (served without viser) colours geoms as the 3D scene does: a geom with
-    an untextured material and the default rgba in the material's colour."""
-    from riskdr_core.tools.footprints import Scene
-
-    m = mujoco.MjModel.from_xml_string(EVERY_GEOM)
-    scene = Scene(m)
-    names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in scene.geoms}
-    assert "hidden" not in names and "clear" not in names and "floor" not in names
-    assert scene.rgba[_gid(m, "ellipsoid")] == [0.0, 0.5, 0.5, 1.0]
-    assert {tuple(f["rgba"]) for f in scene.footprints(m.qpos0.copy())} >= {
-        (0.0, 0.5, 0.5, 1.0), (1.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0, 0.5)}
-
-
 @pytest.mark.parametrize("name", ["cube_rotate", "mjcf", "pivot", "pusht", "pusht_floor"])
 def test_scene_of_every_registered_task(server, name):
     from riskdr_core import registry

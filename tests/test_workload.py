@@ -3,6 +3,7 @@ counts, its calibration against measured runs, the refusals and their force flag
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -107,8 +108,9 @@ def test_an_unwritable_output_is_named_not_taken_for_a_full_disk(tmp_path, monke
     monkeypatch.setattr(workload, "free_space", lambda out: 0)
     est = workload.Workload(seconds=1.0, bytes=1000, detail="x")
     monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
-    with pytest.raises(ConfigError, match=rf"cannot write at '{tmp_path / 'out'}': a new file "
-                                          rf"in '{tmp_path}' fails: Permission denied"):
+    with pytest.raises(ConfigError, match=re.escape(f"cannot write at '{tmp_path / 'out'}': "
+                                                    f"a new file in '{tmp_path}' fails: "
+                                                    "Permission denied")):
         workload.check(est, tmp_path / "out")
     monkeypatch.undo()
     monkeypatch.setattr(workload, "free_space", lambda out: 0)  # writable, only full

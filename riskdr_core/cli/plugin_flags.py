@@ -191,7 +191,10 @@ def with_plugin_flags(groups: Sequence[str], *, before: str
         # Annotations as objects, not the strings of ``from __future__ import
         # annotations``: a ``__signature__`` is read as given (typer < 0.29 takes a
         # parameter's Option/Argument from the signature and would lose them all).
-        hints = typing.get_type_hints(command, include_extras=True)
+        try:
+            hints = typing.get_type_hints(command, include_extras=True)
+        except NameError:  # a name only imported for type checkers: as written
+            hints = dict(command.__annotations__)
         params = [p.replace(annotation=hints.get(p.name, p.annotation))
                   for p in sig.parameters.values() if p.name != "plugin_options"]
         extra = {f.param: Annotated[f.kind | None, typer.Option(f.flag, help=f.help)]

@@ -160,8 +160,12 @@ def _difference(rec: dict[str, Any], cell_ids: list[str] | None, seeds: list[int
     except (KeyError, TypeError, ValueError):
         return "its study.json has another config, grid or seeds"
     if old_seeds != list(seeds):
-        return (f"its seeds are {len(old_seeds)} ({listed(old_seeds)}), this study's "
-                f"{len(seeds)} ({listed(seeds)})")
+        if len(old_seeds) != len(seeds):
+            return (f"its seeds are {len(old_seeds)} ({listed(old_seeds)}), this study's "
+                    f"{len(seeds)} ({listed(seeds)})")
+        i = next(i for i, (a, b) in enumerate(zip(old_seeds, seeds, strict=True)) if a != b)
+        return (f"its seeds differ from this study's from position {i + 1} on: "
+                f"{old_seeds[i]} against {seeds[i]}")
     lost = [c for c in old if cell_ids is not None and c not in cell_ids]
     if lost:
         return (f"this study lacks {len(lost)} of its {len(old)} cells: {listed(lost)}; "

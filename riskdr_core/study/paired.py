@@ -369,11 +369,16 @@ def paired_markdown(results: StudyResults, rows: list[dict[str, Any]] | None = N
     return lines + _all_equal_note(results, rows)
 
 
+def _nan(x: Any) -> bool:
+    return isinstance(x, float) and math.isnan(x)
+
+
 def _all_equal_note(results: StudyResults, rows: list[dict[str, Any]]) -> list[str]:
     """A note where every paired cell (not a nominal-planner twin, ``R = 0``) has exactly
     its reference's trials: nothing in the grid changed what the planner did."""
-    def costs(cell_id: str) -> dict[int, Any]:
-        return {t["seed"]: t.get("time_avg_cost") for t in results.cell_trials(cell_id)}
+    def costs(cell_id: str) -> dict[int, Any]:  # NaN (a diverged trial) equals NaN here
+        return {t["seed"]: "nan" if _nan(t.get("time_avg_cost")) else t.get("time_avg_cost")
+                for t in results.cell_trials(cell_id)}
 
     by_id = {c.id: c for c in results.cells}
     planned = [r for r in rows
@@ -382,6 +387,6 @@ def _all_equal_note(results: StudyResults, rows: list[dict[str, Any]]) -> list[s
     if not planned or any(costs(r["cell"]) != costs(r["reference"]) for r in planned):
         return []
     return ["", "Every cell's trials equal its reference's, seed by seed: the planners "
-            "chose the same controls in every cell. Short episodes (`episode.seconds`) in "
-            "which the robot never reaches the object cost the same in every domain, so no "
-            "operator can tell them apart; run longer episodes before reading differences."]
+            "chose the same controls in every cell. Episodes too short for the robot to "
+            "reach the object (`episode.seconds`), for example, cost the same in every "
+            "domain, so no operator can tell them apart."]

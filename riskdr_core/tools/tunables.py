@@ -129,11 +129,15 @@ def _config_fields(group: str, name: str) -> tuple[dict[str, Mapping[str, Any]],
     the run itself is not affected, and the reason names the plugin.
     """
     try:
-        schema = registry.config_model(group, name).model_json_schema()
+        model = registry.config_model(group, name)
+    except Exception:  # not a registered plugin (an operator object passed in): no fields
+        return {}, None
+    try:
+        schema = model.model_json_schema()
     except Exception as exc:  # a plugin's own code: any failure is its own
         first = (str(exc).strip().splitlines() or [""])[0]
-        return {}, (f"{group} plugin {name!r}: its params are not tunable (reading its "
-                    f"config's JSON schema failed: {type(exc).__name__}: {first})")
+        return {}, (f"{registry.plugin_label(group, name)}: its params are not tunable (reading "
+                    f"its config's JSON schema failed: {type(exc).__name__}: {first})")
     props = schema.get("properties", {}) if isinstance(schema, Mapping) else {}
     out = {}
     for field, prop in props.items():

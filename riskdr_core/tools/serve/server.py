@@ -250,6 +250,10 @@ class PlanServer:
         return f"{self.host}:{self.port}"
 
     def start(self) -> PlanServer:
+        if not 0 <= int(self.port) <= 65535:  # gRPC would take it modulo 65536
+            from riskdr_core.errors import ConfigError
+
+            raise ConfigError(f"--port {self.port}: a port is 0-65535 (0 picks a free one)")
         planner = self.planner = self.planner or ServedPlanner(self.run)
         self.board = PlanBoard(planner.nq, planner.nv, self.limits, log=self.log)
         service = self.service = PlannerService(self.board,
@@ -258,10 +262,6 @@ class PlanServer:
                                                         thread_name_prefix="riskdr-rpc"),
                              maximum_concurrent_rpcs=4 * self.workers, options=SERVER_OPTIONS)
         server.add_generic_rpc_handlers((service.handler(),))
-        if not 0 <= int(self.port) <= 65535:  # gRPC would take it modulo 65536
-            from riskdr_core.errors import ConfigError
-
-            raise ConfigError(f"--port {self.port}: a port is 0-65535 (0 picks a free one)")
         try:
             bound = server.add_insecure_port(f"{self.host}:{self.port}")
         except RuntimeError as exc:
