@@ -189,8 +189,9 @@ def _fields_at(model: type | None, loc: tuple[Any, ...]) -> list[str] | None:
     """The field names of the pydantic model that holds ``loc``'s last key (None if the path
     leaves the typed models, e.g. into a plugin's free-form ``config`` table)."""
     for part in loc[:-1]:
-        if isinstance(part, int):  # an item of a list or tuple of models: its element type
+        if typing.get_origin(model) in (list, tuple, dict):  # an item (by index or name)
             items = [a for a in typing.get_args(model) if a is not Ellipsis]
+            items = items[1:] if typing.get_origin(model) is dict else items
             model = items[0] if len(set(items)) == 1 else None
             continue
         if not (isinstance(model, type) and issubclass(model, BaseModel)):

@@ -286,6 +286,9 @@ BAD = [  # (config change, text the one-line error must hold)
     ({"cost": [{**GOAL, "weight": -1.0}]}, ["cost.0.weight=-1.0", "greater than or equal"]),
     ({"cost": [{**GOAL, "wieght": 1.0}]}, ["cost.0.wieght: unknown key (did you mean "
                                            "'weight'? allowed: kind, name, site"]),
+    ({"cost": {"reach": {**GOAL, "wieght": 1.0}}}, ["cost.reach.wieght: unknown key (did you "
+                                                    "mean 'weight'? allowed: kind, name"]),
+    ({"cost": {"reach": {**GOAL, "kind": "positon"}}}, ["cost.reach.kind='positon'"]),
     ({"cost": [{**GOAL, "error": {"name": "a-b", "goal": 0.1}}]},
      ["cost.0.error.name", "not a Python identifier"]),
     ({"cost": [GOAL, {**GOAL, "site": "tip"}]}, ["two terms declare the error 'height'"]),

@@ -28,7 +28,14 @@ from __future__ import annotations
 import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from riskdr_core import PluginConfig, path_field
 
@@ -276,22 +283,31 @@ class MjcfConfig(PluginConfig):
     trace: tuple[str, ...] = Field((), description="bodies or sites riskdr view draws "
                                                    "(default: every body)")
 
-    @field_validator("cost", mode="before")
+    @field_validator("cost", mode="wrap")
     @classmethod
-    def _named_table(cls, v: Any) -> Any:
-        """A table of named terms becomes the list, each with its name."""
-        if isinstance(v, dict):
-            out = []
-            for name, term in v.items():
-                if not isinstance(term, dict):
-                    raise ValueError(f"cost.{name} must be a table of the term's keys, got "
-                                     f"{term!r}")
-                if "name" in term and term["name"] != name:
-                    raise ValueError(f"cost.{name} has name {term['name']!r}: the table's key "
-                                     "is its name")
-                out.append({**term, "name": name})
-            return out
-        return v
+    def _named_table(cls, v: Any, handler: Any) -> Any:
+        """A table of named terms becomes the list, each with its name; its errors keep
+        the terms' names (``cost.reach.weight``, not ``cost.0.weight``)."""
+        if not isinstance(v, dict):
+            return handler(v)
+        out = []
+        for name, term in v.items():
+            if not isinstance(term, dict):
+                raise ValueError(f"cost.{name} must be a table of the term's keys, got "
+                                 f"{term!r}")
+            if "name" in term and term["name"] != name:
+                raise ValueError(f"cost.{name} has name {term['name']!r}: the table's key "
+                                 "is its name")
+            out.append({**term, "name": name})
+        try:
+            return handler(out)
+        except ValidationError as exc:
+            names = list(v)
+            raise ValidationError.from_exception_data(exc.title, [
+                {"type": e["type"], "input": e["input"], "ctx": e.get("ctx") or {},
+                 "loc": tuple(names[p] if i == 0 and isinstance(p, int) else p
+                              for i, p in enumerate(e["loc"]))}
+                for e in exc.errors()]) from None
 
     @field_validator("cost")
     @classmethod
