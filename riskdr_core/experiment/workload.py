@@ -211,13 +211,18 @@ def study_workload(plan: Any) -> Workload:
                                    f"{len(groups)} compile group(s)")
 
 
-def free_space(out: str | Path) -> int | None:
-    """Free bytes of the filesystem ``out`` is (or would be) on; None if unknown."""
+def _nearest_existing(out: str | Path) -> Path:
+    """``out`` if it exists, else its nearest existing parent (where it would be made)."""
     p = Path(out).absolute()
     while path_kind(p, "output directory") == "missing" and p != p.parent:
         p = p.parent
+    return p
+
+
+def free_space(out: str | Path) -> int | None:
+    """Free bytes of the filesystem ``out`` is (or would be) on; None if unknown."""
     try:
-        return shutil.disk_usage(p).free
+        return shutil.disk_usage(_nearest_existing(out)).free
     except OSError:
         return None
 
@@ -227,9 +232,7 @@ def _unwritable(out: str | Path) -> str | None:
     file: a read-only or virtual filesystem, no permission); None if it can be."""
     import tempfile
 
-    p = Path(out).absolute()
-    while path_kind(p, "output directory") == "missing" and p != p.parent:
-        p = p.parent
+    p = _nearest_existing(out)
     try:
         with tempfile.TemporaryFile(dir=p):
             return None

@@ -94,14 +94,21 @@ def _recorded_identity(rec: dict[str, Any]) -> str | None:
         return None
 
 
+def _cells_and_seeds(rec: dict[str, Any]) -> tuple[list[str], list[int]] | None:
+    """A ``study.json`` record's cell ids and seeds (None where it lacks them)."""
+    try:
+        return [str(c["id"]) for c in rec["cells"]], [int(s) for s in rec["seeds"]]
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def grown_from(rec: dict[str, Any], cell_ids: list[str], seeds: list[int]) -> list[str] | None:
     """The cell ids a ``study.json`` record ``rec`` holds, when a study of ``cell_ids`` and
     ``seeds`` grows it (the same seeds, every recorded cell among ``cell_ids``); else None."""
-    try:
-        old = [str(c["id"]) for c in rec["cells"]]
-        old_seeds = [int(s) for s in rec["seeds"]]
-    except (KeyError, TypeError, ValueError):
+    recorded = _cells_and_seeds(rec)
+    if recorded is None:
         return None
+    old, old_seeds = recorded
     if old_seeds != list(seeds) or not set(old) <= set(cell_ids):
         return None
     return old
@@ -154,11 +161,10 @@ def _difference(rec: dict[str, Any], cell_ids: list[str] | None, seeds: list[int
         xs = list(xs)
         return ", ".join(map(str, xs[:3])) + (f", ... ({len(xs)} in all)" if len(xs) > 3 else "")
 
-    try:
-        old = [str(c["id"]) for c in rec["cells"]]
-        old_seeds = [int(x) for x in rec["seeds"]]
-    except (KeyError, TypeError, ValueError):
+    recorded = _cells_and_seeds(rec)
+    if recorded is None:
         return "its study.json has another config, grid or seeds"
+    old, old_seeds = recorded
     if old_seeds != list(seeds):
         if len(old_seeds) != len(seeds):
             return (f"its seeds are {len(old_seeds)} ({listed(old_seeds)}), this study's "
