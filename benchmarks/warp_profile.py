@@ -40,7 +40,8 @@ runs MuJoCo Warp's own constraint solver (``fused_solver = false``); ``--no-fuse
 MuJoCo Warp's own integration after the solver (``fused_tail = false``);
 ``--no-fused-velocity`` MuJoCo Warp's own velocity, actuation and smooth-acceleration
 stages (``fused_velocity = false``); ``--no-fused-position`` MuJoCo Warp's own position
-stage (``fused_position = false``). Comparing ``graph_ms`` with and without
+stage (``fused_position = false``); ``--no-fused-contact`` MuJoCo Warp's own three
+contact-row kernels (``fused_contact = false``). Comparing ``graph_ms`` with and without
 ``--no-fused-tail --no-fused-velocity --no-fused-position`` on one warm GPU measures what
 the fused stages save.
 
@@ -280,14 +281,21 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
 
     counts = {"launch": 0, "memset": 0, "copy": 0}
     by_module: collections.Counter[str] = collections.Counter()
-    launch, zero, copy = wp.launch, wp.array.zero_, wp.copy
+    launch, tiled, zero, copy = wp.launch, wp.launch_tiled, wp.array.zero_, wp.copy
 
-    def counted_launch(kernel: object, *args: object, **kwargs: object) -> object:
+    def count(kernel: object, args: tuple, kwargs: dict) -> None:
         dim = kwargs.get("dim", args[0] if args else 0)
         if int(np.prod(dim)) > 0:
             counts["launch"] += 1
             by_module[getattr(getattr(kernel, "func", None), "__module__", "?")] += 1
+
+    def counted_launch(kernel: object, *args: object, **kwargs: object) -> object:
+        count(kernel, args, kwargs)
         return launch(kernel, *args, **kwargs)
+
+    def counted_tiled(kernel: object, *args: object, **kwargs: object) -> object:
+        count(kernel, args, kwargs)  # wp.launch_tiled does not go through wp.launch
+        return tiled(kernel, *args, **kwargs)
 
     def counted_zero(array: object) -> object:
         counts["memset"] += 1
@@ -297,36 +305,43 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
         counts["copy"] += 1
         return copy(*args, **kwargs)
 
-    wp.launch, wp.array.zero_, wp.copy = counted_launch, counted_zero, counted_copy
+    wp.launch, wp.launch_tiled = counted_launch, counted_tiled
+    wp.array.zero_, wp.copy = counted_zero, counted_copy
     try:
         with wp.ScopedDevice(device), _LaunchFilter(engine.pruned, g.zeroed, g.solve,
-                                                    g.tail, g.velocity, g.position):
+                                                    g.tail, g.velocity, g.position,
+                                                    g.contact):
             mjw.step(g.model, g.data)
     finally:
-        wp.launch, wp.array.zero_, wp.copy = launch, zero, copy
+        wp.launch, wp.launch_tiled, wp.array.zero_, wp.copy = launch, tiled, zero, copy
     return counts, {k.removeprefix("mujoco_warp._src."): v
                     for k, v in by_module.most_common()}
 
 
 def _count_launches(engine: object, b: object, W: int, H: int, device: object) -> None:
     """One JSON row per engine setting: real launches, memsets and copies per step."""
-    settings = [("mujoco_warp", False, False, False, False, False),
-                ("prune", True, False, False, False, False),
-                ("prune+fused_solver", True, True, False, False, False),
-                ("prune+fused_solver+fused_tail", True, True, True, False, False),
+    settings = [("mujoco_warp", False, False, False, False, False, False),
+                ("prune", True, False, False, False, False, False),
+                ("prune+fused_solver", True, True, False, False, False, False),
+                ("prune+fused_solver+fused_tail", True, True, True, False, False, False),
                 ("prune+fused_solver+fused_tail+fused_velocity", True, True, True, True,
-                 False),
-                ("all fused", True, True, True, True, True)]
+                 False, False),
+                ("+fused_position", True, True, True, True, True, False),
+                ("all fused (+fused_contact)", True, True, True, True, True, True)]
     pruned = engine.pruned
-    for name, prune, solver, tail, velocity, position in settings:
+    for name, prune, solver, tail, velocity, position, contact in settings:
         s = _fresh(engine, b, W, H, device)
         g = s.groups[0]
         if ((solver and g.solve is None) or (tail and g.tail is None)
-                or (velocity and g.velocity is None) or (position and g.position is None)):
+                or (velocity and g.velocity is None) or (position and g.position is None)
+                or (contact and g.contact is None)):
             print(json.dumps({"setting": name, "skipped": engine.fused_solver_reason
                               or engine.fused_tail_reason or engine.fused_velocity_reason
-                              or engine.fused_position_reason}), flush=True)
+                              or engine.fused_position_reason
+                              or engine.fused_contact_reason}), flush=True)
             continue
+        if not contact:
+            g.contact = None
         if not prune:
             engine.pruned, g.zeroed = frozenset(), frozenset()
         if not solver:
@@ -390,6 +405,8 @@ def main() -> None:
                     help="backend config fused_velocity = false (MuJoCo Warp's own stages)")
     ap.add_argument("--no-fused-position", action="store_true",
                     help="backend config fused_position = false (MuJoCo Warp's own stage)")
+    ap.add_argument("--no-fused-contact", action="store_true",
+                    help="backend config fused_contact = false (MuJoCo Warp's own contact rows)")
     ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
     ap.add_argument("--compare-solvers", action="store_true",
                     help="the rollout's states with the fused solver against MuJoCo Warp's")
@@ -408,6 +425,7 @@ def main() -> None:
     w = bench.workload("warp", K, args.domains, args.horizon, 6,
                         {"opt": opt, "streams": args.streams, "prune": not args.no_prune,
                          "fused_solver": not args.no_fused_solver,
+                         "fused_contact": not args.no_fused_contact,
                          "fused_tail": not args.no_fused_tail,
                          "fused_velocity": not args.no_fused_velocity,
                          "fused_position": not args.no_fused_position}, 1, task=args.task)
@@ -457,6 +475,7 @@ def main() -> None:
                               "streams": len(b.groups), "graph": bool(b.graph),
                               "prune": not args.no_prune,
                               "fused_solver": engine.fused_solver_reason is None,
+                              "fused_contact": engine.fused_contact_reason is None,
                               "fused_tail": engine.fused_tail_reason is None,
                               "fused_velocity": engine.fused_velocity_reason is None,
                               "fused_position": engine.fused_position_reason is None,

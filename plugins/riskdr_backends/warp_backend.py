@@ -74,6 +74,14 @@ class WarpConfig(PluginConfig):
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
         "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
         "reason is printed once)"))
+    fused_contact: bool = Field(True, description=(
+        "write each step's contact constraint rows (row reservation, dense Jacobian, "
+        "J·qvel, regularization and reference acceleration) with one riskdr kernel, one "
+        "thread per contact, instead of MuJoCo Warp's three launches (its tiled Jacobian "
+        "kernel walks each world's rows in sequence); the same rows to float32 rounding; "
+        "where the model allows it: pyramidal cones, dense Jacobian, no flex, adhesion, "
+        "surface velocity, discrete integrator or deterministic order; otherwise MuJoCo "
+        "Warp's own (the reason is printed once)"))
     fused_tail: bool | Literal["auto"] = Field("auto", description=(
         "integrate with riskdr's fused integration tail (one kernel launch per step "
         "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "
@@ -217,6 +225,7 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                streams=config.streams,
                                prune=config.prune,
                                fused_solver=config.fused_solver,
+                               fused_contact=config.fused_contact,
                                fused_tail=config.fused_tail,
                                fused_velocity=config.fused_velocity,
                                fused_position=config.fused_position)  # the engine checks opt
@@ -260,7 +269,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
         """Each fused part: True where it runs, else why not (set once a rollout ran or
         was warmed)."""
         return {part: getattr(engine, part + "_reason") or True
-                for part in ("fused_solver", "fused_position", "fused_velocity", "fused_tail")}
+                for part in ("fused_solver", "fused_contact", "fused_position",
+                             "fused_velocity", "fused_tail")}
 
     return Rollout(model=model, prepare=prepare, run=run, jittable=True, physics=physics,
                    describe=describe, handle=engine)

@@ -57,14 +57,15 @@ wp.config.quiet = True
 TESTED_MUJOCO_WARP: tuple[str, ...] = ("4.0.0",)
 
 try:  # MuJoCo Warp internals: a future layout must not break the plain path
+    from mujoco_warp._src import constraint as _mjw_constraint
     from mujoco_warp._src import forward as _mjw_forward
     from mujoco_warp._src import smooth as _mjw_smooth
     from mujoco_warp._src import solver as _mjw_solver
 
-    from riskdr_backends import warp_position, warp_solver, warp_tail, warp_velocity
+    from riskdr_backends import warp_contact, warp_position, warp_solver, warp_tail, warp_velocity
 except Exception as _exc:
-    _mjw_solver = _mjw_forward = _mjw_smooth = None
-    warp_position = warp_solver = warp_tail = warp_velocity = None
+    _mjw_solver = _mjw_forward = _mjw_smooth = _mjw_constraint = None
+    warp_contact = warp_position = warp_solver = warp_tail = warp_velocity = None
     _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
 else:
     _INTERNALS_ERROR = ""
@@ -268,25 +269,31 @@ class _LaunchFilter:
     (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing, and if
     ``position`` is given, its kinematics (``forward.fwd_kinematics``) by
     ``position(m, d)`` and the composite inertia and tendon armature after it
-    (``smooth.crb``, ``smooth.tendon_armature``) by nothing; all of it only
+    (``smooth.crb``, ``smooth.tendon_armature``) by nothing, and if ``contact`` is given,
+    the three contact-row kernels of ``constraint.make_constraint``
+    (:data:`~riskdr_backends.warp_contact.REPLACED`) are skipped and ``contact(m, d)``
+    appends the contact rows after the rest of it; all of it only
     when called from this thread: every other launch, memset, solve and stage (other
     threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
     :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
     solves in :attr:`solves`, integrations in :attr:`tails`, velocity stages in
-    :attr:`velocities` and position stages in :attr:`positions`."""
+    :attr:`velocities`, position stages in :attr:`positions` and contact rows in
+    :attr:`contacts`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
     def __init__(self, pruned: frozenset[tuple[str, str]],
                  zeroed: frozenset[int] = frozenset(), solve: Any = None,
-                 tail: Any = None, velocity: Any = None, position: Any = None):
+                 tail: Any = None, velocity: Any = None, position: Any = None,
+                 contact: Any = None):
         self.pruned = pruned
         self.zeroed = zeroed
         self.solve = solve
         self.tail = tail
         self.velocity = velocity
         self.position = position
-        self.solves = self.tails = self.velocities = self.positions = 0
+        self.contact = contact
+        self.solves = self.tails = self.velocities = self.positions = self.contacts = 0
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -294,17 +301,26 @@ class _LaunchFilter:
         self._lock.acquire()
         self._thread = thread = threading.get_ident()
         self._launch = launch = wp.launch
+        self._launch_tiled = launch_tiled = wp.launch_tiled
         self._zero = zero = wp.array.zero_
         pruned, zeroed = self.pruned, self.zeroed
+        if self.contact is not None:
+            pruned = pruned | warp_contact.REPLACED
         skipped, skipped_zeroes = self.skipped, self.skipped_zeroes
 
-        def filtered(kernel: Any, *args: Any, **kwargs: Any) -> Any:
+        def skip(kernel: Any) -> bool:
             func = getattr(kernel, "func", None)
             key = (getattr(func, "__module__", None), getattr(kernel, "key", None))
             if key in pruned and threading.get_ident() == thread:
                 skipped[key[1]] += 1
-                return None
-            return launch(kernel, *args, **kwargs)
+                return True
+            return False
+
+        def filtered(kernel: Any, *args: Any, **kwargs: Any) -> Any:
+            return None if skip(kernel) else launch(kernel, *args, **kwargs)
+
+        def filtered_tiled(kernel: Any, *args: Any, **kwargs: Any) -> Any:
+            return None if skip(kernel) else launch_tiled(kernel, *args, **kwargs)
 
         def zero_(array: Any) -> Any:
             if id(array) in zeroed and threading.get_ident() == thread:
@@ -313,6 +329,7 @@ class _LaunchFilter:
             return zero(array)
 
         wp.launch = filtered
+        wp.launch_tiled = filtered_tiled
         if zeroed:
             wp.array.zero_ = zero_
         self._solve = upstream = getattr(_mjw_solver, "solve", None)
@@ -326,6 +343,18 @@ class _LaunchFilter:
                 return fused(m, d)
 
             _mjw_solver.solve = solve
+        self._make_constraint = make_constraint = getattr(_mjw_constraint,
+                                                          "make_constraint", None)
+        if self.contact is not None:
+            contact = self.contact
+
+            def constraint(m: Any, d: Any) -> None:
+                make_constraint(m, d)  # its contact kernels skipped (above)
+                if threading.get_ident() == thread:
+                    self.contacts += 1
+                    contact(m, d)
+
+            _mjw_constraint.make_constraint = constraint
         self._stages = {(_mjw_forward, name): getattr(_mjw_forward, name, None)
                         for name in ("euler", "implicit", "fwd_velocity", "fwd_actuation",
                                      "fwd_acceleration", "fwd_kinematics")}
@@ -360,9 +389,12 @@ class _LaunchFilter:
 
     def __exit__(self, *exc: Any) -> None:
         wp.launch = self._launch
+        wp.launch_tiled = self._launch_tiled
         wp.array.zero_ = self._zero
         if _mjw_solver is not None:
             _mjw_solver.solve = self._solve
+        if _mjw_constraint is not None:
+            _mjw_constraint.make_constraint = self._make_constraint
         if _mjw_forward is not None:
             for (module, name), upstream in self._stages.items():
                 setattr(module, name, upstream)
@@ -393,6 +425,7 @@ class _Group:
     tail: Any = None  # the fused integration tail's tail(m, d), None: MuJoCo Warp's
     velocity: Any = None  # the fused velocity stage's velocity(m, d), None: MuJoCo Warp's
     position: Any = None  # the fused position stage's position(m, d), None: MuJoCo Warp's
+    contact: Any = None  # the fused contact rows' rows(m, d), None: MuJoCo Warp's
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -456,6 +489,10 @@ class WarpEngine:
         kernel per step instead of MuJoCo Warp's ~50) where the model allows it
         (:attr:`fused_solver_reason` says why not); the same Newton method, results equal
         to the solver's tolerance.
+      fused_contact: write the contact constraint rows with
+        :mod:`riskdr_backends.warp_contact` (one kernel per step, one thread per contact,
+        instead of MuJoCo Warp's three) where the model allows it
+        (:attr:`fused_contact_reason` says why not); the same rows to float32 rounding.
       fused_tail: integrate with :mod:`riskdr_backends.warp_tail` (one kernel per step
         instead of MuJoCo Warp's ~10-14 after the solver) where the model allows it
         (:attr:`fused_tail_reason` says why not); the same integrator, states equal to
@@ -480,6 +517,7 @@ class WarpEngine:
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
                  prune: bool = True, fused_solver: bool = True,
+                 fused_contact: bool = True,
                  fused_tail: bool | Literal["auto"] = True,
                  fused_velocity: bool | Literal["auto"] = True,
                  fused_position: bool | Literal["auto"] = True):
@@ -514,15 +552,22 @@ class WarpEngine:
         #: why the patches of MuJoCo Warp internals are off (None: allowed on this version)
         self.patches_reason = patches_unsupported()
         if self.patches_reason is not None:
-            if prune or fused_solver or fused_tail or fused_velocity or fused_position:
+            if (prune or fused_solver or fused_contact or fused_tail or fused_velocity
+                    or fused_position):
                 _warn_once(self.patches_reason)
-            prune = fused_solver = fused_tail = fused_velocity = fused_position = False
+            prune = fused_solver = fused_contact = False
+            fused_tail = fused_velocity = fused_position = False
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
         #: why the fused solver is not used (None: it is; set once a model is built)
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
+        self.fused_contact = bool(fused_contact)
+        #: why the fused contact rows are not used (None: they are; set once a model is
+        #: built)
+        self.fused_contact_reason: str | None = (
+            None if fused_contact else self.patches_reason or "turned off")
         self.fused_tail = bool(fused_tail)
         #: why the fused integration tail is not used (None: it is; set once a model is
         #: built)
@@ -591,6 +636,13 @@ class WarpEngine:
                 m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int,
                                  device=device)
                 solve = lambda m, d: warp_solver.solve(m, d, m_adr)  # noqa: E731
+        contact = None
+        if self.fused_contact:
+            self.fused_contact_reason = warp_contact.unsupported(model)
+            if self.fused_contact_reason is not None:
+                _note_fallback("fused contact rows", self.fused_contact_reason)
+            else:
+                contact = warp_contact.rows
         tail = None
         if self.fused_tail:
             self.fused_tail_reason = warp_tail.unsupported(model, self.fields)
@@ -616,7 +668,8 @@ class WarpEngine:
             else:
                 position = warp_position.Position(model, device)
         return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
-                      solve=solve, tail=tail, velocity=velocity, position=position)
+                      solve=solve, tail=tail, velocity=velocity, position=position,
+                      contact=contact)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -674,7 +727,7 @@ class WarpEngine:
             for group in b.groups:
                 self._steps(b, group, after_step)
             return
-        fused = (g.solve, g.tail, g.velocity, g.position)
+        fused = (g.solve, g.tail, g.velocity, g.position, g.contact)
         prune = (_LaunchFilter(self.pruned, g.zeroed, *fused)
                  if self.pruned or g.zeroed or any(f is not None for f in fused)
                  else contextlib.nullcontext())
