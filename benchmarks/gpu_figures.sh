@@ -31,7 +31,7 @@
 #   pivot_robustness  the robustness preset on pivot (its pair frictions scaled)
 #   pivot_spectrum    the risk-spectrum preset on pivot at R in {0, 16}
 #   bench_contact  warp with and without the fused contact rows (warp.fused_contact), side
-#                  by side per task, on pusht, pivot and cube_rotate, R 1/16/64
+#                  by side per task, on pusht (R 1/16/64), pivot and cube_rotate (R 16/64)
 # Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
 # times are then not comparable with a job run alone. A pair's JAX processes get 30 % of the
 # GPU each (XLA_PYTHON_CLIENT_MEM_FRACTION=0.3): MuJoCo Warp allocates outside JAX's pool,
@@ -101,7 +101,7 @@ job_cmd() {
     pivot_spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS $pivot --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
     spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
     bench_contact)
-      echo "for t in pusht pivot cube_rotate; do for c in true false; do $RISKDR bench --task \$t --backend warp -R 1 -R 16 -R 64 --json --option warp.fused_contact=\$c; done; done > $out/bench.jsonl" ;;
+      echo "for t in pusht pivot cube_rotate; do r='-R 16 -R 64'; [ \$t = pusht ] && r='-R 1 -R 16 -R 64'; for c in true false; do $RISKDR bench --task \$t --backend warp \$r --json --option warp.fused_contact=\$c; done; done > $out/bench.jsonl" ;;
     bench_pusht|bench_tasks)
       local tasks=pusht unf=":"
       [ "$1" = bench_tasks ] && tasks="pivot cube_rotate"
