@@ -70,8 +70,9 @@ def test_bench_records_what_the_warp_backend_chose():
     from riskdr_core.tools import bench
     row = bench.measure(backend="warp", samples=2, domains=1, repeats=1, horizon=0.02,
                         backend_config={"fused_tail": False})
-    assert row["backend_choices"] == {"fused_solver": True, "fused_position": True,
-                                      "fused_velocity": True, "fused_tail": "turned off"}
+    assert row["backend_choices"] == {"fused_solver": True, "fused_contact": True,
+                                      "fused_position": True, "fused_velocity": True,
+                                      "fused_tail": "turned off"}
 
 
 def test_bench_isolated_timeout_gives_an_error_row():

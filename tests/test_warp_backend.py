@@ -454,7 +454,7 @@ def test_kernels_compile_when_the_rollout_is_built(warm):
 
 
 def test_auto_turns_the_fused_smooth_stages_off_for_larger_models(monkeypatch):
-    """``"auto"`` (the default of fused_position / velocity / tail) keeps them on up to
+    """``"auto"`` (the default of fused_position / velocity / tail / contact) keeps them on up to
     AUTO_FUSED_MAX_NV dofs (pusht, nv = 5) and off above (cube_rotate, nv = 15), saying why
     once; ``true`` forces them on, ``false`` off."""
     import warnings
@@ -465,7 +465,7 @@ def test_auto_turns_the_fused_smooth_stages_off_for_larger_models(monkeypatch):
 
     monkeypatch.setattr(warp_engine, "_WARNED", set())  # notes print once per process
 
-    stages = ("fused_position", "fused_velocity", "fused_tail")
+    stages = ("fused_position", "fused_velocity", "fused_tail", "fused_contact")
     cube = registry.load("tasks", "cube_rotate")
     big = cube.make_model()
     assert WarpConfig().fused_tail == "auto" and big.nv > AUTO_FUSED_MAX_NV
@@ -475,14 +475,15 @@ def test_auto_turns_the_fused_smooth_stages_off_for_larger_models(monkeypatch):
         again = WarpEngine(big, (), 8, 64, graph=False, fused_tail="auto")
     notes = [str(w.message) for w in caught if "stage(s) are off" in str(w.message)]
     assert len(notes) == 2 and f"nv = {big.nv} > {AUTO_FUSED_MAX_NV}" in notes[0], notes
-    assert "fused position, velocity, tail stage(s)" in notes[0]
+    assert "fused position, velocity, tail, contact stage(s)" in notes[0]
     assert "--option warp.fused_position=true" in notes[0]
     assert "fused tail stage(s)" in notes[1]
     assert not any(getattr(auto, s) for s in stages) and auto.fused_solver
     assert all(getattr(auto, s + "_reason") == auto.auto_reason for s in stages)
     assert again.fused_tail_reason == again.auto_reason and again.fused_position
     forced = make_warp_rollout(cube, big, (), WarpConfig(
-        warm=False, fused_position=True, fused_velocity=True, fused_tail=True)).handle
+        warm=False, fused_position=True, fused_velocity=True, fused_tail=True,
+        fused_contact=True)).handle
     assert all(getattr(forced, s) for s in stages) and forced.auto_reason is None
     pusht = registry.load("tasks", "pusht")
     small = make_warp_rollout(pusht, pusht.make_model(), (), WarpConfig(warm=False)).handle

@@ -8,6 +8,8 @@ worlds from the task's own random start states driven by random controls into co
   converged, solves the same constraint problems as MuJoCo Warp's Newton solver;
 * the fused integration tail (``riskdr_backends.warp_tail``) gives MuJoCo Warp's states
   over a few dozen steps;
+* the fused contact rows (``riskdr_backends.warp_contact``) write MuJoCo Warp's contact
+  constraint rows;
 * the fused velocity stage (``riskdr_backends.warp_velocity``) writes MuJoCo Warp's
   velocity, actuation and smooth-acceleration quantities, the fused position stage
   (``riskdr_backends.warp_position``) its kinematics, inertias and mass matrix, and all
@@ -141,6 +143,86 @@ def test_fused_solver_covers_every_task_and_matches_mujoco_warp(task_world):
         fmax = np.abs(up["force"][w, :n]).max()
         np.testing.assert_allclose(fu["force"][w, :n], up["force"][w, :n],
                                    atol=2e-3 * fmax + 1e-6)
+
+
+def _rows_rollout(engine, g, qpos, qvel, ctrl, contact):
+    """Per step of ``mjw.step`` (MuJoCo Warp's solver and stages; its contact rows, or the
+    fused ``contact`` rows): ``qpos``, ``qvel``, ``nefc`` and each row's data."""
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_contact
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    d, out = g.data, []
+    with wp.ScopedDevice("cpu"):
+        d.qpos.assign(qpos)
+        d.qvel.assign(qvel)
+        d.qacc_warmstart.zero_()
+        d.time.zero_()
+        with _LaunchFilter(engine.pruned, g.zeroed, contact=contact) as f:
+            for u in ctrl:
+                d.ctrl.assign(u)
+                mjw.step(g.model, d)
+                out.append({k: a.numpy().copy() for k, a in (
+                    ("qpos", d.qpos), ("qvel", d.qvel), ("nefc", d.nefc), ("J", d.efc.J),
+                    ("D", d.efc.D), ("aref", d.efc.aref), ("pos", d.efc.pos),
+                    ("vel", d.efc.vel), ("type", d.efc.type), ("id", d.efc.id))})
+    steps = len(ctrl)
+    assert f.contacts == steps * (contact is not None)
+    replaced = {key for _, key in warp_contact.REPLACED}
+    assert {k: f.skipped[k] for k in replaced} == {
+        k: steps * (contact is not None) for k in replaced}  # none of the three ran
+    return out
+
+
+def test_fused_contact_rows_cover_every_task_and_match_mujoco_warp(task_world):
+    """``STEPS`` steps into contact with MuJoCo Warp's own solver and stages: the fused
+    contact rows (one thread per contact) write the rows MuJoCo Warp's three contact
+    kernels write, in the same places, and the states follow."""
+    name, _, engine, g, (qpos, qvel, ctrl) = task_world
+    assert engine.fused_contact_reason is None, (name, engine.fused_contact_reason)
+    assert g.contact is not None
+    up = _rows_rollout(engine, g, qpos, qvel, ctrl, None)
+    fu = _rows_rollout(engine, g, qpos, qvel, ctrl, g.contact)
+    rows = 0
+    for t, (a, b) in enumerate(zip(up, fu, strict=True)):
+        np.testing.assert_array_equal(b["nefc"], a["nefc"], err_msg=f"{name} step {t}")
+        for w in range(W):
+            n = a["nefc"][w]
+            rows += n
+            if n == 0:
+                continue
+            for k in ("type", "id"):
+                np.testing.assert_array_equal(b[k][w, :n], a[k][w, :n], err_msg=k)
+            for k in ("J", "D", "aref", "pos", "vel"):
+                x, y = a[k][w, :n], b[k][w, :n]
+                # the same arithmetic but J·qvel summed in dof order (MuJoCo Warp: a tile
+                # reduction): observed bit-identical on CPU
+                np.testing.assert_allclose(y, x, rtol=1e-5, atol=1e-6 * (np.abs(x).max()
+                                                                          + 1.0), err_msg=k)
+        np.testing.assert_allclose(b["qpos"], a["qpos"], atol=1e-5, err_msg=f"step {t}")
+        np.testing.assert_allclose(b["qvel"], a["qvel"], atol=1e-4 * (
+            np.abs(a["qvel"]).max() + 1.0), err_msg=f"step {t}")
+    assert rows > 0, f"{name}: no constraint rows in {STEPS} steps"
+
+
+def test_fused_contact_rows_reasons(monkeypatch):
+    """A model the fused contact rows do not cover keeps MuJoCo Warp's, saying why once."""
+    import mujoco
+    from riskdr_backends import warp_contact, warp_engine
+    from riskdr_backends.warp_engine import WarpEngine
+
+    monkeypatch.setattr(warp_engine, "_WARNED", set())
+    model, _ = _engine("pusht")
+    model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    engine = WarpEngine(model, (), 8, 64, graph=False, fused_solver=False)
+    with pytest.warns(RuntimeWarning, match=r"fused contact rows is off .*elliptic"):
+        g = engine.buffers(2, 1, "cpu").groups[0]
+    assert g.contact is None and "elliptic" in engine.fused_contact_reason
+    g.model.opt.cone = int(mujoco.mjtCone.mjCONE_PYRAMIDAL)
+    assert warp_contact.unsupported(g.model) is None
+    off = WarpEngine(model, (), 8, 64, graph=False, fused_contact=False)
+    assert off.fused_contact_reason == "turned off"
 
 
 def test_fused_solver_limits_and_the_printed_reason(monkeypatch):

@@ -508,7 +508,8 @@ class WarpEngine:
         (:attr:`fused_position_reason` says why not); the same quantities to float32
         rounding.
 
-    ``fused_tail``, ``fused_velocity`` and ``fused_position`` may be ``"auto"``: on where the
+    ``fused_contact``, ``fused_tail``, ``fused_velocity`` and ``fused_position`` may be
+    ``"auto"``: on where the
     model has at most :data:`~riskdr_backends.warp_auto.AUTO_FUSED_MAX_NV` dofs
     (:attr:`auto_reason` says why not).
     """
@@ -517,7 +518,7 @@ class WarpEngine:
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
                  prune: bool = True, fused_solver: bool = True,
-                 fused_contact: bool = True,
+                 fused_contact: bool | Literal["auto"] = True,
                  fused_tail: bool | Literal["auto"] = True,
                  fused_velocity: bool | Literal["auto"] = True,
                  fused_position: bool | Literal["auto"] = True):
@@ -526,7 +527,7 @@ class WarpEngine:
         #: why ``"auto"`` turned fused smooth-dynamics stages off (None: it did not)
         self.auto_reason: str | None = None
         stages = {"fused_position": fused_position, "fused_velocity": fused_velocity,
-                  "fused_tail": fused_tail}
+                  "fused_tail": fused_tail, "fused_contact": fused_contact}
         auto = [k for k, v in stages.items() if isinstance(v, str)]
         for k in auto:
             if stages[k] != "auto":
@@ -538,7 +539,7 @@ class WarpEngine:
             _warn_fallback(f"riskdr warp backend: the fused {names} stage(s) are off for "
                            f"this model ({self.auto_reason}); --option warp.{auto[0]}=true "
                            "turns one on")
-        fused_position, fused_velocity, fused_tail = (
+        fused_position, fused_velocity, fused_tail, fused_contact = (
             (self.auto_reason is None) if isinstance(v, str) else bool(v)
             for v in stages.values())
         off = {k: (self.auto_reason if k in auto and self.auto_reason else "turned off")
@@ -567,7 +568,7 @@ class WarpEngine:
         #: why the fused contact rows are not used (None: they are; set once a model is
         #: built)
         self.fused_contact_reason: str | None = (
-            None if fused_contact else self.patches_reason or "turned off")
+            None if fused_contact else self.patches_reason or off["fused_contact"])
         self.fused_tail = bool(fused_tail)
         #: why the fused integration tail is not used (None: it is; set once a model is
         #: built)
