@@ -29,7 +29,9 @@ activation update when ``na = 0``) are not launched (:func:`prunable_kernels`), 
 memsets of arrays that nothing writes any more (:func:`prunable_zeroes`); the states are
 bit-identical. With ``fused_solver`` the constraint solver — MuJoCo Warp's ~50 launches per
 step — is one kernel with one thread per world (:mod:`riskdr_backends.warp_solver`; the
-same Newton method, results equal to the solver's tolerance), where the model allows it.
+same Newton method, results equal to the solver's tolerance), where the model allows it;
+with ``fused_contact`` the contact constraint rows are one kernel with one thread per
+contact (:mod:`riskdr_backends.warp_contact`) in place of MuJoCo Warp's three.
 """
 
 from __future__ import annotations
