@@ -370,6 +370,25 @@ def test_ctrl_c_says_what_is_saved_on_stderr(res, cli_main, monkeypatch):
     assert store.read_cell(out, cells[0], load_study(spec).seed_list())[0] is not None
 
 
+def test_ctrl_c_in_a_run_says_how_far_it_got(cli_main, monkeypatch, tmp_path):
+    """``riskdr run`` interrupted: how many replans were done and that the run directory
+    was not written (it is written when the episode ends), on stderr; exit status 130."""
+    from riskdr_core.experiment import runner
+
+    def interrupted(cfg, out, *, progress, **kw):
+        progress(3, 10)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_episode", interrupted)
+    out = tmp_path / "run"
+    code, stdout, stderr = cli_main(["run", "--seconds", "0.5", "--out", str(out),
+                                     "--no-video"])
+    assert code == 130, stderr
+    want = f"interrupted: 3 of 25 replans done; nothing is written to {out}"
+    assert want in stderr and "interrupted" not in stdout and "Traceback" not in stderr
+    assert not any(out.iterdir())
+
+
 # ------------------------------------------------------------------- list-plugins
 def test_list_plugins_imports_no_plugin(tmp_path):
     """The listing reads entry points and each plugin's source: no plugin module, and none

@@ -201,15 +201,24 @@ def run(
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} replans"), TimeRemainingColumn(),
                   transient=False) as bar:
-        job = bar.add_task("compiling + planning", total=resolved.episode_spec.num_replans)
+        total = resolved.episode_spec.num_replans
+        job = bar.add_task("compiling + planning", total=total)
+        done = [0]
 
         def progress(i: int, n: int) -> None:
+            done[0] = i
             bar.update(job, completed=i, total=n, description="planning")
 
         try:
             result = run_episode(cfg, out, video=video, progress=progress,
                                  log=bar.console.print, comps=resolved,
                                  **(tuner.hooks() if tuner is not None else {}))
+        except KeyboardInterrupt:  # on stderr, like the study's: stdout may be a pipe
+            bar.stop()
+            typer.echo(f"interrupted: {done[0]} of {total} replans done; nothing is written "
+                       f"to {out} (a run directory is written when its episode ends)",
+                       err=True)
+            raise
         except Exception as exc:  # a plugin's own code failed: one line naming it
             raise as_plugin_error(exc, plugin_names(cfg), "the episode") from exc
     m = result.metrics
