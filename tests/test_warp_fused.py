@@ -64,8 +64,8 @@ def _start(task_name: str, model, seed: int = 0):
 
 def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     """``qpos (STEPS + 1, W, nq)``, ``qvel`` of ``mjw.step`` under the engine's filter with
-    the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``, ``position=``; else
-    MuJoCo Warp's)."""
+    the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``, ``position=``,
+    ``contact=``; else MuJoCo Warp's)."""
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends.warp_engine import _LaunchFilter
@@ -89,6 +89,7 @@ def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     assert f.tails == len(ctrl) * ("tail" in parts)
     assert f.velocities == len(ctrl) * ("velocity" in parts)
     assert f.positions == len(ctrl) * ("position" in parts)
+    assert f.contacts == len(ctrl) * ("contact" in parts)
     return np.stack(qs), np.stack(vs)
 
 
@@ -145,6 +146,9 @@ def test_fused_solver_covers_every_task_and_matches_mujoco_warp(task_world):
                                    atol=2e-3 * fmax + 1e-6)
 
 
+_ROWS = ("J", "D", "aref", "pos", "margin", "vel", "frictionloss", "type", "id")
+
+
 def _rows_rollout(engine, g, qpos, qvel, ctrl, contact):
     """Per step of ``mjw.step`` (MuJoCo Warp's solver and stages; its contact rows, or the
     fused ``contact`` rows): ``qpos``, ``qvel``, ``nefc`` and each row's data."""
@@ -162,11 +166,15 @@ def _rows_rollout(engine, g, qpos, qvel, ctrl, contact):
         with _LaunchFilter(engine.pruned, g.zeroed, contact=contact) as f:
             for u in ctrl:
                 d.ctrl.assign(u)
+                # finite sentinels: a row left unwritten shows (MuJoCo Warp's tiled solver
+                # reads rows past nefc, so not NaN; not in J: its limit rows write only
+                # their nonzero entries; the condim test fills J too)
+                for k in _ROWS[1:]:
+                    getattr(d.efc, k).fill_(-7 if k in ("type", "id") else 12345.0)
                 mjw.step(g.model, d)
-                out.append({k: a.numpy().copy() for k, a in (
-                    ("qpos", d.qpos), ("qvel", d.qvel), ("nefc", d.nefc), ("J", d.efc.J),
-                    ("D", d.efc.D), ("aref", d.efc.aref), ("pos", d.efc.pos),
-                    ("vel", d.efc.vel), ("type", d.efc.type), ("id", d.efc.id))})
+                out.append({k: getattr(d.efc, k).numpy().copy() for k in _ROWS}
+                           | {"qpos": d.qpos.numpy().copy(), "qvel": d.qvel.numpy().copy(),
+                              "nefc": d.nefc.numpy().copy()})
     steps = len(ctrl)
     assert f.contacts == steps * (contact is not None)
     replaced = {key for _, key in warp_contact.REPLACED}
@@ -179,11 +187,19 @@ def test_fused_contact_rows_cover_every_task_and_match_mujoco_warp(task_world):
     """``STEPS`` steps into contact with MuJoCo Warp's own solver and stages: the fused
     contact rows (one thread per contact) write the rows MuJoCo Warp's three contact
     kernels write, in the same places, and the states follow."""
+    import warp as wp
+
     name, _, engine, g, (qpos, qvel, ctrl) = task_world
     assert engine.fused_contact_reason is None, (name, engine.fused_contact_reason)
     assert g.contact is not None
-    up = _rows_rollout(engine, g, qpos, qvel, ctrl, None)
-    fu = _rows_rollout(engine, g, qpos, qvel, ctrl, g.contact)
+    saved = {k: getattr(g.data.efc, k).numpy().copy() for k in _ROWS}
+    try:
+        up = _rows_rollout(engine, g, qpos, qvel, ctrl, None)
+        fu = _rows_rollout(engine, g, qpos, qvel, ctrl, g.contact)
+    finally:  # the module's other tests share this data
+        with wp.ScopedDevice("cpu"):
+            for k, v in saved.items():
+                getattr(g.data.efc, k).assign(v)
     rows = 0
     for t, (a, b) in enumerate(zip(up, fu, strict=True)):
         np.testing.assert_array_equal(b["nefc"], a["nefc"], err_msg=f"{name} step {t}")
@@ -194,16 +210,104 @@ def test_fused_contact_rows_cover_every_task_and_match_mujoco_warp(task_world):
                 continue
             for k in ("type", "id"):
                 np.testing.assert_array_equal(b[k][w, :n], a[k][w, :n], err_msg=k)
-            for k in ("J", "D", "aref", "pos", "vel"):
+            assert np.isfinite(b["J"][w, :n]).all() and (b["D"][w, :n] != 12345.0).all()
+            for k in ("J", "D", "aref", "pos", "margin", "vel", "frictionloss"):
                 x, y = a[k][w, :n], b[k][w, :n]
                 # the same arithmetic but J·qvel summed in dof order (MuJoCo Warp: a tile
                 # reduction): observed bit-identical on CPU
                 np.testing.assert_allclose(y, x, rtol=1e-5, atol=1e-6 * (np.abs(x).max()
                                                                           + 1.0), err_msg=k)
+        assert np.isfinite(a["qvel"]).all() and np.isfinite(b["qvel"]).all(), (name, t)
         np.testing.assert_allclose(b["qpos"], a["qpos"], atol=1e-5, err_msg=f"step {t}")
         np.testing.assert_allclose(b["qvel"], a["qvel"], atol=1e-4 * (
             np.abs(a["qvel"]).max() + 1.0), err_msg=f"step {t}")
     assert rows > 0, f"{name}: no constraint rows in {STEPS} steps"
+
+
+_CONDIM_XML = """
+<mujoco><option cone="pyramidal" jacobian="dense"/>
+  <worldbody><geom type="plane" size="5 5 .1" condim="{c}"/>
+    <body pos="0 0 0.09"><freejoint/>
+      <geom type="box" size=".1 .1 .1" condim="{c}" friction="1 .3 .02"/></body>
+    <body pos="0.5 0 0.09"><freejoint/>
+      <geom type="sphere" size=".1" condim="{c}" friction=".8 .2 .05"/></body>
+  </worldbody></mujoco>"""
+
+
+@pytest.mark.parametrize("condim,njmax", [(1, 200), (3, 200), (4, 200), (6, 200), (6, 13),
+                                          (3, 7)])
+def test_fused_contact_rows_every_condim_and_overflow(condim, njmax):
+    """A box and a sphere sunk into the floor (free joints, random velocities), every
+    pyramidal contact dimension, and row buffers too small for every contact (rows past
+    ``njmax`` get address -1): every row array and contact address equals MuJoCo Warp's,
+    from buffers filled with sentinels first, so a row the fused kernel misses shows."""
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_contact
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    mjm = mujoco.MjModel.from_xml_string(_CONDIM_XML.format(c=condim))
+    rng = np.random.default_rng(condim)
+    qpos = np.tile(mjm.qpos0, (3, 1)).astype(np.float32)
+    qpos[:, 2] = qpos[:, 9] = 0.09
+    qvel = rng.normal(size=(3, mjm.nv)).astype(np.float32)
+    rows = ("J", "Jqvel", "D", "aref", "pos", "margin", "vel", "type", "id", "frictionloss")
+    out = []
+    with wp.ScopedDevice("cpu"):
+        m = mjw.put_model(mjm)
+        assert warp_contact.unsupported(m) is None
+        d = mjw.make_data(mjm, nworld=3, nconmax=64, njmax=njmax)
+        for contact in (None, warp_contact.rows):
+            d.qpos.assign(qpos)
+            d.qvel.assign(qvel)
+            for k in rows:
+                getattr(d.efc, k).fill_(-7 if k in ("type", "id") else np.nan)
+            d.contact.efc_address.fill_(-7)
+            with _LaunchFilter(frozenset(), contact=contact) as f:
+                mjw.forward(m, d)
+            assert f.contacts == (contact is not None)
+            out.append({k: getattr(d.efc, k).numpy().copy() for k in rows}
+                       | {"nefc": d.nefc.numpy().copy(), "nacon": int(d.nacon.numpy()[0]),
+                          "adr": d.contact.efc_address.numpy().copy(),
+                          "qacc": d.qacc.numpy().copy()})
+    up, fu = out
+    nc = up["nacon"]
+    assert nc > 0 and fu["nacon"] == nc
+    np.testing.assert_array_equal(fu["nefc"], up["nefc"])
+    np.testing.assert_array_equal(fu["adr"][:nc], up["adr"][:nc])
+    if njmax < 200:
+        assert (up["nefc"] > njmax).any() and (up["adr"][:nc] == -1).any()  # overflowed
+    for w in range(3):
+        n = min(int(up["nefc"][w]), njmax)
+        for k in rows:
+            np.testing.assert_array_equal(fu[k][w, :n], up[k][w, :n], err_msg=k)
+    np.testing.assert_array_equal(fu["qacc"], up["qacc"])
+
+
+def test_mujoco_warps_own_make_constraint_is_untouched_inside_the_filter():
+    """Only ``constraint.make_constraint`` as MuJoCo Warp's step calls it is wrapped: the
+    public ``mujoco_warp.make_constraint``, called directly inside the filter, still
+    writes the contact rows with MuJoCo Warp's own kernels."""
+    import mujoco
+    import mujoco_warp as mjw
+    import warp as wp
+    from riskdr_backends import warp_contact
+    from riskdr_backends.warp_engine import _LaunchFilter
+
+    mjm = mujoco.MjModel.from_xml_string(_CONDIM_XML.format(c=3))
+    with wp.ScopedDevice("cpu"):
+        m = mjw.put_model(mjm)
+        d = mjw.make_data(mjm, nworld=1, nconmax=16, njmax=64)
+        q = np.asarray(mjm.qpos0, np.float32)[None].copy()
+        q[:, 2] = q[:, 9] = 0.09
+        d.qpos.assign(q)
+        mjw.forward(m, d)
+        want = int(d.nefc.numpy()[0])
+        with _LaunchFilter(frozenset(), contact=warp_contact.rows) as f:
+            mjw.make_constraint(m, d)
+        assert want > 0 and int(d.nefc.numpy()[0]) == want
+        assert f.contacts == 0 and not f.skipped
 
 
 def test_fused_contact_rows_reasons(monkeypatch):
@@ -480,8 +584,9 @@ def test_fused_position_stage_covers_every_task_and_matches_mujoco_warp(task_wor
             np.testing.assert_array_equal(fu[k], up[k], err_msg=f"{name}: {k}")
         else:  # sums in another order: observed at most 4e-9 m (subtree com), 4e-10 of scale
             assert np.abs(fu[k] - up[k]).max() <= 2e-6 * max(scale, 1.0), (name, k)
+    # every fused part, as the warp backend's default runs them on pusht and pivot
     q1, v1 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve, tail=g.tail,
-                      velocity=g.velocity, position=g.position)
+                      velocity=g.velocity, position=g.position, contact=g.contact)
     q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
     vscale = np.abs(v2).max() + 1.0
     assert np.abs(q1 - q2).max() < 2e-5 and np.abs(v1 - v2).max() < 2e-4 * vscale, name

@@ -80,9 +80,9 @@ class WarpConfig(PluginConfig):
         "thread per contact, instead of MuJoCo Warp's three launches (its tiled Jacobian "
         "kernel walks each world's rows in sequence); the same rows to float32 rounding; "
         "where the model allows it: pyramidal cones, dense Jacobian, no flex, adhesion, "
-        "surface velocity, discrete integrator or deterministic order; otherwise MuJoCo "
-        "Warp's own (the reason is printed once). 'auto': as fused_tail (measured faster "
-        "on pusht, nv = 5)"))
+        "surface velocity, discrete integrator, deterministic order or atomics; otherwise "
+        "MuJoCo Warp's own (the reason is printed once). 'auto': as fused_tail (measured "
+        "faster on pusht, nv = 5)"))
     fused_tail: bool | Literal["auto"] = Field("auto", description=(
         "integrate with riskdr's fused integration tail (one kernel launch per step "
         "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "

@@ -11,12 +11,17 @@ docs/results-2026-12.md): each world's rows are walked in sequence by a tile tha
 mostly padding at ``nv = 5``.
 
 :func:`rows` does all three with one thread per contact: it reserves the contact's rows
-the same way (one atomic add on the world's row count, so rows land where MuJoCo Warp puts
-them), writes each row's Jacobian over the ``nv`` dofs (zero in the padding up to
+the same way (one atomic add on the world's row count, after the equality, friction and
+limit rows; on the CPU the contacts run in order, so the rows land where MuJoCo Warp puts
+them, on a GPU the order of contacts within a world depends on the atomics in both),
+writes each row's Jacobian over the ``nv`` dofs (zero in the padding up to
 ``nv_pad``) with MuJoCo Warp's own ``_compute_jacp`` / ``_compute_jacr``, and the row's
 data with MuJoCo Warp's own ``_efc_row``. Jacobians are the same arithmetic; ``J·qvel``
 is summed in dof order (MuJoCo Warp reduces a tile), so rows equal MuJoCo Warp's to
-float32 rounding. ``tests/test_warp_fused.py`` compares them on every task.
+float32 rounding (bit-identical on the CPU). ``tests/test_warp_fused.py`` compares them
+on every task and at every pyramidal contact dimension, with overflowing row buffers.
+MuJoCo Warp's memset of ``efc.Jqvel`` (the tiled kernel's atomic sums) is skipped with the
+three kernels.
 
 :func:`unsupported` names why a model cannot use it (elliptic cones, sparse Jacobians,
 flex, adhesion, surface velocity, the discrete integrator, deterministic constraint
@@ -65,7 +70,7 @@ def unsupported(model: Any) -> str | None:
         return "surface velocities are not supported"
     det = _types.DeterminismType
     if int(opt.deterministic) & (int(det.CONSTRAINT) | int(det.ATOMICS)):
-        return "deterministic constraint order and atomics are not supported"
+        return "deterministic constraint order or atomics are not supported"
     return None
 
 

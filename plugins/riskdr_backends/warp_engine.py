@@ -272,9 +272,11 @@ class _LaunchFilter:
     ``position`` is given, its kinematics (``forward.fwd_kinematics``) by
     ``position(m, d)`` and the composite inertia and tendon armature after it
     (``smooth.crb``, ``smooth.tendon_armature``) by nothing, and if ``contact`` is given,
-    the three contact-row kernels of ``constraint.make_constraint``
-    (:data:`~riskdr_backends.warp_contact.REPLACED`) are skipped and ``contact(m, d)``
-    appends the contact rows after the rest of it; all of it only
+    inside ``constraint.make_constraint`` its three contact-row kernels
+    (:data:`~riskdr_backends.warp_contact.REPLACED`) and the memset of ``efc.Jqvel`` they
+    accumulate into are skipped and ``contact(m, d)`` appends the contact rows after the
+    rest of it (``mujoco_warp.make_constraint`` called directly runs as MuJoCo Warp's); all
+    of it only
     when called from this thread: every other launch, memset, solve and stage (other
     threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
     :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
@@ -300,20 +302,26 @@ class _LaunchFilter:
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
     def __enter__(self) -> _LaunchFilter:
+        if self.contact is not None and warp_contact is None:
+            raise RuntimeError(f"the fused contact rows need MuJoCo Warp's internals "
+                               f"({_INTERNALS_ERROR})")
         self._lock.acquire()
         self._thread = thread = threading.get_ident()
         self._launch = launch = wp.launch
         self._launch_tiled = launch_tiled = wp.launch_tiled
         self._zero = zero = wp.array.zero_
         pruned, zeroed = self.pruned, self.zeroed
-        if self.contact is not None:
-            pruned = pruned | warp_contact.REPLACED
+        replaced = warp_contact.REPLACED if self.contact is not None else frozenset()
+        # inside the wrapped make_constraint (this thread only): the id of the data's
+        # efc.Jqvel, whose memset only feeds the replaced tiled Jacobian's atomic sums
+        inside: list[int | None] = [None]
         skipped, skipped_zeroes = self.skipped, self.skipped_zeroes
 
         def skip(kernel: Any) -> bool:
             func = getattr(kernel, "func", None)
             key = (getattr(func, "__module__", None), getattr(kernel, "key", None))
-            if key in pruned and threading.get_ident() == thread:
+            if ((key in pruned or (inside[0] is not None and key in replaced))
+                    and threading.get_ident() == thread):
                 skipped[key[1]] += 1
                 return True
             return False
@@ -325,14 +333,15 @@ class _LaunchFilter:
             return None if skip(kernel) else launch_tiled(kernel, *args, **kwargs)
 
         def zero_(array: Any) -> Any:
-            if id(array) in zeroed and threading.get_ident() == thread:
+            if ((id(array) in zeroed or id(array) == inside[0])
+                    and threading.get_ident() == thread):
                 skipped_zeroes[id(array)] += 1
                 return None
             return zero(array)
 
         wp.launch = filtered
         wp.launch_tiled = filtered_tiled
-        if zeroed:
+        if zeroed or replaced:
             wp.array.zero_ = zero_
         self._solve = upstream = getattr(_mjw_solver, "solve", None)
         if self.solve is not None:
@@ -351,10 +360,15 @@ class _LaunchFilter:
             contact = self.contact
 
             def constraint(m: Any, d: Any) -> None:
-                make_constraint(m, d)  # its contact kernels skipped (above)
-                if threading.get_ident() == thread:
-                    self.contacts += 1
-                    contact(m, d)
+                if threading.get_ident() != thread:
+                    return make_constraint(m, d)
+                inside[0] = id(d.efc.Jqvel)
+                try:  # its three contact kernels and their Jqvel memset skipped (above)
+                    make_constraint(m, d)
+                finally:
+                    inside[0] = None
+                self.contacts += 1
+                contact(m, d)
 
             _mjw_constraint.make_constraint = constraint
         self._stages = {(_mjw_forward, name): getattr(_mjw_forward, name, None)
@@ -526,7 +540,8 @@ class WarpEngine:
                  fused_position: bool | Literal["auto"] = True):
         if int(streams) < 1:
             raise ValueError(f"streams must be >= 1, got {streams}")
-        #: why ``"auto"`` turned fused smooth-dynamics stages off (None: it did not)
+        #: why ``"auto"`` turned fused smooth-dynamics stages or the contact rows off (None:
+        #: it did not)
         self.auto_reason: str | None = None
         stages = {"fused_position": fused_position, "fused_velocity": fused_velocity,
                   "fused_tail": fused_tail, "fused_contact": fused_contact}
