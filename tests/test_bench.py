@@ -118,6 +118,31 @@ def test_bench_task_option_times_another_task(cli_main):
     assert code == 2 and "no such task" in err and len(err.strip().splitlines()) == 1
 
 
+def test_bench_config_times_a_run_files_task(cli_main, tmp_path, monkeypatch):
+    """``--config FILE``: the task of a run (or study) file, its config included, its
+    model path taken from the file's folder whatever the current directory; a file
+    without a task, a ``--task`` that disagrees, or a bad task config: one line, exit 2."""
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "mjcf_ledge"
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli_main([
+        "bench", "--json", "--config", str(example / "study.toml"), "--backend", "mujoco",
+        "-K", "4", "-R", "1", "--repeats", "1", "--horizon", "0.03", "--in-process"])
+    assert code == 0, err
+    (row,) = _lines(out)
+    assert row["task"] == "mjcf" and row["replan_ms_median"] > 0
+    assert row["task_config"]["model"] == str(example / "ledge.xml")
+    (tmp_path / "none.toml").write_text("seed = 1\n")
+    (tmp_path / "bad.toml").write_text('[task]\nname = "pivot"\n[task.config]\nwieght = 1\n')
+    for argv, want in (
+            (["--config", "none.toml"], "no [task] table"),
+            (["--config", str(example / "run.toml"), "--task", "pivot"], "differ"),
+            (["--config", "bad.toml"], "wieght")):
+        code, _, err = cli_main(["bench", "-R", "1", "--backend", "mujoco", *argv])
+        assert code == 2 and want in err and len(err.strip().splitlines()) == 1, err
+
+
 def test_isolating_parent_keeps_jax_off_the_gpu():
     """`riskdr bench` (isolated measurements) must not start JAX on a GPU in the parent:
     building a task there runs JAX, which on a GPU would preallocate the memory the

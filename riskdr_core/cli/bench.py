@@ -15,9 +15,13 @@ def bench(
         "a GPU with MuJoCo Warp installed).")] = None,
     domains: Annotated[list[int] | None, typer.Option(
         "--domains", "-R", help="R domains (repeatable; default: 1 4 16 32).")] = None,
-    task: Annotated[str, typer.Option(
-        help="Task to benchmark (riskdr.tasks); its default sampler draws the domains.")
-    ] = "pusht",
+    task: Annotated[str | None, typer.Option(
+        help="Task to benchmark (riskdr.tasks; default pusht); its default sampler draws "
+             "the domains.")] = None,
+    config: Annotated[Path | None, typer.Option(
+        "--config", help="A run or study file: bench its task, with the task's config "
+        "(e.g. an mjcf model file and its cost; relative paths from the file's folder).")
+    ] = None,
     samples: Annotated[int, typer.Option("--samples", "-K", min=1,
                                          help="K sampled tapes.")] = 128,
     repeats: Annotated[int, typer.Option(min=1, help="Timed replans per measurement.")] = 10,
@@ -74,11 +78,13 @@ def bench(
         raise typer.BadParameter("--domains must be >= 0")
     from riskdr_core.registry import names
 
+    task, task_config = _task(task, config)
     if task not in names("tasks"):
         from riskdr_core.errors import PluginNotFoundError
 
         raise PluginNotFoundError(f"--task {task!r}: no such task; registered: "
                                   f"{', '.join(names('tasks'))}")
+    _check_task(task, task_config)
     if shard_rollouts:
         if backend is None:  # the default list: its jittable backends
             backends = [b for b in backends if _jittable(b)]
@@ -88,12 +94,12 @@ def bench(
         name, key, value = _option(opt)
         configs.setdefault(name, {})[key] = value
     _check_backends(backends, configs)
-    _check_memory(backends, samples, rs, horizon, force_memory)
+    _check_memory(backends, samples, rs, horizon, force_memory, task, task_config)
     rows = []
     for m in lib.run_bench(backends, samples, rs, repeats, horizon=horizon, knots=knots,
                            iterations=iterations, backend_configs=configs or None,
                            isolate=isolate, timeout=timeout, task=task,
-                           shard_rollouts=shard_rollouts):
+                           task_config=task_config, shard_rollouts=shard_rollouts):
         if as_json:
             typer.echo(json.dumps(m))
         elif m.get("error"):
@@ -107,6 +113,43 @@ def bench(
         _table(rows)
     if any(m.get("error") for m in rows):
         raise typer.Exit(1)
+
+
+def _task(task: str | None, config: Path | None) -> tuple[str, dict]:
+    """The task's name and config: ``--task`` (default pusht, its default config), or the
+    ``[task]`` table of the run or study file ``config`` (its path fields made absolute
+    against the file's folder, as ``riskdr run`` and ``riskdr study`` read them)."""
+    if config is None:
+        return task or "pusht", {}
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.experiment.config import read_file
+    from riskdr_core.experiment.paths import resolve_paths
+
+    data = read_file(str(config))
+    table = data.get("task")
+    if not isinstance(table, dict) or not isinstance(table.get("name"), str):
+        raise ConfigError(f"--config {config}: no [task] table with a name (bench times "
+                          "the task of a run or study file)")
+    if task is not None and task != table["name"]:
+        raise ConfigError(f"--task {task!r} and --config {config}'s task "
+                          f"{table['name']!r} differ; give one of them")
+    table = resolve_paths({"task": table}, config.parent)["task"]
+    return table["name"], dict(table.get("config") or {})
+
+
+def _check_task(task: str, config: dict) -> None:
+    """The task's config validates against the task's own config model (one line)."""
+    from pydantic import ValidationError
+
+    from riskdr_core.errors import ConfigError
+    from riskdr_core.registry import config_model, format_validation_error
+
+    model = config_model("tasks", task)
+    try:
+        model(**config)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(f"tasks plugin {task!r}", exc, model)
+                          .replace("config for", "--config: config for", 1)) from None
 
 
 def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
@@ -131,7 +174,7 @@ def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
 
 
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,
-                  force: bool) -> None:
+                  force: bool, task: str = "pusht", task_config: dict | None = None) -> None:
     """Refuse sizes whose memory estimate exceeds the available memory (before any run)."""
     from riskdr_core.experiment import memory
     from riskdr_core.experiment.config import validate_run
@@ -139,7 +182,8 @@ def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: flo
     for name in backends:
         for r in rs:
             cfg = validate_run({"backend": {"name": name}, "episode": {"domains": r},
-                                "planner": {"samples": samples, "horizon": horizon}})
+                                "planner": {"samples": samples, "horizon": horizon},
+                                "task": {"name": task, "config": dict(task_config or {})}})
             memory.check(memory.estimate(cfg), force=force,
                          what=f"bench {name} K={samples} R={r}")
 

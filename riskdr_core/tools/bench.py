@@ -105,10 +105,12 @@ def _percentiles(times_s: Sequence[float]) -> tuple[float, float, float]:
 def workload(backend: str, samples: int, domains: int, horizon: float, knots: int,
              backend_config: dict[str, Any] | None, iterations: int,
              task: str = "pusht", shard_rollouts: bool = False,
-             devices: int | None = None) -> dict[str, Any]:
+             devices: int | None = None, task_config: dict[str, Any] | None = None
+             ) -> dict[str, Any]:
     """The benchmark's planner, seed 1's state and domains, params and plan key (a dict).
 
-    ``task`` is a registered task name; its default sampler draws the domains;
+    ``task`` is a registered task name (with ``task_config``, its plugin config; default:
+    the task's defaults); its default sampler draws the domains;
     ``shard_rollouts`` splits the tapes over the first ``devices`` local devices.
     """
     from riskdr_core.episode.core import seed_setup, theta_fields
@@ -117,7 +119,7 @@ def workload(backend: str, samples: int, domains: int, horizon: float, knots: in
     from riskdr_core.experiment.resolve import resolve
 
     cfg = validate_run({
-        "task": {"name": task},
+        "task": {"name": task, "config": dict(task_config or {})},
         "backend": {"name": backend, "config": dict(backend_config or {})},
         "algorithm": {"name": "predictive_sampling", "config": {"sigma": 0.4}},
         "planner": {"samples": samples, "horizon": horizon, "knots": knots,
@@ -252,14 +254,15 @@ def _host_calls(w: dict[str, Any]) -> tuple[Callable[[int], Any], Callable[[int]
 def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 10, *,
             horizon: float = 0.5, knots: int = 6, iterations: int = 1,
             backend_config: dict[str, Any] | None = None, task: str = "pusht",
-            shard_rollouts: bool = False, devices: int | None = None) -> dict[str, Any]:
+            shard_rollouts: bool = False, devices: int | None = None,
+            task_config: dict[str, Any] | None = None) -> dict[str, Any]:
     """One measurement (see the module docstring); returns a JSON-ready dict."""
     from riskdr_core.spc.sharding import rollout_mesh
 
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
     w = workload(backend, samples, domains, horizon, knots, backend_config, iterations, task,
-                 shard_rollouts, devices)
+                 shard_rollouts, devices, task_config)
     w["keys"] = call_keys(w["key"], repeats + 2)
     planner = w["planner"]
     jittable = planner.rollout.jittable
@@ -287,8 +290,8 @@ def measure(backend: str, samples: int = 128, domains: int = 4, repeats: int = 1
     H = planner.spec.num_steps
     steps = samples * R * H * planner.spec.iterations
     return {
-        "task": task, "backend": backend, "samples": samples, "domains": domains,
-        "horizon_steps": H,
+        "task": task, **({"task_config": dict(task_config)} if task_config else {}),
+        "backend": backend, "samples": samples, "domains": domains, "horizon_steps": H,
         "knots": knots, "iterations": planner.spec.iterations, "repeats": repeats,
         "replan_ms_median": med, "replan_ms_p10": p10, "replan_ms_p90": p90,
         "compile_s": compile_s, "steps_per_s": steps / (med * 1e-3),
@@ -362,8 +365,8 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
               horizon: float = 0.5, knots: int = 6, iterations: int = 1,
               backend_configs: dict[str, dict[str, Any]] | None = None,
               isolate: bool = False, timeout: float | None = None, task: str = "pusht",
-              shard_rollouts: bool = False, devices: int | None = None
-              ) -> Iterator[dict[str, Any]]:
+              shard_rollouts: bool = False, devices: int | None = None,
+              task_config: dict[str, Any] | None = None) -> Iterator[dict[str, Any]]:
     """Measure every (backend, R) pair; yields one dict per measurement as it completes.
 
     ``isolate`` runs each measurement in its own process (:func:`measure_isolated`, with
@@ -374,7 +377,8 @@ def run_bench(backends: Sequence[str] | None = None, samples: int = 128,
             kw = dict(backend=b, samples=samples, domains=r, repeats=repeats,
                       horizon=horizon, knots=knots, iterations=iterations,
                       backend_config=(backend_configs or {}).get(b), task=task,
-                      shard_rollouts=shard_rollouts, devices=devices)
+                      task_config=task_config, shard_rollouts=shard_rollouts,
+                      devices=devices)
             yield measure_isolated(timeout, **kw) if isolate else measure(**kw)
 
 
