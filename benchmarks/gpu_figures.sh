@@ -30,6 +30,9 @@
 #   spectrum       riskdr study --preset risk-spectrum at R in {0, 16}
 #   pivot_robustness  the robustness preset on pivot (its pair frictions scaled)
 #   pivot_spectrum    the risk-spectrum preset on pivot at R in {0, 16}
+#   crossover      benchmarks/nv_family.py's models (nv 5..15): warp with and without the
+#                  fused position, velocity, tail and contact stages at R 16, one process;
+#                  $RESULTS/crossover/summary.md names the crossover (AUTO_FUSED_MAX_NV)
 #   bench_contact  warp with and without the fused contact rows (warp.fused_contact), side
 #                  by side per task, on pusht (R 1/16/64), pivot and cube_rotate (R 16/64)
 # Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
@@ -54,6 +57,7 @@ budget=${1:-3600}
 shift || true
 t0=$(date +%s)
 RESULTS=${RESULTS:-results/gpu}
+here=$(cd "$(dirname "$0")" && pwd)  # benchmarks/, for its scripts
 PAIR=${PAIR:-1}
 SEEDS=${SEEDS:-10}
 BACKEND=${BACKEND:-}
@@ -100,6 +104,12 @@ job_cmd() {
     pivot_robustness) echo "$RISKDR study --preset robustness --out $out --no-progress $set --set study.seeds=$SEEDS $pivot --set mismatch.friction.field=pair_friction --set mismatch.friction.rows=null --set 'mismatch.friction.cols=[0, 1]' --set 'mismatch.mass.rows=[\"box\"]'" ;;
     pivot_spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS $pivot --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
     spectrum) echo "$RISKDR study --preset risk-spectrum --out $out --no-progress $set --set study.seeds=$SEEDS --set 'study.grid.episode.domains=[0, 16]' --set 'study.figure_domains=[0, 16]'" ;;
+    crossover)
+      local on="" off="" k
+      for k in fused_position fused_velocity fused_tail fused_contact; do
+        on="$on --option warp.$k=true"; off="$off --option warp.$k=false"; done
+      # one file per model, kept: a call cut short resumes at the first model not done
+      echo "$PYTHON $here/nv_family.py $out/models > /dev/null && for f in $out/models/nv*/run.toml; do n=\$(basename \$(dirname \$f)); [ -s $out/\$n.jsonl ] && continue; for o in '$on' '$off'; do $RISKDR bench --config \$f --backend warp -R 16 --json --in-process \$o; done > $out/\$n.part && mv $out/\$n.part $out/\$n.jsonl; done; cat $out/nv*.jsonl > $out/bench.jsonl; $PYTHON $here/nv_family.py --summarize $out/bench.jsonl > $out/summary.md; cat $out/summary.md" ;;
     bench_contact)
       echo "for t in pusht pivot cube_rotate; do r='-R 16 -R 64'; [ \$t = pusht ] && r='-R 1 -R 16 -R 64'; for c in true false; do $RISKDR bench --task \$t --backend warp \$r --json --option warp.fused_contact=\$c; done; done > $out/bench.jsonl" ;;
     bench_pusht|bench_tasks)
