@@ -11,7 +11,8 @@ themselves live in :mod:`riskdr_core.experiment.config`.
 * :func:`parse_value` / :func:`apply_overrides`: ``a.b.c=value`` overrides;
 * :func:`parse_plugin_spec`: ``"cvar"``, ``"cvar:alpha=0.2,tail=lower"`` or ``{name, config}``;
 * :func:`format_errors`: a :class:`pydantic.ValidationError` as one line naming each bad
-  field, its value and what is allowed.
+  field, its value and what is allowed;
+* :func:`check_port`: a TCP port number in range.
 """
 
 from __future__ import annotations
@@ -279,3 +280,10 @@ def check_spec(spec: Any, model: type[BaseModel], keys: Mapping[str, str], where
         model.model_validate({k: getattr(spec, a) for a, k in keys.items()}, strict=False)
     except ValidationError as exc:
         raise ValueError(format_errors(exc, where, model)) from None
+
+
+def check_port(port: int) -> None:
+    """Refuse a TCP port outside 0-65535 (0 picks a free one), in one line: the servers
+    would take it modulo 65536 (gRPC) or fail with a traceback (viser)."""
+    if not 0 <= int(port) <= 65535:
+        raise ConfigError(f"--port {port}: a port is 0-65535 (0 picks a free one)")

@@ -139,38 +139,36 @@ def _task(task: str | None, config: Path | None) -> tuple[str, dict]:
 
 def _check_task(task: str, config: dict) -> None:
     """The task's config validates against the task's own config model (one line)."""
+    _check_config("tasks", task, config, "--config")
+
+
+def _check_config(group: str, name: str, config: dict, flag: str) -> None:
+    """``config`` validates against plugin ``name``'s config model; else one line, led by
+    the command-line ``flag`` that gave it."""
     from pydantic import ValidationError
 
     from riskdr_core.errors import ConfigError
     from riskdr_core.registry import config_model, format_validation_error
 
-    model = config_model("tasks", task)
+    model = config_model(group, name)  # not found / not installed: one line
     try:
         model(**config)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(f"tasks plugin {task!r}", exc, model)
-                          .replace("config for", "--config: config for", 1)) from None
+        raise ConfigError(format_validation_error(f"{group} plugin {name!r}", exc, model)
+                          .replace("config for", f"{flag}: config for", 1)) from None
 
 
 def _check_backends(backends: list[str], configs: dict[str, dict]) -> None:
     """Every backend measured is registered and installed, every ``--option`` names one of
     them and validates against its config (before any measurement starts)."""
-    from pydantic import ValidationError
-
     from riskdr_core.errors import ConfigError
-    from riskdr_core.registry import config_model, format_validation_error
 
     for name in configs:
         if name not in backends:
             raise ConfigError(f"--option {name}.*: backend {name!r} is not measured here "
                               f"(measured: {', '.join(backends)})")
     for name in backends:
-        model = config_model("backends", name)  # not found / not installed: one line
-        try:
-            model(**configs.get(name, {}))
-        except ValidationError as exc:
-            raise ConfigError(format_validation_error(f"backends plugin {name!r}", exc, model)
-                              .replace("config for", "--option: config for", 1)) from None
+        _check_config("backends", name, configs.get(name, {}), "--option")
 
 
 def _check_memory(backends: list[str], samples: int, rs: list[int], horizon: float,

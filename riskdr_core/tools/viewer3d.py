@@ -47,6 +47,7 @@ from riskdr_core.tools.viewer_panels import (
     tuning_markdown,
 )
 from riskdr_core.tools.viewer_scene import CAMERA_PRESETS, SceneModel, SceneNodes, camera_presets
+from riskdr_core.validation import check_port as check_port_number
 
 INSTALL_HINT = ('riskdr view: the 3D viewer needs viser (pip install "riskdr[view]"); '
                 "serving the 2D page instead")
@@ -64,8 +65,7 @@ def viser_missing() -> str | None:
 
 def check_port(host: str, port: int) -> None:
     """Refuse a busy ``port`` (one line) before viser would silently take the next one."""
-    if not 0 <= port <= 65535:
-        raise ConfigError(f"--port {port}: a port is 0-65535 (0 picks a free one)")
+    check_port_number(port)
     if port == 0:
         return
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -250,10 +250,9 @@ class PlanServer:
         return f"{self.host}:{self.port}"
 
     def start(self) -> PlanServer:
-        if not 0 <= int(self.port) <= 65535:  # gRPC would take it modulo 65536
-            from riskdr_core.errors import ConfigError
+        from riskdr_core.validation import check_port
 
-            raise ConfigError(f"--port {self.port}: a port is 0-65535 (0 picks a free one)")
+        check_port(self.port)  # gRPC would take it modulo 65536
         planner = self.planner = self.planner or ServedPlanner(self.run)
         self.board = PlanBoard(planner.nq, planner.nv, self.limits, log=self.log)
         service = self.service = PlannerService(self.board,
