@@ -62,12 +62,15 @@ def _start(task_name: str, model, seed: int = 0):
     return qpos, qvel, ctrl
 
 
-def _rollout(engine, group, qpos, qvel, ctrl, **parts):
+def _rollout(engine, group, qpos, qvel, ctrl, *, before_step=None, after_step=None,
+             **parts):
     """``qpos (STEPS + 1, W, nq)``, ``qvel`` of ``mjw.step`` under the engine's filter with
     the fused ``parts`` given (``solve=``, ``tail=``, ``velocity=``, ``position=``,
-    ``contact=``; else MuJoCo Warp's)."""
+    ``contact=``; else MuJoCo Warp's); ``before_step(data)`` and ``after_step(data)``, if
+    given, run around each step."""
     import mujoco_warp as mjw
     import warp as wp
+    from riskdr_backends import warp_contact
     from riskdr_backends.warp_engine import _LaunchFilter
 
     d = group.data
@@ -81,7 +84,11 @@ def _rollout(engine, group, qpos, qvel, ctrl, **parts):
         with _LaunchFilter(engine.pruned, group.zeroed, **parts) as f:
             for u in ctrl:
                 d.ctrl.assign(u)
+                if before_step is not None:
+                    before_step(d)
                 mjw.step(group.model, d)
+                if after_step is not None:
+                    after_step(d)
                 qs.append(d.qpos.numpy().copy())
                 vs.append(d.qvel.numpy().copy())
     # the fused parts given really ran, once per step, in place of MuJoCo Warp's
@@ -90,6 +97,9 @@ def _rollout(engine, group, qpos, qvel, ctrl, **parts):
     assert f.velocities == len(ctrl) * ("velocity" in parts)
     assert f.positions == len(ctrl) * ("position" in parts)
     assert f.contacts == len(ctrl) * ("contact" in parts)
+    replaced = {key for _, key in warp_contact.REPLACED}
+    assert {k: f.skipped[k] for k in replaced} == {  # with them, none of the three ran
+        k: len(ctrl) * ("contact" in parts) for k in replaced}
     return np.stack(qs), np.stack(vs)
 
 
@@ -152,34 +162,22 @@ _ROWS = ("J", "D", "aref", "pos", "margin", "vel", "frictionloss", "type", "id")
 def _rows_rollout(engine, g, qpos, qvel, ctrl, contact):
     """Per step of ``mjw.step`` (MuJoCo Warp's solver and stages; its contact rows, or the
     fused ``contact`` rows): ``qpos``, ``qvel``, ``nefc`` and each row's data."""
-    import mujoco_warp as mjw
-    import warp as wp
-    from riskdr_backends import warp_contact
-    from riskdr_backends.warp_engine import _LaunchFilter
+    out = []
 
-    d, out = g.data, []
-    with wp.ScopedDevice("cpu"):
-        d.qpos.assign(qpos)
-        d.qvel.assign(qvel)
-        d.qacc_warmstart.zero_()
-        d.time.zero_()
-        with _LaunchFilter(engine.pruned, g.zeroed, contact=contact) as f:
-            for u in ctrl:
-                d.ctrl.assign(u)
-                # finite sentinels: a row left unwritten shows (MuJoCo Warp's tiled solver
-                # reads rows past nefc, so not NaN; not in J: its limit rows write only
-                # their nonzero entries; the condim test fills J too)
-                for k in _ROWS[1:]:
-                    getattr(d.efc, k).fill_(-7 if k in ("type", "id") else 12345.0)
-                mjw.step(g.model, d)
-                out.append({k: getattr(d.efc, k).numpy().copy() for k in _ROWS}
-                           | {"qpos": d.qpos.numpy().copy(), "qvel": d.qvel.numpy().copy(),
-                              "nefc": d.nefc.numpy().copy()})
-    steps = len(ctrl)
-    assert f.contacts == steps * (contact is not None)
-    replaced = {key for _, key in warp_contact.REPLACED}
-    assert {k: f.skipped[k] for k in replaced} == {
-        k: steps * (contact is not None) for k in replaced}  # none of the three ran
+    def sentinels(d):
+        # finite sentinels: a row left unwritten shows (MuJoCo Warp's tiled solver reads
+        # rows past nefc, so not NaN; not in J: its limit rows write only their nonzero
+        # entries; the condim test fills J too)
+        for k in _ROWS[1:]:
+            getattr(d.efc, k).fill_(-7 if k in ("type", "id") else 12345.0)
+
+    def record(d):
+        out.append({k: getattr(d.efc, k).numpy().copy() for k in _ROWS}
+                   | {"qpos": d.qpos.numpy().copy(), "qvel": d.qvel.numpy().copy(),
+                      "nefc": d.nefc.numpy().copy()})
+
+    parts = {} if contact is None else {"contact": contact}
+    _rollout(engine, g, qpos, qvel, ctrl, before_step=sentinels, after_step=record, **parts)
     return out
 
 
