@@ -34,8 +34,13 @@
 #                  fused position, velocity, tail and contact stages at R 16, one process;
 #                  $RESULTS/crossover/summary.md names the crossover (AUTO_FUSED_MAX_NV)
 #   bench_contact  warp with and without the fused contact rows (warp.fused_contact), side
-#                  by side per task, on pusht (R 1/16/64), pivot and cube_rotate (R 16/64)
-# Jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one): their wall
+#                  by side per task, on pusht (R 1/16/64), pivot and cube_rotate (R 16/64),
+#                  one process per task and setting, one file per task (CONTACT_TASKS
+#                  overrides the task list)
+#   profile_latency  benchmarks/warp_profile.py at K = 128 and R 1/16/64: the per-kernel GPU
+#                  time of one planner rollout where the replan is latency-bound
+# Study jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one; the timing
+# jobs, paper, bench_*, crossover and profile_latency, always run alone): their wall
 # times are then not comparable with a job run alone. A pair's JAX processes get 30 % of the
 # GPU each (XLA_PYTHON_CLIENT_MEM_FRACTION=0.3): MuJoCo Warp allocates outside JAX's pool,
 # and two processes at 45 % left it too little for `pivot`'s R = 64 call (an H200).
@@ -110,8 +115,10 @@ job_cmd() {
         on="$on --option warp.$k=true"; off="$off --option warp.$k=false"; done
       # one file per model, kept: a call cut short resumes at the first model not done
       echo "$PYTHON $here/nv_family.py $out/models > /dev/null && for f in $out/models/nv*/run.toml; do n=\$(basename \$(dirname \$f)); [ -s $out/\$n.jsonl ] && continue; for o in '$on' '$off'; do $RISKDR bench --config \$f --backend warp -R 16 --json --in-process \$o; done > $out/\$n.part && mv $out/\$n.part $out/\$n.jsonl; done; cat $out/nv*.jsonl > $out/bench.jsonl; $PYTHON $here/nv_family.py --summarize $out/bench.jsonl > $out/summary.md; cat $out/summary.md" ;;
-    bench_contact)
-      echo "for t in pusht pivot cube_rotate; do r='-R 16 -R 64'; [ \$t = pusht ] && r='-R 1 -R 16 -R 64'; for c in true false; do $RISKDR bench --task \$t --backend warp \$r --json --option warp.fused_contact=\$c; done; done > $out/bench.jsonl" ;;
+    bench_contact)  # one file per task, kept: a call cut short resumes at the next task
+      echo "for t in ${CONTACT_TASKS:-pusht pivot cube_rotate}; do [ -s $out/task_\$t.jsonl ] && continue; r='-R 16 -R 64'; [ \$t = pusht ] && r='-R 1 -R 16 -R 64'; for c in true false; do $RISKDR bench --task \$t --backend warp \$r --json --in-process --option warp.fused_contact=\$c; done > $out/task_\$t.part && mv $out/task_\$t.part $out/task_\$t.jsonl; done; cat $out/task_*.jsonl > $out/bench.jsonl" ;;
+    profile_latency)  # per-kernel GPU time of one planner rollout at K = 128, per R
+      echo "for r in 1 16 64; do [ -s $out/R\$r.json ] && continue; $PYTHON $here/warp_profile.py -K 128 -R \$r --repeats 10 --top 16 > $out/R\$r.part && mv $out/R\$r.part $out/R\$r.json; done; cat $out/R*.json" ;;
     bench_pusht|bench_tasks)
       local tasks=pusht unf=":"
       [ "$1" = bench_tasks ] && tasks="pivot cube_rotate"
@@ -141,6 +148,10 @@ archive() {  # all of $RESULTS into $ARCHIVE (atomically), if set
     && mv "$ARCHIVE.part" "$ARCHIVE" || echo "== archive failed" >&2
 }
 
+timed() {  # the jobs whose wall or kernel times are the figure: never run beside another
+  case $1 in paper|bench*|crossover|profile*) return 0 ;; esac; return 1
+}
+
 jobs=("$@")
 [ ${#jobs[@]} -eq 0 ] && jobs=(paper bench_pusht per_step s60 spc pivot cube_rotate bench_tasks)
 i=0
@@ -149,8 +160,7 @@ while [ $i -lt ${#jobs[@]} ]; do
   [ "$l" -lt 60 ] && { echo "== out of time: ${jobs[*]:$i} left"; break; }
   a=${jobs[$i]}
   b=${jobs[$((i + 1))]:-}
-  if [ "$PAIR" = 1 ] && [ -n "$b" ] && [ "$a" != paper ] && [ "${a#bench}" = "$a" ] \
-      && [ "$b" != paper ] && [ "${b#bench}" = "$b" ]; then
+  if [ "$PAIR" = 1 ] && [ -n "$b" ] && ! timed "$a" && ! timed "$b"; then
     XLA_PYTHON_CLIENT_MEM_FRACTION=0.3 run_job "$a" "$l" &
     XLA_PYTHON_CLIENT_MEM_FRACTION=0.3 run_job "$b" "$l"
     wait
