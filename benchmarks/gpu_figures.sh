@@ -37,6 +37,9 @@
 #                  by side per task, on pusht (R 1/16/64), pivot and cube_rotate (R 16/64),
 #                  one process per task and setting, one file per task (CONTACT_TASKS
 #                  overrides the task list)
+#   lanes          benchmarks/solver_lanes.sh: the fused solver with 1, 8 and 32 threads per
+#                  world (fused_solver_lanes): states against one lane (pusht, pivot),
+#                  latency at K = 128, riskdr bench with 1 and auto lanes, throughput
 #   profile_latency  benchmarks/warp_profile.py at K = 128 and R 1/16/64: the per-kernel GPU
 #                  time of one planner rollout where the replan is latency-bound
 # Study jobs after `bench_pusht` run two at a time (PAIR=0 runs them one by one; the timing
@@ -117,6 +120,7 @@ job_cmd() {
       echo "$PYTHON $here/nv_family.py $out/models > /dev/null && for f in $out/models/nv*/run.toml; do n=\$(basename \$(dirname \$f)); [ -s $out/\$n.jsonl ] && continue; for o in '$on' '$off'; do $RISKDR bench --config \$f --backend warp -R 16 --json --in-process \$o; done > $out/\$n.part && mv $out/\$n.part $out/\$n.jsonl; done; cat $out/nv*.jsonl > $out/bench.jsonl; $PYTHON $here/nv_family.py --summarize $out/bench.jsonl > $out/summary.md; cat $out/summary.md" ;;
     bench_contact)  # one file per task, kept: a call cut short resumes at the next task
       echo "for t in ${CONTACT_TASKS:-pusht pivot cube_rotate}; do [ -s $out/task_\$t.jsonl ] && continue; r='-R 16 -R 64'; [ \$t = pusht ] && r='-R 1 -R 16 -R 64'; for c in true false; do $RISKDR bench --task \$t --backend warp \$r --json --in-process --option warp.fused_contact=\$c; done > $out/task_\$t.part && mv $out/task_\$t.part $out/task_\$t.jsonl; done; cat $out/task_*.jsonl > $out/bench.jsonl" ;;
+    lanes) echo "PYTHON='$PYTHON' RISKDR='$RISKDR' bash $here/solver_lanes.sh $out" ;;
     profile_latency)  # per-kernel GPU time of one planner rollout at K = 128, per R
       echo "for r in 1 16 64; do [ -s $out/R\$r.json ] && continue; $PYTHON $here/warp_profile.py -K 128 -R \$r --repeats 10 --top 16 > $out/R\$r.part && mv $out/R\$r.part $out/R\$r.json; done; cat $out/R*.json" ;;
     bench_pusht|bench_tasks)

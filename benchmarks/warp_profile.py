@@ -11,6 +11,7 @@ Usage::
     python benchmarks/warp_profile.py -R 16 --iterations-sweep 3,4,5,6
     python benchmarks/warp_profile.py -R 16 --compare-solvers
     python benchmarks/warp_profile.py -R 16 --compare-tail
+    python benchmarks/warp_profile.py -R 16 --compare-lanes [--solver-lanes 32]
     python benchmarks/warp_profile.py -K 8 -R 2 --count-launches [--task NAME]
 
 The rollout is the one ``riskdr bench --backend warp`` times as its floor: ``K·R`` worlds
@@ -35,7 +36,10 @@ one JSON object with
 * ``graph_nodes``: the captured graph's nodes by kind (kernels, ``MEM_ALLOC``,
   ``MEM_FREE``, ``MEMSET``, ...; the outer graph, not the solver loop's body).
 
-``--no-prune`` launches every kernel (the backend's ``prune = false``); ``--no-fused-solver``
+``--no-prune`` launches every kernel (the backend's ``prune = false``); ``--solver-lanes N``
+gives the fused solver ``N`` threads per world (``fused_solver_lanes``; default ``auto``)
+and ``--compare-lanes`` prints the rollout's states with them against one lane per world;
+``--no-fused-solver``
 runs MuJoCo Warp's own constraint solver (``fused_solver = false``); ``--no-fused-tail``
 MuJoCo Warp's own integration after the solver (``fused_tail = false``);
 ``--no-fused-velocity`` MuJoCo Warp's own velocity, actuation and smooth-acceleration
@@ -272,6 +276,29 @@ def _compare_tail(engine: object, b: object, W: int, H: int, device: object) -> 
                       "max_abs_qvel": float(np.abs(v0).max())}), flush=True)
 
 
+def _one_lane(g: object) -> None:
+    g.solve.lanes = 1
+
+
+def _compare_lanes(engine: object, b: object, W: int, H: int, device: object) -> None:
+    """One JSON row: the rollout with the fused solver's lanes against one lane per world
+    (the same method, its sums over rows in another order)."""
+    if engine.fused_solver_reason is not None:
+        raise SystemExit(f"the fused solver is off: {engine.fused_solver_reason}")
+    lanes = b.groups[0].solve.lanes
+    runs = _fused_and_not(engine, b, W, H, device, _one_lane, niter=True)
+    (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
+    print(json.dumps({"worlds": W, "steps": H, "lanes": lanes,
+                      "max_abs_dqpos": float(np.abs(q1 - q0).max()),
+                      "max_abs_dqvel": float(np.abs(v1 - v0).max()),
+                      "max_final_pos_err_m": float(np.abs(q1[:, -1] - q0[:, -1])[
+                          :, _slide_qpos(engine)].max()),
+                      "mean_niter_lanes": round(float(n1.mean()), 3),
+                      "mean_niter_one_lane": round(float(n0.mean()), 3),
+                      "worlds_steps_niter_differ": round(float((n1 != n0).mean()), 4)}),
+          flush=True)
+
+
 def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
     """Launches that do work, memsets and copies of one ``mujoco_warp`` step of group
     ``g`` under the engine's filter (which wraps the counters), and launches by module."""
@@ -407,6 +434,11 @@ def main() -> None:
                     help="backend config fused_position = false (MuJoCo Warp's own stage)")
     ap.add_argument("--no-fused-contact", action="store_true",
                     help="backend config fused_contact = false (MuJoCo Warp's own contact rows)")
+    ap.add_argument("--solver-lanes", default="auto", metavar="N[,N...]",
+                    help="backend config fused_solver_lanes (1, 2, 4, 8, 16, 32 or auto); "
+                         "several: one row each, in one process")
+    ap.add_argument("--compare-lanes", action="store_true",
+                    help="one JSON row: the rollout with --solver-lanes against one lane")
     ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
     ap.add_argument("--compare-solvers", action="store_true",
                     help="the rollout's states with the fused solver against MuJoCo Warp's")
@@ -420,11 +452,14 @@ def main() -> None:
     opt = {k: parse_value(v) for k, _, v in (o.partition("=") for o in args.opt)}
 
     import warp as wp
+    from riskdr_backends.warp_auto import solver_lanes
 
     K, R = args.samples, max(args.domains, 1)
     w = bench.workload("warp", K, args.domains, args.horizon, 6,
                         {"opt": opt, "streams": args.streams, "prune": not args.no_prune,
                          "fused_solver": not args.no_fused_solver,
+                         "fused_solver_lanes": parse_value(
+                             args.solver_lanes.split(",")[0]),
                          "fused_contact": not args.no_fused_contact,
                          "fused_tail": not args.no_fused_tail,
                          "fused_velocity": not args.no_fused_velocity,
@@ -451,6 +486,9 @@ def main() -> None:
     if args.compare_tail:
         _compare_tail(engine, b, W, H, device)
         return
+    if args.compare_lanes:
+        _compare_lanes(engine, b, W, H, device)
+        return
     if args.count_launches:
         _count_launches(engine, b, W, H, device)
         return
@@ -458,6 +496,24 @@ def main() -> None:
         caps = [int(c) for c in args.iterations_sweep.split(",")]
         _iterations_sweep(engine, b, W, H, device, caps)
         return
+
+    lanes = [parse_value(n) for n in args.solver_lanes.split(",")]
+    for n in lanes:
+        if len(lanes) > 1:  # this setting on the rollout's groups, its graph captured anew
+            for g in b.groups:
+                if g.solve is not None:
+                    g.solve.lanes = solver_lanes(n, engine.njmax, g.data.nworld,
+                                                 device.is_cpu)
+                g.graph = None
+            b.graph = None
+        _profile(args, engine, b, W, H, device, opt)
+
+
+def _profile(args: argparse.Namespace, engine: object, b: object, W: int, H: int,
+             device: object, opt: dict) -> None:
+    """Print one JSON row: the rollout on ``b`` timed (graph, uncaptured, FFI) and, on
+    CUDA, its kernels' GPU time."""
+    import warp as wp
 
     def timed(fn: object, n: int) -> float:
         ts = []
@@ -475,6 +531,8 @@ def main() -> None:
                               "streams": len(b.groups), "graph": bool(b.graph),
                               "prune": not args.no_prune,
                               "fused_solver": engine.fused_solver_reason is None,
+                              "solver_lanes": [g.solve.lanes if g.solve is not None
+                                               else None for g in b.groups],
                               "fused_contact": engine.fused_contact_reason is None,
                               "fused_tail": engine.fused_tail_reason is None,
                               "fused_velocity": engine.fused_velocity_reason is None,
@@ -510,6 +568,7 @@ def main() -> None:
         row["kernel_gpu_ms"] = row["launches"] = None
         row["top"] = "kernel timing needs CUDA"
     print(json.dumps(row), flush=True)
+
 
 
 if __name__ == "__main__":

@@ -195,3 +195,39 @@ def test_fused_solver_without_rows_returns_the_unconstrained_acceleration():
     np.testing.assert_allclose(fu["qacc"], up["qacc"], atol=1e-6)
     np.testing.assert_allclose(fu["qacc"][:, 2], -9.81, rtol=1e-5)
     assert (fu["qfrc_constraint"] == 0).all() and (fu["solver_niter"] == 1).all()
+
+
+def test_solver_lanes_policy():
+    """``fused_solver_lanes``: a block of lanes per world (the smallest power of two that
+    covers ``njmax``, at most 32) up to ``AUTO_LANES_MAX_WORLDS`` worlds with "auto", one
+    above it and always one on the CPU; anything but SOLVER_LANES or "auto" is refused."""
+    from riskdr_backends.warp_auto import AUTO_LANES_MAX_WORLDS, SOLVER_LANES, solver_lanes
+
+    assert solver_lanes("auto", 76, 2048, False) == 32  # pusht
+    assert solver_lanes("auto", 10, 128, False) == 16  # pusht_floor
+    assert solver_lanes("auto", 3, AUTO_LANES_MAX_WORLDS, False) == 4
+    assert solver_lanes("auto", 76, AUTO_LANES_MAX_WORLDS + 1, False) == 1
+    assert solver_lanes("auto", 76, 128, True) == 1
+    assert [solver_lanes(n, 76, 10**6, False) for n in SOLVER_LANES] == list(SOLVER_LANES)
+    assert solver_lanes(32, 76, 128, True) == 1
+    for bad in (0, 3, 64, "fast", None):
+        with pytest.raises(ValueError, match=r"fused_solver_lanes must be one of"):
+            solver_lanes(bad, 76, 128, False)
+
+
+def test_lanes_config_is_checked_and_reaches_the_engine():
+    from pydantic import ValidationError
+    from riskdr_backends.warp_backend import WarpConfig
+    from riskdr_backends.warp_engine import WarpEngine
+
+    assert WarpConfig().fused_solver_lanes == "auto"
+    assert WarpConfig(fused_solver_lanes=8).fused_solver_lanes == 8
+    with pytest.raises(ValidationError, match="fused_solver_lanes"):
+        WarpConfig(fused_solver_lanes=3)
+    mjm = mujoco.MjModel.from_xml_string(XML.format(iterations=4, tolerance=1e-8))
+    with pytest.raises(ValueError, match="fused_solver_lanes"):
+        WarpEngine(mjm, (), 8, NJMAX, graph=False, fused_solver_lanes=12)
+    engine = WarpEngine(mjm, (), 8, NJMAX, graph=False, fused_solver_lanes=32)
+    g = engine.buffers(2, 1, "cpu").groups[0]
+    assert g.solve.lanes == 1  # Warp's CPU blocks are one thread wide
+

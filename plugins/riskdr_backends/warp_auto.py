@@ -11,3 +11,34 @@ backend's config
 #: thread per contact, its rows over every dof in sequence) inherit the cut-off: measured
 #: faster at nv = 5 (pusht: 14.31 against 14.95 ms per R = 16 replan), not above.
 AUTO_FUSED_MAX_NV = 8
+
+#: Threads per world the fused solver may take (:func:`solver_lanes`): lane ``l`` of a
+#: world owns its constraint rows ``l, l + lanes, ...`` and every sum over rows is a block
+#: sum, so a world's solve runs on ``lanes`` threads instead of one.
+SOLVER_LANES = (1, 2, 4, 8, 16, 32)
+
+#: ``"auto"`` gives the fused solver a block of lanes per world (the smallest power of two
+#: at least ``njmax``, at most 32) in rollouts of up to this many worlds, where the replan
+#: is latency-bound (one thread per world leaves the GPU nearly idle and each world's rows
+#: run in sequence); one thread per world above it, where the GPU is full and idle lanes
+#: would cost throughput.
+AUTO_LANES_MAX_WORLDS = 16384
+
+
+def check_lanes(setting: int | str) -> int | str:
+    """``setting`` if it is one of :data:`SOLVER_LANES` or ``"auto"``, else ValueError."""
+    if setting != "auto" and setting not in SOLVER_LANES:
+        raise ValueError(f"fused_solver_lanes must be one of {SOLVER_LANES} or 'auto', "
+                         f"got {setting!r}")
+    return setting
+
+
+def solver_lanes(setting: int | str, njmax: int, worlds: int, cpu: bool) -> int:
+    """Threads per world of the fused solver for a rollout of ``worlds`` worlds with
+    ``njmax`` rows each: ``setting`` (one of :data:`SOLVER_LANES`, or ``"auto"``); one on
+    the CPU, where Warp's blocks are one thread wide."""
+    if check_lanes(setting) != "auto":
+        return 1 if cpu else int(setting)
+    if cpu or worlds > AUTO_LANES_MAX_WORLDS:
+        return 1
+    return next(n for n in SOLVER_LANES if n >= min(int(njmax), SOLVER_LANES[-1]))

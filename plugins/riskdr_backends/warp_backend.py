@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
-from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV
+from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV, AUTO_LANES_MAX_WORLDS
 from riskdr_core import Backend, ConfigError, PluginConfig, Rollout, costs_from_states, plugin
 
 INSTALL_HINT = 'pip install "riskdr[warp]"  (warp-lang and mujoco-warp)'
@@ -74,6 +74,13 @@ class WarpConfig(PluginConfig):
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
         "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
         "reason is printed once)"))
+    fused_solver_lanes: Literal["auto", 1, 2, 4, 8, 16, 32] = Field("auto", description=(
+        "threads per world of the fused solver on CUDA: each thread owns every n-th "
+        "constraint row and the sums over rows are block sums, so one world's solve runs "
+        "on n threads (the same method, its sums in another order). 'auto': the smallest "
+        "power of two at least njmax (at most 32) in rollouts of up to "
+        f"{AUTO_LANES_MAX_WORLDS} worlds, where the replan is latency-bound, else 1; "
+        "always 1 on the CPU"))
     fused_contact: bool | Literal["auto"] = Field("auto", description=(
         "write each step's contact constraint rows (row reservation, dense Jacobian, "
         "J·qvel, regularization and reference acceleration) with one riskdr kernel, one "
@@ -226,6 +233,7 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                streams=config.streams,
                                prune=config.prune,
                                fused_solver=config.fused_solver,
+                               fused_solver_lanes=config.fused_solver_lanes,
                                fused_contact=config.fused_contact,
                                fused_tail=config.fused_tail,
                                fused_velocity=config.fused_velocity,

@@ -48,7 +48,7 @@ import mujoco_warp as mjw
 import numpy as np
 import warp as wp
 
-from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV
+from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV, check_lanes, solver_lanes
 
 wp.config.quiet = True
 
@@ -505,6 +505,10 @@ class WarpEngine:
         kernel per step instead of MuJoCo Warp's ~50) where the model allows it
         (:attr:`fused_solver_reason` says why not); the same Newton method, results equal
         to the solver's tolerance.
+      fused_solver_lanes: threads per world of the fused solver on CUDA (one of
+        :data:`~riskdr_backends.warp_auto.SOLVER_LANES`, or ``"auto"``:
+        :func:`~riskdr_backends.warp_auto.solver_lanes` by the rollout's number of worlds);
+        the same method, its sums over rows in another order.
       fused_contact: write the contact constraint rows with
         :mod:`riskdr_backends.warp_contact` (one kernel per step, one thread per contact,
         instead of MuJoCo Warp's three) where the model allows it
@@ -534,6 +538,7 @@ class WarpEngine:
                  graph: bool = True, max_cached: int = 4,
                  opt: dict[str, int | bool] | None = None, streams: int = 1,
                  prune: bool = True, fused_solver: bool = True,
+                 fused_solver_lanes: int | Literal["auto"] = 1,
                  fused_contact: bool | Literal["auto"] = True,
                  fused_tail: bool | Literal["auto"] = True,
                  fused_velocity: bool | Literal["auto"] = True,
@@ -578,6 +583,7 @@ class WarpEngine:
         self.prune = bool(prune)
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
+        self.fused_solver_lanes = check_lanes(fused_solver_lanes)
         #: why the fused solver is not used (None: it is; set once a model is built)
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
@@ -651,9 +657,9 @@ class WarpEngine:
             if self.fused_solver_reason is not None:
                 _note_fallback("fused solver", self.fused_solver_reason)
             else:
-                m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int,
-                                 device=device)
-                solve = lambda m, d: warp_solver.solve(m, d, m_adr)  # noqa: E731
+                lanes = solver_lanes(self.fused_solver_lanes, self.njmax, W,
+                                     wp.get_device(device).is_cpu)
+                solve = warp_solver.Solver(model, device, lanes)
         contact = None
         if self.fused_contact:
             self.fused_contact_reason = warp_contact.unsupported(model)
@@ -727,6 +733,13 @@ class WarpEngine:
         b = self._allocate(1, 1, device)
         b.qpos0.assign(np.asarray(self.mj_model.qpos0, np.float32)[None])
         self._steps(b)
+        # "auto" lanes: one world took the solver's block of lanes; rollouts of many worlds
+        # take its one-thread-per-world kernel, compiled here too
+        for g in b.groups:
+            if self.fused_solver_lanes == "auto" and g.solve is not None \
+                    and g.solve.lanes != 1:
+                g.solve.lanes = 1
+                self._steps(b)
         wp.synchronize_device(device)
 
     def clear(self) -> None:

@@ -45,7 +45,7 @@ import warp as wp
 from mujoco_warp._src import smooth as _smooth
 from mujoco_warp._src import types as _types
 
-from riskdr_backends import warp_algebra
+from riskdr_backends import warp_algebra, warp_auto
 
 # The kernel is specialized to each model's (nv, njmax): small models keep everything in
 # registers; the largest sizes allowed here (contact-rich tasks: a hand with a free object,
@@ -56,6 +56,7 @@ MAX_NJMAX = 128  # constraint rows per world: two vectors of this length per thr
 # threads per block: each thread is one world's whole (serial) solve, so small blocks
 # spread the worlds over more SMs (2,048 worlds: 32 blocks instead of Warp's default 8)
 BLOCK_DIM = 64
+LANES = warp_auto.SOLVER_LANES  # threads per world that :func:`solve` takes
 
 _QUADRATIC = int(_types.ConstraintState.QUADRATIC)
 _SATISFIED = int(_types.ConstraintState.SATISFIED)
@@ -106,56 +107,86 @@ def dense_m_address(model: Any) -> np.ndarray:
     return adr
 
 
+@wp.func
+def _row_cost(kind: int, x: float, jv: float, D: float, floss: float) -> wp.vec3:
+    """One row's (cost, d/dα, d²/dα²) at ``J a - aref = x``, moving along ``jv``: kind 0
+    equality, 1 friction loss, 2 limit or pyramidal contact."""
+    if kind == 1:
+        rf = floss / wp.max(D, _MINVAL)
+        if x <= -rf:
+            return wp.vec3(-floss * (0.5 * rf + x), -floss * jv, 0.0)
+        if x >= rf:
+            return wp.vec3(-floss * (0.5 * rf - x), floss * jv, 0.0)
+    elif kind == 2 and x >= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return wp.vec3(0.5 * D * x * x, D * x * jv, D * jv * jv)
+
+
+@wp.func
+def _row_kind(r: int, ne: int, nf: int) -> int:
+    if r < ne:
+        return 0
+    if r < ne + nf:
+        return 1
+    return 2
+
+
+def _block_sum(dtype: Any, lanes: int) -> Any:
+    """``total(x) -> Σ_lanes x``: the sum over a world's block of ``lanes`` threads, in
+    every lane (``x`` itself for one lane)."""
+    if lanes == 1:
+        @wp.func
+        def total(x: dtype) -> dtype:
+            return x
+    else:
+        @wp.func
+        def total(x: dtype) -> dtype:
+            return wp.tile_extract(wp.tile_sum(wp.tile(x, preserve_type=True)), 0)
+    return total
+
+
 @functools.cache
 def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bool,
-            from_smooth: bool) -> Any:
-    """The solver kernel for ``nv`` dofs and ``nj`` rows (all sizes and budgets static)."""
-    NV, NJ = nv, nj
+            from_smooth: bool, lanes: int = 1) -> Any:
+    """The solver kernel for ``nv`` dofs and ``nj`` rows (all sizes and budgets static),
+    launched over ``(world, lane)`` with ``lanes`` threads per world.
+
+    Lane ``l`` owns rows ``l, l + lanes, ...``: it evaluates their costs, forces and
+    ``D Jᵀ J`` terms; every sum over rows is a block sum (:func:`_block_sum`), so that
+    every lane holds the same ``M``, ``H``, gradient, search direction and step and takes
+    the same branches. One lane is the serial solver, with its sums in the same order.
+    """
+    NV, NJ, LANES = nv, nj, lanes
+    RPL = (NJ + LANES - 1) // LANES  # rows per lane
     QUADRATIC, SATISFIED, LINEARNEG, LINEARPOS = _QUADRATIC, _SATISFIED, _LINEARNEG, _LINEARPOS
     ITERATIONS_BIT, MINVAL = _ITERATIONS, _MINVAL
     ITERATIONS, LS_ITERATIONS = iterations, ls_iterations
     WARMSTART, FROM_SMOOTH = warmstart, from_smooth
     vec = wp.types.vector(length=NV, dtype=float)
     mat = wp.types.matrix(shape=(NV, NV), dtype=float)
-    rowvec = wp.types.vector(length=NJ, dtype=float)
-
-    @wp.func
-    def row_cost(kind: int, x: float, jv: float, D: float, floss: float) -> wp.vec3:
-        """One row's (cost, d/dα, d²/dα²) at ``J a - aref = x``, moving along ``jv``:
-        kind 0 equality, 1 friction loss, 2 limit or pyramidal contact."""
-        if kind == 1:
-            rf = floss / wp.max(D, MINVAL)
-            if x <= -rf:
-                return wp.vec3(-floss * (0.5 * rf + x), -floss * jv, 0.0)
-            if x >= rf:
-                return wp.vec3(-floss * (0.5 * rf - x), floss * jv, 0.0)
-        elif kind == 2 and x >= 0.0:
-            return wp.vec3(0.0, 0.0, 0.0)
-        return wp.vec3(0.5 * D * x * x, D * x * jv, D * jv * jv)
-
-    @wp.func
-    def row_kind(r: int, ne: int, nf: int) -> int:
-        if r < ne:
-            return 0
-        if r < ne + nf:
-            return 1
-        return 2
-
+    rowvec = wp.types.vector(length=RPL, dtype=float)  # a lane's rows
+    row_cost, row_kind = _row_cost, _row_kind
+    total3 = _block_sum(wp.vec3, LANES)
+    total_vec = _block_sum(vec, LANES)
+    total_mat = _block_sum(mat, LANES)
     factor_solve = warp_algebra.cholesky_solve(NV)  # H⁻¹ g, H symmetric positive
 
     @wp.func
-    def gradient_step(M: mat, Ma: vec, f: vec, jar: rowvec, w: int, nefc: int, ne: int,
-                      nf: int, efc_J: wp.array3d(dtype=float),
+    def gradient_step(M: mat, Ma: vec, f: vec, jar: rowvec, w: int, lane: int, nefc: int,
+                      ne: int, nf: int, efc_J: wp.array3d(dtype=float),
                       efc_D: wp.array2d(dtype=float),
                       efc_frictionloss: wp.array2d(dtype=float)):
         """The gradient ``g = M a - f - Jᵀ force`` at the rows' ``J a - aref = jar`` and
         the Newton step ``H⁻¹ g``, ``H = M + Σ_quadratic rows D_r J_rᵀ J_r``."""
-        H = M * 1.0
+        H = mat()
+        if lane == 0:
+            H = M * 1.0
         qfrc_c = vec()
-        for r in range(NJ):
+        for k in range(RPL):
+            r = k * LANES + lane
             if r < nefc:
                 D = efc_D[w, r]
-                p = row_cost(row_kind(r, ne, nf), jar[r], 1.0, D, efc_frictionloss[w, r])
+                p = row_cost(row_kind(r, ne, nf), jar[k], 1.0, D, efc_frictionloss[w, r])
                 force = -p[1]
                 quad = p[2] > 0.0
                 for i in range(NV):
@@ -164,7 +195,8 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
                     if quad:
                         for j in range(NV):
                             H[i, j] += D * Jri * efc_J[w, r, j]
-        grad = Ma - f - qfrc_c
+        H = total_mat(H)
+        grad = Ma - f - total_vec(qfrc_c)
         return grad, factor_solve(H, grad)
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -191,7 +223,7 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
         solver_niter_out: wp.array(dtype=int),
         overflow_out: wp.array(dtype=int),
     ):
-        w = wp.tid()
+        w, lane = wp.tid()
         nefc = wp.min(nefc_in[w], NJ)
         ne = ne_in[w]
         nf = nf_in[w]
@@ -221,16 +253,17 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
         Ma = M @ qacc
 
         jar = rowvec()
-        for r in range(NJ):
+        for k in range(RPL):
+            r = k * LANES + lane
             if r < nefc:
                 s = -efc_aref_in[w, r]
                 for i in range(NV):
                     s += efc_J_in[w, r, i] * qacc[i]
-                jar[r] = s
+                jar[k] = s
 
         # gradient and Newton direction at the start
-        grad, Mgrad = gradient_step(M, Ma, f, jar, w, nefc, ne, nf, efc_J_in, efc_D_in,
-                                    efc_frictionloss_in)
+        grad, Mgrad = gradient_step(M, Ma, f, jar, w, lane, nefc, ne, nf, efc_J_in,
+                                    efc_D_in, efc_frictionloss_in)
         search = -Mgrad
 
         niter = int(0)
@@ -239,28 +272,31 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
             # ---- exact line search along `search` (convex, piecewise quadratic in α)
             Mv = M @ search
             jv = rowvec()
-            for r in range(NJ):
+            for k in range(RPL):
+                r = k * LANES + lane
                 if r < nefc:
                     s = float(0.0)
                     for i in range(NV):
                         s += efc_J_in[w, r, i] * search[i]
-                    jv[r] = s
+                    jv[k] = s
             g1 = wp.dot(search, Ma - f)
             g2 = wp.dot(search, Mv)
             gtol = wp.max(tolerance * ls_tolerance * wp.length(search) / scale, 1e-6)
 
             # α = 0: the rows' cost c0 (costs are relative to the current point), the
             # derivative d0 and the curvature dd0
-            d0 = g1
-            dd0 = g2
-            c0 = float(0.0)
-            for r in range(NJ):
+            at0 = wp.vec3(0.0, 0.0, 0.0)
+            if lane == 0:
+                at0 = wp.vec3(0.0, g1, g2)
+            for k in range(RPL):
+                r = k * LANES + lane
                 if r < nefc:
-                    p = row_cost(row_kind(r, ne, nf), jar[r], jv[r], efc_D_in[w, r],
-                                 efc_frictionloss_in[w, r])
-                    c0 += p[0]
-                    d0 += p[1]
-                    dd0 += p[2]
+                    at0 += row_cost(row_kind(r, ne, nf), jar[k], jv[k], efc_D_in[w, r],
+                                    efc_frictionloss_in[w, r])
+            at0 = total3(at0)
+            c0 = at0[0]
+            d0 = at0[1]
+            dd0 = at0[2]
             alpha = float(0.0)
             best = float(0.0)  # the lowest cost found, relative to α = 0
             if d0 < -gtol:
@@ -275,16 +311,18 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
                     if has_hi and (nxt <= lo or nxt >= hi):
                         nxt = 0.5 * (lo + hi)  # outside the bracket: bisect
                     a = nxt
-                    c = 0.5 * g2 * a * a + g1 * a - c0
-                    da = g1 + g2 * a
-                    dda = g2
-                    for r in range(NJ):
+                    at = wp.vec3(0.0, 0.0, 0.0)
+                    if lane == 0:
+                        at = wp.vec3(0.5 * g2 * a * a + g1 * a - c0, g1 + g2 * a, g2)
+                    for k in range(RPL):
+                        r = k * LANES + lane
                         if r < nefc:
-                            p = row_cost(row_kind(r, ne, nf), jar[r] + a * jv[r], jv[r],
-                                         efc_D_in[w, r], efc_frictionloss_in[w, r])
-                            c += p[0]
-                            da += p[1]
-                            dda += p[2]
+                            at += row_cost(row_kind(r, ne, nf), jar[k] + a * jv[k], jv[k],
+                                           efc_D_in[w, r], efc_frictionloss_in[w, r])
+                    at = total3(at)
+                    c = at[0]
+                    da = at[1]
+                    dda = at[2]
                     if c < best:
                         best = c
                         alpha = a
@@ -302,11 +340,10 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
             else:
                 qacc += alpha * search
                 Ma += alpha * Mv
-                for r in range(NJ):
-                    if r < nefc:
-                        jar[r] = jar[r] + alpha * jv[r]
-                grad, Mgrad = gradient_step(M, Ma, f, jar, w, nefc, ne, nf, efc_J_in,
-                                            efc_D_in, efc_frictionloss_in)
+                for k in range(RPL):
+                    jar[k] = jar[k] + alpha * jv[k]
+                grad, Mgrad = gradient_step(M, Ma, f, jar, w, lane, nefc, ne, nf,
+                                            efc_J_in, efc_D_in, efc_frictionloss_in)
                 improvement = scale * (-best)
                 gradient = scale * wp.length(grad)
                 decrement = scale * 0.5 * wp.dot(grad, Mgrad)
@@ -314,48 +351,73 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
                         or gradient < tolerance or decrement < tolerance)
                 search = -Mgrad
             if not done and niter == ITERATIONS:
-                overflow_out[w] = overflow_out[w] | ITERATIONS_BIT
+                if lane == 0:
+                    overflow_out[w] = overflow_out[w] | ITERATIONS_BIT
                 done = True
 
         # ---- outputs (forces and states at the final point)
         qfrc_c = vec()
-        for r in range(NJ):
+        for k in range(RPL):
+            r = k * LANES + lane
             if r < nefc:
                 kind = row_kind(r, ne, nf)
-                p = row_cost(kind, jar[r], 1.0, efc_D_in[w, r], efc_frictionloss_in[w, r])
+                p = row_cost(kind, jar[k], 1.0, efc_D_in[w, r], efc_frictionloss_in[w, r])
                 force = -p[1]
                 state = QUADRATIC
                 if p[2] == 0.0:
                     state = SATISFIED
                     if kind == 1:
                         state = LINEARPOS
-                        if jar[r] < 0.0:
+                        if jar[k] < 0.0:
                             state = LINEARNEG
                 efc_force_out[w, r] = force
                 efc_state_out[w, r] = state
                 for i in range(NV):
                     qfrc_c[i] += efc_J_in[w, r, i] * force
-        Ma = M @ qacc
-        for i in range(NV):
-            qacc_out[w, i] = qacc[i]
-            efc_Ma_out[w, i] = Ma[i]
-            qfrc_constraint_out[w, i] = qfrc_c[i]
-        solver_niter_out[w] = niter
+        qfrc_c = total_vec(qfrc_c)
+        if lane == 0:
+            Ma = M @ qacc
+            for i in range(NV):
+                qacc_out[w, i] = qacc[i]
+                efc_Ma_out[w, i] = Ma[i]
+                qfrc_constraint_out[w, i] = qfrc_c[i]
+            solver_niter_out[w] = niter
 
     return kernel
 
 
-def solve(m: Any, d: Any, m_adr: Any) -> None:
+def solve(m: Any, d: Any, m_adr: Any, lanes: int = 1) -> None:
     """Run the fused solver on ``d`` (a drop-in for ``mujoco_warp``'s ``solver.solve``
-    when :func:`unsupported` is None; ``m_adr`` is :func:`dense_m_address` on the device).
-    """
+    when :func:`unsupported` is None; ``m_adr`` is :func:`dense_m_address` on the device)
+    with ``lanes`` threads per world (one of :data:`LANES`; one on the CPU, where Warp's
+    blocks are one thread wide)."""
+    if lanes not in LANES:
+        raise ValueError(f"lanes must be one of {LANES}, got {lanes}")
+    if d.qacc.device.is_cpu:
+        lanes = 1
     warmstart = not (int(m.opt.disableflags) & int(mjw.DisableBit.WARMSTART))
     from_smooth = not _smooth.skip_qacc_smooth(m, d)
     kernel = _kernel(m.nv, d.njmax, int(m.opt.iterations), int(m.opt.ls_iterations),
-                     warmstart, from_smooth)
-    wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
-              inputs=[m_adr, m.opt.tolerance, m.opt.ls_tolerance, d.M, d.ne, d.nf, d.nefc,
-                      d.qacc_warmstart, d.qacc_smooth, d.qfrc_smooth, d.efc.J, d.efc.D,
-                      d.efc.aref, d.efc.frictionloss],
-              outputs=[d.qacc, d.efc.Ma, d.efc.force, d.efc.state, d.qfrc_constraint,
-                       d.solver_niter, d.overflow])
+                     warmstart, from_smooth, lanes)
+    args = dict(inputs=[m_adr, m.opt.tolerance, m.opt.ls_tolerance, d.M, d.ne, d.nf,
+                        d.nefc, d.qacc_warmstart, d.qacc_smooth, d.qfrc_smooth, d.efc.J,
+                        d.efc.D, d.efc.aref, d.efc.frictionloss],
+                outputs=[d.qacc, d.efc.Ma, d.efc.force, d.efc.state, d.qfrc_constraint,
+                         d.solver_niter, d.overflow])
+    if lanes == 1:
+        wp.launch(kernel, dim=(d.nworld, 1), block_dim=BLOCK_DIM, **args)
+    else:  # one block of `lanes` threads per world
+        wp.launch_tiled(kernel, dim=[d.nworld], block_dim=lanes, **args)
+
+
+class Solver:
+    """The fused solver of one ``mujoco_warp`` model: ``solver(m, d)`` is a drop-in for
+    ``mujoco_warp``'s ``solver.solve`` when :func:`unsupported` is None, with ``lanes``
+    threads per world (the dense address map of ``M`` is built once, on ``device``)."""
+
+    def __init__(self, model: Any, device: Any, lanes: int = 1):
+        self.m_adr = wp.array(dense_m_address(model), dtype=int, device=device)
+        self.lanes = int(lanes)
+
+    def __call__(self, m: Any, d: Any) -> None:
+        solve(m, d, self.m_adr, self.lanes)
