@@ -199,20 +199,23 @@ def test_fused_solver_without_rows_returns_the_unconstrained_acceleration():
 
 def test_solver_lanes_policy():
     """``fused_solver_lanes``: a block of lanes per world (the smallest power of two that
-    covers ``njmax``, at most 32) up to ``AUTO_LANES_MAX_WORLDS`` worlds with "auto", one
-    above it and always one on the CPU; anything but SOLVER_LANES or "auto" is refused."""
+    covers ``njmax``, at most 32) up to ``AUTO_LANES_MAX_WORLDS`` worlds and
+    ``AUTO_FUSED_MAX_NV`` dofs with "auto", one beyond and always one on the CPU; anything
+    but SOLVER_LANES or "auto" is refused."""
     from riskdr_backends.warp_auto import AUTO_LANES_MAX_WORLDS, SOLVER_LANES, solver_lanes
 
-    assert solver_lanes("auto", 76, 2048, False) == 32  # pusht
-    assert solver_lanes("auto", 10, 128, False) == 16  # pusht_floor
-    assert solver_lanes("auto", 3, AUTO_LANES_MAX_WORLDS, False) == 4
-    assert solver_lanes("auto", 76, AUTO_LANES_MAX_WORLDS + 1, False) == 1
-    assert solver_lanes("auto", 76, 128, True) == 1
-    assert [solver_lanes(n, 76, 10**6, False) for n in SOLVER_LANES] == list(SOLVER_LANES)
-    assert solver_lanes(32, 76, 128, True) == 1
+    assert solver_lanes("auto", 5, 76, 2048, False) == 32  # pusht
+    assert solver_lanes("auto", 6, 10, 128, False) == 16  # pusht_floor
+    assert solver_lanes("auto", 5, 3, AUTO_LANES_MAX_WORLDS, False) == 4
+    assert solver_lanes("auto", 5, 76, AUTO_LANES_MAX_WORLDS + 1, False) == 1
+    assert solver_lanes("auto", 15, 50, 2048, False) == 1  # cube_rotate: slower with lanes
+    assert solver_lanes("auto", 5, 76, 128, True) == 1
+    assert [solver_lanes(n, 15, 76, 10**6, False) for n in SOLVER_LANES] == list(
+        SOLVER_LANES)
+    assert solver_lanes(32, 5, 76, 128, True) == 1
     for bad in (0, 3, 64, "fast", None):
         with pytest.raises(ValueError, match=r"fused_solver_lanes must be one of"):
-            solver_lanes(bad, 76, 128, False)
+            solver_lanes(bad, 5, 76, 128, False)
 
 
 def test_lanes_config_is_checked_and_reaches_the_engine():

@@ -18,10 +18,12 @@ AUTO_FUSED_MAX_NV = 8
 SOLVER_LANES = (1, 2, 4, 8, 16, 32)
 
 #: ``"auto"`` gives the fused solver a block of lanes per world (the smallest power of two
-#: at least ``njmax``, at most 32) in rollouts of up to this many worlds, where the replan
-#: is latency-bound (one thread per world leaves the GPU nearly idle and each world's rows
-#: run in sequence); one thread per world above it, where the GPU is full and idle lanes
-#: would cost throughput.
+#: at least ``njmax``, at most 32) for models of at most ``AUTO_FUSED_MAX_NV`` dofs in
+#: rollouts of up to this many worlds, where the replan is latency-bound (one thread per
+#: world leaves the GPU nearly idle and each world's rows run in sequence); one thread per
+#: world above it, where the GPU is full and idle lanes would cost throughput. On an H200
+#: 32 lanes took pusht's R = 16 rollout from 14.3 to 8.1 ms and made cube_rotate's (nv =
+#: 15: every lane holds and factors the 15 × 15 Hessian) slower, 38 to 65 ms.
 AUTO_LANES_MAX_WORLDS = 16384
 
 
@@ -33,12 +35,12 @@ def check_lanes(setting: int | str) -> int | str:
     return setting
 
 
-def solver_lanes(setting: int | str, njmax: int, worlds: int, cpu: bool) -> int:
-    """Threads per world of the fused solver for a rollout of ``worlds`` worlds with
-    ``njmax`` rows each: ``setting`` (one of :data:`SOLVER_LANES`, or ``"auto"``); one on
-    the CPU, where Warp's blocks are one thread wide."""
+def solver_lanes(setting: int | str, nv: int, njmax: int, worlds: int, cpu: bool) -> int:
+    """Threads per world of the fused solver for a rollout of ``worlds`` worlds of a model
+    with ``nv`` dofs and ``njmax`` rows each: ``setting`` (one of :data:`SOLVER_LANES`, or
+    ``"auto"``); one on the CPU, where Warp's blocks are one thread wide."""
     if check_lanes(setting) != "auto":
         return 1 if cpu else int(setting)
-    if cpu or worlds > AUTO_LANES_MAX_WORLDS:
+    if cpu or worlds > AUTO_LANES_MAX_WORLDS or nv > AUTO_FUSED_MAX_NV:
         return 1
     return next(n for n in SOLVER_LANES if n >= min(int(njmax), SOLVER_LANES[-1]))

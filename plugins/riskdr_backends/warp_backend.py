@@ -79,7 +79,8 @@ class WarpConfig(PluginConfig):
         "constraint row and the sums over rows are block sums, so one world's solve runs "
         "on n threads (the same method, its sums in another order). 'auto': the smallest "
         "power of two at least njmax (at most 32) in rollouts of up to "
-        f"{AUTO_LANES_MAX_WORLDS} worlds, where the replan is latency-bound, else 1; "
+        f"{AUTO_LANES_MAX_WORLDS} worlds of models of at most {AUTO_FUSED_MAX_NV} dofs, "
+        "where the replan is latency-bound, else 1; "
         "always 1 on the CPU"))
     fused_contact: bool | Literal["auto"] = Field("auto", description=(
         "write each step's contact constraint rows (row reservation, dense Jacobian, "

@@ -657,7 +657,7 @@ class WarpEngine:
             if self.fused_solver_reason is not None:
                 _note_fallback("fused solver", self.fused_solver_reason)
             else:
-                lanes = solver_lanes(self.fused_solver_lanes, self.njmax, W,
+                lanes = solver_lanes(self.fused_solver_lanes, model.nv, self.njmax, W,
                                      wp.get_device(device).is_cpu)
                 solve = warp_solver.Solver(model, device, lanes)
         contact = None
