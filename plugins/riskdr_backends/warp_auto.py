@@ -21,10 +21,13 @@ SOLVER_LANES = (1, 2, 4, 8, 16, 32)
 #: at least ``njmax``, at most 32) for models of at most ``AUTO_FUSED_MAX_NV`` dofs in
 #: rollouts of up to this many worlds, where the replan is latency-bound (one thread per
 #: world leaves the GPU nearly idle and each world's rows run in sequence); one thread per
-#: world above it, where the GPU is full and idle lanes would cost throughput. On an H200
-#: 32 lanes took pusht's R = 16 rollout from 14.3 to 8.1 ms and made cube_rotate's (nv =
-#: 15: every lane holds and factors the 15 × 15 Hessian) slower, 38 to 65 ms.
-AUTO_LANES_MAX_WORLDS = 16384
+#: world beyond. Measured on an H100 (pusht, K = 128, riskdr bench): 32 lanes take the
+#: replan from 12.38 to 8.75 ms at 128 worlds and from 13.33 to 10.56 ms at 2,048; at
+#: 8,192 it is the same within noise (18.23 against 18.46 ms), and at 122,880 the rollout
+#: is slower (206.1 against 178.9 ms: the GPU is full and most lanes idle). cube_rotate
+#: (nv = 15; every lane holds and factors the 15 × 15 Hessian) is slower with 32 lanes
+#: even at 2,048 worlds: 78.4 against 48.4 ms per rollout.
+AUTO_LANES_MAX_WORLDS = 4096
 
 
 def check_lanes(setting: int | str) -> int | str:
