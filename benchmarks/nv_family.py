@@ -121,10 +121,11 @@ weight = 0.01
 
 
 def write(out: Path, nvs: tuple[int, ...] = DEFAULT_NV) -> list[Path]:
-    """Write ``out/nv<N>/model.xml`` and ``run.toml`` per member; their run files."""
+    """Write ``out/nvNN/model.xml`` and ``run.toml`` per member (``NN`` the zero-padded nv,
+    so that a glob lists them smallest first); their run files."""
     runs = []
     for nv in nvs:
-        folder = out / f"nv{nv}"
+        folder = out / f"nv{nv:02d}"  # nv05, ...: the crossover job runs them in order
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "model.xml").write_text(model_xml(nv))
         (folder / "run.toml").write_text(RUN_TOML.format(nv=nv, folder=folder))

@@ -72,7 +72,10 @@ def test_bench_records_what_the_warp_backend_chose():
                         backend_config={"fused_tail": False})
     assert row["backend_choices"] == {"fused_solver": True, "fused_contact": True,
                                       "fused_position": True, "fused_velocity": True,
-                                      "fused_tail": "turned off"}
+                                      "fused_tail": "turned off",
+                                      # the warm step's world and the bench's two tapes,
+                                      # one lane each on the CPU
+                                      "fused_solver_lanes": {"1": 1, "2": 1}}
 
 
 def test_bench_isolated_timeout_gives_an_error_row():

@@ -89,7 +89,7 @@ def _agreement(task_name, config=None, qpos=None, **fused):
     for label, parts in fused.items():
         warp = make_warp_rollout(task, model, fields, WarpConfig(**parts))
         Jw[label] = _totals(warp, theta, q0, v0, u, task.params, True)
-        Jw[label + " parts"] = warp.describe()
+        Jw[label + " parts"] = {k: v for k, v in warp.describe().items() if k in FUSED}
         warp.release()
     Jc = _totals(make_mujoco_rollout(task, model, fields), theta, q0, v0, u, task.params,
                  False)

@@ -277,10 +277,17 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
 
     def describe() -> dict[str, Any]:
         """Each fused part: True where it runs, else why not (set once a rollout ran or
-        was warmed)."""
-        return {part: getattr(engine, part + "_reason") or True
-                for part in ("fused_solver", "fused_contact", "fused_position",
-                             "fused_velocity", "fused_tail")}
+        was warmed); with the fused solver, its threads per world by the number of worlds
+        of the rollouts built so far (``fused_solver_lanes``, e.g. ``{"1": 32, "2048":
+        32}``)."""
+        out: dict[str, Any] = {part: getattr(engine, part + "_reason") or True
+                               for part in ("fused_solver", "fused_contact",
+                                            "fused_position", "fused_velocity",
+                                            "fused_tail")}
+        if out["fused_solver"] is True and engine.solver_lanes_used:
+            out["fused_solver_lanes"] = {str(w): n for w, n in
+                                         sorted(engine.solver_lanes_used.items())}
+        return out
 
     return Rollout(model=model, prepare=prepare, run=run, jittable=True, physics=physics,
                    describe=describe, handle=engine)

@@ -584,6 +584,8 @@ class WarpEngine:
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
         self.fused_solver_lanes = check_lanes(fused_solver_lanes)
+        #: the fused solver's threads per world by the number of worlds of a group built
+        self.solver_lanes_used: dict[int, int] = {}
         #: why the fused solver is not used (None: it is; set once a model is built)
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
@@ -659,6 +661,7 @@ class WarpEngine:
             else:
                 lanes = solver_lanes(self.fused_solver_lanes, model.nv, self.njmax, W,
                                      wp.get_device(device).is_cpu)
+                self.solver_lanes_used[W] = lanes
                 solve = warp_solver.Solver(model, device, lanes)
         contact = None
         if self.fused_contact:
