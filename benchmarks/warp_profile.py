@@ -502,8 +502,7 @@ def main() -> None:
         if len(lanes) > 1:  # this setting on the rollout's groups, its graph captured anew
             for g in b.groups:
                 if g.solve is not None:
-                    g.solve.lanes = solver_lanes(n, engine.mj_model.nv, engine.njmax,
-                                                 g.data.nworld,
+                    g.solve.lanes = solver_lanes(n, engine.mj_model.nv, engine.njmax, W,
                                                  device.is_cpu)
                 g.graph = None
             b.graph = None

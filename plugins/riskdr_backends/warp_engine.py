@@ -584,7 +584,7 @@ class WarpEngine:
         self.pruned = prunable_kernels(mj_model, self.fields) if prune else frozenset()
         self.fused_solver = bool(fused_solver)
         self.fused_solver_lanes = check_lanes(fused_solver_lanes)
-        #: the fused solver's threads per world by the number of worlds of a group built
+        #: the fused solver's threads per world by the number of worlds of a rollout built
         self.solver_lanes_used: dict[int, int] = {}
         #: why the fused solver is not used (None: it is; set once a model is built)
         self.fused_solver_reason: str | None = (
@@ -620,8 +620,9 @@ class WarpEngine:
             graph_mode=wp.JaxCallableGraphMode.NONE, vmap_method="broadcast_all")
 
     # ------------------------------------------------------------------ buffers
-    def _group(self, rows: slice, device: Any) -> _Group:
-        """Model and data of ``rows.stop - rows.start`` worlds on ``device``."""
+    def _group(self, rows: slice, device: Any, worlds: int) -> _Group:
+        """Model and data of ``rows.stop - rows.start`` worlds on ``device``, of a rollout
+        of ``worlds`` worlds in all (its groups replay concurrently)."""
         m = self.mj_model
         W = rows.stop - rows.start
         with wp.ScopedDevice(device):
@@ -659,9 +660,9 @@ class WarpEngine:
             if self.fused_solver_reason is not None:
                 _note_fallback("fused solver", self.fused_solver_reason)
             else:
-                lanes = solver_lanes(self.fused_solver_lanes, model.nv, self.njmax, W,
+                lanes = solver_lanes(self.fused_solver_lanes, model.nv, self.njmax, worlds,
                                      wp.get_device(device).is_cpu)
-                self.solver_lanes_used[W] = lanes
+                self.solver_lanes_used[worlds] = lanes
                 solve = warp_solver.Solver(model, device, lanes)
         contact = None
         if self.fused_contact:
@@ -700,7 +701,7 @@ class WarpEngine:
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
-        groups = [self._group(rows, device) for rows in split_worlds(W, self.streams)]
+        groups = [self._group(rows, device, W) for rows in split_worlds(W, self.streams)]
         with wp.ScopedDevice(device):
             z = lambda *shape: wp.zeros(shape, dtype=wp.float32)  # noqa: E731
             return _Buffers(groups=groups, theta=z(W, self.width), qpos0=z(W, m.nq),
