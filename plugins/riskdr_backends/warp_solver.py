@@ -6,7 +6,12 @@ each over ``(world, row)`` or ``(world, dof)``, inside a CUDA-graph conditional 
 runs until the slowest world converges. For a model with a handful of dofs and constraint
 rows (Push-T: ``nv = 6``, ``njmax = 10``), those ~50 launches per step are bound by the
 launch latency of a graph node (~3-4 µs each), not by arithmetic. :func:`solve` runs the
-same algorithm with one thread per world, all of it in registers, in one launch.
+same algorithm in one launch, all of it in registers, with one thread per world or (on
+CUDA) a block of ``lanes`` threads per world: lane ``l`` owns the rows ``l, l + lanes,
+...`` and every sum over rows is a block sum, which takes a world's serial work over its
+rows (the Hessian, the gradient, each line-search evaluation) from ``njmax`` rows to
+``njmax / lanes``: where few worlds leave the GPU idle, the solve's latency drops; where
+the GPU is full, idle lanes cost throughput (``warp_auto.solver_lanes`` chooses).
 
 The algorithm is MuJoCo's primal Newton method on the same problem:
 
