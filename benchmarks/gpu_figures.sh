@@ -32,7 +32,8 @@
 #   pivot_spectrum    the risk-spectrum preset on pivot at R in {0, 16}
 #   crossover      benchmarks/nv_family.py's models (nv 5..15): warp with and without the
 #                  fused position, velocity, tail and contact stages at R 16, one process;
-#                  $RESULTS/crossover/summary.md names the crossover (AUTO_FUSED_MAX_NV)
+#                  $RESULTS/crossover/summary.md names the crossover (AUTO_FUSED_MAX_NV);
+#                  CROSSOVER_NV="7 9" benches those members only
 #   bench_contact  warp with and without the fused contact rows (warp.fused_contact), side
 #                  by side per task, on pusht (R 1/16/64), pivot and cube_rotate (R 16/64),
 #                  one process per task and setting, one file per task (CONTACT_TASKS
@@ -117,7 +118,7 @@ job_cmd() {
       for k in fused_position fused_velocity fused_tail fused_contact; do
         on="$on --option warp.$k=true"; off="$off --option warp.$k=false"; done
       # one file per model, kept: a call cut short resumes at the first model not done
-      echo "$PYTHON $here/nv_family.py $out/models > /dev/null && for f in $out/models/nv*/run.toml; do n=\$(basename \$(dirname \$f)); [ -s $out/\$n.jsonl ] && continue; for o in '$on' '$off'; do $RISKDR bench --config \$f --backend warp -R 16 --json --in-process \$o; done > $out/\$n.part && mv $out/\$n.part $out/\$n.jsonl; done; cat $out/nv*.jsonl > $out/bench.jsonl; $PYTHON $here/nv_family.py --summarize $out/bench.jsonl > $out/summary.md; cat $out/summary.md" ;;
+      echo "runs=\$($PYTHON $here/nv_family.py $out/models ${CROSSOVER_NV:+--nv $CROSSOVER_NV}) && for f in \$runs; do n=\$(basename \$(dirname \$f)); [ -s $out/\$n.jsonl ] && continue; for o in '$on' '$off'; do $RISKDR bench --config \$f --backend warp -R 16 --json --in-process \$o; done > $out/\$n.part && mv $out/\$n.part $out/\$n.jsonl; done; cat $out/nv*.jsonl > $out/bench.jsonl; $PYTHON $here/nv_family.py --summarize $out/bench.jsonl > $out/summary.md; cat $out/summary.md" ;;
     bench_contact)  # one file per task, kept: a call cut short resumes at the next task
       echo "for t in ${CONTACT_TASKS:-pusht pivot cube_rotate}; do [ -s $out/task_\$t.jsonl ] && continue; r='-R 16 -R 64'; [ \$t = pusht ] && r='-R 1 -R 16 -R 64'; for c in true false; do $RISKDR bench --task \$t --backend warp \$r --json --in-process --option warp.fused_contact=\$c; done > $out/task_\$t.part && mv $out/task_\$t.part $out/task_\$t.jsonl; done; cat $out/task_*.jsonl > $out/bench.jsonl" ;;
     lanes) echo "PYTHON='$PYTHON' RISKDR='$RISKDR' bash $here/solver_lanes.sh $out" ;;
