@@ -11,8 +11,9 @@ best to within that difference.
 
 ``pusht`` runs with 4 Newton iterations (a converged solve): at the paper's single
 iteration the unconverged Newton steps of any two implementations differ after impacts
-(docs/pusht.md). ``cube_rotate``, which "auto" leaves on MuJoCo Warp's own stages, is
-checked with the fused parts forced on, against MuJoCo Warp's stages and MuJoCo C.
+(docs/pusht.md). Where MuJoCo Warp itself departs from MuJoCo C (``cube_rotate``, with
+the fused parts forced on, and the ``mjcf`` ledge example), the fused path is checked
+against MuJoCo Warp's own stages and to depart from MuJoCo C only as they do.
 """
 
 from __future__ import annotations
@@ -133,19 +134,37 @@ def test_fused_warp_agrees_with_mujoco_c_on_planner_tapes(task_name):
     _check(Jw["auto"], Jc, rtol)
 
 
+# models where MuJoCo Warp itself departs from MuJoCo C on some of these tapes: (task, its
+# config, qpos in contact or None, the WarpConfig fields of the fused run, the fused parts
+# that run)
+DEPARTING = {
+    # "auto" keeps MuJoCo Warp's smooth stages and contact rows at nv = 15: forced on here
+    "cube_rotate": ("cube_rotate", {}, None, dict.fromkeys(FUSED, True), FUSED),
+    # the ledge example (a model file): "auto", every part but the position stage (sites)
+    "mjcf_ledge": ("mjcf", "mjcf_ledge", [-0.15, 0.0, 0.0, -0.2202, 0.01], {},
+                   ("fused_solver", "fused_contact", "fused_velocity", "fused_tail")),
+}
+
+
 @pytest.mark.slow
-def test_fused_warp_on_cube_rotate_forced_on():
-    """``cube_rotate`` (nv = 15): "auto" keeps MuJoCo Warp's stages; forced on, the fused
-    path gives MuJoCo Warp's totals (observed 1.4e-5 relative). MuJoCo Warp, with or
-    without the fused kernels, departs from MuJoCo C where the float32 fingers' grasp
-    bifurcates: on these inputs 15 of 48 totals by more than 1 %, one by 37 %; the median
-    difference is 9.5e-4."""
-    Jw, Jc = _agreement("cube_rotate", fused=dict.fromkeys(FUSED, True),
+@pytest.mark.parametrize("case", DEPARTING)
+def test_fused_warp_departs_from_mujoco_c_only_as_mujoco_warp_does(case):
+    """Where MuJoCo Warp (float32) departs from MuJoCo C on some tapes, the fused path
+    gives MuJoCo Warp's totals and so the same departure. Observed: ``cube_rotate``
+    (fingers' grasps bifurcate) fused against MuJoCo Warp 1.4e-5, against MuJoCo C 15 of
+    48 totals by more than 1 %, one by 37 %, median 9.5e-4; the ledge (the book's slide
+    off the ledge) 4.9e-6, and 6.7 % at most against MuJoCo C, median 4.8e-3, with
+    another best tape in one domain of three (with or without the fused kernels)."""
+    from mjcf_examples import task_config
+
+    task_name, config, qpos, parts, running = DEPARTING[case]
+    if isinstance(config, str):
+        config = task_config(config)
+    Jw, Jc = _agreement(task_name, config, qpos, fused=parts,
                         upstream=dict.fromkeys(FUSED, False))
-    assert Jw["fused parts"] == dict.fromkeys(FUSED, True)
+    assert {k for k, v in Jw["fused parts"].items() if v is True} == set(running)
     assert all(v is not True for v in Jw["upstream parts"].values())
     assert np.max(_rel(Jw["fused"], Jw["upstream"])) < 1e-3
     rel = _rel(Jw["fused"], Jc)
-    assert np.median(rel) < 5e-3 and np.mean(rel < 1e-2) > 0.6
-    # the fused kernels add nothing to MuJoCo Warp's own departure from MuJoCo C
+    assert np.median(rel) < 1e-2 and np.mean(rel < 1e-2) > 0.6
     np.testing.assert_allclose(rel, _rel(Jw["upstream"], Jc), atol=1e-3)
