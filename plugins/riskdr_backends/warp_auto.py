@@ -1,6 +1,6 @@
-"""The ``"auto"`` policy of the fused smooth-dynamics stages and contact rows, shared by the
-backend's config
-(:mod:`riskdr_backends.warp_backend`, which needs no MuJoCo Warp) and the engine."""
+"""The ``"auto"`` policies of the fused smooth-dynamics stages and contact rows and of the
+fused solver's lanes, shared by the backend's config (:mod:`riskdr_backends.warp_backend`,
+which needs no MuJoCo Warp) and the engine."""
 
 #: ``"auto"`` turns the fused smooth-dynamics stages (position, velocity, tail) on up to this
 #: many dofs. Each runs one thread per world through the model's bodies and dofs in
