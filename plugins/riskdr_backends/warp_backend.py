@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
-from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV, AUTO_LANES_MAX_WORLDS
+from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV, AUTO_LANES_MAX_WORLDS, SOLVER_LANES
 from riskdr_core import Backend, ConfigError, PluginConfig, Rollout, costs_from_states, plugin
 
 INSTALL_HINT = 'pip install "riskdr[warp]"  (warp-lang and mujoco-warp)'
@@ -74,7 +74,7 @@ class WarpConfig(PluginConfig):
         "solver tolerance) where the model allows it: Newton, pyramidal cones, dense "
         "Jacobian, nv <= 24, njmax <= 128; otherwise MuJoCo Warp's own solver (the "
         "reason is printed once)"))
-    fused_solver_lanes: Literal["auto", 1, 2, 4, 8, 16, 32] = Field("auto", description=(
+    fused_solver_lanes: Literal["auto", *SOLVER_LANES] = Field("auto", description=(
         "threads per world of the fused solver on CUDA: each thread owns every n-th "
         "constraint row and the sums over rows are block sums, so one world's solve runs "
         "on n threads (the same method, its sums in another order). 'auto': the smallest "

@@ -739,11 +739,11 @@ class WarpEngine:
         self._steps(b)
         # "auto" lanes: one world took the solver's block of lanes; rollouts of many worlds
         # take its one-thread-per-world kernel, compiled here too
-        for g in b.groups:
-            if self.fused_solver_lanes == "auto" and g.solve is not None \
-                    and g.solve.lanes != 1:
-                g.solve.lanes = 1
-                self._steps(b)
+        laned = [g.solve for g in b.groups if g.solve is not None and g.solve.lanes != 1]
+        if self.fused_solver_lanes == "auto" and laned:
+            for solve in laned:
+                solve.lanes = 1
+            self._steps(b)
         wp.synchronize_device(device)
 
     def clear(self) -> None:
