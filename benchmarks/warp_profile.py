@@ -277,18 +277,27 @@ def _compare_tail(engine: object, b: object, W: int, H: int, device: object) -> 
 
 
 def _one_lane(g: object) -> None:
+    """One thread per world in the fused solver, one per contact in the contact rows."""
+    import functools
+
+    from riskdr_backends import warp_contact
+
     g.solve.lanes = 1
+    if g.contact is not None:
+        g.contact = functools.partial(warp_contact.rows, lanes=1)
 
 
 def _compare_lanes(engine: object, b: object, W: int, H: int, device: object) -> None:
-    """One JSON row: the rollout with the fused solver's lanes against one lane per world
-    (the same method, its sums over rows in another order)."""
+    """One JSON row: the rollout with the fused solver's and contact rows' lanes against
+    one lane per world and contact (the same method, its sums over rows in another
+    order; the contact rows are the same)."""
     if engine.fused_solver_reason is not None:
         raise SystemExit(f"the fused solver is off: {engine.fused_solver_reason}")
     lanes = b.groups[0].solve.lanes
     runs = _fused_and_not(engine, b, W, H, device, _one_lane, niter=True)
     (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
-    print(json.dumps({"worlds": W, "steps": H, "lanes": lanes,
+    contact_lanes = engine.fused_contact_lanes
+    print(json.dumps({"worlds": W, "steps": H, "lanes": lanes, "contact_lanes": contact_lanes,
                       "max_abs_dqpos": float(np.abs(q1 - q0).max()),
                       "max_abs_dqvel": float(np.abs(v1 - v0).max()),
                       "max_final_pos_err_m": float(np.abs(q1[:, -1] - q0[:, -1])[
@@ -437,6 +446,8 @@ def main() -> None:
     ap.add_argument("--solver-lanes", default="auto", metavar="N[,N...]",
                     help="backend config fused_solver_lanes (1, 2, 4, 8, 16, 32 or auto); "
                          "several: one row each, in one process")
+    ap.add_argument("--contact-lanes", type=int, default=1, metavar="N",
+                    help="backend config fused_contact_lanes (1, 2, 4, 8, 16)")
     ap.add_argument("--compare-lanes", action="store_true",
                     help="one JSON row: the rollout with --solver-lanes against one lane")
     ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
@@ -461,6 +472,7 @@ def main() -> None:
                          "fused_solver_lanes": parse_value(
                              args.solver_lanes.split(",")[0]),
                          "fused_contact": not args.no_fused_contact,
+                         "fused_contact_lanes": args.contact_lanes,
                          "fused_tail": not args.no_fused_tail,
                          "fused_velocity": not args.no_fused_velocity,
                          "fused_position": not args.no_fused_position}, 1, task=args.task)

@@ -588,3 +588,17 @@ def test_fused_position_stage_covers_every_task_and_matches_mujoco_warp(task_wor
     q2, v2 = _rollout(engine, g, qpos, qvel, ctrl, solve=g.solve)
     vscale = np.abs(v2).max() + 1.0
     assert np.abs(q1 - q2).max() < 2e-5 and np.abs(v1 - v2).max() < 2e-4 * vscale, name
+
+
+def test_contact_lanes_config_is_checked_and_the_cpu_runs_one():
+    from pydantic import ValidationError
+    from riskdr_backends.warp_backend import WarpConfig
+
+    assert WarpConfig().fused_contact_lanes == 1
+    with pytest.raises(ValidationError, match="fused_contact_lanes"):
+        WarpConfig(fused_contact_lanes=3)
+    with pytest.raises(ValueError, match="fused_contact_lanes"):
+        _engine("pusht", fused_contact_lanes=32)
+    _, engine = _engine("pusht", fused_contact_lanes=4)
+    g = engine.buffers(2, 1, "cpu").groups[0]
+    assert g.contact.keywords == {"lanes": 1}  # Warp's CPU blocks are one thread wide

@@ -1,5 +1,5 @@
-"""Warp functions the fused kernels share: spatial vectors in MuJoCo's layouts and a dense
-Cholesky solve.
+"""Warp functions the fused kernels share: spatial vectors in MuJoCo's layouts, a dense
+Cholesky solve and sums over a block of lanes.
 
 Spatial vectors are ``wp.spatial_vector`` (angular, linear) as MuJoCo Warp stores ``cdof``
 and ``cvel``; a spatial inertia is MuJoCo's ``cinert`` layout ``vec10`` (rotational inertia
@@ -86,3 +86,19 @@ def cholesky_solve(nv: int) -> Any:
         return x
 
     return solve
+
+
+@functools.cache
+def block_sum(dtype: Any, lanes: int) -> Any:
+    """``total(x) -> Σ_lanes x``: a ``wp.func`` summing ``x`` (of Warp type ``dtype``) over
+    a block of ``lanes`` threads (a tiled launch), the sum in every lane; ``x`` itself for
+    one lane (a plain launch, no tiles)."""
+    if lanes == 1:
+        @wp.func
+        def total(x: dtype) -> dtype:
+            return x
+    else:
+        @wp.func
+        def total(x: dtype) -> dtype:
+            return wp.tile_extract(wp.tile_sum(wp.tile(x, preserve_type=True)), 0)
+    return total

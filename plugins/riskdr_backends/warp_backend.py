@@ -91,6 +91,10 @@ class WarpConfig(PluginConfig):
         "surface velocity, discrete integrator, deterministic order or atomics; otherwise "
         "MuJoCo Warp's own (the reason is printed once). 'auto': as fused_tail (measured "
         "faster on pusht, nv = 5)"))
+    fused_contact_lanes: Literal[1, 2, 4, 8, 16] = Field(1, description=(
+        "threads per contact of the fused contact rows on CUDA: each writes every n-th of "
+        "the contact's rows (a pyramidal condim-3 contact has 4); the same rows. Always 1 "
+        "on the CPU"))
     fused_tail: bool | Literal["auto"] = Field("auto", description=(
         "integrate with riskdr's fused integration tail (one kernel launch per step "
         "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "
@@ -236,6 +240,7 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                fused_solver=config.fused_solver,
                                fused_solver_lanes=config.fused_solver_lanes,
                                fused_contact=config.fused_contact,
+                               fused_contact_lanes=config.fused_contact_lanes,
                                fused_tail=config.fused_tail,
                                fused_velocity=config.fused_velocity,
                                fused_position=config.fused_position)  # the engine checks opt

@@ -39,6 +39,8 @@ from mujoco_warp._src import types as _types
 from mujoco_warp._src.constraint import _efc_row
 from mujoco_warp._src.support import _compute_jacp, _compute_jacr
 
+from riskdr_backends import warp_algebra
+
 _vec5 = _types.vec5
 _CONSTRAINT = int(_types.ContactType.CONSTRAINT)
 _FRICTIONLESS = int(_types.ConstraintType.CONTACT_FRICTIONLESS)
@@ -74,9 +76,18 @@ def unsupported(model: Any) -> str | None:
     return None
 
 
+#: rows of one contact at most (pyramidal, condim 6)
+MAX_ROWS = 10
+
+
 @functools.cache
-def _kernel(nv: int, nv_pad: int) -> Any:
-    """The contact-rows kernel for ``nv`` dofs, Jacobian rows ``nv_pad`` long."""
+def _kernel(nv: int, nv_pad: int, lanes: int = 1) -> Any:
+    """The contact-rows kernel for ``nv`` dofs, Jacobian rows ``nv_pad`` long, launched
+    over ``(contact, lane)`` with ``lanes`` threads per contact: lane ``l`` writes the
+    contact's rows ``l, l + lanes, ...`` (one lane: all of them, in order)."""
+    LANES = lanes
+    RPL = (MAX_ROWS + LANES - 1) // LANES  # rows per lane
+    total_int = warp_algebra.block_sum(int, LANES)
 
     @wp.kernel(module="unique", enable_backward=False)
     def kernel(
@@ -119,7 +130,7 @@ def _kernel(nv: int, nv_pad: int) -> Any:
         efc_aref_out: wp.array2d(dtype=float),
         efc_frictionloss_out: wp.array2d(dtype=float),
     ):
-        conid = wp.tid()
+        conid, lane = wp.tid()
         if conid >= nacon_in[0]:
             return
         if not (type_in[conid] & _CONSTRAINT):
@@ -135,7 +146,10 @@ def _kernel(nv: int, nv_pad: int) -> Any:
             ndim = 2 * (condim - 1)
             efc_type = _PYRAMIDAL
         worldid = worldid_in[conid]
-        base = wp.atomic_add(nefc_out, worldid, ndim)
+        reserved = int(0)
+        if lane == 0:  # one reservation per contact; every lane learns its first row
+            reserved = wp.atomic_add(nefc_out, worldid, ndim)
+        base = total_int(reserved)
 
         geom = geom_in[conid]
         body1 = geom_bodyid[geom[0]]
@@ -160,7 +174,10 @@ def _kernel(nv: int, nv_pad: int) -> Any:
         solref = solref_in[conid]
         solimp = solimp_in[conid]
 
-        for dim in range(ndim):
+        for k in range(RPL):
+            dim = k * LANES + lane
+            if dim >= ndim:
+                continue
             efcid = base + dim
             if efcid >= njmax_in:
                 contact_efc_address_out[conid, dim] = -1
@@ -203,18 +220,24 @@ def _kernel(nv: int, nv_pad: int) -> Any:
     return kernel
 
 
-def rows(m: Any, d: Any) -> None:
+def rows(m: Any, d: Any, lanes: int = 1) -> None:
     """Append the constraint rows of the step's contacts (``d.contact``) to ``d.efc``, as
     MuJoCo Warp's ``make_constraint`` does after the equality, friction and limit rows
-    (``d.nefc`` then holds those). Nothing when contacts or constraints are disabled."""
+    (``d.nefc`` then holds those), with ``lanes`` threads per contact on CUDA (one on the
+    CPU, where Warp's blocks are one thread wide). Nothing when contacts or constraints
+    are disabled."""
     flags = int(m.opt.disableflags)
     if flags & (int(mjw.DisableBit.CONSTRAINT) | int(mjw.DisableBit.CONTACT)):
         return
     frame = wp.array(ptr=d.contact.frame.ptr, dtype=wp.vec3, shape=(d.naconmax, 3),
                      device=d.contact.frame.device, copy=False)
-    wp.launch(
-        _kernel(int(m.nv), int(d.efc.J.shape[2])),
-        dim=d.naconmax,
+    if d.qvel.device.is_cpu:
+        lanes = 1
+    kernel = _kernel(int(m.nv), int(d.efc.J.shape[2]), int(lanes))
+    launch = (functools.partial(wp.launch, dim=(d.naconmax, 1)) if lanes == 1 else
+              functools.partial(wp.launch_tiled, dim=[d.naconmax], block_dim=int(lanes)))
+    launch(
+        kernel,
         inputs=[m.opt.timestep, flags, m.opt.impratio_invsqrt, m.body_rootid,
                 m.body_invweight0, m.body_isdofancestor, m.geom_bodyid, d.njmax, d.nacon,
                 d.qvel, d.subtree_com, d.cdof, d.contact.dist, d.contact.dim,

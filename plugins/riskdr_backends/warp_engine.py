@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import threading
 import warnings
 from dataclasses import dataclass, field
@@ -513,6 +514,8 @@ class WarpEngine:
         :mod:`riskdr_backends.warp_contact` (one kernel per step, one thread per contact,
         instead of MuJoCo Warp's three) where the model allows it
         (:attr:`fused_contact_reason` says why not); the same rows to float32 rounding.
+      fused_contact_lanes: threads per contact of the fused contact rows on CUDA (each
+        writes every n-th of the contact's rows; one on the CPU).
       fused_tail: integrate with :mod:`riskdr_backends.warp_tail` (one kernel per step
         instead of MuJoCo Warp's ~10-14 after the solver) where the model allows it
         (:attr:`fused_tail_reason` says why not); the same integrator, states equal to
@@ -540,6 +543,7 @@ class WarpEngine:
                  prune: bool = True, fused_solver: bool = True,
                  fused_solver_lanes: int | Literal["auto"] = 1,
                  fused_contact: bool | Literal["auto"] = True,
+                 fused_contact_lanes: int = 1,
                  fused_tail: bool | Literal["auto"] = True,
                  fused_velocity: bool | Literal["auto"] = True,
                  fused_position: bool | Literal["auto"] = True):
@@ -590,6 +594,10 @@ class WarpEngine:
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
         self.fused_contact = bool(fused_contact)
+        if fused_contact_lanes not in (1, 2, 4, 8, 16):
+            raise ValueError(f"fused_contact_lanes must be one of (1, 2, 4, 8, 16), got "
+                             f"{fused_contact_lanes!r}")
+        self.fused_contact_lanes = int(fused_contact_lanes)
         #: why the fused contact rows are not used (None: they are; set once a model is
         #: built)
         self.fused_contact_reason: str | None = (
@@ -670,7 +678,8 @@ class WarpEngine:
             if self.fused_contact_reason is not None:
                 _note_fallback("fused contact rows", self.fused_contact_reason)
             else:
-                contact = warp_contact.rows
+                lanes = 1 if wp.get_device(device).is_cpu else self.fused_contact_lanes
+                contact = functools.partial(warp_contact.rows, lanes=lanes)
         tail = None
         if self.fused_tail:
             self.fused_tail_reason = warp_tail.unsupported(model, self.fields)

@@ -136,20 +136,6 @@ def _row_kind(r: int, ne: int, nf: int) -> int:
     return 2
 
 
-def _block_sum(dtype: Any, lanes: int) -> Any:
-    """``total(x) -> Σ_lanes x``: the sum over a world's block of ``lanes`` threads, in
-    every lane (``x`` itself for one lane)."""
-    if lanes == 1:
-        @wp.func
-        def total(x: dtype) -> dtype:
-            return x
-    else:
-        @wp.func
-        def total(x: dtype) -> dtype:
-            return wp.tile_extract(wp.tile_sum(wp.tile(x, preserve_type=True)), 0)
-    return total
-
-
 @functools.cache
 def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bool,
             from_smooth: bool, lanes: int = 1) -> Any:
@@ -157,9 +143,10 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
     launched over ``(world, lane)`` with ``lanes`` threads per world.
 
     Lane ``l`` owns rows ``l, l + lanes, ...``: it evaluates their costs, forces and
-    ``D Jᵀ J`` terms; every sum over rows is a block sum (:func:`_block_sum`), so that
-    every lane holds the same ``M``, ``H``, gradient, search direction and step and takes
-    the same branches. One lane is the serial solver, with its sums in the same order.
+    ``D Jᵀ J`` terms; every sum over rows is a block sum
+    (:func:`~riskdr_backends.warp_algebra.block_sum`), so that every lane holds the same
+    ``M``, ``H``, gradient, search direction and step and takes the same branches. One
+    lane is the serial solver, with its sums in the same order.
     """
     NV, NJ, LANES = nv, nj, lanes
     RPL = (NJ + LANES - 1) // LANES  # rows per lane
@@ -171,9 +158,9 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
     mat = wp.types.matrix(shape=(NV, NV), dtype=float)
     rowvec = wp.types.vector(length=RPL, dtype=float)  # a lane's rows
     row_cost, row_kind = _row_cost, _row_kind
-    total3 = _block_sum(wp.vec3, LANES)
-    total_vec = _block_sum(vec, LANES)
-    total_mat = _block_sum(mat, LANES)
+    total3 = warp_algebra.block_sum(wp.vec3, LANES)
+    total_vec = warp_algebra.block_sum(vec, LANES)
+    total_mat = warp_algebra.block_sum(mat, LANES)
     factor_solve = warp_algebra.cholesky_solve(NV)  # H⁻¹ g, H symmetric positive
 
     @wp.func
