@@ -27,6 +27,7 @@ armature, and the velocity stage's conditions); the engine then keeps MuJoCo War
 # no `from __future__ import annotations`: Warp resolves the @wp.func annotations (closure
 # types) at definition
 import functools
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco_warp as mjw
@@ -57,12 +58,63 @@ def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class Topology:
+    """A model's tree and index maps, which domain randomization never changes: the
+    kernel is generated for them (its loops unrolled, every index a constant)."""
+
+    body_parentid: tuple[int, ...]
+    body_rootid: tuple[int, ...]
+    body_weldid: tuple[int, ...]
+    body_jntadr: tuple[int, ...]
+    body_jntnum: tuple[int, ...]
+    jnt_type: tuple[int, ...]
+    jnt_qposadr: tuple[int, ...]
+    jnt_dofadr: tuple[int, ...]
+    jnt_bodyid: tuple[int, ...]
+    dof_bodyid: tuple[int, ...]
+    geom_bodyid: tuple[int, ...]
+    #: per dof ``i``: ``M``'s address of ``(i, i)``, then ``((j, address), ...)`` for each
+    #: ancestor dof ``j`` with an entry in ``M``'s sparse layout (nearest first)
+    m_rows: tuple[tuple[int, tuple[tuple[int, int], ...]], ...]
+
+    @classmethod
+    def of(cls, model: Any) -> "Topology":
+        """The topology of a ``mujoco_warp`` Model."""
+        def ints(name: str) -> tuple[int, ...]:
+            return tuple(int(v) for v in getattr(model, name).numpy().reshape(-1))
+
+        adr = warp_solver.dense_m_address(model)
+        dof_parentid = ints("dof_parentid")
+        rows = []
+        for i in range(int(model.nv)):
+            anc, j = [], dof_parentid[i]
+            while j >= 0 and adr[i, j] >= 0:
+                anc.append((j, int(adr[i, j])))
+                j = dof_parentid[j]
+            rows.append((int(adr[i, i]), tuple(anc)))
+        return cls(*(ints(n) for n in (
+            "body_parentid", "body_rootid", "body_weldid", "body_jntadr", "body_jntnum",
+            "jnt_type", "jnt_qposadr", "jnt_dofadr", "jnt_bodyid", "dof_bodyid",
+            "geom_bodyid")), tuple(rows))
+
+
 @functools.cache
-def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
-    """The stage's kernel for the model's sizes."""
-    NV, NJNT, NBODY, NGEOM = nv, njnt, nbody, ngeom
+def _kernel(top: Topology) -> Any:
+    """The stage's kernel for the model's topology ``top``: every loop over bodies, joints,
+    geoms and dofs unrolled with constant indices, and the bodies' poses, com, ``crb`` and
+    the dofs' ``cdof`` kept in registers between the passes (written once)."""
+    NBODY, NJNT, NGEOM, NV = (len(top.body_parentid), len(top.jnt_type),
+                              len(top.geom_bodyid), len(top.dof_bodyid))
+    LAST, BACK = NBODY - 1, -1  # the bodies leaf to root: range(LAST, 0, BACK)
     FREE, BALL, SLIDE, MINVAL = _FREE, _BALL, _SLIDE, _MINVAL
     sv = wp.spatial_vector
+    # locals with a row per body / joint / dof (rows indexed by constants: registers)
+    rows3 = wp.types.matrix(shape=(NBODY, 3), dtype=float)
+    rows4 = wp.types.matrix(shape=(NBODY, 4), dtype=float)
+    rows10 = wp.types.matrix(shape=(NBODY, 10), dtype=float)
+    joints3 = wp.types.matrix(shape=(max(NJNT, 1), 3), dtype=float)
+    dofs6 = wp.types.matrix(shape=(max(NV, 1), 6), dtype=float)
 
     @wp.func
     def qmul(a: wp.quat, b: wp.quat) -> wp.quat:
@@ -100,17 +152,15 @@ def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
         r = 2.0 * (wp.dot(u, v) * u) + (s * s - wp.dot(u, u)) * v
         return r + 2.0 * s * wp.cross(u, v)
 
+    @wp.func
+    def as_quat(v: wp.vec4) -> wp.quat:
+        return wp.quat(v[0], v[1], v[2], v[3])
+
     pair, inertia_times = warp_algebra.pair, warp_algebra.inertia_times
 
     @wp.kernel(module="unique", enable_backward=False)
     def kernel(
-        m_adr: wp.array2d(dtype=int),
         qpos0: wp.array2d(dtype=float),
-        body_parentid: wp.array(dtype=int),
-        body_rootid: wp.array(dtype=int),
-        body_weldid: wp.array(dtype=int),
-        body_jntadr: wp.array(dtype=int),
-        body_jntnum: wp.array(dtype=int),
         body_pos: wp.array2d(dtype=wp.vec3),
         body_quat: wp.array2d(dtype=wp.quat),
         body_ipos: wp.array2d(dtype=wp.vec3),
@@ -118,16 +168,9 @@ def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
         body_mass: wp.array2d(dtype=float),
         body_subtreemass: wp.array2d(dtype=float),
         body_inertia: wp.array2d(dtype=wp.vec3),
-        jnt_type: wp.array(dtype=int),
-        jnt_qposadr: wp.array(dtype=int),
-        jnt_dofadr: wp.array(dtype=int),
-        jnt_bodyid: wp.array(dtype=int),
         jnt_pos: wp.array2d(dtype=wp.vec3),
         jnt_axis: wp.array2d(dtype=wp.vec3),
-        dof_bodyid: wp.array(dtype=int),
-        dof_parentid: wp.array(dtype=int),
         dof_armature: wp.array2d(dtype=float),
-        geom_bodyid: wp.array(dtype=int),
         geom_pos: wp.array2d(dtype=wp.vec3),
         geom_quat: wp.array2d(dtype=wp.quat),
         qpos_in: wp.array2d(dtype=float),
@@ -147,34 +190,45 @@ def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
         M_out: wp.array2d(dtype=float),
     ):
         w = wp.tid()
+        xpos = rows3()
+        xquat = rows4()
+        xipos = rows3()
+        com = rows3()
+        crb = rows10()
+        anchor = joints3()
+        axis_w = joints3()
+        cdof = dofs6()
+        # the world body's pose, as make_data set it (no step writes it)
+        xpos[0] = xpos_out[w, 0]
+        q0 = xquat_out[w, 0]
+        xquat[0] = wp.vec4(q0[0], q0[1], q0[2], q0[3])
         # ---- body poses down the tree, joint anchors and axes
         for b in range(1, NBODY):
-            j0 = body_jntadr[b]
-            nj = body_jntnum[b]
-            if nj == 1 and jnt_type[j0] == FREE:
-                qa = jnt_qposadr[j0]
+            j0 = wp.static(top.body_jntadr[b])
+            if wp.static(top.body_jntnum[b] == 1 and top.jnt_type[top.body_jntadr[b]] == FREE):
+                qa = wp.static(top.jnt_qposadr[top.body_jntadr[b]])
                 pos = wp.vec3(qpos_in[w, qa], qpos_in[w, qa + 1], qpos_in[w, qa + 2])
                 quat = unit(wp.quat(qpos_in[w, qa + 3], qpos_in[w, qa + 4],
                                     qpos_in[w, qa + 5], qpos_in[w, qa + 6]))
-                xanchor_out[w, j0] = pos
-                xaxis_out[w, j0] = jnt_axis[w % jnt_axis.shape[0], j0]
+                anchor[j0] = pos
+                axis_w[j0] = jnt_axis[w % jnt_axis.shape[0], j0]
             else:
-                p = body_parentid[b]
-                pquat = xquat_out[w, p]
-                pos = rotate(body_pos[w % body_pos.shape[0], b], pquat) + xpos_out[w, p]
+                p = wp.static(top.body_parentid[b])
+                pquat = as_quat(xquat[p])
+                pos = rotate(body_pos[w % body_pos.shape[0], b], pquat) + xpos[p]
                 quat = qmul(pquat, body_quat[w % body_quat.shape[0], b])
-                for j in range(j0, j0 + nj):
-                    t = jnt_type[j]
-                    qa = jnt_qposadr[j]
+                for j in range(wp.static(top.body_jntadr[b]),
+                               wp.static(top.body_jntadr[b] + top.body_jntnum[b])):
+                    qa = wp.static(top.jnt_qposadr[j])
                     jpos = jnt_pos[w % jnt_pos.shape[0], j]
                     axis = jnt_axis[w % jnt_axis.shape[0], j]
-                    anchor = rotate(jpos, quat) + pos
+                    janchor = rotate(jpos, quat) + pos
                     waxis = rotate(axis, quat)
-                    if t == BALL:
+                    if wp.static(top.jnt_type[j] == BALL):
                         quat = qmul(quat, unit(wp.quat(qpos_in[w, qa], qpos_in[w, qa + 1],
                                                        qpos_in[w, qa + 2], qpos_in[w, qa + 3])))
-                        pos = anchor - rotate(jpos, quat)
-                    elif t == SLIDE:
+                        pos = janchor - rotate(jpos, quat)
+                    elif wp.static(top.jnt_type[j] == SLIDE):
                         pos = pos + waxis * (qpos_in[w, qa] - qpos0[w % qpos0.shape[0], qa])
                     else:  # hinge
                         angle = qpos_in[w, qa] - qpos0[w % qpos0.shape[0], qa]
@@ -182,48 +236,52 @@ def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
                         saxis = axis * s
                         quat = qmul(quat, wp.quat(wp.cos(angle * 0.5), saxis[0], saxis[1],
                                                   saxis[2]))
-                        pos = anchor - rotate(jpos, quat)
-                    xanchor_out[w, j] = anchor
-                    xaxis_out[w, j] = waxis
+                        pos = janchor - rotate(jpos, quat)
+                    anchor[j] = janchor
+                    axis_w[j] = waxis
                 quat = unit(quat)
+            xpos[b] = pos
+            xquat[b] = wp.vec4(quat[0], quat[1], quat[2], quat[3])
             xpos_out[w, b] = pos
             xquat_out[w, b] = quat
+        for j in range(NJNT):
+            xanchor_out[w, j] = anchor[j]
+            xaxis_out[w, j] = axis_w[j]
 
         # ---- frames, inertial frames; subtree mass moments summed up the tree
         for b in range(NBODY):
-            quat = xquat_out[w, b]
-            R = rotation(quat)
-            xmat_out[w, b] = R
-            xi = xpos_out[w, b] + rotate(body_ipos[w % body_ipos.shape[0], b], quat)
+            quat = as_quat(xquat[b])
+            xmat_out[w, b] = rotation(quat)
+            xi = xpos[b] + rotate(body_ipos[w % body_ipos.shape[0], b], quat)
+            xipos[b] = xi
             xipos_out[w, b] = xi
             ximat_out[w, b] = rotation(qmul(quat, body_iquat[w % body_iquat.shape[0], b]))
-            subtree_com_out[w, b] = xi * body_mass[w % body_mass.shape[0], b]
-        for bb in range(NBODY - 1):
-            b = NBODY - 1 - bb
-            p = body_parentid[b]
-            subtree_com_out[w, p] = subtree_com_out[w, p] + subtree_com_out[w, b]
+            com[b] = xi * body_mass[w % body_mass.shape[0], b]
+        for b in range(LAST, 0, BACK):
+            p = wp.static(top.body_parentid[b])
+            com[p] = com[p] + com[b]
         for b in range(NBODY):
             mass = body_subtreemass[w % body_subtreemass.shape[0], b]
             if mass < MINVAL:
-                subtree_com_out[w, b] = xipos_out[w, b]
+                com[b] = xipos[b]
             else:
-                subtree_com_out[w, b] = subtree_com_out[w, b] / mass
+                com[b] = com[b] / mass
+            subtree_com_out[w, b] = com[b]
 
         # ---- geoms on moving bodies
         for g in range(NGEOM):
-            b = geom_bodyid[g]
-            if body_weldid[b] != 0:
-                quat = xquat_out[w, b]
-                geom_xpos_out[w, g] = xpos_out[w, b] + rotate(
-                    geom_pos[w % geom_pos.shape[0], g], quat)
+            if wp.static(top.body_weldid[top.geom_bodyid[g]] != 0):
+                gb = wp.static(top.geom_bodyid[g])
+                quat = as_quat(xquat[gb])
+                geom_xpos_out[w, g] = xpos[gb] + rotate(geom_pos[w % geom_pos.shape[0], g], quat)
                 geom_xmat_out[w, g] = rotation(qmul(quat, geom_quat[w % geom_quat.shape[0], g]))
 
         # ---- com-based inertias, and their sums over subtrees (not into the world)
         for b in range(NBODY):
-            R = ximat_out[w, b]
+            R = rotation(qmul(as_quat(xquat[b]), body_iquat[w % body_iquat.shape[0], b]))
             d = body_inertia[w % body_inertia.shape[0], b]
             mass = body_mass[w % body_mass.shape[0], b]
-            x = xipos_out[w, b] - subtree_com_out[w, body_rootid[b]]
+            x = xipos[b] - com[wp.static(top.body_rootid[b])]
             Ir = R @ wp.diag(d) @ wp.transpose(R)
             c = _vec10()
             c[0] = Ir[0, 0] + mass * (x[1] * x[1] + x[2] * x[2])
@@ -237,48 +295,50 @@ def _kernel(nv: int, njnt: int, nbody: int, ngeom: int) -> Any:
             c[8] = mass * x[2]
             c[9] = mass
             cinert_out[w, b] = c
-            crb_out[w, b] = c
-        for bb in range(NBODY - 1):
-            b = NBODY - 1 - bb
-            p = body_parentid[b]
-            if p > 0:
-                crb_out[w, p] = crb_out[w, p] + crb_out[w, b]
+            crb[b] = c
+        for b in range(LAST, 0, BACK):
+            if wp.static(top.body_parentid[b] > 0):
+                p = wp.static(top.body_parentid[b])
+                crb[p] = crb[p] + crb[b]
+        for b in range(NBODY):
+            crb_out[w, b] = crb[b]
 
         # ---- motion axes of the dofs
         for j in range(NJNT):
-            t = jnt_type[j]
-            b = jnt_bodyid[j]
-            k = jnt_dofadr[j]
-            offset = subtree_com_out[w, body_rootid[b]] - xanchor_out[w, j]
-            waxis = xaxis_out[w, j]
-            if t == FREE or t == BALL:  # noqa: SIM109 (a Warp kernel: no `in`)
-                R = xmat_out[w, b]
+            b = wp.static(top.jnt_bodyid[j])
+            k = wp.static(top.jnt_dofadr[j])
+            offset = com[wp.static(top.body_rootid[top.jnt_bodyid[j]])] - anchor[j]
+            waxis = axis_w[j]
+            if wp.static(top.jnt_type[j] == FREE or top.jnt_type[j] == BALL):
+                R = rotation(as_quat(xquat[b]))
                 r0 = k
-                if t == FREE:
-                    cdof_out[w, k] = sv(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
-                    cdof_out[w, k + 1] = sv(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
-                    cdof_out[w, k + 2] = sv(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+                if wp.static(top.jnt_type[j] == FREE):
+                    cdof[k] = sv(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+                    cdof[k + 1] = sv(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+                    cdof[k + 2] = sv(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
                     r0 = k + 3
                 for ax in range(3):
                     col = wp.vec3(R[0, ax], R[1, ax], R[2, ax])
-                    cdof_out[w, r0 + ax] = pair(col, wp.cross(col, offset))
-            elif t == SLIDE:
-                cdof_out[w, k] = pair(wp.vec3(0.0), waxis)
+                    cdof[r0 + ax] = pair(col, wp.cross(col, offset))
+            elif wp.static(top.jnt_type[j] == SLIDE):
+                cdof[k] = pair(wp.vec3(0.0), waxis)
             else:
-                cdof_out[w, k] = pair(waxis, wp.cross(waxis, offset))
+                cdof[k] = pair(waxis, wp.cross(waxis, offset))
+        for i in range(NV):
+            cdof_out[w, i] = sv(cdof[i, 0], cdof[i, 1], cdof[i, 2], cdof[i, 3], cdof[i, 4],
+                                cdof[i, 5])
 
         # ---- M: cdof_i · crb cdof_j along each dof's ancestors, plus armature
         for i in range(NV):
-            cd = cdof_out[w, i]
-            buf = inertia_times(crb_out[w, dof_bodyid[i]], cd)
-            M_out[w, m_adr[i, i]] = dof_armature[w % dof_armature.shape[0], i] + wp.dot(cd, buf)
-            j = dof_parentid[i]
-            while j >= 0:
-                adr = m_adr[i, j]
-                if adr < 0:
-                    break
-                M_out[w, adr] = wp.dot(cdof_out[w, j], buf)
-                j = dof_parentid[j]
+            cd = sv(cdof[i, 0], cdof[i, 1], cdof[i, 2], cdof[i, 3], cdof[i, 4], cdof[i, 5])
+            buf = inertia_times(crb[wp.static(top.dof_bodyid[i])], cd)
+            M_out[w, wp.static(top.m_rows[i][0])] = (
+                dof_armature[w % dof_armature.shape[0], i] + wp.dot(cd, buf))
+            for a in range(wp.static(len(top.m_rows[i][1]))):
+                jj = wp.static(top.m_rows[i][1][a][0])
+                M_out[w, wp.static(top.m_rows[i][1][a][1])] = wp.dot(
+                    sv(cdof[jj, 0], cdof[jj, 1], cdof[jj, 2], cdof[jj, 3], cdof[jj, 4],
+                       cdof[jj, 5]), buf)
 
     return kernel
 
@@ -290,18 +350,13 @@ class Position:
     :func:`unsupported` is None."""
 
     def __init__(self, model: Any, device: Any):
-        self.m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int, device=device)
+        self.kernel = _kernel(Topology.of(model))
 
     def __call__(self, m: Any, d: Any) -> None:
-        kernel = _kernel(m.nv, m.njnt, m.nbody, m.ngeom)
-        wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
-                  inputs=[self.m_adr, m.qpos0, m.body_parentid, m.body_rootid,
-                          m.body_weldid, m.body_jntadr, m.body_jntnum, m.body_pos,
-                          m.body_quat, m.body_ipos, m.body_iquat, m.body_mass,
-                          m.body_subtreemass, m.body_inertia, m.jnt_type, m.jnt_qposadr,
-                          m.jnt_dofadr, m.jnt_bodyid, m.jnt_pos, m.jnt_axis, m.dof_bodyid,
-                          m.dof_parentid, m.dof_armature, m.geom_bodyid, m.geom_pos,
-                          m.geom_quat, d.qpos],
+        wp.launch(self.kernel, dim=d.nworld, block_dim=BLOCK_DIM,
+                  inputs=[m.qpos0, m.body_pos, m.body_quat, m.body_ipos, m.body_iquat,
+                          m.body_mass, m.body_subtreemass, m.body_inertia, m.jnt_pos,
+                          m.jnt_axis, m.dof_armature, m.geom_pos, m.geom_quat, d.qpos],
                   outputs=[d.xpos, d.xquat, d.xmat, d.xipos, d.ximat, d.xanchor, d.xaxis,
                            d.geom_xpos, d.geom_xmat, d.subtree_com, d.cinert, d.cdof, d.crb,
                            d.M])
