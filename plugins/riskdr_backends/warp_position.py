@@ -27,7 +27,6 @@ armature, and the velocity stage's conditions); the engine then keeps MuJoCo War
 # no `from __future__ import annotations`: Warp resolves the @wp.func annotations (closure
 # types) at definition
 import functools
-from dataclasses import dataclass
 from typing import Any
 
 import mujoco_warp as mjw
@@ -35,6 +34,7 @@ import warp as wp
 from mujoco_warp._src import types as _types
 
 from riskdr_backends import warp_algebra, warp_solver, warp_velocity
+from riskdr_backends.warp_topology import Topology
 
 BLOCK_DIM = warp_solver.BLOCK_DIM
 _vec10 = _types.vec10
@@ -58,54 +58,12 @@ def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
     return None
 
 
-@dataclass(frozen=True)
-class Topology:
-    """A model's tree and index maps, which domain randomization never changes: the
-    kernel is generated for them (its loops unrolled, every index a constant)."""
-
-    body_parentid: tuple[int, ...]
-    body_rootid: tuple[int, ...]
-    body_weldid: tuple[int, ...]
-    body_jntadr: tuple[int, ...]
-    body_jntnum: tuple[int, ...]
-    jnt_type: tuple[int, ...]
-    jnt_qposadr: tuple[int, ...]
-    jnt_dofadr: tuple[int, ...]
-    jnt_bodyid: tuple[int, ...]
-    dof_bodyid: tuple[int, ...]
-    geom_bodyid: tuple[int, ...]
-    #: per dof ``i``: ``M``'s address of ``(i, i)``, then ``((j, address), ...)`` for each
-    #: ancestor dof ``j`` with an entry in ``M``'s sparse layout (nearest first)
-    m_rows: tuple[tuple[int, tuple[tuple[int, int], ...]], ...]
-
-    @classmethod
-    def of(cls, model: Any) -> "Topology":
-        """The topology of a ``mujoco_warp`` Model."""
-        def ints(name: str) -> tuple[int, ...]:
-            return tuple(int(v) for v in getattr(model, name).numpy().reshape(-1))
-
-        adr = warp_solver.dense_m_address(model)
-        dof_parentid = ints("dof_parentid")
-        rows = []
-        for i in range(int(model.nv)):
-            anc, j = [], dof_parentid[i]
-            while j >= 0 and adr[i, j] >= 0:
-                anc.append((j, int(adr[i, j])))
-                j = dof_parentid[j]
-            rows.append((int(adr[i, i]), tuple(anc)))
-        return cls(*(ints(n) for n in (
-            "body_parentid", "body_rootid", "body_weldid", "body_jntadr", "body_jntnum",
-            "jnt_type", "jnt_qposadr", "jnt_dofadr", "jnt_bodyid", "dof_bodyid",
-            "geom_bodyid")), tuple(rows))
-
-
 @functools.cache
 def _kernel(top: Topology) -> Any:
     """The stage's kernel for the model's topology ``top``: every loop over bodies, joints,
     geoms and dofs unrolled with constant indices, and the bodies' poses, com, ``crb`` and
     the dofs' ``cdof`` kept in registers between the passes (written once)."""
-    NBODY, NJNT, NGEOM, NV = (len(top.body_parentid), len(top.jnt_type),
-                              len(top.geom_bodyid), len(top.dof_bodyid))
+    NBODY, NJNT, NGEOM, NV = top.nbody, top.njnt, top.ngeom, top.nv
     LAST, BACK = NBODY - 1, -1  # the bodies leaf to root: range(LAST, 0, BACK)
     FREE, BALL, SLIDE, MINVAL = _FREE, _BALL, _SLIDE, _MINVAL
     sv = wp.spatial_vector

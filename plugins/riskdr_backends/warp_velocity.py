@@ -44,6 +44,7 @@ import warp as wp
 from mujoco_warp._src import types as _types
 
 from riskdr_backends import warp_algebra, warp_solver, warp_tail
+from riskdr_backends.warp_topology import Topology
 
 MAX_NV = warp_solver.MAX_NV
 BLOCK_DIM = warp_solver.BLOCK_DIM
@@ -98,63 +99,56 @@ def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
 
 
 @functools.cache
-def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool,
-            damper: bool, clampctrl: bool) -> Any:
-    """The stage's kernel for ``nv`` dofs, ``njnt`` joints, ``nbody`` bodies, ``nu``
-    actuators."""
-    NV, NJNT, NBODY, NU = nv, njnt, nbody, nu
+def _kernel(top: Topology, gravity: bool, spring: bool, damper: bool,
+            clampctrl: bool) -> Any:
+    """The stage's kernel for the model's topology ``top``: every loop over bodies, joints,
+    dofs and actuators unrolled with constant indices, ``cdof`` read once and the bodies'
+    ``cvel``, ``cacc`` and ``cfrc_int`` kept in registers (written once)."""
+    NV, NJNT, NBODY, NU = top.nv, top.njnt, top.nbody, top.nu
+    LAST, BACK = NBODY - 1, -1  # the bodies leaf to root: range(LAST, 0, BACK)
     GRAVITY, SPRING, DAMPER, CLAMPCTRL = gravity, spring, damper, clampctrl
     FREE, BALL = _FREE, _BALL
     vec = wp.types.vector(length=NV, dtype=float)
     mat = wp.types.matrix(shape=(NV, NV), dtype=float)
+    vec6 = wp.types.vector(length=6, dtype=float)
+    bodies6 = wp.types.matrix(shape=(NBODY, 6), dtype=float)  # a row per body
+    dofs6 = wp.types.matrix(shape=(max(NV, 1), 6), dtype=float)  # a row per dof
     sv = wp.spatial_vector
 
-    pair, top, bottom = warp_algebra.pair, warp_algebra.top, warp_algebra.bottom
+    pair, top_, bottom = warp_algebra.pair, warp_algebra.top, warp_algebra.bottom
     inertia_times = warp_algebra.inertia_times
     cholesky_solve = warp_algebra.cholesky_solve(NV)
 
     @wp.func
+    def as_sv(r: vec6) -> sv:
+        return sv(r[0], r[1], r[2], r[3], r[4], r[5])
+
+    @wp.func
     def cross_motion(u: sv, v: sv) -> sv:
         """``u × v`` of two motion vectors (angular, linear)."""
-        return pair(wp.cross(top(u), top(v)),
-                    wp.cross(bottom(u), top(v)) + wp.cross(top(u), bottom(v)))
+        return pair(wp.cross(top_(u), top_(v)),
+                    wp.cross(bottom(u), top_(v)) + wp.cross(top_(u), bottom(v)))
 
     @wp.func
     def cross_force(v: sv, f: sv) -> sv:
         """``v ×* f`` of a motion and a force vector."""
-        return pair(wp.cross(top(v), top(f)) + wp.cross(bottom(v), bottom(f)),
-                    wp.cross(top(v), bottom(f)))
+        return pair(wp.cross(top_(v), top_(f)) + wp.cross(bottom(v), bottom(f)),
+                    wp.cross(top_(v), bottom(f)))
 
     @wp.kernel(module="unique", enable_backward=False)
     def kernel(
-        m_adr: wp.array2d(dtype=int),
         opt_gravity: wp.array(dtype=wp.vec3),
-        body_parentid: wp.array(dtype=int),
-        body_rootid: wp.array(dtype=int),
-        body_jntadr: wp.array(dtype=int),
-        body_jntnum: wp.array(dtype=int),
-        body_dofadr: wp.array(dtype=int),
         body_mass: wp.array2d(dtype=float),
         body_gravcomp: wp.array2d(dtype=float),
-        body_isdofancestor: wp.array2d(dtype=int),
-        jnt_type: wp.array(dtype=int),
-        jnt_qposadr: wp.array(dtype=int),
-        jnt_dofadr: wp.array(dtype=int),
         jnt_stiffness: wp.array2d(dtype=float),
         jnt_stiffnesspoly: wp.array2d(dtype=wp.vec2),
         qpos_spring: wp.array2d(dtype=float),
-        dof_bodyid: wp.array(dtype=int),
         dof_damping: wp.array2d(dtype=float),
         dof_dampingpoly: wp.array2d(dtype=wp.vec2),
-        act_dof: wp.array(dtype=int),
-        actuator_gaintype: wp.array(dtype=int),
-        actuator_biastype: wp.array(dtype=int),
         actuator_gainprm: wp.array2d(dtype=_vec10),
         actuator_biasprm: wp.array2d(dtype=_vec10),
         actuator_gear: wp.array2d(dtype=wp.spatial_vector),
-        actuator_ctrllimited: wp.array(dtype=bool),
         actuator_ctrlrange: wp.array2d(dtype=wp.vec2),
-        actuator_forcelimited: wp.array(dtype=bool),
         actuator_forcerange: wp.array2d(dtype=wp.vec2),
         qpos_in: wp.array2d(dtype=float),
         qvel_in: wp.array2d(dtype=float),
@@ -183,65 +177,69 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
     ):
         w = wp.tid()
         qvel = vec()
+        cdof = dofs6()
         for i in range(NV):
             qvel[i] = qvel_in[w, i]
+            cdof[i] = cdof_in[w, i]
 
         # ---- velocities down the tree, accelerations (gravity as the world's) with them
-        cvel_out[w, 0] = sv()
+        cvel = bodies6()
+        cacc = bodies6()
         g = wp.vec3(0.0)
         if wp.static(GRAVITY):
             g = opt_gravity[w % opt_gravity.shape[0]]
-        cacc_out[w, 0] = pair(wp.vec3(0.0), -g)
+        cacc[0] = pair(wp.vec3(0.0), -g)
         for b in range(1, NBODY):
-            p = body_parentid[b]
-            v = cvel_out[w, p]
-            a = cacc_out[w, p]
-            dof = body_dofadr[b]
-            j0 = body_jntadr[b]
-            for j in range(j0, j0 + body_jntnum[b]):
-                t = jnt_type[j]
-                n = 1
-                if t == FREE:
+            p = wp.static(top.body_parentid[b])
+            v = as_sv(cvel[p])
+            a = as_sv(cacc[p])
+            for j in range(wp.static(top.body_jntadr[b]),
+                           wp.static(top.body_jntadr[b] + top.body_jntnum[b])):
+                if wp.static(top.jnt_type[j] == FREE):
                     for k in range(3):  # translations first: no velocity product
-                        cdof_dot_out[w, dof + k] = sv()
-                        v += cdof_in[w, dof + k] * qvel[dof + k]
-                    dof += 3
-                    n = 3
-                elif t == BALL:
-                    n = 3
-                for k in range(n):
-                    cd = cross_motion(v, cdof_in[w, dof + k])
-                    cdof_dot_out[w, dof + k] = cd
-                    a += cd * qvel[dof + k]
-                for k in range(n):
-                    v += cdof_in[w, dof + k] * qvel[dof + k]
-                dof += n
-            cvel_out[w, b] = v
-            cacc_out[w, b] = a
+                        dk = wp.static(top.jnt_dofadr[j] + k)
+                        cdof_dot_out[w, dk] = sv()
+                        v += as_sv(cdof[dk]) * qvel[dk]
+                for k in range(wp.static(3 if top.jnt_type[j] in (FREE, BALL) else 1)):
+                    dk = wp.static(top.jnt_dofadr[j] + (3 if top.jnt_type[j] == FREE else 0)
+                                   + k)
+                    cd = cross_motion(v, as_sv(cdof[dk]))
+                    cdof_dot_out[w, dk] = cd
+                    a += cd * qvel[dk]
+                for k in range(wp.static(3 if top.jnt_type[j] in (FREE, BALL) else 1)):
+                    dk = wp.static(top.jnt_dofadr[j] + (3 if top.jnt_type[j] == FREE else 0)
+                                   + k)
+                    v += as_sv(cdof[dk]) * qvel[dk]
+            cvel[b] = v
+            cacc[b] = a
+        for b in range(NBODY):
+            cvel_out[w, b] = as_sv(cvel[b])
+            cacc_out[w, b] = as_sv(cacc[b])
 
         # ---- body forces, summed up the tree (children after parents: reverse order)
-        for b in range(NBODY):
-            cfrc_int_out[w, b] = sv()
-        for bb in range(NBODY - 1):
-            b = NBODY - 1 - bb
+        cfrc = bodies6()
+        for b in range(LAST, 0, BACK):
             c = cinert_in[w, b]
-            v = cvel_out[w, b]
-            f = cfrc_int_out[w, b] + inertia_times(c, cacc_out[w, b]) + cross_force(
+            v = as_sv(cvel[b])
+            f = as_sv(cfrc[b]) + inertia_times(c, as_sv(cacc[b])) + cross_force(
                 v, inertia_times(c, v))
-            cfrc_int_out[w, b] = f
-            cfrc_int_out[w, body_parentid[b]] = cfrc_int_out[w, body_parentid[b]] + f
+            cfrc[b] = f
+            p = wp.static(top.body_parentid[b])
+            cfrc[p] = as_sv(cfrc[p]) + f
+        for b in range(NBODY):
+            cfrc_int_out[w, b] = as_sv(cfrc[b])
 
         # ---- passive forces: hinge and slide springs, dof damping, gravity compensation
         passive = vec()
         if wp.static(SPRING):
             for j in range(NJNT):
-                t = jnt_type[j]
-                if t != FREE and t != BALL:
+                if wp.static(top.jnt_type[j] != FREE and top.jnt_type[j] != BALL):
                     stiff = jnt_stiffness[w % jnt_stiffness.shape[0], j]
                     spoly = jnt_stiffnesspoly[w % jnt_stiffnesspoly.shape[0], j]
-                    qa = jnt_qposadr[j]
+                    qa = wp.static(top.jnt_qposadr[j])
                     x = qpos_in[w, qa] - qpos_spring[w % qpos_spring.shape[0], qa]
-                    passive[jnt_dofadr[j]] = -x * (stiff + spoly[0] * x + spoly[1] * x * x)
+                    passive[wp.static(top.jnt_dofadr[j])] = -x * (
+                        stiff + spoly[0] * x + spoly[1] * x * x)
         for i in range(NV):
             qfrc_spring_out[w, i] = passive[i]
             damper = float(0.0)
@@ -258,11 +256,11 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
                 gc = body_gravcomp[w % body_gravcomp.shape[0], b]
                 if gc != 0.0:
                     weight = -g * body_mass[w % body_mass.shape[0], b] * gc
-                    arm = xipos_in[w, b] - subtree_com_in[w, body_rootid[b]]
-                    for i in range(NV):
-                        if body_isdofancestor[b, i] != 0:
-                            cd = cdof_in[w, i]
-                            gravcomp[i] += wp.dot(bottom(cd) + wp.cross(top(cd), arm), weight)
+                    arm = xipos_in[w, b] - subtree_com_in[w, wp.static(top.body_rootid[b])]
+                    for n in range(wp.static(len(top.body_ancestor_dofs[b]))):
+                        i = wp.static(top.body_ancestor_dofs[b][n])
+                        cd = as_sv(cdof[i])
+                        gravcomp[i] += wp.dot(bottom(cd) + wp.cross(top_(cd), arm), weight)
         for i in range(NV):
             qfrc_gravcomp_out[w, i] = gravcomp[i]
             passive[i] += gravcomp[i]
@@ -271,25 +269,25 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
         # ---- actuators on hinge and slide joints
         actuation = vec()
         for u in range(NU):
-            k = act_dof[u]
+            k = wp.static(top.act_dof[u])
             gear = actuator_gear[w % actuator_gear.shape[0], u][0]
             speed = gear * qvel[k]
             actuator_velocity_out[w, u] = speed
             ctrl = ctrl_in[w, u]
-            if wp.static(CLAMPCTRL) and actuator_ctrllimited[u]:
+            if wp.static(CLAMPCTRL and top.actuator_ctrllimited[u]):
                 r = actuator_ctrlrange[w % actuator_ctrlrange.shape[0], u]
                 ctrl = wp.clamp(ctrl, r[0], r[1])
             length = actuator_length_in[w, u]
             gp = actuator_gainprm[w % actuator_gainprm.shape[0], u]
             bp = actuator_biasprm[w % actuator_biasprm.shape[0], u]
             gain = gp[0]
-            if actuator_gaintype[u] != 0:  # affine
+            if wp.static(top.actuator_gaintype[u] != 0):  # affine
                 gain = gp[0] + gp[1] * length + gp[2] * speed
             bias = float(0.0)
-            if actuator_biastype[u] != 0:  # affine
+            if wp.static(top.actuator_biastype[u] != 0):  # affine
                 bias = bp[0] + bp[1] * length + bp[2] * speed
             force = gain * ctrl + bias
-            if actuator_forcelimited[u]:
+            if wp.static(top.actuator_forcelimited[u]):
                 r = actuator_forcerange[w % actuator_forcerange.shape[0], u]
                 force = wp.clamp(force, r[0], r[1])
             actuator_force_out[w, u] = force
@@ -298,17 +296,15 @@ def _kernel(nv: int, njnt: int, nbody: int, nu: int, gravity: bool, spring: bool
         # ---- bias forces, the smooth force and its acceleration
         rhs = vec()
         for i in range(NV):
-            bias_i = wp.dot(cdof_in[w, i], cfrc_int_out[w, dof_bodyid[i]])
+            bias_i = wp.dot(as_sv(cdof[i]), as_sv(cfrc[wp.static(top.dof_bodyid[i])]))
             qfrc_bias_out[w, i] = bias_i
             qfrc_actuator_out[w, i] = actuation[i]
             rhs[i] = passive[i] - bias_i + actuation[i] + qfrc_applied_in[w, i]
             qfrc_smooth_out[w, i] = rhs[i]
         M = mat()
-        for i in range(NV):
-            for j in range(NV):
-                adr = m_adr[i, j]
-                if adr >= 0:
-                    M[i, j] = M_in[w, adr]
+        for e in range(wp.static(len(top.m_dense))):
+            M[wp.static(top.m_dense[e][0]), wp.static(top.m_dense[e][1])] = M_in[
+                w, wp.static(top.m_dense[e][2])]
         y = cholesky_solve(M, rhs)
         for i in range(NV):
             qacc_smooth_out[w, i] = y[i]
@@ -323,32 +319,21 @@ class Velocity:
     :func:`unsupported` is None."""
 
     def __init__(self, model: Any, device: Any):
-        self.m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int, device=device)
-        trnid = model.actuator_trnid.numpy()
-        jnt_dofadr = model.jnt_dofadr.numpy()
-        act_dof = np.asarray([int(jnt_dofadr[trnid[a][0]]) for a in range(int(model.nu))],
-                             np.int32)
-        self.act_dof = wp.array(act_dof if act_dof.size else np.zeros(1, np.int32),
-                                dtype=int, device=device)
+        self.topology = Topology.of(model)
 
     def __call__(self, m: Any, d: Any) -> None:
         flags = int(m.opt.disableflags)
         DB = mjw.DisableBit
-        kernel = _kernel(m.nv, m.njnt, m.nbody, m.nu, not flags & int(DB.GRAVITY),
+        kernel = _kernel(self.topology, not flags & int(DB.GRAVITY),
                          not flags & int(DB.SPRING), not flags & int(DB.DAMPER),
                          not flags & int(DB.CLAMPCTRL))
         wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
-                  inputs=[self.m_adr, m.opt.gravity, m.body_parentid, m.body_rootid,
-                          m.body_jntadr, m.body_jntnum, m.body_dofadr, m.body_mass,
-                          m.body_gravcomp, m.body_isdofancestor, m.jnt_type, m.jnt_qposadr,
-                          m.jnt_dofadr, m.jnt_stiffness, m.jnt_stiffnesspoly,
-                          m.qpos_spring, m.dof_bodyid,
-                          m.dof_damping, m.dof_dampingpoly, self.act_dof,
-                          m.actuator_gaintype, m.actuator_biastype, m.actuator_gainprm,
-                          m.actuator_biasprm, m.actuator_gear, m.actuator_ctrllimited,
-                          m.actuator_ctrlrange, m.actuator_forcelimited,
-                          m.actuator_forcerange, d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.cdof,
-                          d.cinert, d.xipos, d.subtree_com, d.actuator_length, d.M],
+                  inputs=[m.opt.gravity, m.body_mass, m.body_gravcomp, m.jnt_stiffness,
+                          m.jnt_stiffnesspoly, m.qpos_spring, m.dof_damping,
+                          m.dof_dampingpoly, m.actuator_gainprm, m.actuator_biasprm,
+                          m.actuator_gear, m.actuator_ctrlrange, m.actuator_forcerange,
+                          d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.cdof, d.cinert, d.xipos,
+                          d.subtree_com, d.actuator_length, d.M],
                   outputs=[d.actuator_velocity, d.cvel, d.cdof_dot, d.cacc, d.cfrc_int,
                            d.qfrc_spring, d.qfrc_damper, d.qfrc_gravcomp, d.qfrc_passive,
                            d.qfrc_bias, d.actuator_force, d.qfrc_actuator, d.qfrc_smooth,
