@@ -278,13 +278,9 @@ def _compare_tail(engine: object, b: object, W: int, H: int, device: object) -> 
 
 def _one_lane(g: object) -> None:
     """One thread per world in the fused solver, one per contact in the contact rows."""
-    import functools
-
-    from riskdr_backends import warp_contact
-
     g.solve.lanes = 1
     if g.contact is not None:
-        g.contact = functools.partial(warp_contact.rows, lanes=1)
+        g.contact.lanes = 1
 
 
 def _compare_lanes(engine: object, b: object, W: int, H: int, device: object) -> None:
@@ -294,9 +290,9 @@ def _compare_lanes(engine: object, b: object, W: int, H: int, device: object) ->
     if engine.fused_solver_reason is not None:
         raise SystemExit(f"the fused solver is off: {engine.fused_solver_reason}")
     lanes = b.groups[0].solve.lanes
+    contact_lanes = b.groups[0].contact.lanes if b.groups[0].contact is not None else None
     runs = _fused_and_not(engine, b, W, H, device, _one_lane, niter=True)
     (n1, q1, v1), (n0, q0, v0) = runs[True], runs[False]
-    contact_lanes = engine.fused_contact_lanes
     print(json.dumps({"worlds": W, "steps": H, "lanes": lanes, "contact_lanes": contact_lanes,
                       "max_abs_dqpos": float(np.abs(q1 - q0).max()),
                       "max_abs_dqvel": float(np.abs(v1 - v0).max()),
@@ -446,8 +442,8 @@ def main() -> None:
     ap.add_argument("--solver-lanes", default="auto", metavar="N[,N...]",
                     help="backend config fused_solver_lanes (1, 2, 4, 8, 16, 32 or auto); "
                          "several: one row each, in one process")
-    ap.add_argument("--contact-lanes", type=int, default=1, metavar="N",
-                    help="backend config fused_contact_lanes (1, 2, 4, 8, 16)")
+    ap.add_argument("--contact-lanes", default="auto", metavar="N",
+                    help="backend config fused_contact_lanes (1, 2, 4, 8, 16 or auto)")
     ap.add_argument("--compare-lanes", action="store_true",
                     help="one JSON row: the rollout with --solver-lanes against one lane")
     ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
@@ -472,7 +468,7 @@ def main() -> None:
                          "fused_solver_lanes": parse_value(
                              args.solver_lanes.split(",")[0]),
                          "fused_contact": not args.no_fused_contact,
-                         "fused_contact_lanes": args.contact_lanes,
+                         "fused_contact_lanes": parse_value(args.contact_lanes),
                          "fused_tail": not args.no_fused_tail,
                          "fused_velocity": not args.no_fused_velocity,
                          "fused_position": not args.no_fused_position}, 1, task=args.task)

@@ -592,13 +592,28 @@ def test_fused_position_stage_covers_every_task_and_matches_mujoco_warp(task_wor
 
 def test_contact_lanes_config_is_checked_and_the_cpu_runs_one():
     from pydantic import ValidationError
+    from riskdr_backends import warp_contact
+    from riskdr_backends.warp_auto import AUTO_CONTACT_LANES_MAX_WORLDS, contact_lanes
     from riskdr_backends.warp_backend import WarpConfig
 
-    assert WarpConfig().fused_contact_lanes == 1
+    assert WarpConfig().fused_contact_lanes == "auto"
     with pytest.raises(ValidationError, match="fused_contact_lanes"):
         WarpConfig(fused_contact_lanes=3)
     with pytest.raises(ValueError, match="fused_contact_lanes"):
         _engine("pusht", fused_contact_lanes=32)
-    _, engine = _engine("pusht", fused_contact_lanes=4)
+    # "auto": the rows per contact, rounded up to a power of two, up to the world cap
+    assert contact_lanes("auto", 4, 128, False) == 4  # pusht: pyramidal condim 3
+    assert contact_lanes("auto", 6, AUTO_CONTACT_LANES_MAX_WORLDS, False) == 8
+    assert contact_lanes("auto", 1, 1, False) == 1  # frictionless
+    assert contact_lanes("auto", 4, AUTO_CONTACT_LANES_MAX_WORLDS + 1, False) == 1
+    assert contact_lanes(2, 4, 10_000, False) == 2  # an explicit setting is kept
+    assert contact_lanes("auto", 4, 1, True) == contact_lanes(8, 4, 1, True) == 1
+    with pytest.raises(ValueError, match="fused_contact_lanes"):
+        contact_lanes(3, 4, 1, False)
+    model, engine = _engine("pusht", fused_contact_lanes=4)
     g = engine.buffers(2, 1, "cpu").groups[0]
-    assert g.contact.keywords == {"lanes": 1}  # Warp's CPU blocks are one thread wide
+    assert g.contact.lanes == 1  # Warp's CPU blocks are one thread wide
+    assert engine.contact_lanes_used == {2: 1}
+    import mujoco_warp as mjw
+
+    assert warp_contact.max_rows(mjw.put_model(model)) == 4  # condim 3: 4 pyramid edges

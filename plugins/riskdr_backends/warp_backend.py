@@ -24,7 +24,13 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import Field
 
-from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV, AUTO_LANES_MAX_WORLDS, SOLVER_LANES
+from riskdr_backends.warp_auto import (
+    AUTO_CONTACT_LANES_MAX_WORLDS,
+    AUTO_FUSED_MAX_NV,
+    AUTO_LANES_MAX_WORLDS,
+    CONTACT_LANES,
+    SOLVER_LANES,
+)
 from riskdr_core import Backend, ConfigError, PluginConfig, Rollout, costs_from_states, plugin
 
 INSTALL_HINT = 'pip install "riskdr[warp]"  (warp-lang and mujoco-warp)'
@@ -91,10 +97,13 @@ class WarpConfig(PluginConfig):
         "surface velocity, discrete integrator, deterministic order or atomics; otherwise "
         "MuJoCo Warp's own (the reason is printed once). 'auto': as fused_tail (measured "
         "faster on pusht, nv = 5)"))
-    fused_contact_lanes: Literal[1, 2, 4, 8, 16] = Field(1, description=(
+    fused_contact_lanes: Literal["auto", *CONTACT_LANES] = Field("auto", description=(
         "threads per contact of the fused contact rows on CUDA: each writes every n-th of "
-        "the contact's rows (a pyramidal condim-3 contact has 4); the same rows. Always 1 "
-        "on the CPU"))
+        "the contact's rows (a pyramidal condim-3 contact has 4); the same rows. 'auto': "
+        "the model's rows per contact (rounded up to a power of two) in rollouts of up to "
+        f"{AUTO_CONTACT_LANES_MAX_WORLDS} worlds, where the replan is latency-bound, else "
+        "1 (a block per contact slot fills the GPU's block slots at larger sizes). Always "
+        "1 on the CPU"))
     fused_tail: bool | Literal["auto"] = Field("auto", description=(
         "integrate with riskdr's fused integration tail (one kernel launch per step "
         "instead of MuJoCo Warp's ~10-14 after the solver: the implicit-velocity "
@@ -284,7 +293,8 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
         """Each fused part: True where it runs, else why not (set once a rollout ran or
         was warmed); with the fused solver, its threads per world by the number of worlds
         of the rollouts built so far (``fused_solver_lanes``, e.g. ``{"1": 32, "2048":
-        32}``)."""
+        32}``), and with the fused contact rows their threads per contact
+        (``fused_contact_lanes``)."""
         out: dict[str, Any] = {part: getattr(engine, part + "_reason") or True
                                for part in ("fused_solver", "fused_contact",
                                             "fused_position", "fused_velocity",
@@ -292,6 +302,9 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
         if out["fused_solver"] is True and engine.solver_lanes_used:
             out["fused_solver_lanes"] = {str(w): n for w, n in
                                          sorted(engine.solver_lanes_used.items())}
+        if out["fused_contact"] is True and engine.contact_lanes_used:
+            out["fused_contact_lanes"] = {str(w): n for w, n in
+                                          sorted(engine.contact_lanes_used.items())}
         return out
 
     return Rollout(model=model, prepare=prepare, run=run, jittable=True, physics=physics,

@@ -80,6 +80,16 @@ def unsupported(model: Any) -> str | None:
 MAX_ROWS = 10
 
 
+def max_rows(model: Any) -> int:
+    """The most constraint rows one contact of ``model`` (a ``mujoco_warp`` Model, pyramidal
+    cones) can make: ``2 (condim - 1)``, or 1 for frictionless (condim 1) contacts, at the
+    largest condim of its geoms and explicit pairs."""
+    dims = [int(a.numpy().max()) for a in (model.geom_condim, getattr(model, "pair_dim", None))
+            if a is not None and a.shape[0]]
+    condim = max(dims, default=1)
+    return 1 if condim <= 1 else min(2 * (condim - 1), MAX_ROWS)
+
+
 @functools.cache
 def _kernel(nv: int, nv_pad: int, lanes: int = 1) -> Any:
     """The contact-rows kernel for ``nv`` dofs, Jacobian rows ``nv_pad`` long, launched
@@ -247,3 +257,14 @@ def rows(m: Any, d: Any, lanes: int = 1) -> None:
         outputs=[d.nefc, d.contact.efc_address, d.efc.J, d.efc.Jqvel, d.efc.type,
                  d.efc.id, d.efc.pos, d.efc.margin, d.efc.D, d.efc.vel, d.efc.aref,
                  d.efc.frictionloss])
+
+
+class Rows:
+    """The fused contact rows with ``lanes`` threads per contact on CUDA: ``rows(m, d)`` is
+    :func:`rows`; ``lanes`` may be set between rollouts (a graph captured anew takes it)."""
+
+    def __init__(self, lanes: int = 1):
+        self.lanes = int(lanes)
+
+    def __call__(self, m: Any, d: Any) -> None:
+        rows(m, d, self.lanes)

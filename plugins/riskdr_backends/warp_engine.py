@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import functools
 import threading
 import warnings
 from dataclasses import dataclass, field
@@ -49,7 +48,13 @@ import mujoco_warp as mjw
 import numpy as np
 import warp as wp
 
-from riskdr_backends.warp_auto import AUTO_FUSED_MAX_NV, check_lanes, solver_lanes
+from riskdr_backends.warp_auto import (
+    AUTO_FUSED_MAX_NV,
+    CONTACT_LANES,
+    check_lanes,
+    contact_lanes,
+    solver_lanes,
+)
 
 wp.config.quiet = True
 
@@ -514,8 +519,10 @@ class WarpEngine:
         :mod:`riskdr_backends.warp_contact` (one kernel per step, one thread per contact,
         instead of MuJoCo Warp's three) where the model allows it
         (:attr:`fused_contact_reason` says why not); the same rows to float32 rounding.
-      fused_contact_lanes: threads per contact of the fused contact rows on CUDA (each
-        writes every n-th of the contact's rows; one on the CPU).
+      fused_contact_lanes: threads per contact of the fused contact rows on CUDA (one of
+        :data:`~riskdr_backends.warp_auto.CONTACT_LANES`, or ``"auto"``:
+        :func:`~riskdr_backends.warp_auto.contact_lanes` by the rollout's number of
+        worlds); each writes every n-th of the contact's rows; one on the CPU.
       fused_tail: integrate with :mod:`riskdr_backends.warp_tail` (one kernel per step
         instead of MuJoCo Warp's ~10-14 after the solver) where the model allows it
         (:attr:`fused_tail_reason` says why not); the same integrator, states equal to
@@ -543,7 +550,7 @@ class WarpEngine:
                  prune: bool = True, fused_solver: bool = True,
                  fused_solver_lanes: int | Literal["auto"] = 1,
                  fused_contact: bool | Literal["auto"] = True,
-                 fused_contact_lanes: int = 1,
+                 fused_contact_lanes: int | Literal["auto"] = 1,
                  fused_tail: bool | Literal["auto"] = True,
                  fused_velocity: bool | Literal["auto"] = True,
                  fused_position: bool | Literal["auto"] = True):
@@ -594,10 +601,10 @@ class WarpEngine:
         self.fused_solver_reason: str | None = (
             None if fused_solver else self.patches_reason or "turned off")
         self.fused_contact = bool(fused_contact)
-        if fused_contact_lanes not in (1, 2, 4, 8, 16):
-            raise ValueError(f"fused_contact_lanes must be one of (1, 2, 4, 8, 16), got "
-                             f"{fused_contact_lanes!r}")
-        self.fused_contact_lanes = int(fused_contact_lanes)
+        self.fused_contact_lanes = check_lanes(fused_contact_lanes, CONTACT_LANES,
+                                               "fused_contact_lanes")
+        #: the fused contact rows' threads per contact by rollout size (worlds → lanes)
+        self.contact_lanes_used: dict[int, int] = {}
         #: why the fused contact rows are not used (None: they are; set once a model is
         #: built)
         self.fused_contact_reason: str | None = (
@@ -678,8 +685,10 @@ class WarpEngine:
             if self.fused_contact_reason is not None:
                 _note_fallback("fused contact rows", self.fused_contact_reason)
             else:
-                lanes = 1 if wp.get_device(device).is_cpu else self.fused_contact_lanes
-                contact = functools.partial(warp_contact.rows, lanes=lanes)
+                lanes = contact_lanes(self.fused_contact_lanes, warp_contact.max_rows(model),
+                                      worlds, wp.get_device(device).is_cpu)
+                self.contact_lanes_used[worlds] = lanes
+                contact = warp_contact.Rows(lanes)
         tail = None
         if self.fused_tail:
             self.fused_tail_reason = warp_tail.unsupported(model, self.fields)
@@ -746,12 +755,14 @@ class WarpEngine:
         b = self._allocate(1, 1, device)
         b.qpos0.assign(np.asarray(self.mj_model.qpos0, np.float32)[None])
         self._steps(b)
-        # "auto" lanes: one world took the solver's block of lanes; rollouts of many worlds
-        # take its one-thread-per-world kernel, compiled here too
-        laned = [g.solve for g in b.groups if g.solve is not None and g.solve.lanes != 1]
-        if self.fused_solver_lanes == "auto" and laned:
-            for solve in laned:
-                solve.lanes = 1
+        # "auto" lanes: one world took the solver's and contact rows' blocks of lanes;
+        # rollouts of many worlds take their one-thread kernels, compiled here too
+        laned = [part for g in b.groups for part, setting in (
+            (g.solve, self.fused_solver_lanes), (g.contact, self.fused_contact_lanes))
+            if part is not None and part.lanes != 1 and setting == "auto"]
+        if laned:
+            for part in laned:
+                part.lanes = 1
             self._steps(b)
         wp.synchronize_device(device)
 
