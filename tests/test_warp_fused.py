@@ -617,3 +617,41 @@ def test_contact_lanes_config_is_checked_and_the_cpu_runs_one():
     import mujoco_warp as mjw
 
     assert warp_contact.max_rows(mjw.put_model(model)) == 4  # condim 3: 4 pyramid edges
+
+
+def test_topology_is_the_models_structure(task_world):
+    """The constants the fused position and velocity kernels are generated for: the tree,
+    each dof's ancestors in ``M``'s sparse layout and each body's ancestor dofs, as
+    MuJoCo's own arrays give them; equal models give one (hashable) key."""
+    import mujoco_warp as mjw
+    from riskdr_backends import warp_solver
+    from riskdr_backends.warp_topology import Topology
+
+    name, model, _, g, _ = task_world
+    top = Topology.of(g.model)
+    assert (top.nbody, top.njnt, top.nv, top.ngeom, top.nu) == (
+        model.nbody, model.njnt, model.nv, model.ngeom, model.nu)
+    assert top.body_parentid == tuple(int(p) for p in model.body_parentid)
+    adr = warp_solver.dense_m_address(g.model)
+    for i, (diag, ancestors) in enumerate(top.m_rows):
+        assert diag == adr[i, i] >= 0
+        chain, j = [], int(model.dof_parentid[i])
+        while j >= 0 and adr[i, j] >= 0:  # the ancestors with an entry in i's row of M
+            chain.append((j, int(adr[i, j])))
+            j = int(model.dof_parentid[j])
+        assert ancestors == tuple(chain), name
+        assert {j for j, _ in ancestors} == {j for j in range(i) if adr[i, j] >= 0}, name
+    assert {(i, j) for i, j, _ in top.m_dense} == set(zip(*np.nonzero(adr >= 0), strict=True))
+    for b in range(model.nbody):  # a dof moves body b iff it is on b's path to the world
+        moving = {i for i in range(model.nv) if _moves(model, int(model.dof_bodyid[i]), b)}
+        assert set(top.body_ancestor_dofs[b]) == moving, (name, b)
+    assert Topology.of(mjw.put_model(model)) == top and hash(Topology.of(g.model)) == hash(top)
+
+
+def _moves(model, dof_body: int, body: int) -> bool:
+    """Whether ``dof_body`` is ``body`` or one of its ancestors."""
+    while body > 0:
+        if body == dof_body:
+            return True
+        body = int(model.body_parentid[body])
+    return False
