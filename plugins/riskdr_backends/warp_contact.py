@@ -99,7 +99,7 @@ def _kernel(nv: int, nv_pad: int, lanes: int = 1) -> Any:
     RPL = (MAX_ROWS + LANES - 1) // LANES  # rows per lane
     total_int = warp_algebra.block_sum(int, LANES)
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, name="riskdr_fused_contact")
     def kernel(
         # Model:
         opt_timestep: wp.array(dtype=float),

@@ -116,7 +116,7 @@ def _kernel(top: Topology) -> Any:
 
     pair, inertia_times = warp_algebra.pair, warp_algebra.inertia_times
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, name="riskdr_fused_position")
     def kernel(
         qpos0: wp.array2d(dtype=float),
         body_pos: wp.array2d(dtype=wp.vec3),

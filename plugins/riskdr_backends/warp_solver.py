@@ -191,7 +191,7 @@ def _kernel(nv: int, nj: int, iterations: int, ls_iterations: int, warmstart: bo
         grad = Ma - f - total_vec(qfrc_c)
         return grad, factor_solve(H, grad)
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, name="riskdr_fused_solver")
     def kernel(
         m_adr: wp.array2d(dtype=int),
         opt_tolerance: wp.array(dtype=float),

@@ -197,7 +197,7 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
         """``skew(a) b = a × b``."""
         return wp.mat33(0.0, -a[2], a[1], a[2], 0.0, -a[0], -a[1], a[0], 0.0)
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, name="riskdr_fused_tail")
     def kernel(
         m_adr: wp.array2d(dtype=int),
         opt_timestep: wp.array(dtype=float),

@@ -135,7 +135,7 @@ def _kernel(top: Topology, gravity: bool, spring: bool, damper: bool,
         return pair(wp.cross(top_(v), top_(f)) + wp.cross(bottom(v), bottom(f)),
                     wp.cross(top_(v), bottom(f)))
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, name="riskdr_fused_velocity")
     def kernel(
         opt_gravity: wp.array(dtype=wp.vec3),
         body_mass: wp.array2d(dtype=float),
