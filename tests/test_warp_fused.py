@@ -97,6 +97,7 @@ def _rollout(engine, group, qpos, qvel, ctrl, *, before_step=None, after_step=No
     assert f.velocities == len(ctrl) * ("velocity" in parts)
     assert f.positions == len(ctrl) * ("position" in parts)
     assert f.contacts == len(ctrl) * ("contact" in parts)
+    assert f.transmissions == len(ctrl) * ("velocity" in parts and "tail" in parts)
     replaced = {key for _, key in warp_contact.REPLACED}
     assert {k: f.skipped[k] for k in replaced} == {  # with them, none of the three ran
         k: len(ctrl) * ("contact" in parts) for k in replaced}
@@ -483,15 +484,16 @@ def test_fused_tail_reasons():
 
 
 
-_STAGE = ("actuator_velocity", "cvel", "cdof_dot", "cacc", "cfrc_int", "qfrc_damper",
-          "qfrc_gravcomp", "qfrc_passive", "qfrc_bias", "actuator_force", "qfrc_actuator",
-          "qfrc_smooth", "qacc_smooth")
+_STAGE = ("actuator_length", "actuator_velocity", "cvel", "cdof_dot", "cacc", "cfrc_int",
+          "qfrc_damper", "qfrc_gravcomp", "qfrc_passive", "qfrc_bias", "actuator_force",
+          "qfrc_actuator", "qfrc_smooth", "qacc_smooth")
 
 
 def test_fused_velocity_stage_covers_every_task_and_matches_mujoco_warp(task_world):
     """The fused velocity stage writes what MuJoCo Warp's velocity, actuation and
-    smooth-acceleration stages write (its outputs are NaN before it runs), and the states
-    over ``STEPS`` steps with everything fused equal MuJoCo Warp's path's."""
+    smooth-acceleration stages and (with the fused tail, which skips it) its transmission
+    write (its outputs are NaN before it runs), and the states over ``STEPS`` steps with
+    everything fused equal MuJoCo Warp's path's."""
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends.warp_engine import _LaunchFilter
@@ -509,9 +511,10 @@ def test_fused_velocity_stage_covers_every_task_and_matches_mujoco_warp(task_wor
             if velocity is not None:
                 for k in _STAGE:
                     getattr(d, k).fill_(float("nan"))
-            with _LaunchFilter(engine.pruned, g.zeroed, g.solve, None, velocity) as f:
+            tail = g.tail if velocity is not None else None  # the transmission skipped
+            with _LaunchFilter(engine.pruned, g.zeroed, g.solve, tail, velocity) as f:
                 mjw.forward(g.model, d)
-            assert f.velocities == (velocity is not None)
+            assert f.velocities == f.transmissions == (velocity is not None)
             out.append({k: getattr(d, k).numpy().copy() for k in _STAGE})
     up, fu = out
     for k in _STAGE:

@@ -274,7 +274,9 @@ class _LaunchFilter:
     (``forward.euler(m, d)``, ``forward.implicit(m, d)``) by ``tail(m, d)``, and if
     ``velocity`` is given, its velocity stage (``forward.fwd_velocity``) by
     ``velocity(m, d)`` and the actuation and smooth-acceleration stages after it
-    (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing, and if
+    (``forward.fwd_actuation``, ``forward.fwd_acceleration``) by nothing (and, with
+    ``tail`` too, the transmission, ``smooth.transmission``: the velocity stage writes the
+    joint actuators' lengths, and nothing left reads their moments), and if
     ``position`` is given, its kinematics (``forward.fwd_kinematics``) by
     ``position(m, d)`` and the composite inertia and tendon armature after it
     (``smooth.crb``, ``smooth.tendon_armature``) by nothing, and if ``contact`` is given,
@@ -287,8 +289,8 @@ class _LaunchFilter:
     threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
     :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
     solves in :attr:`solves`, integrations in :attr:`tails`, velocity stages in
-    :attr:`velocities`, position stages in :attr:`positions` and contact rows in
-    :attr:`contacts`."""
+    :attr:`velocities`, position stages in :attr:`positions`, contact rows in
+    :attr:`contacts` and skipped transmissions in :attr:`transmissions`."""
 
     _lock = threading.Lock()  # one filter installed at a time, process-wide (never nested)
 
@@ -304,6 +306,7 @@ class _LaunchFilter:
         self.position = position
         self.contact = contact
         self.solves = self.tails = self.velocities = self.positions = self.contacts = 0
+        self.transmissions = 0  # skipped (with the fused velocity stage and tail)
         self.skipped: collections.Counter[str] = collections.Counter()
         self.skipped_zeroes: collections.Counter[int] = collections.Counter()
 
@@ -381,7 +384,7 @@ class _LaunchFilter:
                         for name in ("euler", "implicit", "fwd_velocity", "fwd_actuation",
                                      "fwd_acceleration", "fwd_kinematics")}
         self._stages.update({(_mjw_smooth, name): getattr(_mjw_smooth, name, None)
-                             for name in ("crb", "tendon_armature")})
+                             for name in ("crb", "tendon_armature", "transmission")})
 
         def swap(name: str, fused: Any, counter: str | None,
                  module: Any = _mjw_forward) -> None:
@@ -403,6 +406,8 @@ class _LaunchFilter:
             swap("fwd_velocity", self.velocity, "velocities")
             swap("fwd_actuation", _nothing, None)
             swap("fwd_acceleration", _nothing, None)
+            if self.tail is not None:  # the fused stages write or read no moment either
+                swap("transmission", _nothing, "transmissions", _mjw_smooth)
         if self.position is not None:
             swap("fwd_kinematics", self.position, "positions")
             swap("crb", _nothing, None, _mjw_smooth)

@@ -40,8 +40,10 @@ class Topology:
     actuator_biastype: tuple[int, ...]
     actuator_ctrllimited: tuple[bool, ...]
     actuator_forcelimited: tuple[bool, ...]
-    #: per actuator: the dof of the joint it drives (the fused stages' joint actuators)
+    #: per actuator: the dof and the ``qpos`` address of the joint it drives (the fused
+    #: stages' joint actuators)
     act_dof: tuple[int, ...]
+    act_qposadr: tuple[int, ...]
     #: per body: the dofs among its ancestors' (its own included)
     body_ancestor_dofs: tuple[tuple[int, ...], ...]
     #: per dof ``i``: ``M``'s address of ``(i, i)``, then ``((j, address), ...)`` for each
@@ -89,16 +91,17 @@ class Topology:
                 anc.append((j, int(adr[i, j])))
                 j = dof_parentid[j]
             rows.append((int(adr[i, i]), tuple(anc)))
-        jnt_dofadr = ints("jnt_dofadr")
+        jnt_dofadr, jnt_qposadr = ints("jnt_dofadr"), ints("jnt_qposadr")
         trnid = model.actuator_trnid.numpy().reshape(-1, 2) if nu else np.zeros((0, 2), int)
         isanc = model.body_isdofancestor.numpy()[:, :nv]  # (nbody, nv_pad)
         return cls(
             *(ints(n) for n in ("body_parentid", "body_rootid", "body_weldid", "body_jntadr",
-                                "body_jntnum", "body_dofadr", "jnt_type", "jnt_qposadr")),
-            jnt_dofadr, ints("jnt_bodyid"), ints("dof_bodyid"), ints("geom_bodyid"),
+                                "body_jntnum", "body_dofadr", "jnt_type")),
+            jnt_qposadr, jnt_dofadr, ints("jnt_bodyid"), ints("dof_bodyid"), ints("geom_bodyid"),
             ints("actuator_gaintype"), ints("actuator_biastype"),
             bools("actuator_ctrllimited"), bools("actuator_forcelimited"),
             tuple(jnt_dofadr[int(trnid[a][0])] for a in range(nu)),
+            tuple(jnt_qposadr[int(trnid[a][0])] for a in range(nu)),
             tuple(tuple(int(i) for i in np.flatnonzero(r)) for r in isanc),
             tuple(rows),
             tuple((i, j, int(adr[i, j])) for i in range(nv) for j in range(nv)

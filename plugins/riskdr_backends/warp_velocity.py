@@ -158,8 +158,8 @@ def _kernel(top: Topology, gravity: bool, spring: bool, damper: bool,
         cinert_in: wp.array2d(dtype=_vec10),
         xipos_in: wp.array2d(dtype=wp.vec3),
         subtree_com_in: wp.array2d(dtype=wp.vec3),
-        actuator_length_in: wp.array2d(dtype=float),
         M_in: wp.array2d(dtype=float),
+        actuator_length_out: wp.array2d(dtype=float),
         actuator_velocity_out: wp.array2d(dtype=float),
         cvel_out: wp.array2d(dtype=wp.spatial_vector),
         cdof_dot_out: wp.array2d(dtype=wp.spatial_vector),
@@ -277,7 +277,9 @@ def _kernel(top: Topology, gravity: bool, spring: bool, damper: bool,
             if wp.static(CLAMPCTRL and top.actuator_ctrllimited[u]):
                 r = actuator_ctrlrange[w % actuator_ctrlrange.shape[0], u]
                 ctrl = wp.clamp(ctrl, r[0], r[1])
-            length = actuator_length_in[w, u]
+            # the joint transmission's length, as MuJoCo Warp's transmission writes it
+            length = qpos_in[w, wp.static(top.act_qposadr[u])] * gear
+            actuator_length_out[w, u] = length
             gp = actuator_gainprm[w % actuator_gainprm.shape[0], u]
             bp = actuator_biasprm[w % actuator_biasprm.shape[0], u]
             gain = gp[0]
@@ -333,8 +335,9 @@ class Velocity:
                           m.dof_dampingpoly, m.actuator_gainprm, m.actuator_biasprm,
                           m.actuator_gear, m.actuator_ctrlrange, m.actuator_forcerange,
                           d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.cdof, d.cinert, d.xipos,
-                          d.subtree_com, d.actuator_length, d.M],
-                  outputs=[d.actuator_velocity, d.cvel, d.cdof_dot, d.cacc, d.cfrc_int,
-                           d.qfrc_spring, d.qfrc_damper, d.qfrc_gravcomp, d.qfrc_passive,
+                          d.subtree_com, d.M],
+                  outputs=[d.actuator_length, d.actuator_velocity, d.cvel, d.cdof_dot,
+                           d.cacc, d.cfrc_int, d.qfrc_spring, d.qfrc_damper,
+                           d.qfrc_gravcomp, d.qfrc_passive,
                            d.qfrc_bias, d.actuator_force, d.qfrc_actuator, d.qfrc_smooth,
                            d.qacc_smooth])
