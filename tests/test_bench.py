@@ -75,7 +75,8 @@ def test_bench_records_what_the_warp_backend_chose():
                                       "fused_tail": "turned off",
                                       # the warm step's world and the bench's two tapes,
                                       # one lane each on the CPU
-                                      "fused_solver_lanes": {"1": 1, "2": 1}}
+                                      "fused_solver_lanes": {"1": 1, "2": 1},
+                                      "fused_contact_lanes": {"1": 1, "2": 1}}
 
 
 def test_bench_isolated_timeout_gives_an_error_row():
