@@ -45,6 +45,7 @@ import warp as wp
 from mujoco_warp._src import types as _types
 
 from riskdr_backends import warp_solver
+from riskdr_backends.warp_topology import Topology
 
 _vec10 = _types.vec10
 
@@ -120,11 +121,13 @@ def free_dof_address(model: Any) -> np.ndarray:
 
 
 @functools.cache
-def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bool,
+def _kernel(top: Topology, free: tuple[tuple[int, int], ...], implicit: bool, damping: bool,
             actuation: bool, free_damping: bool, solve: bool, warn: int) -> Any:
-    """The tail kernel for ``nv`` dofs, ``njnt`` joints, ``nu`` actuators and ``nfree``
-    standalone free bodies (all sizes and branches static)."""
-    NV, NJNT, NU, NFREE = nv, njnt, nu, nfree
+    """The tail kernel for the model's topology ``top`` and its standalone free bodies
+    ``free`` (``(first dof, body)`` each): every loop over joints, actuators and ``M``'s
+    entries unrolled with constant indices, all sizes and branches static."""
+    NV, NJNT, NU, NFREE = top.nv, top.njnt, top.nu, len(free)
+    M_ADR = {(i, j): a for i, j, a in top.m_dense}
     IMPLICIT, DAMPING, ACTUATION, SOLVE = implicit, damping, actuation, solve
     FREE_DAMPING = free_damping
     FREE, BALL = _FREE, _BALL
@@ -199,21 +202,13 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
 
     @wp.kernel(module="unique", enable_backward=False, name="riskdr_fused_tail")
     def kernel(
-        m_adr: wp.array2d(dtype=int),
         opt_timestep: wp.array(dtype=float),
-        jnt_type: wp.array(dtype=int),
-        jnt_qposadr: wp.array(dtype=int),
-        jnt_dofadr: wp.array(dtype=int),
         dof_damping: wp.array2d(dtype=float),
         dof_dampingpoly: wp.array2d(dtype=wp.vec2),
-        act_dof: wp.array(dtype=int),
         actuator_gainprm: wp.array2d(dtype=_vec10),
         actuator_biasprm: wp.array2d(dtype=_vec10),
         actuator_gear: wp.array2d(dtype=wp.spatial_vector),
-        actuator_forcelimited: wp.array(dtype=bool),
         actuator_forcerange: wp.array2d(dtype=wp.vec2),
-        free_dof: wp.array(dtype=int),
-        free_body: wp.array(dtype=int),
         njmax: int,
         naconmax: int,
         M_in: wp.array2d(dtype=float),
@@ -247,11 +242,9 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
 
         if wp.static(SOLVE):
             A = mat()
-            for i in range(NV):
-                for j in range(NV):
-                    adr = m_adr[i, j]
-                    if adr >= 0:
-                        A[i, j] = M_in[w, adr]
+            for e in range(wp.static(len(top.m_dense))):
+                A[wp.static(top.m_dense[e][0]), wp.static(top.m_dense[e][1])] = M_in[
+                    w, wp.static(top.m_dense[e][2])]
             if wp.static(DAMPING):  # A += h ∂(damping force)/∂v, on the diagonal
                 for i in range(NV):
                     b = dof_damping[w % dof_damping.shape[0], i]
@@ -263,26 +256,27 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
                     gain = actuator_gainprm[w % actuator_gainprm.shape[0], a]
                     bias = actuator_biasprm[w % actuator_biasprm.shape[0], a]
                     dfdv = bias[2] + gain[2] * ctrl_in[w, a]
-                    if actuator_forcelimited[a]:
+                    if wp.static(top.actuator_forcelimited[a]):
                         f = actuator_force_in[w, a]
                         rng = actuator_forcerange[w % actuator_forcerange.shape[0], a]
                         if f <= rng[0] or f >= rng[1]:
                             dfdv = 0.0
-                    k = act_dof[a]
+                    k = wp.static(top.act_dof[a])
                     g = actuator_gear[w % actuator_gear.shape[0], a][0]
                     A[k, k] -= h * g * g * dfdv
             if wp.static(IMPLICIT and NFREE > 0):
                 for fb in range(NFREE):
-                    k = free_dof[fb]
-                    body = free_body[fb]
+                    k = wp.static(free[fb][0])
+                    body = wp.static(free[fb][1])
                     # the block is the body's mass matrix (+ damping), without the
                     # actuator terms (no actuator can act on a free joint here)
                     for r in range(6):
                         for c in range(6):
-                            adr = m_adr[k + r, k + c]
                             val = float(0.0)
-                            if adr >= 0:
-                                val = M_in[w, adr]
+                            if wp.static(M_ADR.get((free[fb][0] + r, free[fb][0] + c),
+                                                   -1) >= 0):
+                                val = M_in[w, wp.static(M_ADR.get(
+                                    (free[fb][0] + r, free[fb][0] + c), -1))]
                             A[k + r, k + c] = val
                         if wp.static(FREE_DAMPING):
                             b = dof_damping[w % dof_damping.shape[0], k + r]
@@ -321,10 +315,9 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
             qvel[i] = qvel[i] + h * qacc[i]
             qvel_out[w, i] = qvel[i]
         for j in range(NJNT):
-            t = jnt_type[j]
-            qa = jnt_qposadr[j]
-            da = jnt_dofadr[j]
-            if t == FREE:
+            qa = wp.static(top.jnt_qposadr[j])
+            da = wp.static(top.jnt_dofadr[j])
+            if wp.static(top.jnt_type[j] == FREE):
                 for c in range(3):
                     qpos_out[w, qa + c] = qpos_in[w, qa + c] + h * qvel[da + c]
                 q = wp.vec4(qpos_in[w, qa + 3], qpos_in[w, qa + 4], qpos_in[w, qa + 5],
@@ -332,7 +325,7 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
                 q = quat_step(q, wp.vec3(qvel[da + 3], qvel[da + 4], qvel[da + 5]), h)
                 for c in range(4):
                     qpos_out[w, qa + 3 + c] = q[c]
-            elif t == BALL:
+            elif wp.static(top.jnt_type[j] == BALL):
                 q = wp.vec4(qpos_in[w, qa], qpos_in[w, qa + 1], qpos_in[w, qa + 2],
                             qpos_in[w, qa + 3])
                 q = quat_step(q, wp.vec3(qvel[da], qvel[da + 1], qvel[da + 2]), h)
@@ -367,25 +360,15 @@ def _kernel(nv: int, njnt: int, nu: int, nfree: int, implicit: bool, damping: bo
 class Tail:
     """The fused integration tail of one ``mujoco_warp`` model: ``tail(m, d)`` is a drop-in
     for ``mujoco_warp``'s ``euler(m, d)`` / ``implicit(m, d)`` when :func:`unsupported`
-    is None (the model's sizes and the dense address maps are built once, on ``device``).
+    is None (its kernel generated once for the model's topology and free bodies).
     """
 
     def __init__(self, model: Any, device: Any):
-        self.m_adr = wp.array(warp_solver.dense_m_address(model), dtype=int, device=device)
-        trnid = model.actuator_trnid.numpy()
-        jnt_dofadr = model.jnt_dofadr.numpy()
-        act_dof = np.asarray([int(jnt_dofadr[trnid[a][0]]) for a in range(int(model.nu))],
-                             np.int32)
-        self.act_dof = wp.array(act_dof if act_dof.size else np.zeros(1, np.int32),
-                                dtype=int, device=device)
-        free_dof = free_dof_address(model)
-        self.nfree = int(free_dof.size)
+        self.topology = Topology.of(model)
         free_body = np.asarray(model.body_freeadr.numpy(), np.int32).reshape(-1)
-        pad = np.zeros(1, np.int32)
-        self.free_dof = wp.array(free_dof if free_dof.size else pad, dtype=int,
-                                 device=device)
-        self.free_body = wp.array(free_body if free_body.size else pad, dtype=int,
-                                  device=device)
+        self.free = tuple(zip((int(k) for k in free_dof_address(model)),
+                              (int(b) for b in free_body), strict=True))
+        self.nfree = len(self.free)
 
     def __call__(self, m: Any, d: Any) -> None:
         flags = int(m.opt.disableflags)
@@ -402,15 +385,13 @@ class Tail:
             solve = not flags & (int(DB.EULERDAMP) | int(DB.DAMPER))
             damping, actuation = solve, False
         free_damping = not flags & int(DB.DAMPER)  # free bodies: damping unless DAMPER off
-        kernel = _kernel(m.nv, m.njnt, m.nu, self.nfree, implicit, bool(damping),
+        kernel = _kernel(self.topology, self.free, implicit, bool(damping),
                          bool(actuation), bool(free_damping), bool(solve),
                          int(m.opt.warn_overflow))
         wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
-                  inputs=[self.m_adr, m.opt.timestep, m.jnt_type, m.jnt_qposadr,
-                          m.jnt_dofadr, m.dof_damping, m.dof_dampingpoly, self.act_dof,
+                  inputs=[m.opt.timestep, m.dof_damping, m.dof_dampingpoly,
                           m.actuator_gainprm, m.actuator_biasprm, m.actuator_gear,
-                          m.actuator_forcelimited, m.actuator_forcerange, self.free_dof,
-                          self.free_body, d.njmax, d.naconmax, d.M, d.qpos, d.qvel,
+                          m.actuator_forcerange, d.njmax, d.naconmax, d.M, d.qpos, d.qvel,
                           d.qacc, d.efc.Ma, d.ctrl, d.actuator_force, d.xpos, d.xmat,
                           d.subtree_com, d.crb, d.nefc, d.nacon, d.ncollision, d.time],
                   outputs=[d.qpos, d.qvel, d.qacc_warmstart, d.time, d.overflow])
