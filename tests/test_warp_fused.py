@@ -658,3 +658,33 @@ def _moves(model, dof_body: int, body: int) -> bool:
             return True
         body = int(model.body_parentid[body])
     return False
+
+
+def test_the_tail_records_each_step_as_the_engines_record_kernel(task_world):
+    """With the fused tail the engine's per-step ``_record`` launch is merged into the
+    tail's: the recorded states and the controls each step reads are the same bits as
+    with the separate launch (which the engine keeps when a host hook runs between
+    steps)."""
+    name, model, engine, _, (qpos, qvel, _) = task_world
+    H = 6
+    b = engine.buffers(W, H, "cpu")
+    g = b.groups[0]
+    assert g.tail is not None, name
+    rng = np.random.default_rng(2)
+    b.qpos0.assign(qpos)
+    b.qvel0.assign(qvel)
+    b.ctrl.assign(rng.uniform(model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1],
+                              (W, H, model.nu)).astype(np.float32))
+    outs, steps = [], []
+    for hook in (None, lambda t, group: steps.append(t)):
+        b.out_q.fill_(np.nan)
+        b.out_v.fill_(np.nan)
+        engine._steps(b, after_step=hook)
+        outs.append((b.out_q.numpy().copy(), b.out_v.numpy().copy()))
+        assert g.tail.record is None
+    assert steps == list(range(H))  # the hook ran: the separate record kernel was used
+    (q1, v1), (q0, v0) = outs
+    assert np.isfinite(q1).all() and np.isfinite(v1).all(), name
+    np.testing.assert_array_equal(q1, q0, err_msg=name)
+    np.testing.assert_array_equal(v1, v0, err_msg=name)
+    assert not np.array_equal(q1[:, 0], q1[:, -1]), name  # the states did move

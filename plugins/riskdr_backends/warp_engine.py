@@ -803,13 +803,23 @@ class WarpEngine:
             wp.launch(_scatter, dim=view.shape, inputs=[theta, off], outputs=[view])
         wp.launch(_start, dim=W, inputs=[q0, v0],
                   outputs=[d.qpos, d.qvel, d.act, d.qacc_warmstart, d.time])
-        for t in range(H + 1):
-            wp.launch(_record, dim=W, inputs=[t, ctrl, d.qpos, d.qvel],
-                      outputs=[out_q, out_v, d.ctrl])
-            if t < H:
-                mjw.step(g.model, d)
-                if after_step is not None:
-                    after_step(t, g)
+        # with the fused tail (and no host hook between steps) each step's tail records
+        # its new state and loads the next controls in its own launch, as _record would
+        merged = g.tail is not None and after_step is None
+        try:
+            for t in range(H + 1):
+                if t == 0 or not merged:
+                    wp.launch(_record, dim=W, inputs=[t, ctrl, d.qpos, d.qvel],
+                              outputs=[out_q, out_v, d.ctrl])
+                if t < H:
+                    if merged:
+                        g.tail.record = (t + 1, ctrl, out_q, out_v)
+                    mjw.step(g.model, d)
+                    if after_step is not None:
+                        after_step(t, g)
+        finally:
+            if merged:
+                g.tail.record = None
 
     def run(self, b: _Buffers) -> None:
         """One rollout on ``b``'s staging buffers (graph replay where captured).

@@ -122,10 +122,13 @@ def free_dof_address(model: Any) -> np.ndarray:
 
 @functools.cache
 def _kernel(top: Topology, free: tuple[tuple[int, int], ...], implicit: bool, damping: bool,
-            actuation: bool, free_damping: bool, solve: bool, warn: int) -> Any:
+            actuation: bool, free_damping: bool, solve: bool, warn: int,
+            record: bool = False) -> Any:
     """The tail kernel for the model's topology ``top`` and its standalone free bodies
     ``free`` (``(first dof, body)`` each): every loop over joints, actuators and ``M``'s
-    entries unrolled with constant indices, all sizes and branches static."""
+    entries unrolled with constant indices, all sizes and branches static. With ``record``
+    it also does the engine's per-step record (:class:`Tail`'s ``record``)."""
+    RECORD = record
     NV, NJNT, NU, NFREE = top.nv, top.njnt, top.nu, len(free)
     M_ADR = {(i, j): a for i, j, a in top.m_dense}
     IMPLICIT, DAMPING, ACTUATION, SOLVE = implicit, damping, actuation, solve
@@ -226,11 +229,16 @@ def _kernel(top: Topology, free: tuple[tuple[int, int], ...], implicit: bool, da
         nacon_in: wp.array(dtype=int),
         ncollision_in: wp.array(dtype=int),
         time_in: wp.array(dtype=float),
+        record_t: int,
+        record_ctrl: wp.array3d(dtype=float),
         qpos_out: wp.array2d(dtype=float),
         qvel_out: wp.array2d(dtype=float),
         qacc_warmstart_out: wp.array2d(dtype=float),
         time_out: wp.array(dtype=float),
         overflow_out: wp.array(dtype=int),
+        record_q_out: wp.array3d(dtype=float),
+        record_v_out: wp.array3d(dtype=float),
+        ctrl_out: wp.array2d(dtype=float),
     ):
         w = wp.tid()
         h = opt_timestep[w % opt_timestep.shape[0]]
@@ -336,6 +344,14 @@ def _kernel(top: Topology, free: tuple[tuple[int, int], ...], implicit: bool, da
         for i in range(NV):
             qacc_warmstart_out[w, i] = qacc_in[w, i]
         time_out[w] = time_in[w] + h
+        if wp.static(RECORD):  # the new state at step record_t, the next step's controls
+            for i in range(qpos_out.shape[1]):
+                record_q_out[w, record_t, i] = qpos_out[w, i]
+            for i in range(NV):
+                record_v_out[w, record_t, i] = qvel[i]
+            if record_t < record_ctrl.shape[1]:
+                for j in range(ctrl_out.shape[1]):
+                    ctrl_out[w, j] = record_ctrl[w, record_t, j]
 
         # the overflow bits of MuJoCo Warp's time update (and its printed warnings)
         flags = int(0)
@@ -369,6 +385,12 @@ class Tail:
         self.free = tuple(zip((int(k) for k in free_dof_address(model)),
                               (int(b) for b in free_body), strict=True))
         self.nfree = len(self.free)
+        #: None, or ``(t, ctrl (W, H, nu), out_q (W, H + 1, nq), out_v (W, H + 1, nv))``:
+        #: the next call also records its new state at row ``t`` of ``out_q``/``out_v`` and
+        #: loads ``ctrl[:, t]`` into ``d.ctrl`` if ``t < H`` (the engine's per-step
+        #: ``_record``, in the same launch)
+        self.record: tuple[int, Any, Any, Any] | None = None
+        self._none: dict[str, Any] = {}  # device alias → a (1, 1, 1) array for no record
 
     def __call__(self, m: Any, d: Any) -> None:
         flags = int(m.opt.disableflags)
@@ -387,11 +409,21 @@ class Tail:
         free_damping = not flags & int(DB.DAMPER)  # free bodies: damping unless DAMPER off
         kernel = _kernel(self.topology, self.free, implicit, bool(damping),
                          bool(actuation), bool(free_damping), bool(solve),
-                         int(m.opt.warn_overflow))
+                         int(m.opt.warn_overflow), self.record is not None)
+        if self.record is not None:
+            t, ctrl, out_q, out_v = self.record
+        else:  # the kernel without the record: its arrays are never read or written
+            device = d.qpos.device
+            if device.alias not in self._none:
+                self._none[device.alias] = wp.zeros((1, 1, 1), dtype=float, device=device)
+            t, ctrl = 0, self._none[device.alias]
+            out_q = out_v = ctrl
         wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
                   inputs=[m.opt.timestep, m.dof_damping, m.dof_dampingpoly,
                           m.actuator_gainprm, m.actuator_biasprm, m.actuator_gear,
                           m.actuator_forcerange, d.njmax, d.naconmax, d.M, d.qpos, d.qvel,
                           d.qacc, d.efc.Ma, d.ctrl, d.actuator_force, d.xpos, d.xmat,
-                          d.subtree_com, d.crb, d.nefc, d.nacon, d.ncollision, d.time],
-                  outputs=[d.qpos, d.qvel, d.qacc_warmstart, d.time, d.overflow])
+                          d.subtree_com, d.crb, d.nefc, d.nacon, d.ncollision, d.time, t,
+                          ctrl],
+                  outputs=[d.qpos, d.qvel, d.qacc_warmstart, d.time, d.overflow, out_q,
+                           out_v, d.ctrl])
