@@ -390,7 +390,9 @@ class Tail:
         #: loads ``ctrl[:, t]`` into ``d.ctrl`` if ``t < H`` (the engine's per-step
         #: ``_record``, in the same launch)
         self.record: tuple[int, Any, Any, Any] | None = None
-        self._none: dict[str, Any] = {}  # device alias → a (1, 1, 1) array for no record
+        # stands in for the record's arrays when there is none (made here, never inside a
+        # graph capture)
+        self._none = wp.zeros((1, 1, 1), dtype=float, device=device)
 
     def __call__(self, m: Any, d: Any) -> None:
         flags = int(m.opt.disableflags)
@@ -412,11 +414,8 @@ class Tail:
                          int(m.opt.warn_overflow), self.record is not None)
         if self.record is not None:
             t, ctrl, out_q, out_v = self.record
-        else:  # the kernel without the record: its arrays are never read or written
-            device = d.qpos.device
-            if device.alias not in self._none:
-                self._none[device.alias] = wp.zeros((1, 1, 1), dtype=float, device=device)
-            t, ctrl = 0, self._none[device.alias]
+        else:  # the kernel without the record: these arrays are never read or written
+            t, ctrl = 0, self._none
             out_q = out_v = ctrl
         wp.launch(kernel, dim=d.nworld, block_dim=BLOCK_DIM,
                   inputs=[m.opt.timestep, m.dof_damping, m.dof_dampingpoly,
