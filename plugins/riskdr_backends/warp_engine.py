@@ -183,6 +183,9 @@ def _record(t: int, ctrl_in: wp.array3d(dtype=wp.float32),
             qpos: wp.array2d(dtype=wp.float32), qvel: wp.array2d(dtype=wp.float32),
             out_q: wp.array3d(dtype=wp.float32), out_v: wp.array3d(dtype=wp.float32),
             ctrl: wp.array2d(dtype=wp.float32)):
+    """World ``w``'s state into row ``t`` of ``out_q (W, H + 1, nq)``/``out_v``, and step
+    ``t``'s controls ``ctrl_in[:, t]`` into ``ctrl (W, nu)`` if ``t < H``. The fused tail
+    does the same for the state it makes (``warp_tail.Tail.record``)."""
     w = wp.tid()
     for i in range(qpos.shape[1]):
         out_q[w, t, i] = qpos[w, i]
