@@ -299,12 +299,10 @@ def make_warp_rollout(task: Any, mj_model: Any, fields: tuple[str, ...],
                                for part in ("fused_solver", "fused_contact",
                                             "fused_position", "fused_velocity",
                                             "fused_tail")}
-        if out["fused_solver"] is True and engine.solver_lanes_used:
-            out["fused_solver_lanes"] = {str(w): n for w, n in
-                                         sorted(engine.solver_lanes_used.items())}
-        if out["fused_contact"] is True and engine.contact_lanes_used:
-            out["fused_contact_lanes"] = {str(w): n for w, n in
-                                          sorted(engine.contact_lanes_used.items())}
+        for part, used in (("fused_solver", engine.solver_lanes_used),
+                           ("fused_contact", engine.contact_lanes_used)):
+            if out[part] is True and used:
+                out[part + "_lanes"] = {str(w): n for w, n in sorted(used.items())}
         return out
 
     return Rollout(model=model, prepare=prepare, run=run, jittable=True, physics=physics,
