@@ -173,8 +173,11 @@ def _ffi_events(engine: object, b: object, device: object, repeats: int) -> dict
             "ffi_tail_ms": float(np.median(tail))}
 
 
-def _graph_nodes(graph: object) -> dict[str, int]:
-    """The nodes of the outer captured graph by kind (kernel names without their hash)."""
+def _graph_nodes(graph: object, keep: str | None = None) -> dict[str, int]:
+    """The nodes of the outer captured graph by kind (kernel names without their hash);
+    ``keep``: also write the graph's Graphviz file there."""
+    import shutil
+
     import warp as wp
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -182,6 +185,8 @@ def _graph_nodes(graph: object) -> dict[str, int]:
         wp.capture_debug_dot_print(graph, path, verbose=False)
         with open(path) as f:
             text = f.read()
+        if keep:
+            shutil.copy(path, keep)
     kinds: collections.Counter[str] = collections.Counter()
     for graph_id, label in re.findall(r'"graph_(\d+)_node_\d+"\[[^\]]*label="\d+\n([^\n"]*)', text):
         if graph_id == "1":
@@ -447,6 +452,8 @@ def main() -> None:
     ap.add_argument("--compare-lanes", action="store_true",
                     help="one JSON row: the rollout with --solver-lanes against one lane")
     ap.add_argument("--task", default="pusht", help="a registered task (default pusht)")
+    ap.add_argument("--graph-dot", default=None, metavar="PATH",
+                    help="also write the captured graph as Graphviz (CUDA)")
     ap.add_argument("--compare-solvers", action="store_true",
                     help="the rollout's states with the fused solver against MuJoCo Warp's")
     ap.add_argument("--compare-tail", action="store_true",
@@ -571,7 +578,7 @@ def _profile(args: argparse.Namespace, engine: object, b: object, W: int, H: int
         row["launches_per_kernel"] = {name[:80]: n for name, (n, _) in
                                       sorted(per.items(), key=lambda kv: -kv[1][0])}
         if b.graph:
-            row["graph_nodes"] = _graph_nodes(b.groups[0].graph)
+            row["graph_nodes"] = _graph_nodes(b.groups[0].graph, args.graph_dot)
     else:
         row["kernel_gpu_ms"] = row["launches"] = None
         row["top"] = "kernel timing needs CUDA"
