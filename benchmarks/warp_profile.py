@@ -73,10 +73,13 @@ integration (``max_abs_dqpos``, ``max_abs_dqvel``).
 
 ``--count-launches`` (CPU or GPU) instead prints one JSON object per engine setting
 (MuJoCo Warp's own path; pruning; + the fused solver; + the fused tail; + the fused
-velocity stage; + the fused position stage): the kernel launches of one ``mujoco_warp``
-step that do work (``launches_per_step``; Warp skips zero-size launches, which make no
-graph node), its memsets and copies (``memsets_per_step``, ``copies_per_step``), and the
-launches by MuJoCo Warp module. Each launch, memset and copy is one node of the captured graph.
+velocity stage; + the fused position stage; + the fused contact rows; + the scratch arrays
+and the counts reset by the position stage, the default): the kernel launches of one
+``mujoco_warp`` step that do work (``launches_per_step``; Warp skips zero-size launches,
+which make no graph node), its memsets, copies and allocations (``memsets_per_step``,
+``copies_per_step``, ``allocations_per_step``), and the launches by MuJoCo Warp module.
+Each launch, memset and copy is one node of the captured graph, each allocation two
+(``MEM_ALLOC``, ``MEM_FREE``).
 """
 
 from __future__ import annotations
@@ -188,8 +191,10 @@ def _graph_nodes(graph: object, keep: str | None = None) -> dict[str, int]:
         if keep:
             shutil.copy(path, keep)
     kinds: collections.Counter[str] = collections.Counter()
-    for graph_id, label in re.findall(r'"graph_(\d+)_node_\d+"\[[^\]]*label="\d+\n([^\n"]*)', text):
-        if graph_id == "1":
+    nodes = re.findall(r'"graph_(\d+)_node_\d+"\[[^\]]*label="\d+\n([^\n"]*)', text)
+    outer = nodes[0][0] if nodes else None  # the first cluster; a solver loop's body nests
+    for graph_id, label in nodes:
+        if graph_id == outer:
             kinds[re.sub(r"_[0-9a-f]{8}$", "", label.split("_cuda_kernel")[0])] += 1
     return {"total": sum(kinds.values()), **dict(kinds.most_common())}
 
@@ -315,10 +320,12 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends.warp_engine import _LaunchFilter
+    from riskdr_backends.warp_position import RESET_KERNELS
 
-    counts = {"launch": 0, "memset": 0, "copy": 0}
+    counts = {"launch": 0, "memset": 0, "copy": 0, "alloc": 0}
     by_module: collections.Counter[str] = collections.Counter()
     launch, tiled, zero, copy = wp.launch, wp.launch_tiled, wp.array.zero_, wp.copy
+    empty = wp.empty
 
     def count(kernel: object, args: tuple, kwargs: dict) -> None:
         dim = kwargs.get("dim", args[0] if args else 0)
@@ -342,31 +349,41 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
         counts["copy"] += 1
         return copy(*args, **kwargs)
 
+    def counted_empty(*args: object, **kwargs: object) -> object:
+        counts["alloc"] += 1  # wp.zeros and wp.full allocate through it too
+        return empty(*args, **kwargs)
+
     wp.launch, wp.launch_tiled = counted_launch, counted_tiled
     wp.array.zero_, wp.copy = counted_zero, counted_copy
+    pruned = engine.pruned | (RESET_KERNELS if g.resets else frozenset())
+    wp.empty = counted_empty  # before the filter, whose stand-in for efc_nnz wraps it
     try:
-        with wp.ScopedDevice(device), _LaunchFilter(engine.pruned, g.zeroed, g.solve,
+        with wp.ScopedDevice(device), _LaunchFilter(pruned, g.zeroed | g.resets, g.solve,
                                                     g.tail, g.velocity, g.position,
-                                                    g.contact):
+                                                    g.contact, g.scratch):
             mjw.step(g.model, g.data)
     finally:
         wp.launch, wp.launch_tiled, wp.array.zero_, wp.copy = launch, tiled, zero, copy
+        wp.empty = empty
     return counts, {k.removeprefix("mujoco_warp._src."): v
                     for k, v in by_module.most_common()}
 
 
 def _count_launches(engine: object, b: object, W: int, H: int, device: object) -> None:
     """One JSON row per engine setting: real launches, memsets and copies per step."""
-    settings = [("mujoco_warp", False, False, False, False, False, False),
-                ("prune", True, False, False, False, False, False),
-                ("prune+fused_solver", True, True, False, False, False, False),
-                ("prune+fused_solver+fused_tail", True, True, True, False, False, False),
+    settings = [("mujoco_warp", False, False, False, False, False, False, False),
+                ("prune", True, False, False, False, False, False, False),
+                ("prune+fused_solver", True, True, False, False, False, False, False),
+                ("prune+fused_solver+fused_tail", True, True, True, False, False, False,
+                 False),
                 ("prune+fused_solver+fused_tail+fused_velocity", True, True, True, True,
-                 False, False),
-                ("+fused_position", True, True, True, True, True, False),
-                ("all fused (+fused_contact)", True, True, True, True, True, True)]
+                 False, False, False),
+                ("+fused_position", True, True, True, True, True, False, False),
+                ("+fused_contact", True, True, True, True, True, True, False),
+                ("the default (+scratch arrays, counts reset by the position stage)", True,
+                 True, True, True, True, True, True)]
     pruned = engine.pruned
-    for name, prune, solver, tail, velocity, position, contact in settings:
+    for name, prune, solver, tail, velocity, position, contact, scratch in settings:
         s = _fresh(engine, b, W, H, device)
         g = s.groups[0]
         if ((solver and g.solve is None) or (tail and g.tail is None)
@@ -389,11 +406,16 @@ def _count_launches(engine: object, b: object, W: int, H: int, device: object) -
             g.velocity = None
         if not position:
             g.position = None
+        if not scratch:  # MuJoCo Warp's own allocations and count resets
+            g.scratch, g.resets = None, frozenset()
+            if g.position is not None:
+                g.position.resets = False
         try:
             counts, by_module = _count_step(engine, g, device)
         finally:
             engine.pruned = pruned
         print(json.dumps({"setting": name, "worlds": W, "launches_per_step": counts["launch"],
+                          "allocations_per_step": counts["alloc"],
                           "memsets_per_step": counts["memset"],
                           "copies_per_step": counts["copy"], "by_module": by_module}),
               flush=True)

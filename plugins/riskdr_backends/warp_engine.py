@@ -65,6 +65,7 @@ wp.config.quiet = True
 TESTED_MUJOCO_WARP: tuple[str, ...] = ("4.0.0",)
 
 try:  # MuJoCo Warp internals: a future layout must not break the plain path
+    from mujoco_warp._src import collision_driver as _mjw_collision
     from mujoco_warp._src import constraint as _mjw_constraint
     from mujoco_warp._src import forward as _mjw_forward
     from mujoco_warp._src import smooth as _mjw_smooth
@@ -72,7 +73,7 @@ try:  # MuJoCo Warp internals: a future layout must not break the plain path
 
     from riskdr_backends import warp_contact, warp_position, warp_solver, warp_tail, warp_velocity
 except Exception as _exc:
-    _mjw_solver = _mjw_forward = _mjw_smooth = _mjw_constraint = None
+    _mjw_solver = _mjw_forward = _mjw_smooth = _mjw_constraint = _mjw_collision = None
     warp_contact = warp_position = warp_solver = warp_tail = warp_velocity = None
     _INTERNALS_ERROR = f"{type(_exc).__name__}: {_exc}"
 else:
@@ -269,6 +270,27 @@ def prunable_zeroes(model: Any, pruned: frozenset[tuple[str, str]]) -> frozenset
     return frozenset(out)
 
 
+@dataclass
+class Scratch:
+    """The arrays one ``mujoco_warp`` step allocates and fully rewrites, made once per data:
+    the collision context (the broadphase's pair lists, ``naconmax`` long) and
+    ``make_constraint``'s sparse non-zero counts ``efc_nnz (nworld,)``. Inside a CUDA graph
+    each allocation is a ``MEM_ALLOC`` and a ``MEM_FREE`` node per step (8 of a ``pusht``
+    step's 18 nodes); with these the step allocates nothing."""
+
+    context: Any
+    efc_nnz: Any
+
+    @classmethod
+    def of(cls, data: Any) -> Scratch:
+        """Scratch arrays for ``data`` (a ``mujoco_warp`` Data), on its device."""
+        from mujoco_warp._src.collision_core import create_collision_context
+
+        with wp.ScopedDevice(data.qpos.device):
+            return cls(create_collision_context(data.naconmax),
+                       wp.empty((data.nworld,), dtype=int))
+
+
 class _LaunchFilter:
     """While entered, ``warp.launch`` skips the kernels ``pruned`` (``(module, key)``
     pairs) and ``warp.array.zero_`` skips the arrays ``zeroed`` (their ``id``); if
@@ -288,7 +310,9 @@ class _LaunchFilter:
     accumulate into are skipped and ``contact(m, d)`` appends the contact rows after the
     rest of it (``mujoco_warp.make_constraint`` called directly runs as MuJoCo Warp's); all
     of it only
-    when called from this thread: every other launch, memset, solve and stage (other
+    when called from this thread, and if ``scratch`` (a :class:`Scratch`) is given, the
+    step's collision context and ``make_constraint``'s ``efc_nnz`` are its arrays in place
+    of new ones: every other launch, memset, allocation, solve and stage (other
     threads, other kernels and arrays) goes through unchanged. Counts what it skipped in
     :attr:`skipped` (kernel keys) and :attr:`skipped_zeroes` (array ids), the replaced
     solves in :attr:`solves`, integrations in :attr:`tails`, velocity stages in
@@ -300,8 +324,9 @@ class _LaunchFilter:
     def __init__(self, pruned: frozenset[tuple[str, str]],
                  zeroed: frozenset[int] = frozenset(), solve: Any = None,
                  tail: Any = None, velocity: Any = None, position: Any = None,
-                 contact: Any = None):
+                 contact: Any = None, scratch: Scratch | None = None):
         self.pruned = pruned
+        self.scratch = scratch
         self.zeroed = zeroed
         self.solve = solve
         self.tail = tail
@@ -368,19 +393,45 @@ class _LaunchFilter:
             _mjw_solver.solve = solve
         self._make_constraint = make_constraint = getattr(_mjw_constraint,
                                                           "make_constraint", None)
-        if self.contact is not None:
+        self._empty = empty = wp.empty
+        self._context = upstream_context = getattr(_mjw_collision,
+                                                   "create_collision_context", None)
+        scratch = self.scratch
+        if scratch is not None:
+            def context(naconmax: int) -> Any:
+                if (threading.get_ident() != thread
+                        or naconmax != scratch.context.collision_pair.shape[0]):
+                    return upstream_context(naconmax)
+                return scratch.context
+
+            _mjw_collision.create_collision_context = context
+        if self.contact is not None or scratch is not None:
             contact = self.contact
+            nnz = scratch.efc_nnz if scratch is not None else None
+
+            def efc_nnz(shape: Any = None, dtype: Any = float, *args: Any,
+                        **kwargs: Any) -> Any:
+                # make_constraint's one allocation: wp.empty((d.nworld,), dtype=int)
+                if (nnz is not None and threading.get_ident() == thread and not args
+                        and not kwargs and dtype is int and tuple(shape) == nnz.shape):
+                    return nnz
+                return empty(shape, dtype, *args, **kwargs)
 
             def constraint(m: Any, d: Any) -> None:
                 if threading.get_ident() != thread:
                     return make_constraint(m, d)
-                inside[0] = id(d.efc.Jqvel)
+                if contact is not None:
+                    inside[0] = id(d.efc.Jqvel)
+                if nnz is not None:
+                    wp.empty = efc_nnz
                 try:  # its three contact kernels and their Jqvel memset skipped (above)
                     make_constraint(m, d)
                 finally:
                     inside[0] = None
-                self.contacts += 1
-                contact(m, d)
+                    wp.empty = empty
+                if contact is not None:
+                    self.contacts += 1
+                    contact(m, d)
 
             _mjw_constraint.make_constraint = constraint
         self._stages = {(_mjw_forward, name): getattr(_mjw_forward, name, None)
@@ -423,8 +474,11 @@ class _LaunchFilter:
         wp.array.zero_ = self._zero
         if _mjw_solver is not None:
             _mjw_solver.solve = self._solve
+        wp.empty = self._empty
         if _mjw_constraint is not None:
             _mjw_constraint.make_constraint = self._make_constraint
+        if _mjw_collision is not None:
+            _mjw_collision.create_collision_context = self._context
         if _mjw_forward is not None:
             for (module, name), upstream in self._stages.items():
                 setattr(module, name, upstream)
@@ -456,6 +510,8 @@ class _Group:
     velocity: Any = None  # the fused velocity stage's velocity(m, d), None: MuJoCo Warp's
     position: Any = None  # the fused position stage's position(m, d), None: MuJoCo Warp's
     contact: Any = None  # the fused contact rows' rows(m, d), None: MuJoCo Warp's
+    scratch: Scratch | None = None  # the step's own allocations, made once
+    resets: frozenset[int] = frozenset()  # ids of the counts the position stage zeroes
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
@@ -721,9 +777,15 @@ class WarpEngine:
                 _note_fallback("fused position stage", self.fused_position_reason)
             else:
                 position = warp_position.Position(model, device)
+        resets: frozenset[int] = frozenset()
+        if position is not None and not model.is_sparse:
+            # its launch zeroes the step's counts: two memsets and a kernel fewer per step
+            position.resets = True
+            resets = frozenset({id(data.nacon), id(data.ncollision)})
+        scratch = Scratch.of(data) if self.patches_reason is None else None
         return _Group(rows=rows, model=model, data=data, views=views, zeroed=zeroed,
                       solve=solve, tail=tail, velocity=velocity, position=position,
-                      contact=contact)
+                      contact=contact, scratch=scratch, resets=resets)
 
     def _allocate(self, W: int, H: int, device: Any) -> _Buffers:
         m = self.mj_model
@@ -791,8 +853,10 @@ class WarpEngine:
                 self._steps(b, group, after_step)
             return
         fused = (g.solve, g.tail, g.velocity, g.position, g.contact)
-        prune = (_LaunchFilter(self.pruned, g.zeroed, *fused)
-                 if self.pruned or g.zeroed or any(f is not None for f in fused)
+        pruned = self.pruned | (warp_position.RESET_KERNELS if g.resets else frozenset())
+        prune = (_LaunchFilter(pruned, g.zeroed | g.resets, *fused, scratch=g.scratch)
+                 if pruned or g.zeroed or g.scratch is not None
+                 or any(f is not None for f in fused)
                  else contextlib.nullcontext())
         with prune:
             self._launch_steps(b, g, after_step)

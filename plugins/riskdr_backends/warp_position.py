@@ -43,6 +43,13 @@ _FREE, _BALL, _SLIDE = (int(mjw.JointType.FREE), int(mjw.JointType.BALL),
 _MINVAL = warp_algebra.MINVAL
 
 
+#: the ``mujoco_warp`` kernel (``(python module, kernel key)``) whose work
+#: :class:`Position` with ``resets`` does
+RESET_KERNELS: frozenset[tuple[str, str]] = frozenset({
+    ("mujoco_warp._src.constraint", "_zero_constraint_counts"),
+})
+
+
 def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
     """Why ``model`` (a ``mujoco_warp`` Model, ``MjModel`` fields ``fields`` randomized)
     cannot use :class:`Position`, or None if it can."""
@@ -59,10 +66,13 @@ def unsupported(model: Any, fields: tuple[str, ...] = ()) -> str | None:
 
 
 @functools.cache
-def _kernel(top: Topology) -> Any:
+def _kernel(top: Topology, resets: bool = False) -> Any:
     """The stage's kernel for the model's topology ``top``: every loop over bodies, joints,
     geoms and dofs unrolled with constant indices, and the bodies' poses, com, ``crb`` and
-    the dofs' ``cdof`` kept in registers between the passes (written once)."""
+    the dofs' ``cdof`` kept in registers between the passes (written once). With
+    ``resets`` it also zeroes the step's contact and constraint counts (:class:`Position`'s
+    ``resets``)."""
+    RESETS = resets
     NBODY, NJNT, NGEOM, NV = top.nbody, top.njnt, top.ngeom, top.nv
     LAST, BACK = NBODY - 1, -1  # the bodies leaf to root: range(LAST, 0, BACK)
     FREE, BALL, SLIDE, MINVAL = _FREE, _BALL, _SLIDE, _MINVAL
@@ -146,8 +156,24 @@ def _kernel(top: Topology) -> Any:
         cdof_out: wp.array2d(dtype=wp.spatial_vector),
         crb_out: wp.array2d(dtype=_vec10),
         M_out: wp.array2d(dtype=float),
+        ne_out: wp.array(dtype=int),
+        nf_out: wp.array(dtype=int),
+        nl_out: wp.array(dtype=int),
+        nefc_out: wp.array(dtype=int),
+        jtdaj_nblock_out: wp.array(dtype=int),
+        nacon_out: wp.array(dtype=int),
+        ncollision_out: wp.array(dtype=int),
     ):
         w = wp.tid()
+        if wp.static(RESETS):  # the counts collision and make_constraint start from
+            ne_out[w] = 0
+            nf_out[w] = 0
+            nl_out[w] = 0
+            nefc_out[w] = 0
+            jtdaj_nblock_out[w] = 0
+            if w == 0:
+                nacon_out[0] = 0
+                ncollision_out[0] = 0
         xpos = rows3()
         xquat = rows4()
         xipos = rows3()
@@ -305,16 +331,26 @@ class Position:
     """The fused position stage of one ``mujoco_warp`` model: ``stage(m, d)`` is a drop-in
     for ``mujoco_warp``'s ``fwd_kinematics(m, d)`` after which ``smooth.crb`` and
     ``smooth.tendon_armature`` have nothing left to do (the engine skips them), when
-    :func:`unsupported` is None."""
+    :func:`unsupported` is None.
 
-    def __init__(self, model: Any, device: Any):
-        self.kernel = _kernel(Topology.of(model))
+    With ``resets`` the same launch also zeroes what the step's collision and
+    ``make_constraint`` start by zeroing: the contact and broadphase pair counts
+    (``d.nacon``, ``d.ncollision``: two memsets) and each world's constraint counts
+    (``ne``, ``nf``, ``nl``, ``nefc``, ``efc.jtdaj_nblock``: ``_zero_constraint_counts``),
+    which nothing reads between the position stage and them. The engine then skips those
+    three nodes per step (:data:`RESET_KERNELS`; dense Jacobians only: the sparse ones'
+    ``efc_nnz`` count is not zeroed here)."""
+
+    def __init__(self, model: Any, device: Any, resets: bool = False):
+        self.top = Topology.of(model)
+        self.resets = bool(resets)
 
     def __call__(self, m: Any, d: Any) -> None:
-        wp.launch(self.kernel, dim=d.nworld, block_dim=BLOCK_DIM,
+        wp.launch(_kernel(self.top, self.resets), dim=d.nworld, block_dim=BLOCK_DIM,
                   inputs=[m.qpos0, m.body_pos, m.body_quat, m.body_ipos, m.body_iquat,
                           m.body_mass, m.body_subtreemass, m.body_inertia, m.jnt_pos,
                           m.jnt_axis, m.dof_armature, m.geom_pos, m.geom_quat, d.qpos],
                   outputs=[d.xpos, d.xquat, d.xmat, d.xipos, d.ximat, d.xanchor, d.xaxis,
                            d.geom_xpos, d.geom_xmat, d.subtree_com, d.cinert, d.cdof, d.crb,
-                           d.M])
+                           d.M, d.ne, d.nf, d.nl, d.nefc, d.efc.jtdaj_nblock, d.nacon,
+                           d.ncollision])
