@@ -688,3 +688,70 @@ def test_the_tail_records_each_step_as_the_engines_record_kernel(task_world):
     np.testing.assert_array_equal(q1, q0, err_msg=name)
     np.testing.assert_array_equal(v1, v0, err_msg=name)
     assert not np.array_equal(q1[:, 0], q1[:, -1]), name  # the states did move
+
+
+
+def _counted_steps(engine, b, counts: set[int]) -> dict[str, int]:
+    """``engine._steps(b)``, counting its allocations, ``_zero_constraint_counts`` launches
+    and memsets of the arrays whose ids are ``counts``."""
+    import warp as wp
+
+    launch, empty, zero = wp.launch, wp.empty, wp.array.zero_
+    seen = {"alloc": 0, "zero_counts": 0, "count_memsets": 0}
+
+    def counted_launch(kernel, *args, **kwargs):
+        seen["zero_counts"] += kernel.key == "_zero_constraint_counts"
+        return launch(kernel, *args, **kwargs)
+
+    def counted_empty(*args, **kwargs):
+        seen["alloc"] += 1
+        return empty(*args, **kwargs)
+
+    def counted_zero(array):
+        seen["count_memsets"] += id(array) in counts
+        return zero(array)
+
+    wp.launch, wp.empty, wp.array.zero_ = counted_launch, counted_empty, counted_zero
+    try:
+        engine._steps(b)
+    finally:
+        wp.launch, wp.empty, wp.array.zero_ = launch, empty, zero
+    return seen
+
+
+def test_a_step_allocates_nothing_and_the_position_stage_resets_its_counts(task_world):
+    """The engine's steps reuse one collision context and ``efc_nnz`` per group (inside a
+    CUDA graph each allocation is a ``MEM_ALLOC`` and a ``MEM_FREE`` node per step), and
+    the fused position stage zeroes the contact, pair and constraint counts, so that
+    ``_zero_constraint_counts`` and the memsets of ``nacon`` and ``ncollision`` never run:
+    the recorded states and the last step's counts are the same bits as with MuJoCo Warp's
+    own allocations and resets."""
+    name, model, engine, _, (qpos, qvel, _) = task_world
+    H = 6
+    rng = np.random.default_rng(3)
+    ctrl = rng.uniform(model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1],
+                       (W, H, model.nu)).astype(np.float32)
+    out = []
+    for own in (True, False):
+        b = engine._allocate(W, H, "cpu")
+        g = b.groups[0]
+        assert g.position is not None and g.position.resets and g.scratch is not None, name
+        counts = {id(g.data.nacon), id(g.data.ncollision)}
+        assert g.resets == counts
+        if not own:  # MuJoCo Warp's allocations and resets
+            g.scratch, g.resets, g.position.resets = None, frozenset(), False
+        b.qpos0.assign(qpos)
+        b.qvel0.assign(qvel)
+        b.ctrl.assign(ctrl)
+        seen = _counted_steps(engine, b, counts)
+        out.append((seen, b.out_q.numpy(), b.out_v.numpy(),
+                    {k: getattr(g.data, k).numpy() for k in ("nacon", "ncollision", "nefc")}))
+    (ours, q1, v1, n1), (theirs, q0, v0, n0) = out
+    assert ours == {"alloc": 0, "zero_counts": 0, "count_memsets": 0}, (name, ours)
+    assert theirs["alloc"] >= 4 * H and theirs["zero_counts"] == H, (name, theirs)
+    assert theirs["count_memsets"] == 2 * H, (name, theirs)
+    np.testing.assert_array_equal(q1, q0, err_msg=name)
+    np.testing.assert_array_equal(v1, v0, err_msg=name)
+    for k in n0:
+        np.testing.assert_array_equal(n1[k], n0[k], err_msg=f"{name}: {k}")
+    assert n0["nacon"][0] > 0 and not np.array_equal(q1[:, 0], q1[:, -1]), name

@@ -200,7 +200,7 @@ def test_fused_solver_without_rows_returns_the_unconstrained_acceleration():
 def test_solver_lanes_policy():
     """``fused_solver_lanes``: a block of lanes per world (the smallest power of two that
     covers ``njmax``, at most 32) up to ``AUTO_LANES_MAX_WORLDS`` worlds and
-    ``AUTO_FUSED_MAX_NV`` dofs with "auto", one beyond and always one on the CPU; anything
+    ``AUTO_LANES_MAX_NV`` dofs with "auto", one beyond and always one on the CPU; anything
     but SOLVER_LANES or "auto" is refused."""
     from riskdr_backends.warp_auto import AUTO_LANES_MAX_WORLDS, SOLVER_LANES, solver_lanes
 

@@ -2,16 +2,24 @@
 fused solver's and contact rows' lanes, shared by the backend's config
 (:mod:`riskdr_backends.warp_backend`, which needs no MuJoCo Warp) and the engine."""
 
-#: ``"auto"`` turns the fused smooth-dynamics stages (position, velocity, tail) on up to this
-#: many dofs. Each runs one thread per world through the model's bodies and dofs in
-#: sequence, where MuJoCo Warp's kernels spread them over more threads. Measured on an H200
-#: (riskdr bench, R = 16 replan, benchmarks/nv_family.py's chains for nv 7, 9, 11): faster
-#: at nv = 5 (pusht: 13.9 against 14.9 ms; pivot: 15.8 against 18.6 ms), nv = 7 (13.84
-#: against 15.73 ms) and nv = 9 (24.37 against 24.72 ms), slower at nv = 11 (30.43 against
-#: 25.57 ms) and nv = 15 (cube_rotate: 47.4 against 38.2 ms). The fused contact rows (one
-#: thread per contact, its rows over every dof in sequence) inherit the cut-off: measured
-#: faster at nv = 5 (pusht: 14.31 against 14.95 ms per R = 16 replan).
-AUTO_FUSED_MAX_NV = 9
+#: ``"auto"`` turns the fused smooth-dynamics stages (position, velocity, tail) and contact
+#: rows on up to this many dofs. Each runs one thread per world through the model's bodies
+#: and dofs in sequence, where MuJoCo Warp's kernels spread them over more threads.
+#: Measured on one H100 with the kernels generated per topology and the step's counts reset
+#: by the position stage (riskdr bench, R = 16 replan, benchmarks/nv_family.py's chains,
+#: fused against MuJoCo Warp's, ms): nv = 9 18.69 against 22.80 (0.82), nv = 11 26.33
+#: against 29.82 (0.88), nv = 13 32.35 against 34.23 (0.95), nv = 15 36.65 against 37.26
+#: (0.98, within the spread between processes); cube_rotate (nv = 15) 40.39 against 39.62
+#: (1.02). Up to 13 the fused stages are clearly faster; at 15 they no longer pay for their
+#: compile time (the unrolled kernels grow with the model).
+AUTO_FUSED_MAX_NV = 13
+
+#: ``"auto"`` gives the fused solver its block of lanes (:func:`solver_lanes`) only for
+#: models of at most this many dofs: every lane holds and factors the ``nv × nv`` Hessian.
+#: Measured on an H100: 32 lanes help pusht (nv = 5, below) and cost cube_rotate (nv = 15)
+#: 78.4 against 48.4 ms per R = 16 rollout; nv = 9 is the largest measured with lanes
+#: (benchmarks/nv_family.py: 18.69 ms per replan with 32).
+AUTO_LANES_MAX_NV = 9
 
 #: Threads per world the fused solver may take (:func:`solver_lanes`): lane ``l`` of a
 #: world owns its constraint rows ``l, l + lanes, ...`` and every sum over rows is a block
@@ -19,7 +27,7 @@ AUTO_FUSED_MAX_NV = 9
 SOLVER_LANES = (1, 2, 4, 8, 16, 32)
 
 #: ``"auto"`` gives the fused solver a block of lanes per world (the smallest power of two
-#: at least ``njmax``, at most 32) for models of at most ``AUTO_FUSED_MAX_NV`` dofs in
+#: at least ``njmax``, at most 32) for models of at most ``AUTO_LANES_MAX_NV`` dofs in
 #: rollouts of up to this many worlds, where the replan is latency-bound (one thread per
 #: world leaves the GPU nearly idle and each world's rows run in sequence); one thread per
 #: world beyond. Measured on an H100 (pusht, K = 128, riskdr bench): 32 lanes take the
@@ -59,7 +67,7 @@ def solver_lanes(setting: int | str, nv: int, njmax: int, worlds: int, cpu: bool
     ``"auto"``); one on the CPU, where Warp's blocks are one thread wide."""
     if check_lanes(setting) != "auto":
         return 1 if cpu else int(setting)
-    if cpu or worlds > AUTO_LANES_MAX_WORLDS or nv > AUTO_FUSED_MAX_NV:
+    if cpu or worlds > AUTO_LANES_MAX_WORLDS or nv > AUTO_LANES_MAX_NV:
         return 1
     return next(n for n in SOLVER_LANES if n >= min(int(njmax), SOLVER_LANES[-1]))
 

@@ -27,6 +27,7 @@ from pydantic import Field
 from riskdr_backends.warp_auto import (
     AUTO_CONTACT_LANES_MAX_WORLDS,
     AUTO_FUSED_MAX_NV,
+    AUTO_LANES_MAX_NV,
     AUTO_LANES_MAX_WORLDS,
     CONTACT_LANES,
     SOLVER_LANES,
@@ -85,7 +86,7 @@ class WarpConfig(PluginConfig):
         "constraint row and the sums over rows are block sums, so one world's solve runs "
         "on n threads (the same method, its sums in another order). 'auto': the smallest "
         "power of two at least njmax (at most 32) in rollouts of up to "
-        f"{AUTO_LANES_MAX_WORLDS} worlds of models of at most {AUTO_FUSED_MAX_NV} dofs, "
+        f"{AUTO_LANES_MAX_WORLDS} worlds of models of at most {AUTO_LANES_MAX_NV} dofs, "
         "where the replan is latency-bound, else 1; "
         "always 1 on the CPU"))
     fused_contact: bool | Literal["auto"] = Field("auto", description=(
