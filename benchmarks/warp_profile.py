@@ -342,7 +342,7 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
         return tiled(kernel, *args, **kwargs)
 
     def counted_zero(array: object) -> object:
-        counts["memset"] += 1
+        counts["memset"] += array.size > 0  # Warp makes no node of an empty memset
         return zero(array)
 
     def counted_copy(*args: object, **kwargs: object) -> object:
