@@ -690,7 +690,6 @@ def test_the_tail_records_each_step_as_the_engines_record_kernel(task_world):
     assert not np.array_equal(q1[:, 0], q1[:, -1]), name  # the states did move
 
 
-
 def _counted_steps(engine, b, counts: set[int]) -> dict[str, int]:
     """``engine._steps(b)``, counting its allocations, ``_zero_constraint_counts`` launches
     and memsets of the arrays whose ids are ``counts``."""
