@@ -320,7 +320,6 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
     import mujoco_warp as mjw
     import warp as wp
     from riskdr_backends.warp_engine import _LaunchFilter
-    from riskdr_backends.warp_position import RESET_KERNELS
 
     counts = {"launch": 0, "memset": 0, "copy": 0, "alloc": 0}
     by_module: collections.Counter[str] = collections.Counter()
@@ -355,7 +354,7 @@ def _count_step(engine: object, g: object, device: object) -> tuple[dict, dict]:
 
     wp.launch, wp.launch_tiled = counted_launch, counted_tiled
     wp.array.zero_, wp.copy = counted_zero, counted_copy
-    pruned = engine.pruned | (RESET_KERNELS if g.resets else frozenset())
+    pruned = engine.pruned | g.pruned
     wp.empty = counted_empty  # before the filter, whose stand-in for efc_nnz wraps it
     try:
         with wp.ScopedDevice(device), _LaunchFilter(pruned, g.zeroed | g.resets, g.solve,

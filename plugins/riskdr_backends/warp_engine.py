@@ -515,6 +515,12 @@ class _Group:
     graph: Any = None  # the captured steps of this group (CUDA)
     stream: Any = None  # the stream its graph was captured on and replays on
 
+    @property
+    def pruned(self) -> frozenset[tuple[str, str]]:
+        """The kernels its steps skip besides the engine's: the constraint-count reset
+        when the position stage does it (``resets``)."""
+        return warp_position.RESET_KERNELS if self.resets else frozenset()
+
 
 @dataclass
 class _Buffers:
@@ -853,7 +859,7 @@ class WarpEngine:
                 self._steps(b, group, after_step)
             return
         fused = (g.solve, g.tail, g.velocity, g.position, g.contact)
-        pruned = self.pruned | (warp_position.RESET_KERNELS if g.resets else frozenset())
+        pruned = self.pruned | g.pruned
         prune = (_LaunchFilter(pruned, g.zeroed | g.resets, *fused, scratch=g.scratch)
                  if pruned or g.zeroed or g.scratch is not None
                  or any(f is not None for f in fused)
